@@ -1,0 +1,1 @@
+"""Datasets: KITTI raw reader, synthetic drives with ground truth, degradations. No ROS."""

@@ -1,0 +1,1 @@
+"""Enhancement networks (SR, deblurring, denoising) and their baselines. No ROS."""

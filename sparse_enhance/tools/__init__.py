@@ -1,0 +1,1 @@
+"""Command-line tools on top of the libraries and the node (``sparse-enhance SUBCOMMAND``)."""
