@@ -22,7 +22,6 @@ setup(
     maintainer_email='dev@sparse-enhance.invalid',
     description='Video enhancement from sparse LiDAR depth and IMU ego-motion (ROS 2 Jazzy).',
     license='Apache-2.0',
-    tests_require=['pytest'],
     entry_points={
         'console_scripts': [
             'sparse-enhance = sparse_enhance.tools.cli:main',

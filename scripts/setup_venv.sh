@@ -7,6 +7,7 @@ python_bin=${PYTHON:-python3.11}
 command -v "$python_bin" >/dev/null 2>&1 || python_bin=python3
 if [ ! -x .venv/bin/python ]; then
   "$python_bin" -m venv .venv
+  touch .venv/COLCON_IGNORE  # colcon must not crawl the venv when the repo sits in a workspace
 fi
 want=$(cat requirements.txt setup.py setup.cfg | sha256sum | cut -d' ' -f1)
 if [ "$(cat .venv/.sparse_enhance_installed 2>/dev/null || true)" != "$want" ]; then
