@@ -1,0 +1,213 @@
+"""Stamp-keyed buffers that pair camera frames with sweeps and IMU samples by header stamp.
+
+No ROS imports: the node, the offline ``process`` tool and the tests share these classes.
+A stream's stamps must strictly increase; a duplicate, out-of-order or backward-jumping stamp
+(a looping bag, a restarted driver) resets every stream at once with a single warning, so stale
+data of the previous epoch can never be paired with new data.
+"""
+
+import bisect
+import logging
+import time
+from typing import Callable, Generic, Iterator, TypeVar
+
+T = TypeVar('T')
+
+_LOG = logging.getLogger(__name__)
+
+
+class StampBuffer(Generic[T]):
+    """A bounded, stamp-sorted buffer of items.
+
+    Args:
+        capacity: Most items kept; pushing beyond it drops the oldest (>= 1).
+
+    Raises:
+        ValueError: If capacity < 1.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f'capacity must be >= 1, got {capacity}')
+        self.capacity = capacity
+        self._stamps: list[int] = []
+        self._items: list[T] = []
+
+    def __len__(self) -> int:
+        return len(self._stamps)
+
+    def __iter__(self) -> Iterator[tuple[int, T]]:
+        return iter(list(zip(self._stamps, self._items)))
+
+    @property
+    def latest_stamp(self) -> 'int | None':
+        """Newest stamp in nanoseconds, or None when empty."""
+        return self._stamps[-1] if self._stamps else None
+
+    def push(self, stamp_ns: int, item: T) -> bool:
+        """Append an item whose stamp is newer than every stamp held.
+
+        Args:
+            stamp_ns: Header stamp of the item in nanoseconds.
+            item: The payload.
+
+        Returns:
+            True when appended; False (nothing changed) when stamp_ns is not strictly newer than
+            the latest stamp, i.e. a duplicate, out-of-order or backward-jumping stamp.
+        """
+        stamp_ns = int(stamp_ns)
+        if self._stamps and stamp_ns <= self._stamps[-1]:
+            return False
+        self._stamps.append(stamp_ns)
+        self._items.append(item)
+        if len(self._stamps) > self.capacity:
+            del self._stamps[0]
+            del self._items[0]
+        return True
+
+    def nearest(self, stamp_ns: int, tolerance_ns: int) -> 'tuple[int, T] | None':
+        """Return the item whose stamp is nearest to stamp_ns, within tolerance.
+
+        Args:
+            stamp_ns: Query stamp in nanoseconds.
+            tolerance_ns: Largest accepted |stamp - stamp_ns| in nanoseconds (ties go to the
+                older item).
+
+        Returns:
+            (stamp_ns, item) of the nearest item, or None if none lies within tolerance.
+        """
+        if not self._stamps:
+            return None
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        candidates = [j for j in (i - 1, i) if 0 <= j < len(self._stamps)]
+        best = min(candidates, key=lambda j: (abs(self._stamps[j] - stamp_ns), self._stamps[j]))
+        if abs(self._stamps[best] - stamp_ns) > tolerance_ns:
+            return None
+        return self._stamps[best], self._items[best]
+
+    def get(self, stamp_ns: int) -> 'T | None':
+        """Return the item with exactly this stamp, or None."""
+        i = bisect.bisect_left(self._stamps, stamp_ns)
+        if i < len(self._stamps) and self._stamps[i] == stamp_ns:
+            return self._items[i]
+        return None
+
+    def between(self, start_ns: int, end_ns: int) -> list[tuple[int, T]]:
+        """Return the (stamp_ns, item) pairs with start_ns <= stamp <= end_ns, oldest first."""
+        lo = bisect.bisect_left(self._stamps, start_ns)
+        hi = bisect.bisect_right(self._stamps, end_ns)
+        return list(zip(self._stamps[lo:hi], self._items[lo:hi]))
+
+    def drop_older(self, stamp_ns: int) -> int:
+        """Drop items stamped before stamp_ns; return how many were dropped."""
+        n = bisect.bisect_left(self._stamps, stamp_ns)
+        del self._stamps[:n]
+        del self._items[:n]
+        return n
+
+    def clear(self) -> None:
+        """Drop every item."""
+        self._stamps.clear()
+        self._items.clear()
+
+
+class TimeSync:
+    """Named stamp buffers reset together when any stream's stamps stop increasing.
+
+    Args:
+        capacities: Stream name -> capacity of its StampBuffer.
+        warn: Called with one message per reset; several resets within coalesce_s seconds of
+            the first (each stream of a looping bag jumps back on its own) give one warning.
+            Defaults to this module's logger.
+        coalesce_s: Wall-clock window in seconds in which further resets are not re-warned.
+        clock: Monotonic clock in seconds (injectable for tests).
+        on_reset: Called (without arguments) after every reset, e.g. to rebuild dependent state.
+    """
+
+    def __init__(self, capacities: dict[str, int], *,
+                 warn: 'Callable[[str], None] | None' = None, coalesce_s: float = 2.0,
+                 clock: Callable[[], float] = time.monotonic,
+                 on_reset: 'Callable[[], None] | None' = None) -> None:
+        self.buffers = {name: StampBuffer(cap) for name, cap in capacities.items()}
+        self._warn = warn if warn is not None else _LOG.warning
+        self._coalesce_s = coalesce_s
+        self._clock = clock
+        self._on_reset = on_reset
+        self._last_warn: 'float | None' = None
+        self.resets = 0
+
+    def __getitem__(self, name: str) -> StampBuffer:
+        return self.buffers[name]
+
+    def push(self, name: str, stamp_ns: int, item: object) -> bool:
+        """Add an item to one stream, resetting every stream first if its stamp went backward.
+
+        Args:
+            name: Stream name (one of the capacities' keys).
+            stamp_ns: Header stamp in nanoseconds.
+            item: The payload.
+
+        Returns:
+            True if the buffers were reset before the item was added.
+
+        Raises:
+            KeyError: For an unknown stream name.
+        """
+        buf = self.buffers[name]
+        if buf.push(stamp_ns, item):
+            return False
+        last = buf.latest_stamp
+        self.reset(f'{name} stamp {stamp_ns} ns is not newer than {last} ns '
+                   f'({"duplicate" if last == stamp_ns else "backward jump"})')
+        buf.push(stamp_ns, item)
+        return True
+
+    def reset(self, reason: str) -> None:
+        """Clear every stream and warn once (per coalescing window) with the reason."""
+        for buf in self.buffers.values():
+            buf.clear()
+        self.resets += 1
+        now = self._clock()
+        if self._last_warn is None or now - self._last_warn > self._coalesce_s:
+            self._last_warn = now
+            self._warn(f'time sync reset: {reason}; buffers cleared')
+        if self._on_reset is not None:
+            self._on_reset()
+
+
+class Throttle:
+    """Let a message through at most once per period per key (throttled warnings).
+
+    Args:
+        period_s: Shortest interval in seconds between two messages of one key.
+        log: Called with each message that passes. Defaults to this module's logger.warning.
+        clock: Monotonic clock in seconds (injectable for tests).
+    """
+
+    def __init__(self, period_s: float, *, log: 'Callable[[str], None] | None' = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = period_s
+        self._log = log if log is not None else _LOG.warning
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self.suppressed: dict[str, int] = {}
+
+    def __call__(self, key: str, message: str) -> bool:
+        """Log message unless key was logged less than period_s ago.
+
+        Args:
+            key: What the message is about; each key is throttled on its own.
+            message: The text; a suppressed count since the last one is appended.
+
+        Returns:
+            True if the message was logged.
+        """
+        now = self._clock()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period_s:
+            self.suppressed[key] = self.suppressed.get(key, 0) + 1
+            return False
+        skipped = self.suppressed.pop(key, 0)
+        self._last[key] = now
+        self._log(message + (f' ({skipped} similar suppressed)' if skipped else ''))
+        return True

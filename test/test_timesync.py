@@ -1,0 +1,103 @@
+"""Tests of the stamp-keyed buffers, the resetting TimeSync and the Throttle."""
+
+import pytest
+
+from sparse_enhance.timesync import StampBuffer, Throttle, TimeSync
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_capacity_drops_oldest():
+    buf = StampBuffer(3)
+    for s in (10, 20, 30, 40):
+        assert buf.push(s, s * 2)
+    assert [s for s, _ in buf] == [20, 30, 40]
+    assert buf.latest_stamp == 40
+
+
+@pytest.mark.parametrize('stamp', [40, 35])
+def test_push_rejects_duplicate_and_older(stamp):
+    buf = StampBuffer(5)
+    buf.push(30, 'a')
+    buf.push(40, 'b')
+    assert not buf.push(stamp, 'c')
+    assert [i for _, i in buf] == ['a', 'b']
+
+
+@pytest.mark.parametrize('query, tol, expected', [
+    (21, 5, (20, 'b')), (26, 5, (30, 'c')), (25, 5, (20, 'b')), (5, 4, None), (5, 5, (10, 'a')),
+    (100, 69, None), (100, 70, (30, 'c'))])
+def test_nearest_within_tolerance(query, tol, expected):
+    buf = StampBuffer(5)
+    for s, i in ((10, 'a'), (20, 'b'), (30, 'c')):
+        buf.push(s, i)
+    assert buf.nearest(query, tol) == expected
+
+
+def test_nearest_empty_and_get_between_drop():
+    buf = StampBuffer(5)
+    assert buf.nearest(0, 10**9) is None
+    for s in (10, 20, 30, 40):
+        buf.push(s, str(s))
+    assert buf.get(20) == '20' and buf.get(25) is None
+    assert buf.between(15, 30) == [(20, '20'), (30, '30')]
+    assert buf.drop_older(30) == 2
+    assert [s for s, _ in buf] == [30, 40]
+    buf.clear()
+    assert len(buf) == 0 and buf.latest_stamp is None
+
+
+def test_capacity_must_be_positive():
+    with pytest.raises(ValueError, match='capacity'):
+        StampBuffer(0)
+
+
+def test_backward_jump_resets_all_streams_with_one_warning():
+    warnings, resets = [], []
+    clock = FakeClock()
+    sync = TimeSync({'image': 4, 'points': 4}, warn=warnings.append, clock=clock,
+                    on_reset=lambda: resets.append(1))
+    for s in (100, 200, 300):
+        assert not sync.push('image', s, s)
+        assert not sync.push('points', s + 1, s)
+    # A looping bag: every stream jumps back on its own, a moment apart.
+    assert sync.push('image', 100, 'loop')
+    assert [s for s, _ in sync['image']] == [100]
+    assert len(sync['points']) == 0
+    clock.t = 0.5
+    assert sync.push('points', 101, 'stale?') is False  # points was cleared: plain append
+    assert sync.push('image', 100, 'dup')  # a duplicate resets too, but warns in the window
+    assert len(warnings) == 1 and 'backward jump' in warnings[0]
+    assert sync.resets == 2 and len(resets) == 2
+    clock.t = 10.0
+    sync.push('image', 50, 'x')
+    assert len(warnings) == 2 and 'duplicate' not in warnings[1]
+
+
+def test_duplicate_is_named():
+    warnings = []
+    sync = TimeSync({'imu': 4}, warn=warnings.append)
+    sync.push('imu', 7, 'a')
+    sync.push('imu', 7, 'b')
+    assert 'duplicate' in warnings[0]
+    assert [i for _, i in sync['imu']] == ['b']
+
+
+def test_throttle_per_key_and_suppressed_count():
+    logged = []
+    clock = FakeClock()
+    throttle = Throttle(5.0, log=logged.append, clock=clock)
+    assert throttle('imu', 'no imu')
+    assert not throttle('imu', 'no imu')
+    assert throttle('lidar', 'no lidar')
+    clock.t = 4.9
+    assert not throttle('imu', 'no imu')
+    clock.t = 5.0
+    assert throttle('imu', 'no imu')
+    assert logged == ['no imu', 'no lidar', 'no imu (2 similar suppressed)']
