@@ -1,0 +1,273 @@
+"""Tests of the task degradations (sparse_enhance.data.degrade)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sparse_enhance.data import degrade
+from sparse_enhance.data.degrade import DegradeConfig
+from sparse_enhance.errors import ConfigError
+
+KITTI_K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
+
+
+def _sampled_gaussian(sigma: float) -> np.ndarray:
+    """Return the documented kernel: exp(-i^2 / 2 sigma^2), |i| <= ceil(3 sigma), normalised."""
+    radius = math.ceil(3 * sigma)
+    i = np.arange(-radius, radius + 1, dtype=np.float64)
+    weights = np.exp(-i**2 / (2 * sigma**2))
+    return weights / weights.sum()
+
+
+def _random_image(shape: tuple[int, ...], seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, size=shape, dtype=np.uint8)
+
+
+# --- crop and bicubic resampling -------------------------------------------------------------
+
+def test_crop_to_multiple_kitti_size() -> None:
+    image = _random_image((375, 1242, 3))
+    cropped = degrade.crop_to_multiple(image)
+    assert cropped.shape == (372, 1240, 3)
+    np.testing.assert_array_equal(cropped, image[:372, :1240])
+    cropped[0, 0] = ~cropped[0, 0]
+    assert not np.array_equal(cropped[0, 0], image[0, 0])
+    np.testing.assert_array_equal(degrade.crop_to_multiple(image[:8, :12]), image[:8, :12])
+    assert degrade.crop_to_multiple(image[:, :, 0], 8).shape == (368, 1240)
+    with pytest.raises(ConfigError, match='smaller than the multiple 4'):
+        degrade.crop_to_multiple(image[:3, :10])
+
+
+@pytest.mark.parametrize('shape', [(16, 24, 3), (16, 24)])
+def test_downscale_constant_is_constant(shape: tuple[int, ...]) -> None:
+    image = np.full(shape, 173, np.uint8)
+    small = degrade.downscale_bicubic(image, 4)
+    assert small.shape == (4, 6) + shape[2:] and small.dtype == np.uint8
+    np.testing.assert_array_equal(small, 173)
+    big = degrade.upscale_bicubic(small, 4)
+    assert big.shape == shape
+    np.testing.assert_array_equal(big, 173)
+
+
+@pytest.mark.parametrize('axis', [0, 1])
+def test_downscale_linear_ramp_known_values(axis: int) -> None:
+    """The ramp runs along image axis ``axis`` (0: rows, 1: columns)."""
+    # I(x) = 2x: each LR pixel covers HR pixels 4j..4j+3 and, with a symmetric normalised kernel,
+    # takes the ramp's value at the block centre 4j + 1.5, i.e. 8j + 3 (exact in uint8).
+    ramp = (2 * np.arange(96)).astype(np.uint8)
+    image = np.repeat(np.tile(ramp, (8, 1))[:, :, None], 3, axis=2)
+    if axis == 0:
+        image = image.transpose(1, 0, 2).copy()
+    small = degrade.downscale_bicubic(image, 4)
+    profile = small[:, :, 1].mean(axis=1 - axis)
+    j = np.arange(24)
+    np.testing.assert_allclose(profile, 8 * j + 3, rtol=0, atol=0.5)
+    np.testing.assert_allclose(small.mean(), image.mean(), rtol=0, atol=0.5)
+    # Bicubic upscale reproduces a linear ramp away from the borders.
+    back = degrade.upscale_bicubic(small, 4)[:, :, 0].mean(axis=1 - axis)
+    np.testing.assert_allclose(back[8:-8], 2 * np.arange(96)[8:-8], rtol=0, atol=0.5)
+
+
+def test_downscale_is_antialiased() -> None:
+    # A 1-px checkerboard is pure aliasing for point sampling; antialiased bicubic gives grey.
+    checker = (np.indices((32, 32)).sum(axis=0) % 2 * 255).astype(np.uint8)
+    small = degrade.downscale_bicubic(checker, 4)
+    assert np.abs(small[1:-1, 1:-1].astype(int) - 128).max() <= 2
+
+
+def test_downscale_needs_multiples() -> None:
+    with pytest.raises(ConfigError, match='not a multiple of the scale 4'):
+        degrade.downscale_bicubic(np.zeros((375, 1242, 3), np.uint8), 4)
+
+
+# --- blur -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('sigma', [1.0, 1.37, 2.0, 3.0])
+def test_blur_impulse_response(sigma: float) -> None:
+    size = 61
+    impulse = np.zeros((size, size), np.float32)
+    impulse[30, 30] = 1.0
+    response = degrade.gaussian_blur(impulse, sigma).astype(np.float64)
+    radius = math.ceil(3 * sigma)
+    assert degrade.blur_kernel_size(sigma) == 2 * radius + 1
+    assert response.sum() == pytest.approx(1.0, abs=1e-5)
+    outside = np.ones_like(response, bool)
+    outside[30 - radius:31 + radius, 30 - radius:31 + radius] = False
+    assert np.all(response[outside] == 0.0)
+    offsets = np.arange(size) - 30.0
+    var_x = (response.sum(axis=0) * offsets**2).sum()
+    var_y = (response.sum(axis=1) * offsets**2).sum()
+    expected = (_sampled_gaussian(sigma) * np.arange(-radius, radius + 1) ** 2).sum()
+    np.testing.assert_allclose([var_x, var_y], expected, rtol=1e-4)
+    # Truncation at 3 sigma removes a little of the tail variance.
+    assert 0.96 * sigma**2 < expected <= sigma**2
+
+
+def test_blur_matches_explicit_reflect_convolution() -> None:
+    rng = np.random.default_rng(0)
+    image = rng.random((12, 10, 3), dtype=np.float32)
+    sigma = 1.5
+    kernel = _sampled_gaussian(sigma)
+    radius = kernel.size // 2
+    # cv2.BORDER_REFLECT repeats the edge pixel (fedcba|abcdef): numpy's 'symmetric'.
+    padded = np.pad(image.astype(np.float64), ((radius, radius), (radius, radius), (0, 0)),
+                    mode='symmetric')
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (kernel.size, kernel.size),
+                                                       axis=(0, 1))
+    expected = np.einsum('hwcij,i,j->hwc', windows, kernel, kernel)
+    np.testing.assert_allclose(degrade.gaussian_blur(image, sigma), expected, rtol=0, atol=1e-5)
+
+
+def test_blur_uint8_keeps_constant_and_dtype() -> None:
+    image = np.full((20, 30, 3), 77, np.uint8)
+    blurred = degrade.gaussian_blur(image, 2.0)
+    assert blurred.dtype == np.uint8 and blurred.shape == image.shape
+    np.testing.assert_array_equal(blurred, 77)
+    with pytest.raises(ConfigError, match='blur sigma must be > 0'):
+        degrade.gaussian_blur(image, 0.0)
+
+
+# --- noise ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('sigma', [5 / 255, 20 / 255, 40 / 255])
+def test_noise_residual_statistics(sigma: float) -> None:
+    image = np.full((256, 256, 3), 128, np.uint8)
+    noisy = degrade.add_noise(image, sigma, np.random.default_rng(0))
+    assert noisy.dtype == np.uint8 and noisy.shape == image.shape
+    residual = noisy.astype(np.float64) - 128.0
+    # Rounding to integers adds a uniform error of variance 1/12.
+    expected_std = math.sqrt((sigma * 255) ** 2 + 1 / 12)
+    assert residual.std() == pytest.approx(expected_std, rel=0.02)
+    assert abs(residual.mean()) < 0.2
+    np.testing.assert_array_equal(residual, np.rint(residual))
+
+
+def test_noise_is_clipped_and_zero_sigma_is_identity() -> None:
+    image = np.full((64, 64), 250, np.uint8)
+    noisy = degrade.add_noise(image, 40 / 255, np.random.default_rng(0))
+    assert noisy.max() == 255 and noisy.min() < 250
+    assert (noisy == 255).mean() > 0.4
+    np.testing.assert_array_equal(degrade.add_noise(image, 0.0, np.random.default_rng(0)), image)
+    with pytest.raises(ConfigError, match=r'noise sigma must be in \[0, 1\]'):
+        degrade.add_noise(image, 20.0, np.random.default_rng(0))
+
+
+# --- intrinsics -----------------------------------------------------------------------------
+
+def test_scale_intrinsics_known_values_and_roundtrip() -> None:
+    lr = degrade.scale_intrinsics(KITTI_K, 0.25)
+    np.testing.assert_allclose(lr, [[180.384425, 0.0, 152.014825],
+                                    [0.0, 180.384425, 42.8385],
+                                    [0.0, 0.0, 1.0]], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(degrade.scale_intrinsics(lr, 4.0), KITTI_K, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(degrade.scale_intrinsics(degrade.scale_intrinsics(KITTI_K, 0.5),
+                                                        0.5), lr, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(degrade.degraded_intrinsics(KITTI_K, 'sr'), lr)
+    np.testing.assert_array_equal(degrade.degraded_intrinsics(KITTI_K, 'deblur'), KITTI_K)
+    with pytest.raises(ConfigError, match='3x3 intrinsics'):
+        degrade.scale_intrinsics(np.eye(4), 0.25)
+
+
+def test_scale_intrinsics_pixel_centres() -> None:
+    # The LR pixel 0 covers HR pixels 0..3, so its centre is the HR coordinate 1.5.
+    lr = degrade.scale_intrinsics(KITTI_K, 0.25)
+    point = np.linalg.solve(KITTI_K, [1.5, 5.5, 1.0]) * 12.0
+    uv = lr @ point
+    np.testing.assert_allclose(uv[:2] / uv[2], [0.0, 1.0], rtol=0, atol=1e-12)
+
+
+# --- degrade / target_for -------------------------------------------------------------------
+
+def test_degrade_sr_shapes_and_target() -> None:
+    image = _random_image((375, 1242, 3))
+    low = degrade.degrade(image, 'sr')
+    assert low.shape == (93, 310, 3) and low.dtype == np.uint8
+    np.testing.assert_array_equal(low, degrade.downscale_bicubic(image[:372, :1240], 4))
+    target = degrade.target_for(image, 'sr')
+    np.testing.assert_array_equal(target, image[:372, :1240])
+    assert degrade.upscale_bicubic(low).shape == target.shape
+    assert degrade.degrade(image[:, :, 0], 'sr').shape == (93, 310)
+    config = DegradeConfig(sr_scale=2)
+    assert degrade.degrade(image, 'sr', config=config).shape == (187, 621, 3)
+    assert degrade.target_for(image, 'sr', config=config).shape == (374, 1242, 3)
+
+
+@pytest.mark.parametrize('task', ['deblur', 'denoise'])
+def test_target_is_the_clean_frame(task: str) -> None:
+    image = _random_image((10, 14, 3))
+    target = degrade.target_for(image, task)
+    np.testing.assert_array_equal(target, image)
+    assert target is not image
+    assert degrade.degrade(image, task).shape == image.shape
+
+
+def test_degrade_eval_is_deterministic_with_documented_sigmas() -> None:
+    image = _random_image((40, 60, 3))
+    np.testing.assert_array_equal(degrade.degrade(image, 'deblur'),
+                                  degrade.gaussian_blur(image, 2.0))
+    np.testing.assert_array_equal(
+        degrade.degrade(image, 'denoise'),
+        degrade.add_noise(image, 20 / 255, np.random.default_rng(0)))
+    np.testing.assert_array_equal(degrade.degrade(image, 'denoise'),
+                                  degrade.degrade(image, 'denoise'))
+    other = degrade.degrade(image, 'denoise', rng=np.random.default_rng(1))
+    assert not np.array_equal(other, degrade.degrade(image, 'denoise'))
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_degrade_train_draws_sigma_then_noise(seed: int) -> None:
+    image = _random_image((40, 60, 3), seed)
+    rng = np.random.default_rng(seed)
+    sigma = rng.uniform(1.0, 3.0)
+    np.testing.assert_array_equal(
+        degrade.degrade(image, 'deblur', rng=np.random.default_rng(seed), train=True),
+        degrade.gaussian_blur(image, sigma))
+    rng = np.random.default_rng(seed)
+    sigma = rng.uniform(5 / 255, 40 / 255)
+    expected = degrade.add_noise(image, sigma, rng)
+    np.testing.assert_array_equal(
+        degrade.degrade(image, 'denoise', rng=np.random.default_rng(seed), train=True), expected)
+
+
+def test_degrade_train_sigma_spans_the_range() -> None:
+    image = np.full((64, 64), 128, np.uint8)
+    rng = np.random.default_rng(0)
+    stds = [(degrade.degrade(image, 'denoise', rng=rng, train=True).astype(float) - 128).std()
+            for _ in range(40)]
+    assert 5.0 * 0.95 < min(stds) < 12.0 and 33.0 < max(stds) < 40.0 * 1.05
+
+
+@pytest.mark.parametrize('image, task, kwargs, match', [
+    (np.zeros((8, 8, 3), np.uint8), 'inpaint', {}, "unknown task 'inpaint'"),
+    (np.zeros((8, 8, 4), np.uint8), 'deblur', {}, r'H x W x 3, got shape \(8, 8, 4\)'),
+    (np.zeros((8,), np.uint8), 'sr', {}, r'got shape \(8,\)'),
+    (np.zeros((8, 8, 3), np.float64), 'denoise', {}, 'must be uint8, got float64'),
+    (np.zeros((0, 8, 3), np.uint8), 'deblur', {}, 'image is empty'),
+    (np.zeros((8, 8, 3), np.uint8), 'deblur', {'train': True}, 'train=True needs an rng'),
+])
+def test_degrade_errors(image: np.ndarray, task: str, kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        degrade.degrade(image, task, **kwargs)
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'sr_scale': 1}, 'sr_scale must be an integer >= 2'),
+    ({'sr_scale': 2.5}, 'sr_scale must be an integer >= 2'),
+    ({'blur_sigma_train': (3.0, 1.0)}, 'blur_sigma_train must be'),
+    ({'noise_sigma_train': (0.0, 0.1)}, 'noise_sigma_train must be'),
+    ({'noise_sigma_eval': 0.0}, 'noise_sigma_eval must be > 0'),
+])
+def test_config_validation(kwargs: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        DegradeConfig(**kwargs)
+
+
+def test_default_config_matches_the_documented_parameters() -> None:
+    config = DegradeConfig()
+    assert degrade.TASKS == ('sr', 'deblur', 'denoise')
+    assert config.sr_scale == 4
+    assert config.blur_sigma_train == (1.0, 3.0) and config.blur_sigma_eval == 2.0
+    assert config.noise_sigma_train == (5 / 255, 40 / 255)
+    assert config.noise_sigma_eval == 20 / 255
+    assert degrade.blur_kernel_size(config.blur_sigma_eval) == 13
