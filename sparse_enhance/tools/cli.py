@@ -13,6 +13,7 @@ from sparse_enhance.errors import SparseEnhanceError
 
 # Subcommand name -> module. Order is the order shown by --help.
 SUBCOMMANDS = {
+    'convert': 'sparse_enhance.tools.convert',
 }
 
 
