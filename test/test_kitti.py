@@ -203,6 +203,7 @@ def test_calibration_roundtrip_full_precision(tmp_path: Path) -> None:
         T_velo_imu=_random_pose(rng), image_size=(640, 480))
     kitti.write_calibration(tmp_path, calib)
     assert kitti.load_calibration(tmp_path) == calib
+    assert calib != kitti.kitti_2011_09_26_calibration()
     text = (tmp_path / kitti.CAM_TO_CAM).read_text()
     assert 'S_rect_03: 6.400000e+02 4.800000e+02\n' in text
     assert text.startswith('calib_time: ')
