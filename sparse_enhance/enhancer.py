@@ -1,0 +1,684 @@
+"""The composing class shared by the ROS node, ``sparse-enhance process`` and the demo.
+
+:class:`Enhancer` takes sensor data in arrival order (frames, LiDAR sweeps, IMU samples,
+velocities, all keyed by header stamp), decides when a frame can be enhanced, and returns the
+enhanced frame with its statistics. Per frame t it picks the temporal frames of the mode
+(``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
+the depth flow front-end for each one's flow, backward-warps them onto frame t, assembles the
+network's input tensors (sparse_enhance/nets/__init__.py) and runs the network. Without usable
+IMU or LiDAR data (missing, stale, or an EgoMotionError) the frame is enhanced single-frame:
+every temporal slot holds frame t itself with a zero mask, and a throttled warning says why.
+
+No ROS imports; the network and the front-end are injected (the real ones are the default).
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+import logging
+from pathlib import Path
+import time
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
+from sparse_enhance.timesync import Throttle, TimeSync
+
+_LOG = logging.getLogger(__name__)
+
+TASKS = ('sr', 'deblur', 'denoise')
+MODES = ('centered', 'causal')
+DEVICES = ('cpu', 'cuda')
+EGOMOTIONS = ('paper', 'velocity')
+#: Output / input size ratio per task.
+UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
+#: Depth normalisation of the network input contract (metres / 80).
+DEPTH_SCALE_M = 80.0
+_NS = 1_000_000_000
+
+FALLBACK_NONE = ''
+FALLBACK_NO_IMU = 'no_imu'
+FALLBACK_NO_LIDAR = 'no_lidar'
+FALLBACK_EGOMOTION = 'egomotion_error'
+FALLBACK_NO_FRAMES = 'no_temporal_frames'
+
+
+def _meta(description: str, *, choices: 'Sequence[str] | None' = None,
+          int_range: 'tuple[int, int, int] | None' = None,
+          float_range: 'tuple[float, float] | None' = None, live: bool = False,
+          task_defaults: 'dict[str, Any] | None' = None) -> dict[str, Any]:
+    return {'description': description, 'choices': tuple(choices) if choices else None,
+            'int_range': int_range, 'float_range': float_range, 'live': live,
+            'task_defaults': task_defaults or {}}
+
+
+@dataclass(frozen=True)
+class EnhancerConfig:
+    """Everything the enhancement pipeline is configured by (ROS parameters come from this).
+
+    Field metadata carries the description, choices, ranges (int: (from, to, step)), whether
+    the field may change while running (``live``) and per-task defaults; see
+    :meth:`for_task` and :meth:`validate`.
+    """
+
+    task: str = field(default='sr', metadata=_meta(
+        'Enhancement task: 4x super-resolution, deblurring or denoising', choices=TASKS))
+    weights: str = field(default='', metadata=_meta(
+        'Weights file (.pt); empty: the shipped weights of the task, or an untrained network '
+        '(its bicubic / identity baseline) when none ship'))
+    block_size: int = field(default=3, metadata=_meta(
+        'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
+        int_range=(1, 15, 2), live=True, task_defaults={'sr': 3, 'deblur': 7, 'denoise': 7}))
+    num_sweeps: int = field(default=5, metadata=_meta(
+        'LiDAR sweeps registered into frame t (paper: 5)', int_range=(1, 10, 1), live=True))
+    mode: str = field(default='centered', metadata=_meta(
+        'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
+        choices=MODES))
+    sync_tolerance: float = field(default=0.05, metadata=_meta(
+        'Largest stamp difference in seconds between a frame and its LiDAR sweep',
+        float_range=(0.0, 1.0)))
+    sensor_wait: float = field(default=0.15, metadata=_meta(
+        'How far in seconds the newest stamp may run past a frame before it is enhanced '
+        'without the IMU / LiDAR data it still lacks', float_range=(0.0, 5.0)))
+    stale_after: float = field(default=0.5, metadata=_meta(
+        'IMU / LiDAR data older than this many seconds before a frame counts as missing',
+        float_range=(0.01, 10.0)))
+    device: str = field(default='cpu', metadata=_meta(
+        'Inference device; cuda falls back to cpu with a warning when unavailable',
+        choices=DEVICES))
+    egomotion: str = field(default='paper', metadata=_meta(
+        'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
+        choices=EGOMOTIONS))
+    debug: bool = field(default=False, metadata=_meta(
+        'Also return (publish) the projected depth and the flow of frame t'))
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: Any) -> 'EnhancerConfig':
+        """Return the config of a task with its per-task defaults, then the overrides.
+
+        Args:
+            task: One of TASKS.
+            **overrides: Field values that replace the defaults.
+
+        Returns:
+            The validated config.
+
+        Raises:
+            ConfigError: On an unknown task, field or invalid value.
+        """
+        values: dict[str, Any] = {'task': task}
+        for f in dataclasses.fields(cls):
+            if task in f.metadata['task_defaults']:
+                values[f.name] = f.metadata['task_defaults'][task]
+        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ConfigError(f'unknown enhancer option(s): {", ".join(sorted(unknown))}')
+        values.update(overrides)
+        return cls(**values).validate()
+
+    def validate(self) -> 'EnhancerConfig':
+        """Check every field against its choices and ranges.
+
+        Returns:
+            self, for chaining.
+
+        Raises:
+            ConfigError: Naming the first invalid field and why.
+        """
+        for f in dataclasses.fields(self):
+            check_field(f.name, getattr(self, f.name))
+        return self
+
+
+def check_field(name: str, value: Any) -> None:
+    """Validate one EnhancerConfig field value.
+
+    Args:
+        name: Field name.
+        value: Proposed value.
+
+    Raises:
+        ConfigError: Unknown field, wrong type, value outside choices or range (the message
+            is the reason a parameter change is rejected with).
+    """
+    fields = {f.name: f for f in dataclasses.fields(EnhancerConfig)}
+    if name not in fields:
+        raise ConfigError(f'unknown enhancer option {name!r}')
+    meta = fields[name].metadata
+    kind = getattr(fields[name].type, '__name__', fields[name].type)
+    if kind == 'int' and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ConfigError(f'{name} must be an integer, got {value!r}')
+    if kind == 'float' and (isinstance(value, bool) or not isinstance(value, (int, float))):
+        raise ConfigError(f'{name} must be a number, got {value!r}')
+    if kind == 'bool' and not isinstance(value, bool):
+        raise ConfigError(f'{name} must be a bool, got {value!r}')
+    if kind == 'str' and not isinstance(value, str):
+        raise ConfigError(f'{name} must be a string, got {value!r}')
+    if meta['choices'] and value not in meta['choices']:
+        raise ConfigError(f'{name} must be one of {", ".join(meta["choices"])}, got {value!r}')
+    if meta['int_range']:
+        lo, hi, step = meta['int_range']
+        if not lo <= value <= hi or (value - lo) % step:
+            what = 'an odd integer' if step == 2 and lo % 2 else 'an integer'
+            raise ConfigError(f'{name} must be {what} in {lo}..{hi}, got {value}')
+    if meta['float_range']:
+        lo, hi = meta['float_range']
+        if not lo <= value <= hi:
+            raise ConfigError(f'{name} must be in [{lo}, {hi}], got {value}')
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Geometry of the input camera.
+
+    Attributes:
+        K: 3x3 float64 intrinsics of the input images (for SR: of the low-resolution input).
+        size: (width, height) of the input images in pixels.
+        T_cam_lidar: 4x4 float64 camera <- LiDAR.
+        T_cam_imu: 4x4 float64 camera <- IMU.
+    """
+
+    K: np.ndarray
+    size: tuple[int, int]
+    T_cam_lidar: np.ndarray
+    T_cam_imu: np.ndarray
+
+    def for_image_size(self, size: tuple[int, int]) -> 'CameraModel':
+        """Return this camera for images of another size (a downscaled, top-left-cropped input).
+
+        The factor is the integer s with size * s within s - 1 pixels of the calibrated size
+        (1242x375 -> 310x93 gives 4: a crop to 1240x372, then a 4x downscale); K is scaled with
+        the pixel-centre convention of data/degrade.py.
+
+        Args:
+            size: (width, height) of the actual images.
+
+        Returns:
+            The camera for that size (self when it is the calibrated size).
+
+        Raises:
+            ConfigError: When no integer downscale explains the size.
+        """
+        from sparse_enhance.data.degrade import scale_intrinsics
+        size = (int(size[0]), int(size[1]))
+        if size == tuple(self.size):
+            return self
+        factor = round(self.size[0] / size[0])
+        ok = factor >= 1 and all(0 <= c - s * factor < factor for c, s in zip(self.size, size))
+        if not ok:
+            raise ConfigError(f'images of {size[0]}x{size[1]} do not match the calibrated '
+                              f'{self.size[0]}x{self.size[1]} camera or an integer downscale')
+        return dataclasses.replace(self, K=scale_intrinsics(self.K, 1.0 / factor), size=size)
+
+
+@dataclass
+class Enhanced:
+    """One enhanced frame and how it was made.
+
+    Attributes:
+        stamp_ns: Stamp of the input frame it enhances (int ns).
+        image: (H, W, 3) uint8 RGB; for SR 4x the input size.
+        K: 3x3 float64 intrinsics of the output image.
+        meta: Whatever the caller attached to the input frame (e.g. its frame_id).
+        fallback: '' on the full path, else why it was enhanced single-frame ('no_imu',
+            'no_lidar', 'egomotion_error', 'no_temporal_frames').
+        reason: Human-readable detail of the fallback ('' when none).
+        flow_coverage: Mean fraction of pixels with a valid warp over the temporal frames.
+        neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
+        timings_ms: Per stage wall time ('flow', 'warp', 'net', 'total').
+        depth: (h, w) float32 metres of the projected LiDAR in frame t (debug only, 0 = none).
+        flow: (h, w, 2) float32 flow to the first temporal frame (debug only).
+    """
+
+    stamp_ns: int
+    image: np.ndarray
+    K: np.ndarray
+    meta: Any = None
+    fallback: str = FALLBACK_NONE
+    reason: str = ''
+    flow_coverage: float = 0.0
+    neighbour_stamps: tuple[int, ...] = ()
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    depth: 'np.ndarray | None' = None
+    flow: 'np.ndarray | None' = None
+
+
+class FrontEnd(Protocol):
+    """What the enhancer needs of the depth flow front-end (core's FlowFrontEnd)."""
+
+    def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
+                orientation_xyzw: 'np.ndarray | None' = None) -> None:
+        """Add one IMU sample (IMU frame)."""
+
+    def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
+        """Add one linear velocity (IMU frame, m/s)."""
+
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
+        """Add one LiDAR sweep (N x 3, LiDAR frame)."""
+
+    def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Sequence[Any]:
+        """Per temporal frame: an object with flow (h, w, 2), valid (h, w), confidence, depth."""
+
+
+@dataclass
+class _Frame:
+    stamp_ns: int
+    image: np.ndarray
+    meta: Any
+    arrived: float
+
+
+def _frame_flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                           'np.ndarray | None']:
+    """Read (flow, valid, confidence, depth) from a front-end result (object or mapping)."""
+    get = item.get if isinstance(item, dict) else (lambda k: getattr(item, k, None))
+    flow, valid = get('flow'), get('valid')
+    confidence = get('confidence')
+    if confidence is None:
+        confidence = valid.astype(np.float32)
+    return flow, valid, confidence, get('depth')
+
+
+def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
+    """Build core's FlowFrontEnd for a config and camera.
+
+    Args:
+        config: Enhancer config (num_sweeps, block_size, mode, egomotion are used).
+        camera: Input camera geometry.
+
+    Returns:
+        The front-end.
+    """
+    from sparse_enhance.core import frontend
+    fe_config = frontend.FrontEndConfig(num_sweeps=config.num_sweeps,
+                                        block_size=config.block_size, mode=config.mode,
+                                        egomotion=config.egomotion)
+    return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
+                                 camera.T_cam_imu)
+
+
+def shipped_weights(task: str) -> Path:
+    """Return where the shipped weights of a task live (sparse_enhance/weights/<task>.pt)."""
+    return Path(__file__).resolve().parent / 'weights' / f'{task}.pt'
+
+
+def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
+    """Load the network of a config: its weights file, the shipped one, or an untrained net.
+
+    Args:
+        config: Enhancer config (task, weights).
+
+    Returns:
+        (net, metadata): a torch module in eval mode and the weights metadata
+        (``{'untrained': True}`` when no weights were found).
+
+    Raises:
+        WeightsError: A named weights file is missing, corrupt, or for another task.
+    """
+    from sparse_enhance import nets
+    path = Path(config.weights) if config.weights else shipped_weights(config.task)
+    if not path.is_file():
+        if config.weights:
+            raise WeightsError(f'weights file {path} not found')
+        _LOG.warning('no shipped %s weights at %s: running the untrained network (its '
+                     'bicubic / identity baseline)', config.task, path)
+        return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
+    from sparse_enhance.nets.weights import load_weights
+    net, metadata = load_weights(path)
+    task = metadata.get('task') if isinstance(metadata, dict) else None
+    if task is not None and task != config.task:
+        raise WeightsError(f'{path} holds {task} weights, not {config.task}')
+    return net.eval(), dict(metadata or {})
+
+
+def select_device(requested: str) -> str:
+    """Return the torch device to use: 'cuda' only when available (else 'cpu', warned)."""
+    if requested == 'cuda':
+        import torch
+        if torch.cuda.is_available():
+            return 'cuda'
+        _LOG.warning('device cuda requested but CUDA is not available: using cpu')
+    return 'cpu'
+
+
+class Enhancer:
+    """Buffers sensor data by stamp, schedules frames and enhances them.
+
+    Args:
+        config: The pipeline configuration.
+        camera: Geometry of the calibrated camera; images of a downscaled size (the SR input)
+            are handled with :meth:`CameraModel.for_image_size`.
+        net: A network following the input contract; default loaded from ``config``.
+        front_end_factory: Builds the flow front-end from (config, camera); default
+            :func:`default_front_end`. Called again after a reset or a live config change.
+        warp: backward_warp(image, flow, valid) -> (warped, mask); default core.warp's.
+        max_pending: Frames waiting to be enhanced beyond this drop the oldest (counted).
+        warn: Throttled warnings go here (default this module's logger).
+        clock: Monotonic clock in seconds for the wall-clock timeouts and timings.
+    """
+
+    def __init__(self, config: EnhancerConfig, camera: CameraModel, *, net: Any = None,
+                 front_end_factory: 'Callable[[EnhancerConfig, CameraModel], FrontEnd] | None'
+                 = None, warp: 'Callable | None' = None, max_pending: int = 3,
+                 warn: 'Callable[[str], None] | None' = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        import torch
+        self._torch = torch
+        self.config = config.validate()
+        self._calibrated = camera
+        self.camera: 'CameraModel | None' = None
+        self.device = select_device(config.device)
+        if net is None:
+            net, self.weights_metadata = load_network(config)
+        else:
+            self.weights_metadata = {}
+        self.net = net.to(self.device).eval()
+        self.input_mode = getattr(self.net, 'inputs', 'flow')
+        self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
+        self._factory = front_end_factory or default_front_end
+        if warp is None:
+            from sparse_enhance.core.warp import backward_warp
+            warp = backward_warp
+        self._warp = warp
+        self._clock = clock
+        self._warn = warn if warn is not None else _LOG.warning
+        self._throttle = Throttle(5.0, log=self._warn, clock=clock)
+        self.max_pending = max_pending
+        self._front: 'FrontEnd | None' = None
+        self._pending_config: 'EnhancerConfig | None' = None
+        capacities = {'frames': max_pending + 3, 'points': 12, 'imu': 4000, 'velocity': 4000}
+        self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
+                             on_reset=self._on_reset)
+        self._pending: list[int] = []
+        self._watermark: 'int | None' = None
+        self._last_fallback: 'str | None' = None
+        self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
+                         'resets': 0}
+
+    # ------------------------------------------------------------------ configuration
+    def update(self, **changes: Any) -> EnhancerConfig:
+        """Change live options (block_size, num_sweeps); they apply from the next frame.
+
+        Args:
+            **changes: Field -> new value; only fields marked live.
+
+        Returns:
+            The config that the next frame will use.
+
+        Raises:
+            ConfigError: A non-live field or an invalid value (nothing changes then).
+        """
+        live = {f.name for f in dataclasses.fields(EnhancerConfig) if f.metadata['live']}
+        frozen = set(changes) - live
+        if frozen:
+            raise ConfigError(f'cannot change {", ".join(sorted(frozen))} while running')
+        base = self._pending_config or self.config
+        new = dataclasses.replace(base, **changes).validate()
+        self._pending_config = new
+        return new
+
+    def _apply_pending_config(self) -> None:
+        if self._pending_config is None:
+            return
+        if self._pending_config != self.config:
+            self.config = self._pending_config
+            self._front = None  # rebuilt from the buffered data, nothing is lost
+        self._pending_config = None
+
+    def _on_reset(self) -> None:
+        self._front = None
+        self._pending.clear()
+        self.counters['resets'] += 1
+
+    def _front_end(self) -> FrontEnd:
+        if self._front is None:
+            front = self._factory(self.config, self.camera)
+            # Replay the buffered history in stamp order so a rebuilt front-end (after a live
+            # block_size / num_sweeps change) has the same sweeps and IMU as the old one.
+            for stamp, sample in self.sync['imu']:
+                front.add_imu(stamp, *sample)
+            for stamp, linear in self.sync['velocity']:
+                front.add_velocity(stamp, linear)
+            for stamp, points in self.sync['points']:
+                front.add_sweep(stamp, points)
+            self._front = front
+        return self._front
+
+    # ------------------------------------------------------------------ input
+    def _advance(self, stamp_ns: int) -> None:
+        if self._watermark is None or stamp_ns > self._watermark:
+            self._watermark = stamp_ns
+
+    def _push(self, stream: str, stamp_ns: int, item: Any) -> bool:
+        reset = self.sync.push(stream, stamp_ns, item)
+        if reset:
+            self._watermark = None
+        self._advance(stamp_ns)
+        return reset
+
+    def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
+                orientation_xyzw: 'np.ndarray | None' = None) -> None:
+        """Add one IMU sample.
+
+        Args:
+            stamp_ns: Header stamp (int ns).
+            gyro_rad_s: (3,) angular velocity in the IMU frame, rad/s.
+            accel_m_s2: (3,) specific force in the IMU frame, m/s^2.
+            orientation_xyzw: Optional (4,) attitude quaternion (x, y, z, w).
+        """
+        sample = (np.asarray(gyro_rad_s, np.float64), np.asarray(accel_m_s2, np.float64),
+                  None if orientation_xyzw is None else np.asarray(orientation_xyzw))
+        if not self._push('imu', stamp_ns, sample) and self._front is not None:
+            self._front.add_imu(int(stamp_ns), *sample)
+
+    def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
+        """Add one linear velocity of the IMU in its own frame (m/s)."""
+        linear = np.asarray(linear_m_s, np.float64)
+        if not self._push('velocity', stamp_ns, linear) and self._front is not None:
+            self._front.add_velocity(int(stamp_ns), linear)
+
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
+        """Add one LiDAR sweep: (N, 3) float points in the LiDAR frame, metres."""
+        points = np.asarray(points_lidar, np.float32)
+        if not self._push('points', stamp_ns, points) and self._front is not None:
+            self._front.add_sweep(int(stamp_ns), points)
+
+    def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
+        """Queue one camera frame to be enhanced when its temporal frames and data are there.
+
+        Args:
+            stamp_ns: Header stamp (int ns).
+            image: (h, w, 3) uint8 RGB (the degraded input).
+            meta: Passed through to the Enhanced result (e.g. frame_id).
+
+        Raises:
+            ConfigError: The image size matches neither the camera nor an integer downscale.
+        """
+        image = np.ascontiguousarray(image)
+        size = (image.shape[1], image.shape[0])
+        if self.camera is None or tuple(self.camera.size) != size:
+            self.camera = self._calibrated.for_image_size(size)
+            self._front = None
+        stamp_ns = int(stamp_ns)
+        self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock()))
+        self.counters['frames_in'] += 1
+        self._pending.append(stamp_ns)
+        while len(self._pending) > self.max_pending:
+            self._pending.pop(0)
+            self.counters['dropped'] += 1
+
+    # ------------------------------------------------------------------ scheduling
+    def _neighbours(self, stamp_ns: int) -> tuple[list['_Frame | None'], bool]:
+        """Temporal frames of a frame; the bool is False while a centered t+1 is awaited."""
+        frames = [f for _, f in self.sync['frames']]
+        stamps = [f.stamp_ns for f in frames]
+        i = stamps.index(stamp_ns)
+        if self.config.mode == 'causal':
+            before = frames[max(0, i - 2):i]
+            return [None] * (2 - len(before)) + before, True
+        prev = frames[i - 1] if i >= 1 else None
+        nxt = frames[i + 1] if i + 1 < len(frames) else None
+        return [prev, nxt], nxt is not None
+
+    def _data_ready(self, stamp_ns: int, end_ns: int) -> bool:
+        tol = int(self.config.sync_tolerance * _NS)
+        imu_last = self.sync['imu'].latest_stamp
+        pts_last = self.sync['points'].latest_stamp
+        imu_ok = imu_last is not None and imu_last >= end_ns - tol
+        pts_ok = pts_last is not None and (self.sync['points'].nearest(stamp_ns, tol) is not None
+                                           or pts_last > stamp_ns + tol)
+        return imu_ok and pts_ok
+
+    def poll(self, *, force: bool = False, timeout_s: 'float | None' = None) -> list[Enhanced]:
+        """Enhance every queued frame that is due, oldest first.
+
+        A frame is due when its temporal frames are there (centered: t+1 has arrived) and
+        the IMU and LiDAR data reach its stamps, or when the newest stamp of any stream has run
+        ``sensor_wait`` past it (the data is not coming).
+
+        Args:
+            force: Enhance every queued frame now (end of a bag), without missing t+1.
+            timeout_s: Also enhance a frame that has waited this many wall-clock seconds (a
+                live stream that stopped); None: no wall-clock timeout (offline).
+
+        Returns:
+            The enhanced frames, in stamp order.
+        """
+        out = []
+        wait_ns = int(self.config.sensor_wait * _NS)
+        while self._pending:
+            stamp = self._pending[0]
+            frame = self.sync['frames'].get(stamp)
+            if frame is None:  # pushed out of the ring buffer by newer frames
+                self._pending.pop(0)
+                self.counters['dropped'] += 1
+                continue
+            neighbours, complete = self._neighbours(stamp)
+            end = max([stamp] + [n.stamp_ns for n in neighbours if n is not None])
+            timed_out = (timeout_s is not None
+                         and self._clock() - frame.arrived >= timeout_s)
+            passed = self._watermark is not None and self._watermark > end + wait_ns
+            if not force and not timed_out:
+                if not complete:
+                    break
+                if not self._data_ready(stamp, end) and not passed:
+                    break
+            self._pending.pop(0)
+            if not complete:
+                neighbours = [n if n is not None and n.stamp_ns < stamp else None
+                              for n in neighbours]
+            out.append(self._enhance(frame, neighbours))
+        return out
+
+    def flush(self) -> list[Enhanced]:
+        """Enhance every queued frame now (end of input)."""
+        return self.poll(force=True)
+
+    # ------------------------------------------------------------------ enhancement
+    def _fallback_reason(self, frame: _Frame, neighbours: list['_Frame | None']
+                         ) -> tuple[str, str]:
+        if self.input_mode == 'none':
+            return FALLBACK_NONE, ''
+        if all(n is None for n in neighbours):
+            return FALLBACK_NO_FRAMES, 'no temporal frame yet'
+        stamps = [frame.stamp_ns] + [n.stamp_ns for n in neighbours if n is not None]
+        stale = int(self.config.stale_after * _NS)
+        imu = self.sync['imu'].between(min(stamps) - stale, max(stamps) + stale)
+        if (not imu or imu[0][0] > min(stamps) + stale or imu[-1][0] < max(stamps) - stale):
+            return FALLBACK_NO_IMU, 'no IMU samples around the frame stamps'
+        tol = int(self.config.sync_tolerance * _NS)
+        if self.sync['points'].nearest(frame.stamp_ns, max(tol, 1)) is None:
+            return FALLBACK_NO_LIDAR, (f'no LiDAR sweep within {self.config.sync_tolerance:g} s '
+                                       'of the frame')
+        return FALLBACK_NONE, ''
+
+    def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
+        torch = self._torch
+        self._apply_pending_config()
+        t0 = self._clock()
+        timings: dict[str, float] = {}
+        current = frame.image
+        h, w = current.shape[:2]
+        fallback, reason = self._fallback_reason(frame, neighbours)
+        temporal = [n for n in neighbours if n is not None]
+        results: list[Any] = []
+        if not fallback and self.input_mode != 'none':
+            try:
+                results = list(self._front_end().flows(frame.stamp_ns,
+                                                       [n.stamp_ns for n in temporal]))
+            except EgoMotionError as exc:
+                fallback, reason = FALLBACK_EGOMOTION, str(exc)
+        timings['flow'] = (self._clock() - t0) * 1e3
+        t1 = self._clock()
+        slots = self.num_temporal
+        warped = np.repeat(current[None], slots, axis=0)
+        unwarped = warped.copy()
+        mask = np.zeros((slots, h, w), np.float32)
+        confidence = np.zeros((slots, h, w), np.float32)
+        depth = None
+        first_flow = None
+        if not fallback and self.input_mode != 'none':
+            # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
+            it = iter(zip(temporal, results))
+            for slot, n in enumerate(neighbours[:slots]):
+                if n is None:
+                    continue
+                n_frame, result = next(it)
+                flow, valid, conf, d = _frame_flow_fields(result)
+                unwarped[slot] = n_frame.image
+                if self.input_mode == 'flow':
+                    warped[slot], m = self._warp(n_frame.image, flow, valid)
+                    mask[slot] = m
+                    confidence[slot] = np.where(m, conf, 0.0)
+                    if first_flow is None:
+                        first_flow = flow
+                if d is not None and depth is None:
+                    depth = np.asarray(d, np.float32)
+        coverage = float(mask.mean()) if not fallback else 0.0
+        timings['warp'] = (self._clock() - t1) * 1e3
+        self._note_fallback(fallback, reason)
+        t2 = self._clock()
+        dev = self.device
+
+        def tensor(a: np.ndarray) -> Any:
+            return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
+
+        with torch.inference_mode():
+            cur = tensor(current).permute(2, 0, 1)[None].float() / 255.0
+            kwargs = {
+                'warped': tensor(warped).permute(0, 3, 1, 2)[None].float() / 255.0,
+                'unwarped': tensor(unwarped).permute(0, 3, 1, 2)[None].float() / 255.0,
+                'mask': tensor(mask)[None, :, None],
+                'confidence': tensor(confidence)[None, :, None],
+                'depth': tensor(np.zeros((h, w), np.float32) if depth is None
+                                else depth / DEPTH_SCALE_M)[None, None],
+            }
+            out = self.net(cur, **kwargs)
+            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
+            image = image.cpu().numpy()
+        timings['net'] = (self._clock() - t2) * 1e3
+        timings['total'] = (self._clock() - t0) * 1e3
+        self.counters['frames_out'] += 1
+        if fallback:
+            self.counters['fallback_frames'] += 1
+        from sparse_enhance.data.degrade import scale_intrinsics
+        scale = image.shape[1] / w
+        return Enhanced(
+            stamp_ns=frame.stamp_ns, image=image, K=scale_intrinsics(self.camera.K, scale),
+            meta=frame.meta, fallback=fallback, reason=reason, flow_coverage=coverage,
+            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
+            timings_ms=timings, depth=depth if self.config.debug else None,
+            flow=first_flow if self.config.debug else None)
+
+    def _note_fallback(self, fallback: str, reason: str) -> None:
+        if fallback and fallback != FALLBACK_NO_FRAMES:
+            self._throttle(f'fallback:{fallback}', f'enhancing single-frame: {reason}')
+        elif not fallback and self._last_fallback:
+            _LOG.info('full multi-frame path restored')
+        if fallback != FALLBACK_NO_FRAMES:
+            self._last_fallback = fallback
+
+    @property
+    def fallback_state(self) -> str:
+        """The fallback of the last enhanced frame ('' = full path, or never enhanced)."""
+        return self._last_fallback or FALLBACK_NONE

@@ -1,0 +1,295 @@
+"""Tests of the Enhancer: scheduling by mode, fallback, live config, resets, net inputs."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from sparse_enhance.enhancer import (CameraModel, Enhancer, EnhancerConfig, FALLBACK_EGOMOTION,
+                                     FALLBACK_NO_FRAMES, FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
+from sparse_enhance.errors import ConfigError, EgoMotionError
+import torch
+
+MS = 1_000_000
+PERIOD = 100 * MS
+T0 = 1_000_000_000_000
+W, H = 8, 6
+
+
+class FakeFrontEnd:
+    """Constant flow (dx=1) valid everywhere; records calls; can refuse ego-motion."""
+
+    instances: list = []
+
+    def __init__(self, config, camera, fail=False):
+        self.config, self.camera, self.fail = config, camera, fail
+        self.imu, self.vel, self.sweeps, self.calls = [], [], [], []
+        FakeFrontEnd.instances.append(self)
+
+    def add_imu(self, stamp_ns, gyro, accel, orientation=None):
+        self.imu.append(stamp_ns)
+
+    def add_velocity(self, stamp_ns, linear):
+        self.vel.append(stamp_ns)
+
+    def add_sweep(self, stamp_ns, points):
+        self.sweeps.append(stamp_ns)
+
+    def flows(self, stamp_t, neighbour_stamps):
+        self.calls.append((stamp_t, tuple(neighbour_stamps)))
+        if self.fail:
+            raise EgoMotionError('IMU gap')
+        w, h = self.camera.size
+        flow = np.zeros((h, w, 2), np.float32)
+        flow[..., 0] = 1.0
+        valid = np.ones((h, w), bool)
+        valid[:, :2] = False
+        return [{'flow': flow, 'valid': valid, 'confidence': np.full((h, w), 0.5, np.float32),
+                 'depth': np.full((h, w), 8.0, np.float32)} for _ in neighbour_stamps]
+
+
+class RecordingNet(torch.nn.Module):
+    """Returns the current frame; remembers the keyword inputs of the last call."""
+
+    inputs = 'flow'
+    num_temporal = 2
+
+    def __init__(self, upscale=1):
+        super().__init__()
+        self.upscale = upscale
+        self.last = None
+
+    def forward(self, current, **kwargs):
+        self.last = {'current': current, **kwargs}
+        return torch.nn.functional.interpolate(current, scale_factor=self.upscale) \
+            if self.upscale > 1 else current
+
+
+def camera(size=(W, H)):
+    K = np.array([[10.0, 0, size[0] / 2], [0, 10.0, size[1] / 2], [0, 0, 1]])
+    return CameraModel(K=K, size=size, T_cam_lidar=np.eye(4), T_cam_imu=np.eye(4))
+
+
+def image(i, size=(W, H)):
+    return np.full((size[1], size[0], 3), 10 * i, np.uint8)
+
+
+def make(mode='centered', fail=False, net=None, **kw):
+    FakeFrontEnd.instances.clear()
+    config = EnhancerConfig.for_task('deblur', mode=mode, **kw)
+    warnings = []
+    enh = Enhancer(config, camera(), net=net or RecordingNet(),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam, fail),
+                   warn=warnings.append)
+    return enh, warnings
+
+
+def feed(enh, i, *, imu=True, lidar=True, frame=True):
+    stamp = T0 + i * PERIOD
+    if imu:
+        enh.add_imu(stamp, np.zeros(3), np.array([0, 0, 9.81]))
+    if lidar:
+        enh.add_sweep(stamp + 2 * MS, np.ones((4, 3)))
+    if frame:
+        enh.add_frame(stamp, image(i), meta=f'f{i}')
+    return enh.poll()
+
+
+def test_centered_has_one_frame_of_latency_and_uses_t_minus_and_plus_one():
+    enh, _ = make('centered')
+    outs = [feed(enh, i) for i in range(4)]
+    assert [len(o) for o in outs] == [0, 1, 1, 1]
+    first, second = outs[1][0], outs[2][0]
+    assert first.stamp_ns == T0 and first.meta == 'f0'
+    # Frame 0 has no t-1: that slot holds frame t with a zero mask.
+    assert first.neighbour_stamps == (T0 + PERIOD,)
+    assert second.neighbour_stamps == (T0, T0 + 2 * PERIOD)
+    assert second.fallback == ''
+    # Columns 0, 1 have no flow; the last column's flow (dx = 1) leaves frame k.
+    np.testing.assert_allclose(second.flow_coverage, (W - 3) / W, atol=1e-6)
+    last = enh.flush()
+    assert [e.stamp_ns for e in last] == [T0 + 3 * PERIOD]
+    assert enh.counters['frames_out'] == 4 and enh.counters['dropped'] == 0
+
+
+def test_causal_is_immediate_and_uses_two_past_frames():
+    enh, _ = make('causal')
+    outs = [feed(enh, i) for i in range(4)]
+    assert [len(o) for o in outs] == [1, 1, 1, 1]
+    assert outs[0][0].fallback == FALLBACK_NO_FRAMES
+    assert outs[1][0].neighbour_stamps == (T0,)
+    assert outs[3][0].neighbour_stamps == (T0 + PERIOD, T0 + 2 * PERIOD)
+    front = FakeFrontEnd.instances[-1]
+    assert front.calls[-1] == (T0 + 3 * PERIOD, (T0 + PERIOD, T0 + 2 * PERIOD))
+
+
+def test_net_inputs_follow_the_contract():
+    net = RecordingNet()
+    enh, _ = make('causal', net=net)
+    for i in range(3):
+        feed(enh, i)
+    x = net.last
+    assert x['current'].shape == (1, 3, H, W)
+    assert x['warped'].shape == (1, 2, 3, H, W) and x['unwarped'].shape == (1, 2, 3, H, W)
+    assert x['mask'].shape == (1, 2, 1, H, W) and x['confidence'].shape == (1, 2, 1, H, W)
+    assert x['depth'].shape == (1, 1, H, W)
+    np.testing.assert_allclose(x['current'].numpy(), 20 / 255, atol=1e-6)
+    np.testing.assert_allclose(x['unwarped'][0, 0].numpy(), 0.0, atol=1e-6)
+    np.testing.assert_allclose(x['unwarped'][0, 1].numpy(), 10 / 255, atol=1e-6)
+    # Constant images: the warp of a valid pixel reads the same value; invalid ones are 0.
+    np.testing.assert_allclose(x['warped'][0, 1, :, :, 2:W - 1].numpy(), 10 / 255, atol=1e-6)
+    assert x['mask'][0, :, 0, :, :2].sum() == 0
+    np.testing.assert_allclose(x['confidence'][0, 1, 0, :, 2:W - 1].numpy(), 0.5)
+    np.testing.assert_allclose(x['depth'].numpy(), 8.0 / 80.0)
+
+
+@pytest.mark.parametrize('drop, expected', [('imu', FALLBACK_NO_IMU),
+                                            ('lidar', FALLBACK_NO_LIDAR)])
+def test_missing_sensor_falls_back_single_frame_with_one_throttled_warning(drop, expected):
+    net = RecordingNet()
+    enh, warnings = make('causal', net=net)
+    outs = []
+    for i in range(5):
+        outs += feed(enh, i, imu=drop != 'imu', lidar=drop != 'lidar')
+    outs += enh.flush()
+    assert len(outs) == 5
+    assert all(o.fallback == expected for o in outs[1:])
+    assert all(o.flow_coverage == 0.0 for o in outs)
+    assert sum('single-frame' in w for w in warnings) == 1
+    assert net.last['mask'].sum() == 0
+    np.testing.assert_allclose(net.last['warped'][0, 0].numpy(), net.last['current'][0].numpy())
+
+
+def test_missing_imu_waits_only_sensor_wait_past_the_frame():
+    enh, _ = make('causal', sensor_wait=0.15)
+    assert feed(enh, 0, imu=False) == []   # might still come
+    assert feed(enh, 1, imu=False) == []   # 100 ms later: still within sensor_wait
+    done = feed(enh, 2, imu=False)         # 200 ms > 150 ms: frame 0 goes
+    assert [e.stamp_ns for e in done] == [T0]
+
+
+def test_returns_to_full_path_when_imu_comes_back():
+    enh, _ = make('causal')
+    outs = []
+    for i in range(3):
+        outs += feed(enh, i, imu=False)
+    for i in range(3, 7):
+        outs += feed(enh, i)
+    outs += enh.flush()
+    assert [o.stamp_ns for o in outs] == [T0 + i * PERIOD for i in range(7)]
+    assert outs[-1].fallback == '' and enh.fallback_state == ''
+
+
+def test_egomotion_error_falls_back():
+    enh, warnings = make('causal', fail=True)
+    outs = [o for i in range(3) for o in feed(enh, i)]
+    assert outs[-1].fallback == FALLBACK_EGOMOTION and 'IMU gap' in outs[-1].reason
+
+
+def test_live_block_size_applies_next_frame_without_dropping():
+    enh, _ = make('causal')
+    outs = [o for i in range(3) for o in feed(enh, i)]
+    assert FakeFrontEnd.instances[-1].config.block_size == 7
+    enh.update(block_size=3, num_sweeps=2)
+    outs += feed(enh, 3)
+    front = FakeFrontEnd.instances[-1]
+    assert front.config.block_size == 3 and front.config.num_sweeps == 2
+    # The rebuilt front-end got the buffered history replayed.
+    assert len(front.sweeps) == 4 and len(front.imu) == 4
+    assert len(outs) == 4 and outs[-1].fallback == ''
+    assert enh.counters['dropped'] == 0
+
+
+@pytest.mark.parametrize('change, match', [({'block_size': 4}, 'odd integer in 1..15'),
+                                           ({'block_size': 17}, 'odd'),
+                                           ({'num_sweeps': 0}, '1..10'),
+                                           ({'task': 'sr'}, 'while running')])
+def test_invalid_live_change_is_rejected_without_effect(change, match):
+    enh, _ = make('causal')
+    with pytest.raises(ConfigError, match=match):
+        enh.update(**change)
+    assert enh.config.block_size == 7 and enh._pending_config is None
+
+
+def test_backward_jump_resets_and_keeps_working():
+    enh, warnings = make('causal')
+    outs = [o for i in range(4) for o in feed(enh, i)]
+    # A looping bag starts over.
+    outs += [o for i in range(4) for o in feed(enh, i)]
+    assert enh.counters['resets'] >= 1
+    assert sum('time sync reset' in w for w in warnings) == 1
+    assert len(outs) == 8
+    assert outs[-1].fallback == ''
+    assert outs[-1].neighbour_stamps == (T0 + PERIOD, T0 + 2 * PERIOD)
+
+
+def test_latest_frame_policy_drops_oldest_pending():
+    enh, _ = make('centered', sensor_wait=5.0)
+    enh.max_pending = 2
+    for i in range(5):
+        feed(enh, i, imu=False)  # nothing is due: IMU never comes and sensor_wait is long
+    assert enh.counters['dropped'] == 3
+    assert [o.stamp_ns for o in enh.flush()] == [T0 + 3 * PERIOD, T0 + 4 * PERIOD]
+
+
+def test_wall_clock_timeout_releases_a_stalled_centered_frame():
+    clock = [0.0]
+    config = EnhancerConfig.for_task('deblur', mode='centered')
+    enh = Enhancer(config, camera(), net=RecordingNet(),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), clock=lambda: clock[0])
+    feed(enh, 0)
+    assert enh.poll(timeout_s=0.5) == []
+    clock[0] = 0.6
+    assert [o.stamp_ns for o in enh.poll(timeout_s=0.5)] == [T0]
+
+
+def test_sr_input_size_scales_camera_and_output_k():
+    cal = CameraModel(K=np.array([[721.5, 0, 609.6], [0, 721.5, 172.9], [0, 0, 1]]),
+                      size=(1242, 375), T_cam_lidar=np.eye(4), T_cam_imu=np.eye(4))
+    lr = cal.for_image_size((310, 93))
+    np.testing.assert_allclose(lr.K[0, 0], 721.5 / 4)
+    np.testing.assert_allclose(lr.K[0, 2], (609.6 + 0.5) / 4 - 0.5)
+    with pytest.raises(ConfigError, match='integer downscale'):
+        cal.for_image_size((300, 93))
+    config = EnhancerConfig.for_task('sr', mode='causal')
+    enh = Enhancer(config, cal, net=RecordingNet(upscale=4),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
+    enh.add_frame(T0, np.zeros((93, 310, 3), np.uint8))
+    (out,) = enh.flush()
+    assert out.image.shape == (372, 1240, 3)
+    np.testing.assert_allclose(out.K, cal.K, atol=1e-9)
+
+
+def test_untrained_real_net_returns_its_baseline():
+    config = EnhancerConfig.for_task('denoise', mode='causal', weights='')
+    enh = Enhancer(config, camera(), front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
+    if not enh.weights_metadata.get('untrained'):
+        pytest.skip('shipped weights present: the identity check is for the untrained net')
+    rng = np.random.default_rng(0)
+    frames = [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(3)]
+    outs = []
+    for i, f in enumerate(frames):
+        enh.add_imu(T0 + i * PERIOD, np.zeros(3), np.zeros(3))
+        enh.add_sweep(T0 + i * PERIOD, np.ones((3, 3)))
+        enh.add_frame(T0 + i * PERIOD, f)
+        outs += enh.poll()
+    np.testing.assert_array_equal(outs[-1].image, frames[-1])
+
+
+def test_config_for_task_defaults_and_validation():
+    assert EnhancerConfig.for_task('sr').block_size == 3
+    assert EnhancerConfig.for_task('denoise').block_size == 7
+    assert EnhancerConfig.for_task('sr', block_size=5).block_size == 5
+    with pytest.raises(ConfigError, match='task must be one of'):
+        EnhancerConfig.for_task('inpaint')
+    with pytest.raises(ConfigError, match='unknown enhancer option'):
+        EnhancerConfig.for_task('sr', blocksize=3)
+    with pytest.raises(ConfigError, match='integer'):
+        dataclasses.replace(EnhancerConfig(), block_size=3.0).validate()
+
+
+def test_cuda_request_falls_back_to_cpu(caplog):
+    from sparse_enhance.enhancer import select_device
+    if torch.cuda.is_available():
+        pytest.skip('CUDA is available here')
+    assert select_device('cuda') == 'cpu'
+    assert 'CUDA is not available' in caplog.text
