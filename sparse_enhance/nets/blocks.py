@@ -1,0 +1,290 @@
+"""Building blocks shared by every enhancement network: the temporal front-end and the base class.
+
+The front-end follows Sec. 3.2 of Feng et al. (WACV 2023): for each temporal frame k the warped
+frame WF_k, the unwarped frame F_k and the current frame F_t are concatenated (here together
+with the warp's validity mask and the flow confidence) and pass through one convolution that
+gives the temporal features of frame k; the current frame's features are extracted on their
+own. The task back-ends (sr.py, deblur.py, denoise.py) consume these features.
+"""
+
+from typing import List, Optional, Tuple
+
+import numpy as np
+from sparse_enhance.nets.baselines import input_channels, INPUT_MODES, split_inputs
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+
+def conv3x3(in_channels: int, out_channels: int) -> nn.Conv2d:
+    """Return a 3x3 convolution with 'same' zero padding and a bias.
+
+    Args:
+        in_channels: Input channels.
+        out_channels: Output channels.
+
+    Returns:
+        The convolution module, (B, in, H, W) -> (B, out, H, W).
+    """
+    return nn.Conv2d(in_channels, out_channels, 3, padding=1)
+
+
+class ResBlock(nn.Module):
+    """EDSR residual block without batch norm: x + conv(relu(conv(x))).
+
+    Args:
+        channels: Channels in and out.
+    """
+
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.conv1 = conv3x3(channels, channels)
+        self.conv2 = conv3x3(channels, channels)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply the block to (B, C, H, W) features; returns the same shape."""
+        return x + self.conv2(F.relu(self.conv1(x)))
+
+
+class ResidualDenseBlock(nn.Module):
+    """Residual dense block as in ESTRNN's RDB cell (Zhong et al., ECCV 2020).
+
+    Each of the ``num_layers`` 3x3 convolutions sees the concatenation of the block input and all
+    earlier layers' outputs; a 1x1 convolution fuses them back to ``channels`` and the block
+    input is added.
+
+    Args:
+        channels: Channels in and out.
+        growth: Channels each dense layer adds (default 16).
+        num_layers: Dense layers (default 3).
+    """
+
+    def __init__(self, channels: int, growth: int = 16, num_layers: int = 3) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(
+            conv3x3(channels + i * growth, growth) for i in range(num_layers))
+        self.fuse = nn.Conv2d(channels + num_layers * growth, channels, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Apply the block to (B, C, H, W) features; returns the same shape."""
+        feats = [x]
+        for layer in self.layers:
+            feats.append(F.relu(layer(torch.cat(feats, dim=1))))
+        return x + self.fuse(torch.cat(feats, dim=1))
+
+
+def pack_padded(parts: List[torch.Tensor], multiple: int) -> torch.Tensor:
+    """Concatenate (N, c_i, H, W) tensors along channels, reflect-padded to a multiple, NHWC.
+
+    One pass writes every part into a channels_last buffer whose height and width are rounded
+    up to ``multiple``; the extra bottom rows and right columns mirror the image (reflect
+    padding, as ``F.pad(mode='reflect')``). This replaces cat + pad + the channels_last
+    conversion, three full-resolution copies that cost more than the convolutions at 1/4 scale.
+
+    Args:
+        parts: Tensors (N, c_i, H, W) of one dtype and device.
+        multiple: Pad H and W up to a multiple of this (1: no padding).
+
+    Returns:
+        (N, sum c_i, Hp, Wp) tensor with channels_last strides.
+    """
+    batch, _, height, width = parts[0].shape
+    channels = sum(p.shape[1] for p in parts)
+    pad_h, pad_w = (-height) % multiple, (-width) % multiple
+    buf = parts[0].new_empty((batch, height + pad_h, width + pad_w, channels))
+    start = 0
+    for part in parts:
+        buf[:, :height, :width, start:start + part.shape[1]] = part.permute(0, 2, 3, 1)
+        start += part.shape[1]
+    for i in range(pad_h):
+        buf[:, height + i, :width] = buf[:, height - 2 - i, :width]
+    for j in range(pad_w):
+        buf[:, :, width + j] = buf[:, :, width - 2 - j]
+    return buf.permute(0, 3, 1, 2)
+
+
+def _cubic(x: np.ndarray, a: float = -0.75) -> np.ndarray:
+    """Keys' cubic convolution kernel with PyTorch's a = -0.75."""
+    x = np.abs(x)
+    near = ((a + 2) * x - (a + 3)) * x * x + 1
+    far = ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
+    return np.where(x <= 1, near, np.where(x < 2, far, 0.0))
+
+
+class BicubicPhases(nn.Module):
+    """Bicubic upscaling by an integer factor s as a fixed convolution, in phase (depth) form.
+
+    ``PixelShuffle(s)(BicubicPhases(s)(x))`` equals
+    ``F.interpolate(x, scale_factor=s, mode='bicubic', align_corners=False)`` (border pixels
+    replicated, as PyTorch clamps), but the phase form lets a network add its residual before a
+    single pixel shuffle, which is several times faster on a CPU than upsample_bicubic2d.
+
+    Args:
+        factor: The upscale factor s.
+        channels: Image channels (default 3).
+    """
+
+    def __init__(self, factor: int, channels: int = 3) -> None:
+        super().__init__()
+        self.factor = factor
+        self.channels = channels
+        # Phases lie within +-(0.5 - 0.5 / s) of a source pixel and the kernel's support is
+        # |x| < 2, so source offsets -2..2 cover every non-zero tap.
+        radius = 2
+        offsets = np.arange(-radius, radius + 1)
+        phases = (np.arange(factor) + 0.5) / factor - 0.5
+        taps = _cubic(phases[:, None] - offsets[None, :])  # (s, 2r+1), rows sum to 1
+        kernel = taps[:, None, :, None] * taps[None, :, None, :]  # (s, s, 2r+1, 2r+1)
+        kernel = kernel.reshape(factor * factor, 1, 2 * radius + 1, 2 * radius + 1)
+        weight = torch.from_numpy(np.tile(kernel, (channels, 1, 1, 1))).float()
+        self.radius = radius
+        self.register_buffer('weight', weight, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map (B, C, h, w) to its (B, C * s * s, h, w) bicubic phases (PixelShuffle order)."""
+        r = self.radius
+        x = F.pad(x, (r, r, r, r), mode='replicate')
+        return F.conv2d(x, self.weight, groups=self.channels)
+
+
+class TemporalFrontEnd(nn.Module):
+    """The shared front-end: one convolution per temporal branch, shared over temporal frames.
+
+    The branch input concat(frame-k channels, frame-t channels) is convolved as the sum of a
+    convolution of each part (the same linear map), so the frame-t part is computed once. With
+    ``scale`` > 1 the convolutions are scale x scale patch embeddings at stride ``scale`` (a
+    pixel-unshuffle followed by a 1x1 convolution, without the slow unshuffle copy), so that the
+    whole network runs at 1/scale resolution.
+
+    Args:
+        shared_channels: Channels of frame t in every branch input.
+        frame_channels: Channels per temporal frame (0: branches see frame t only).
+        features: Feature channels out.
+        scale: Stride (1 for SR, which already runs at low resolution).
+    """
+
+    def __init__(self, shared_channels: int, frame_channels: int, features: int,
+                 scale: int) -> None:
+        super().__init__()
+        self.scale = scale
+        kernel = 3 if scale == 1 else scale
+        padding = 1 if scale == 1 else 0
+
+        def make(channels: int) -> nn.Conv2d:
+            return nn.Conv2d(channels, features, kernel, stride=scale, padding=padding)
+
+        self.features = features
+        # One convolution of frame t gives both its own features and its part of every branch.
+        self.head = nn.Conv2d(shared_channels, 2 * features, kernel, stride=scale,
+                              padding=padding)
+        self.frame = make(frame_channels) if frame_channels else None
+
+    def forward(self, shared: torch.Tensor, frames: Optional[torch.Tensor],
+                num_temporal: int) -> Tuple[torch.Tensor, List[torch.Tensor]]:
+        """Extract current-frame and temporal features.
+
+        Args:
+            shared: (B, Cs, H, W) frame t (the current frame, plus depth for VEFusion), H and W
+                divisible by ``scale``; gives the current features and the frame-t part of
+                every branch.
+            frames: (B * T, Cf, H, W) per-temporal-frame parts, or None.
+            num_temporal: T.
+
+        Returns:
+            (B, F, H/scale, W/scale) current features and T temporal features of that shape.
+        """
+        head = self.head(shared)
+        current_feat = F.relu(head[:, :self.features])
+        shared_feat = head[:, self.features:]
+        if self.frame is None or frames is None:
+            return current_feat, [F.relu(shared_feat)] * num_temporal
+        frame_feat = self.frame(frames)
+        frame_feat = frame_feat.reshape(-1, num_temporal, *frame_feat.shape[1:])
+        return current_feat, [F.relu(frame_feat[:, k] + shared_feat)
+                              for k in range(num_temporal)]
+
+
+class EnhancementNet(nn.Module):
+    """Base of the three task networks: front-end, task back-end, zero-initialised residual tail.
+
+    The output is ``baseline + residual`` where the baseline is the current frame (deblur,
+    denoise) or its bicubic 4x upscale (SR) and the residual is predicted by the back-end at
+    1/``scale`` of the input resolution and brought to the output resolution with a pixel
+    shuffle by ``scale * upscale``. The tail convolution starts at zero, so an untrained network
+    returns the baseline exactly; this makes short training runs converge from a sane start.
+
+    Subclasses set ``self.backend`` (a module mapping (current_feat, [temporal_feat, ...]) to
+    (B, features, h', w') features) after calling this constructor.
+
+    Args:
+        inputs: Input mode: 'flow' (ours and DIS-flow), 'depth' (VEFusion) or 'none'
+            (single-frame); see baselines.py.
+        features: Feature channels of the back-end.
+        scale: Space-to-depth factor of the front-end (1 or a power of 2).
+        upscale: Output / input size ratio (4 for SR, 1 otherwise).
+        num_temporal: Temporal frames T the network iterates over (default 2).
+    """
+
+    def __init__(self, *, inputs: str, features: int, scale: int, upscale: int,
+                 num_temporal: int = 2) -> None:
+        super().__init__()
+        if inputs not in INPUT_MODES:
+            raise ValueError(f'inputs must be one of {INPUT_MODES}, got {inputs!r}')
+        if num_temporal < 1:
+            raise ValueError(f'num_temporal must be >= 1, got {num_temporal}')
+        self.inputs = inputs
+        self.features = features
+        self.scale = scale
+        self.upscale = upscale
+        self.num_temporal = num_temporal
+        if scale > 1 and upscale > 1:
+            raise ValueError('scale and upscale cannot both exceed 1')
+        self.front = TemporalFrontEnd(*input_channels(inputs), features, scale)
+        self.phases = BicubicPhases(upscale) if upscale > 1 else None
+        self.tail = nn.Conv2d(features, 3 * (scale * upscale) ** 2, 3, padding=1)
+        self.shuffle = nn.PixelShuffle(scale * upscale)
+        nn.init.zeros_(self.tail.weight)
+        nn.init.zeros_(self.tail.bias)
+
+    def baseline(self, current: torch.Tensor) -> torch.Tensor:
+        """Return what the network adds its residual to: (B, 3, H*upscale, W*upscale)."""
+        if self.upscale == 1:
+            return current
+        return F.interpolate(current, scale_factor=self.upscale, mode='bicubic',
+                             align_corners=False)
+
+    def forward(self, current: torch.Tensor, warped: Optional[torch.Tensor] = None,
+                unwarped: Optional[torch.Tensor] = None, mask: Optional[torch.Tensor] = None,
+                confidence: Optional[torch.Tensor] = None,
+                depth: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """Enhance the current frame (input contract in sparse_enhance/nets/__init__.py).
+
+        Args:
+            current: (B, 3, h, w) float32 in [0, 1], the degraded current frame.
+            warped: (B, T, 3, h, w) temporal frames backward-warped onto frame t.
+            unwarped: (B, T, 3, h, w) the same temporal frames, not warped.
+            mask: (B, T, 1, h, w) warp validity (1 where a flow exists).
+            confidence: (B, T, 1, h, w) flow confidence in [0, 1].
+            depth: (B, 1, h, w) sparse projected depth of frame t, metres / 80, 0 where none.
+
+        Returns:
+            (B, 3, h*upscale, w*upscale) float32; clamped to [0, 1] in eval mode.
+
+        Raises:
+            ValueError: An input this network's mode needs is missing or has the wrong shape.
+        """
+        height, width = current.shape[-2], current.shape[-1]
+        shared, frames = split_inputs(self.inputs, self.num_temporal, current, warped, unwarped,
+                                      mask, confidence, depth)
+        shared_p = pack_padded(shared, self.scale)
+        frames_p = None if frames is None else pack_padded(frames, self.scale)
+        current_feat, temporal = self.front(shared_p, frames_p, self.num_temporal)
+        residual = self.tail(self.backend(current_feat, temporal))
+        if self.phases is not None:
+            # SR: the bicubic baseline is added in phase form, so one pixel shuffle makes both.
+            out = self.shuffle(self.phases(shared_p[:, :3]) + residual)
+        else:
+            out = current + self.shuffle(residual)[..., :height, :width]
+        if not self.training:
+            out = out.clamp(0.0, 1.0)
+        return out

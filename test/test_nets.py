@@ -1,0 +1,152 @@
+"""Tests of sparse_enhance.nets: shapes, zero-init residual, determinism, input checks."""
+
+import numpy as np
+import pytest
+from sparse_enhance.nets import build_net, count_parameters, VARIANTS
+from sparse_enhance.nets.baselines import split_inputs
+from sparse_enhance.nets.blocks import BicubicPhases, pack_padded
+import torch
+import torch.nn.functional as F
+
+
+TINY = {'features': 8}
+
+
+def _inputs(batch=2, num_temporal=2, height=13, width=18, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return {
+        'current': torch.rand(batch, 3, height, width, generator=gen),
+        'warped': torch.rand(batch, num_temporal, 3, height, width, generator=gen),
+        'unwarped': torch.rand(batch, num_temporal, 3, height, width, generator=gen),
+        'mask': (torch.rand(batch, num_temporal, 1, height, width, generator=gen) > 0.5).float(),
+        'confidence': torch.rand(batch, num_temporal, 1, height, width, generator=gen),
+        'depth': torch.rand(batch, 1, height, width, generator=gen),
+    }
+
+
+def _randomise_tail(net, seed=1):
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        net.tail.weight.copy_(torch.randn(net.tail.weight.shape, generator=gen) * 0.1)
+
+
+@pytest.mark.parametrize('task,factor', [('sr', 4), ('deblur', 1), ('denoise', 1)])
+@pytest.mark.parametrize('variant', list(VARIANTS))
+def test_output_shape_and_range(task, factor, variant):
+    torch.manual_seed(0)
+    net = build_net(task, variant, **TINY).eval()
+    _randomise_tail(net)
+    inputs = _inputs()
+    with torch.no_grad():
+        out = net(**inputs)
+    assert out.shape == (2, 3, 13 * factor, 18 * factor)
+    assert out.dtype == torch.float32
+    assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+@pytest.mark.parametrize('variant', ['single', 'vefusion', 'ours_m'])
+def test_untrained_net_returns_its_baseline(task, variant):
+    torch.manual_seed(0)
+    net = build_net(task, variant, **TINY).eval()
+    inputs = _inputs(height=15, width=21)
+    with torch.no_grad():
+        out = net(**inputs)
+    current = inputs['current']
+    if task == 'sr':
+        expected = F.interpolate(current, scale_factor=4, mode='bicubic',
+                                 align_corners=False).clamp(0, 1)
+    else:
+        expected = current
+    np.testing.assert_allclose(out.numpy(), expected.numpy(), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+def test_same_seed_same_net_and_output(task):
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(3)
+        net = build_net(task, 'ours_m', **TINY).eval()
+        _randomise_tail(net)
+        with torch.no_grad():
+            outs.append(net(**_inputs()).numpy())
+    np.testing.assert_array_equal(outs[0], outs[1])
+    torch.manual_seed(4)
+    other = build_net(task, 'ours_m', **TINY).eval()
+    _randomise_tail(other)
+    with torch.no_grad():
+        assert not np.allclose(other(**_inputs()).numpy(), outs[0])
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+def test_flow_net_uses_warped_frames_and_single_ignores_them(task):
+    torch.manual_seed(0)
+    inputs = _inputs()
+    changed = dict(inputs, warped=torch.zeros_like(inputs['warped']),
+                   unwarped=torch.zeros_like(inputs['unwarped']))
+    for variant, should_change in (('ours_m', True), ('single', False)):
+        net = build_net(task, variant, **TINY).eval()
+        _randomise_tail(net)
+        with torch.no_grad():
+            diff = (net(**inputs) - net(**changed)).abs().max().item()
+        assert (diff > 1e-4) == should_change, (variant, diff)
+
+
+def test_vefusion_uses_depth():
+    torch.manual_seed(0)
+    net = build_net('denoise', 'vefusion', **TINY).eval()
+    _randomise_tail(net)
+    inputs = _inputs()
+    with torch.no_grad():
+        a = net(**inputs)
+        b = net(**dict(inputs, depth=torch.zeros_like(inputs['depth'])))
+    assert (a - b).abs().max().item() > 1e-4
+
+
+def test_parameter_counts_about_equal():
+    for task in ('sr', 'deblur', 'denoise'):
+        counts = [count_parameters(build_net(task, v)) for v in ('single', 'vefusion', 'ours_m')]
+        assert max(counts) / min(counts) < 1.1, (task, counts)
+        assert max(counts) < 1_250_000  # <= 5 MB of float32
+
+
+@pytest.mark.parametrize('factor', [2, 4])
+def test_bicubic_phases_equal_torch_bicubic(factor):
+    x = torch.rand(2, 3, 7, 9, generator=torch.Generator().manual_seed(0))
+    out = torch.nn.PixelShuffle(factor)(BicubicPhases(factor)(x))
+    ref = F.interpolate(x, scale_factor=factor, mode='bicubic', align_corners=False)
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=1e-6, rtol=0)
+
+
+def test_pack_padded_equals_cat_and_reflect_pad():
+    gen = torch.Generator().manual_seed(0)
+    a, b = torch.rand(2, 3, 7, 9, generator=gen), torch.rand(2, 1, 7, 9, generator=gen)
+    packed = pack_padded([a, b], 4)
+    ref = F.pad(torch.cat([a, b], dim=1), (0, 3, 0, 1), mode='reflect')
+    np.testing.assert_array_equal(packed.numpy(), ref.numpy())
+    assert packed.is_contiguous(memory_format=torch.channels_last)
+
+
+def test_missing_or_misshaped_inputs_raise():
+    net = build_net('sr', 'ours_m', **TINY)
+    inputs = _inputs()
+    with pytest.raises(ValueError, match='warped is required'):
+        net(**dict(inputs, warped=None))
+    with pytest.raises(ValueError, match='mask must have shape'):
+        net(**dict(inputs, mask=inputs['mask'][:, :1]))
+    with pytest.raises(ValueError, match='unknown variant'):
+        build_net('sr', 'rbpn')
+    with pytest.raises(ValueError, match='unknown task'):
+        build_net('inpaint')
+    with pytest.raises(ValueError, match='input mode'):
+        split_inputs('optical', 2, **_inputs())
+
+
+def test_gradients_reach_every_parameter():
+    torch.manual_seed(0)
+    net = build_net('deblur', 'ours_m', **TINY).train()
+    _randomise_tail(net)
+    loss = net(**_inputs()).mean()
+    loss.backward()
+    missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum()]
+    assert missing == []
