@@ -2,8 +2,7 @@
 
 Topics, frames, QoS and stamps are documented in :mod:`sparse_enhance.bag`. Example::
 
-    sparse-enhance convert DATE/2011_09_26_drive_0052_sync /tmp/drive_0052 \\
-        --storage mcap --degrade sr,deblur
+    sparse-enhance convert DATE/2011_09_26_drive_0052_sync /tmp/drive_0052 --degrade sr,deblur
 """
 
 import argparse
