@@ -244,7 +244,14 @@ class Enhanced:
 
 
 class FrontEnd(Protocol):
-    """What the enhancer needs of the depth flow front-end (core's FlowFrontEnd)."""
+    """What the enhancer needs of the depth flow front-end (core.frontend.FlowFrontEnd).
+
+    ``block_size`` and ``num_sweeps`` are settable attributes (live changes); a front-end that
+    also has ``process(stamp_t, image_t, [(stamp_k, image_k), ...])`` warps the frames itself.
+    """
+
+    block_size: int
+    num_sweeps: int
 
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
@@ -256,8 +263,10 @@ class FrontEnd(Protocol):
     def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
         """Add one LiDAR sweep (N x 3, LiDAR frame)."""
 
-    def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Sequence[Any]:
-        """Per temporal frame: an object with flow (h, w, 2), valid (h, w), confidence, depth."""
+    def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Any:
+        """Return an object with ``results`` (per temporal frame: flow (h, w, 2) float32, valid
+        (h, w) bool, confidence (h, w) float32, optionally warped) and ``sparse_depth``
+        ((h, w) float32 metres or None); raises EgoMotionError without ego-motion."""
 
 
 @dataclass
@@ -268,15 +277,12 @@ class _Frame:
     arrived: float
 
 
-def _frame_flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray,
-                                           'np.ndarray | None']:
-    """Read (flow, valid, confidence, depth) from a front-end result (object or mapping)."""
-    get = item.get if isinstance(item, dict) else (lambda k: getattr(item, k, None))
-    flow, valid = get('flow'), get('valid')
-    confidence = get('confidence')
+def _flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, 'np.ndarray | None']:
+    """Read (flow, valid, confidence, warped) from one front-end FlowResult."""
+    confidence = getattr(item, 'confidence', None)
     if confidence is None:
-        confidence = valid.astype(np.float32)
-    return flow, valid, confidence, get('depth')
+        confidence = item.valid.astype(np.float32)
+    return item.flow, item.valid, confidence, getattr(item, 'warped', None)
 
 
 def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
@@ -298,8 +304,9 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
 
 
 def shipped_weights(task: str) -> Path:
-    """Return where the shipped weights of a task live (sparse_enhance/weights/<task>.pt)."""
-    return Path(__file__).resolve().parent / 'weights' / f'{task}.pt'
+    """Return where the shipped weights of a task live (weights/<task>_ours_m.pt)."""
+    from sparse_enhance.nets.weights import weights_path
+    return weights_path(task, 'ours_m')
 
 
 def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
@@ -324,11 +331,8 @@ def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
                      'bicubic / identity baseline)', config.task, path)
         return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
     from sparse_enhance.nets.weights import load_weights
-    net, metadata = load_weights(path)
-    task = metadata.get('task') if isinstance(metadata, dict) else None
-    if task is not None and task != config.task:
-        raise WeightsError(f'{path} holds {task} weights, not {config.task}')
-    return net.eval(), dict(metadata or {})
+    net, metadata = load_weights(path, expected_task=config.task)
+    return net.eval(), dict(metadata)
 
 
 def select_device(requested: str) -> str:
@@ -422,7 +426,9 @@ class Enhancer:
             return
         if self._pending_config != self.config:
             self.config = self._pending_config
-            self._front = None  # rebuilt from the buffered data, nothing is lost
+            if self._front is not None:
+                self._front.block_size = self.config.block_size
+                self._front.num_sweeps = self.config.num_sweeps
         self._pending_config = None
 
     def _on_reset(self) -> None:
@@ -602,10 +608,17 @@ class Enhancer:
         fallback, reason = self._fallback_reason(frame, neighbours)
         temporal = [n for n in neighbours if n is not None]
         results: list[Any] = []
+        sparse_depth = None
         if not fallback and self.input_mode != 'none':
+            front = self._front_end()
             try:
-                results = list(self._front_end().flows(frame.stamp_ns,
-                                                       [n.stamp_ns for n in temporal]))
+                if self.input_mode == 'flow' and hasattr(front, 'process'):
+                    flows = front.process(frame.stamp_ns, current,
+                                          [(n.stamp_ns, n.image) for n in temporal])
+                else:
+                    flows = front.flows(frame.stamp_ns, [n.stamp_ns for n in temporal])
+                results = list(flows.results)
+                sparse_depth = getattr(flows, 'sparse_depth', None)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
         timings['flow'] = (self._clock() - t0) * 1e3
@@ -615,7 +628,7 @@ class Enhancer:
         unwarped = warped.copy()
         mask = np.zeros((slots, h, w), np.float32)
         confidence = np.zeros((slots, h, w), np.float32)
-        depth = None
+        depth = None if fallback else sparse_depth
         first_flow = None
         if not fallback and self.input_mode != 'none':
             # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
@@ -624,16 +637,17 @@ class Enhancer:
                 if n is None:
                     continue
                 n_frame, result = next(it)
-                flow, valid, conf, d = _frame_flow_fields(result)
                 unwarped[slot] = n_frame.image
                 if self.input_mode == 'flow':
-                    warped[slot], m = self._warp(n_frame.image, flow, valid)
+                    flow, valid, conf, done = _flow_fields(result)
+                    if done is not None:
+                        warped[slot], m = done, valid
+                    else:
+                        warped[slot], m = self._warp(n_frame.image, flow, valid)
                     mask[slot] = m
                     confidence[slot] = np.where(m, conf, 0.0)
                     if first_flow is None:
                         first_flow = flow
-                if d is not None and depth is None:
-                    depth = np.asarray(d, np.float32)
         coverage = float(mask.mean()) if not fallback else 0.0
         timings['warp'] = (self._clock() - t1) * 1e3
         self._note_fallback(fallback, reason)

@@ -1,6 +1,7 @@
 """Tests of the Enhancer: scheduling by mode, fallback, live config, resets, net inputs."""
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -43,8 +44,10 @@ class FakeFrontEnd:
         flow[..., 0] = 1.0
         valid = np.ones((h, w), bool)
         valid[:, :2] = False
-        return [{'flow': flow, 'valid': valid, 'confidence': np.full((h, w), 0.5, np.float32),
-                 'depth': np.full((h, w), 8.0, np.float32)} for _ in neighbour_stamps]
+        results = [SimpleNamespace(flow=flow, valid=valid,
+                                   confidence=np.full((h, w), 0.5, np.float32))
+                   for _ in neighbour_stamps]
+        return SimpleNamespace(results=results, sparse_depth=np.full((h, w), 8.0, np.float32))
 
 
 class RecordingNet(torch.nn.Module):
@@ -188,15 +191,30 @@ def test_egomotion_error_falls_back():
 def test_live_block_size_applies_next_frame_without_dropping():
     enh, _ = make('causal')
     outs = [o for i in range(3) for o in feed(enh, i)]
-    assert FakeFrontEnd.instances[-1].config.block_size == 7
-    enh.update(block_size=3, num_sweeps=2)
-    outs += feed(enh, 3)
     front = FakeFrontEnd.instances[-1]
-    assert front.config.block_size == 3 and front.config.num_sweeps == 2
-    # The rebuilt front-end got the buffered history replayed.
-    assert len(front.sweeps) == 4 and len(front.imu) == 4
+    assert front.config.block_size == 7
+    enh.update(block_size=3, num_sweeps=2)
+    assert enh.config.block_size == 7  # not before the next frame
+    outs += feed(enh, 3)
+    assert FakeFrontEnd.instances[-1] is front
+    assert front.block_size == 3 and front.num_sweeps == 2
+    assert enh.config.block_size == 3
     assert len(outs) == 4 and outs[-1].fallback == ''
     assert enh.counters['dropped'] == 0
+
+
+def test_front_end_built_at_first_frame_gets_the_buffered_history():
+    enh, _ = make('causal')
+    for i in range(3):
+        feed(enh, i, frame=False)
+    assert FakeFrontEnd.instances == []
+    feed(enh, 3)
+    feed(enh, 4)
+    front = FakeFrontEnd.instances[-1]
+    assert len(FakeFrontEnd.instances) == 1
+    assert front.imu == [T0 + i * PERIOD for i in range(5)]
+    assert front.sweeps == [T0 + i * PERIOD + 2 * MS for i in range(5)]
+    assert front.camera.size == (W, H)
 
 
 @pytest.mark.parametrize('change, match', [({'block_size': 4}, 'odd integer in 1..15'),
@@ -293,3 +311,39 @@ def test_cuda_request_falls_back_to_cpu(caplog):
         pytest.skip('CUDA is available here')
     assert select_device('cuda') == 'cpu'
     assert 'CUDA is not available' in caplog.text
+
+
+def test_real_front_end_and_net_on_the_kitti_drive(kitti_drive_dir):
+    from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
+    from sparse_enhance.data import degrade
+    from sparse_enhance.data.kitti import KittiDrive
+    drive = KittiDrive(kitti_drive_dir)
+    cal = drive.calib
+    cam = CameraModel(K=cal.K, size=cal.image_size, T_cam_lidar=cal.T_cam2_velo,
+                      T_cam_imu=cal.T_cam2_imu)
+    enh = Enhancer(EnhancerConfig.for_task('sr', mode='centered'), cam)
+    inputs, outs = {}, []
+    for i in range(4):
+        sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
+        enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
+                    sample.orientation_xyzw)
+        enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
+        enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
+        stamp = int(drive.camera_stamps_ns[i])
+        inputs[stamp] = degrade.degrade(drive.image(i), 'sr')
+        enh.add_frame(stamp, inputs[stamp])
+        outs += enh.poll()
+    assert len(outs) == 3  # centered: the last frame waits for its t+1
+    outs += enh.flush()
+    assert [o.stamp_ns for o in outs] == sorted(inputs)
+    middle = outs[1]
+    assert middle.fallback == '' and len(middle.neighbour_stamps) == 2
+    # The LiDAR covers roughly the lower two thirds of the image; b = 3 fills blocks.
+    assert 0.3 < middle.flow_coverage < 0.9
+    assert middle.image.shape == (372, 1240, 3)
+    np.testing.assert_allclose(middle.K[0, 0], cal.K[0, 0], rtol=1e-12)
+    if enh.weights_metadata.get('untrained'):
+        # Zero-initialised residual: the output is the network's bicubic baseline.
+        base = enh.net.baseline(torch.from_numpy(inputs[middle.stamp_ns]).permute(2, 0, 1)[None]
+                                .float() / 255).clamp(0, 1)[0].permute(1, 2, 0).numpy() * 255
+        np.testing.assert_allclose(middle.image, base, atol=1.0)
