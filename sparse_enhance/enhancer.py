@@ -264,9 +264,12 @@ class FrontEnd(Protocol):
         """Add one LiDAR sweep (N x 3, LiDAR frame)."""
 
     def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Any:
-        """Return an object with ``results`` (per temporal frame: flow (h, w, 2) float32, valid
-        (h, w) bool, confidence (h, w) float32, optionally warped) and ``sparse_depth``
-        ((h, w) float32 metres or None); raises EgoMotionError without ego-motion."""
+        """Return the flows of frame t towards each temporal frame.
+
+        The result has ``results`` (per temporal frame: flow (h, w, 2) float32, valid (h, w)
+        bool, confidence (h, w) float32, optionally warped) and ``sparse_depth`` ((h, w)
+        float32 metres or None); EgoMotionError is raised without ego-motion.
+        """
 
 
 @dataclass
