@@ -145,7 +145,11 @@ class RosbagsFactory:
         return self.message_class(msgtype)(**fields)
 
     def uint8_sequence(self, data: np.ndarray) -> np.ndarray:
-        """Return ``data`` viewed as a flat uint8 array (no copy when contiguous)."""
+        """Return ``data`` viewed as a flat uint8 array.
+
+        No copy is made when ``data`` is contiguous, so the message shares memory with the
+        caller's array: do not modify the array while the message is in use.
+        """
         return np.ascontiguousarray(data).reshape(-1).view(np.uint8)
 
     def float64_sequence(self, values: 'np.ndarray | Sequence[float]') -> np.ndarray:
@@ -300,7 +304,8 @@ def numpy_to_image(array_: np.ndarray, encoding: str, *, stamp_ns: int, frame_id
         is_bigendian: Write multi-byte pixels big-endian.
 
     Returns:
-        The Image message.
+        The Image message (a rosbags message may share memory with ``array_``; see
+        :meth:`RosbagsFactory.uint8_sequence`).
 
     Raises:
         MessageError: Unknown encoding or an array whose shape/dtype does not match it.
