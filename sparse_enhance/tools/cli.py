@@ -14,6 +14,7 @@ from sparse_enhance.errors import SparseEnhanceError
 # Subcommand name -> module. Order is the order shown by --help.
 SUBCOMMANDS = {
     'convert': 'sparse_enhance.tools.convert',
+    'synth': 'sparse_enhance.tools.synth',
 }
 
 
