@@ -388,8 +388,7 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
                  for parent, child, T in static], factory), first_ns)
 
             imu_start = 0
-            for i in tqdm(range(count), desc='convert', unit='frame', disable=not progress,
-                          leave=False):
+            for i in tqdm(range(count), desc='convert', unit='frame', disable=not progress):
                 image = drive.image(i)
                 write_image(msgconv.numpy_to_image(image, 'rgb8', stamp_ns=camera_ns[i],
                                                    frame_id=FRAME_CAMERA, factory=factory),

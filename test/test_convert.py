@@ -377,3 +377,10 @@ def test_iter_bag_messages(small_drive, tmp_path):
     assert [topic for topic, _, _, _ in items] == [bag.TOPIC_TF_STATIC] + [bag.TOPIC_IMU] * 3
     assert items[1][1] == 'sensor_msgs/msg/Imu'
     assert msgconv.imu_to_sample(items[1][3]).stamp_ns == items[1][2]
+
+
+def test_cli_progress_bar_on_stderr(small_drive, tmp_path, capsys):
+    assert cli.main(['convert', str(small_drive), str(tmp_path / 'out'), '--frames', '2']) == 0
+    captured = capsys.readouterr()
+    assert 'convert' in captured.err and '2/2' in captured.err
+    assert '2/2' not in captured.out and bag.TOPIC_IMAGE in captured.out
