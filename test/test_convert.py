@@ -384,3 +384,24 @@ def test_cli_progress_bar_on_stderr(small_drive, tmp_path, capsys):
     captured = capsys.readouterr()
     assert 'convert' in captured.err and '2/2' in captured.err
     assert '2/2' not in captured.out and bag.TOPIC_IMAGE in captured.out
+
+
+@pytest.mark.slow
+def test_synthetic_drive(tmp_path):
+    synthetic = pytest.importorskip('sparse_enhance.data.synthetic')
+    drive = synthetic.generate_drive(tmp_path / 'syn', frames=2, seed=0, progress=False)
+    out = tmp_path / 'bag'
+    summary = bag.convert_drive(drive, out, degrade=['sr'], progress=False)
+    imu_ns, imu_records = kitti.read_oxts_dir(drive / bag.OXTS_100HZ_DIR)
+    keep = imu_ns <= kitti.KittiDrive(drive).oxts_stamps_ns[-1]
+    assert summary.topics[bag.TOPIC_IMU].count == keep.sum() > 2
+    assert summary.topics[bag.TOPIC_IMAGE].count == 2
+    messages = _read_all(out)
+    for (stamp, msg, _), record, want_ns in zip(messages[bag.TOPIC_IMU], imu_records, imu_ns):
+        assert stamp == want_ns
+        np.testing.assert_array_equal(msgconv.imu_to_sample(msg).angular_velocity,
+                                      [record.wx, record.wy, record.wz])
+    _, low, _ = messages[bag.degraded_image_topic('sr')][0]
+    assert (low.width, low.height) == (310, 93)
+    np.testing.assert_array_equal(msgconv.image_to_numpy(messages[bag.TOPIC_IMAGE][0][1]),
+                                  _png_rgb(drive / 'image_02' / 'data' / '0000000000.png'))
