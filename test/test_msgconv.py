@@ -1,5 +1,7 @@
 """Tests of sparse_enhance.msgconv on rclpy and rosbags messages, and across the two."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
@@ -432,3 +434,13 @@ def test_cross_flavour_serialization(key, source):
     assert msgconv.stamp_to_ns(received.header.stamp) == STAMP_NS
     for want, got in zip(_decode(key, original), _decode(key, received)):
         np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize('wrap', [bytes, bytearray, list, lambda b: np.frombuffer(b, np.uint8)])
+def test_duck_typed_image_data(wrap):
+    msg = SimpleNamespace(height=1, width=2, encoding='mono16', is_bigendian=0, step=4,
+                          data=wrap(b'\x02\x01\xff\x00'))
+    np.testing.assert_array_equal(msgconv.image_to_numpy(msg), [[258, 255]])
+    msg.data = np.zeros(4, np.float32)
+    with pytest.raises(MessageError, match='data has dtype float32, expected uint8'):
+        msgconv.image_to_numpy(msg)
