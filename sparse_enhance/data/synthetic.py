@@ -1403,6 +1403,11 @@ def _generate(root: Path, frames: int, seed: int, moving: int, progress: bool,
     traj = _Trajectory(rng_traj, duration, cfg)
     scene = _Scene(rng_scene, traj, moving, duration)
     calib = kitti.kitti_2011_09_26_calibration()
+    if (cfg.width, cfg.height) != calib.image_size:
+        # A smaller image is a top-left crop: same K, smaller S_rect_02.
+        calib = kitti.KittiCalibration.from_matrices(
+            P_rect_02=calib.P_rect_02, R_rect_00=calib.R_rect_00, T_cam0_velo=calib.T_cam0_velo,
+            T_velo_imu=calib.T_velo_imu, image_size=(cfg.width, cfg.height))
     renderer = _Renderer(scene, calib, cfg)
 
     kitti.write_calibration(root, calib)
