@@ -1,0 +1,169 @@
+"""Flow from depth and ego-motion (the paper's Eq. 1) and a per-pixel flow confidence.
+
+Eq. 1: for a point P in camera frame t, ``p_t = K P`` and ``p_k = K T_camk_camt P`` (both
+dehomogenised); its flow is ``p_k - p_t``. No pixel content takes part.
+
+Eq. 1 assumes a static scene; moving objects get wrong flows. Two cues flag them:
+
+* :func:`sweep_confidence` (geometry): registered sweeps that disagree in depth with the
+  sweep nearest to frame t, on a coarse grid. A moving object leaves its older points where
+  it was; a static surface registers onto itself.
+* :func:`photometric_confidence` (image): the warped frame k against frame t at a coarse
+  scale, where noise, blur and low resolution matter little.
+"""
+
+import cv2
+import numpy as np
+
+
+def depth_flow(points_cam_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
+               size: 'tuple[int, int] | None' = None, *, min_depth_m: float = 0.1
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point flow from frame t to frame k (Eq. 1).
+
+    Args:
+        points_cam_t: (M, 3) float points in camera frame t (in front of camera t), m.
+        T_camk_camt: (4, 4) float64 camera k <- camera t (the ego-motion).
+        K: (3, 3) float64 intrinsics.
+        size: (width, height); if given, points whose image in frame k falls outside it are
+            marked invalid.
+        min_depth_m: Points nearer than this to camera k are marked invalid.
+
+    Returns:
+        ``(flow, valid)``: (M, 2) float32 flow (dx, dy) in pixels, (M,) bool validity (in
+        front of camera k, and inside frame k if ``size`` is given). Invalid flows are 0.
+    """
+    P = np.asarray(points_cam_t)
+    R = T_camk_camt[:3, :3].astype(P.dtype)
+    t = T_camk_camt[:3, 3].astype(P.dtype)
+    Q = P @ R.T + t
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    zt = P[:, 2]
+    zk = Q[:, 2]
+    valid = zk > min_depth_m
+    zk_safe = np.where(valid, zk, 1.0)
+    flow = np.empty((len(P), 2), np.float32)
+    # p_k - p_t with the principal point cancelled: fewer operations, same value.
+    flow[:, 0] = fx * (Q[:, 0] / zk_safe - P[:, 0] / zt)
+    flow[:, 1] = fy * (Q[:, 1] / zk_safe - P[:, 1] / zt)
+    if size is not None:
+        width, height = size
+        uk = fx * Q[:, 0] / zk_safe + cx
+        vk = fy * Q[:, 1] / zk_safe + cy
+        valid &= (uk >= -0.5) & (uk < width - 0.5) & (vk >= -0.5) & (vk < height - 0.5)
+    flow[~valid] = 0.0
+    return flow, valid
+
+
+def sweep_confidence(uv: np.ndarray, depth: np.ndarray, sweep_id: np.ndarray,
+                     reference_sweep: int, size: tuple[int, int], *, cell: int = 8,
+                     rel_tol: float = 0.05, abs_tol_m: float = 0.2) -> np.ndarray:
+    """Confidence from the agreement of registered sweeps, per coarse cell.
+
+    In each ``cell x cell`` cell the nearest depth of every sweep is compared with the one of
+    the reference sweep (the sweep nearest to frame t). With ``r`` the largest disagreement
+    divided by ``abs_tol_m + rel_tol * depth``, the cell's confidence is ``clip(2 - r, 0, 1)``:
+    1 up to the tolerance, 0 at twice it. Cells the reference sweep does not see keep 1.
+
+    Args:
+        uv: (M, 2) float pixel coordinates in frame t of the merged points.
+        depth: (M,) float depth in frame t, m.
+        sweep_id: (M,) int sweep number of each point (small non-negative ints).
+        reference_sweep: The sweep id to compare the others with.
+        size: (width, height).
+        cell: Cell size in pixels.
+        rel_tol: Relative depth tolerance.
+        abs_tol_m: Absolute depth tolerance, m.
+
+    Returns:
+        (H, W) float32 confidence in [0, 1].
+    """
+    width, height = size
+    cw, ch = -(-width // cell), -(-height // cell)
+    if len(depth) == 0:
+        return np.ones((height, width), np.float32)
+    cells = (np.floor(uv[:, 1] + 0.5).astype(np.int64) // cell).clip(0, ch - 1) * cw \
+        + (np.floor(uv[:, 0] + 0.5).astype(np.int64) // cell).clip(0, cw - 1)
+    sweeps = int(sweep_id.max()) + 1
+    nearest = np.full(sweeps * cw * ch, np.inf, np.float32)
+    np.minimum.at(nearest, sweep_id.astype(np.int64) * (cw * ch) + cells,
+                  depth.astype(np.float32))
+    nearest = nearest.reshape(sweeps, ch, cw)
+    seen = np.isfinite(nearest)
+    nearest[~seen] = 0.0
+    reference = nearest[reference_sweep]
+    both = seen & seen[reference_sweep]
+    tolerance = abs_tol_m + rel_tol * reference
+    ratio = (np.abs(nearest - reference) * both / tolerance).max(axis=0)
+    confidence = np.clip(2.0 - ratio, 0.0, 1.0).astype(np.float32)
+    return cv2.resize(confidence, (cw * cell, ch * cell),
+                      interpolation=cv2.INTER_NEAREST)[:height, :width]
+
+
+def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.ndarray, *,
+                           scale: int = 4, sigma: float = 0.08) -> np.ndarray:
+    """Confidence from the photometric agreement of frame t and warped frame k, coarsely.
+
+    Both frames are averaged over ``scale x scale`` pixels (``INTER_AREA``; invalid pixels
+    are left out of the average), their grey levels compared and the absolute difference
+    smoothed over 3x3 coarse pixels: ``confidence = exp(-(diff / sigma)^2)``.
+
+    Args:
+        image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is).
+        warped_k: Same shape, frame k warped onto frame t.
+        mask: (H, W) bool validity of the warp.
+        scale: Averaging size in pixels.
+        sigma: Tolerated difference in grey level, as a fraction of 255.
+
+    Returns:
+        (H, W) float32 confidence in [0, 1] (0 where ``mask`` is False).
+    """
+    height, width = mask.shape
+    gray_t = _gray(image_t)
+    gray_k = _gray(warped_k)
+    weight = mask.astype(np.float32)
+    small = (max(width // scale, 1), max(height // scale, 1))
+    w = cv2.resize(weight, small, interpolation=cv2.INTER_AREA)
+    mean_t = cv2.resize(gray_t * weight, small, interpolation=cv2.INTER_AREA)
+    mean_k = cv2.resize(gray_k * weight, small, interpolation=cv2.INTER_AREA)
+    diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
+    diff = cv2.blur(diff, (3, 3))
+    confidence = np.exp(-(diff / (sigma * 255.0)) ** 2)
+    confidence = cv2.resize(confidence, (width, height), interpolation=cv2.INTER_LINEAR)
+    confidence[~mask] = 0.0
+    return confidence.astype(np.float32)
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return image.astype(np.float32)
+
+
+def flow_confidence(*, geometric: 'np.ndarray | None' = None,
+                    photometric: 'np.ndarray | None' = None,
+                    valid: 'np.ndarray | None' = None) -> np.ndarray:
+    """Combine confidence cues (product) and zero it where the flow is invalid.
+
+    Args:
+        geometric: (H, W) float32 from :func:`sweep_confidence`, or None.
+        photometric: (H, W) float32 from :func:`photometric_confidence`, or None.
+        valid: (H, W) bool flow validity, or None.
+
+    Returns:
+        (H, W) float32 confidence in [0, 1]; all ones (on valid pixels) without cues.
+
+    Raises:
+        ValueError: If no input gives the image shape.
+    """
+    parts = [c for c in (geometric, photometric) if c is not None]
+    if not parts:
+        if valid is None:
+            raise ValueError('flow_confidence needs at least one input')
+        return valid.astype(np.float32)
+    confidence = parts[0].astype(np.float32, copy=True)
+    for part in parts[1:]:
+        confidence *= part
+    if valid is not None:
+        confidence *= valid
+    return confidence

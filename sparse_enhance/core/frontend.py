@@ -1,0 +1,436 @@
+"""The depth-driven flow front-end: ego-motion, registered sweeps, Eq. 1 flow, blocked warp.
+
+:class:`FlowFrontEnd` composes :mod:`~sparse_enhance.core.imu`,
+:mod:`~sparse_enhance.core.sweeps`, :mod:`~sparse_enhance.core.projection`,
+:mod:`~sparse_enhance.core.flow` and :mod:`~sparse_enhance.core.warp`. Feed it IMU samples,
+velocities or poses, and LiDAR sweeps as they arrive; ask it for the flows (and warped
+frames) of frame t towards its temporal frames:
+
+* ``centered`` mode: t-1 and t+1 (the paper; one frame of latency);
+* ``causal`` mode: t-1 and t-2 (only the past).
+
+Everything is configured by one :class:`FrontEndConfig`; the ROS node generates its
+parameters from its fields (``metadata``: description, and range or choices).
+"""
+
+from dataclasses import dataclass, field, fields
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from sparse_enhance.core.flow import flow_confidence, photometric_confidence, sweep_confidence
+from sparse_enhance.core.imu import EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES
+from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
+from sparse_enhance.core.warp import MAX_BLOCK, winners_from_pixels
+from sparse_enhance.errors import ConfigError, EgoMotionError
+
+FRONTEND_MODES = ('centered', 'causal')
+CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
+NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
+
+
+def _meta(description: str, *, low: 'float | None' = None, high: 'float | None' = None,
+          choices: 'tuple[str, ...] | None' = None) -> dict:
+    return {'description': description, 'range': (low, high), 'choices': choices}
+
+
+@dataclass(frozen=True)
+class FrontEndConfig:
+    """Every setting of the flow front-end (validated on construction).
+
+    Attributes:
+        num_sweeps: Sweeps merged per frame (paper: 5; 1 = "Ours-S").
+        block_size: Blocked-warping block b, odd 1..15 (paper: 3 for SR, 7 for deblur and
+            denoise).
+        mode: ``'centered'`` (t-1, t+1) or ``'causal'`` (t-1, t-2).
+        egomotion: ``'paper'``, ``'velocity'`` or ``'pose'`` (see core/imu.py).
+        initial_velocity: Paper mode's initial velocity: ``'measured'`` or ``'zero'``.
+        max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
+        max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
+        confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
+            or ``'both'``.
+        frustum_margin: Culling margin on arrival, as a fraction of the image width.
+        min_depth_m: Points nearer than this to the camera are dropped, m.
+        confidence_cell: Grid cell of the sweep-agreement cue, pixels.
+        confidence_rel_tol: Relative depth tolerance of the sweep-agreement cue.
+        confidence_abs_tol_m: Absolute depth tolerance of the sweep-agreement cue, m.
+        photometric_scale: Averaging size of the photometric cue, pixels.
+        photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
+        sparse_depth: Also return the nearest-point depth image (b = 1) of frame t.
+    """
+
+    num_sweeps: int = field(default=5, metadata=_meta('sweeps merged per frame', low=1,
+                                                      high=20))
+    block_size: int = field(default=3, metadata=_meta('blocked-warping block size (odd)',
+                                                      low=1, high=MAX_BLOCK))
+    mode: str = field(default='centered', metadata=_meta(
+        'temporal frames: centered (t-1, t+1) or causal (t-1, t-2)', choices=FRONTEND_MODES))
+    egomotion: str = field(default='paper', metadata=_meta(
+        'ego-motion source', choices=EGOMOTION_MODES))
+    initial_velocity: str = field(default='measured', metadata=_meta(
+        'paper mode initial velocity', choices=INITIAL_VELOCITIES))
+    max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
+        'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
+    max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
+        'longest accepted extrapolation beyond the IMU data (ns)', low=0, high=1_000_000_000))
+    confidence: str = field(default='both', metadata=_meta(
+        'confidence cues', choices=CONFIDENCE_CUES))
+    frustum_margin: float = field(default=0.1, metadata=_meta(
+        'culling margin as a fraction of the image width', low=0.0, high=1.0))
+    min_depth_m: float = field(default=0.5, metadata=_meta(
+        'nearest accepted point depth (m)', low=0.01, high=10.0))
+    confidence_cell: int = field(default=8, metadata=_meta(
+        'sweep-agreement cell (px)', low=1, high=64))
+    confidence_rel_tol: float = field(default=0.05, metadata=_meta(
+        'sweep-agreement relative depth tolerance', low=0.0, high=1.0))
+    confidence_abs_tol_m: float = field(default=0.2, metadata=_meta(
+        'sweep-agreement absolute depth tolerance (m)', low=0.0, high=10.0))
+    photometric_scale: int = field(default=4, metadata=_meta(
+        'photometric averaging size (px)', low=1, high=32))
+    photometric_sigma: float = field(default=0.08, metadata=_meta(
+        'photometric grey tolerance (fraction of 255)', low=0.001, high=1.0))
+    sparse_depth: bool = field(default=True, metadata=_meta(
+        'also return the nearest-point depth image'))
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            choices = f.metadata.get('choices')
+            low, high = f.metadata.get('range', (None, None))
+            if choices is not None and value not in choices:
+                raise ConfigError(f'{f.name} must be one of {choices}, got {value!r}')
+            if low is not None and not low <= value <= high:
+                raise ConfigError(f'{f.name} must be in [{low}, {high}], got {value!r}')
+        if self.block_size % 2 != 1:
+            raise ConfigError(f'block_size must be odd, got {self.block_size}')
+
+    @property
+    def neighbour_offsets(self) -> tuple[int, int]:
+        """Frame offsets of the temporal frames: (-1, 1) centered, (-1, -2) causal."""
+        return NEIGHBOUR_OFFSETS[self.mode]
+
+
+@dataclass(frozen=True)
+class FlowResult:
+    """The flow of frame t towards one temporal frame k (all on frame t's pixel grid).
+
+    Attributes:
+        stamp_ns: Stamp of frame k.
+        flow: (H, W, 2) float32 (dx, dy): pixel p of frame t is seen at p + flow in frame k;
+            0 where invalid.
+        valid: (H, W) bool: a point's block covers the pixel and its flow lands in frame k.
+        confidence: (H, W) float32 in [0, 1], 0 where invalid (1 on valid pixels without
+            cues).
+        depth: (H, W) float32 depth in frame t of the point the flow comes from, m (0 where
+            no point's block covers the pixel).
+        T_camk_camt: (4, 4) float64 ego-motion used.
+        warped: (H, W, C) frame k warped onto frame t (0 where ``valid`` is False), or None
+            when no image was given.
+    """
+
+    stamp_ns: int
+    flow: np.ndarray
+    valid: np.ndarray
+    confidence: np.ndarray
+    depth: np.ndarray
+    T_camk_camt: np.ndarray
+    warped: 'np.ndarray | None' = None
+
+
+@dataclass(frozen=True)
+class FrameFlows:
+    """Everything the front-end gives for one frame t.
+
+    Attributes:
+        stamp_ns: Stamp of frame t.
+        results: One :class:`FlowResult` per temporal frame, in the order asked.
+        sparse_depth: (H, W) float32 nearest merged-point depth per pixel (b = 1), m, 0 where
+            empty; None if disabled.
+        num_points: Merged points inside the image.
+        sweeps_used: Stamps of the merged sweeps.
+    """
+
+    stamp_ns: int
+    results: list[FlowResult]
+    sparse_depth: 'np.ndarray | None'
+    num_points: int
+    sweeps_used: tuple[int, ...]
+
+
+class FlowFrontEnd:
+    """Depth-driven flow of frame t towards its temporal frames (the paper's front-end).
+
+    Args:
+        config: The :class:`FrontEndConfig`.
+        K: (3, 3) float64 intrinsics of the images the flow is for (scale it for LR input).
+        size: (width, height) of those images.
+        T_cam_lidar: (4, 4) float64 camera <- LiDAR.
+        T_cam_imu: (4, 4) float64 camera <- IMU (the frame of IMU samples and velocities).
+
+    Raises:
+        ConfigError: On an invalid configuration.
+    """
+
+    def __init__(self, config: FrontEndConfig, K: np.ndarray, size: tuple[int, int],
+                 T_cam_lidar: np.ndarray, T_cam_imu: np.ndarray) -> None:
+        self.config = config
+        self.K = np.asarray(K, np.float64)
+        self.size = (int(size[0]), int(size[1]))
+        self.T_cam_lidar = np.asarray(T_cam_lidar, np.float64)
+        self.integrator = ImuIntegrator(
+            config.egomotion, T_cam_imu=T_cam_imu, max_gap_ns=config.max_imu_gap_ns,
+            max_extrapolation_ns=config.max_extrapolation_ns,
+            initial_velocity=config.initial_velocity)
+        # The buffer keeps the sweeps of the temporal frames too (centered: one ahead).
+        self.sweeps = SweepBuffer(self._buffer_capacity(config.num_sweeps), self.K, self.size,
+                                  self.T_cam_lidar,
+                                  margin_px=config.frustum_margin * self.size[0],
+                                  min_depth_m=config.min_depth_m)
+        self._num_sweeps = config.num_sweeps
+        self._block = config.block_size
+        self._sources: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        width, height = self.size
+        self._grid = np.empty((height, width, 2), np.float32)
+        self._grid[..., 0] = np.arange(width, dtype=np.float32)[None, :]
+        self._grid[..., 1] = np.arange(height, dtype=np.float32)[:, None]
+        self._map_buffer = np.empty_like(self._grid)
+
+    def _buffer_capacity(self, num_sweeps: int) -> int:
+        return num_sweeps + (1 if self.config.mode == 'centered' else 0)
+
+    # ------------------------------------------------------------------ inputs
+    def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
+                orientation_xyzw: 'np.ndarray | None' = None) -> None:
+        """Add an IMU sample (IMU frame); see :meth:`ImuIntegrator.add_imu`."""
+        self.integrator.add_imu(stamp_ns, gyro_rad_s, accel_m_s2, orientation_xyzw)
+
+    def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
+        """Add a velocity measurement (IMU frame, m/s); see :meth:`ImuIntegrator.add_velocity`."""
+        self.integrator.add_velocity(stamp_ns, linear_m_s)
+
+    def add_pose(self, stamp_ns: int, T_world_imu: np.ndarray) -> None:
+        """Add a pose of the IMU (pose mode); see :meth:`ImuIntegrator.add_pose`."""
+        self.integrator.add_pose(stamp_ns, T_world_imu)
+
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> int:
+        """Add a LiDAR sweep (N x 3+ float, LiDAR frame); returns the points kept."""
+        return self.sweeps.add(stamp_ns, points_lidar)
+
+    # ------------------------------------------------------------------ run-time settings
+    @property
+    def num_sweeps(self) -> int:
+        """Sweeps merged per frame (changeable at run time)."""
+        return self._num_sweeps
+
+    @num_sweeps.setter
+    def num_sweeps(self, value: int) -> None:
+        if not 1 <= int(value) <= 20:
+            raise ConfigError(f'num_sweeps must be in [1, 20], got {value}')
+        self._num_sweeps = int(value)
+        self.sweeps.resize(self._buffer_capacity(self._num_sweeps))
+
+    @property
+    def block_size(self) -> int:
+        """Blocked-warping block size (changeable at run time)."""
+        return self._block
+
+    @block_size.setter
+    def block_size(self, value: int) -> None:
+        if int(value) % 2 != 1 or not 1 <= int(value) <= MAX_BLOCK:
+            raise ConfigError(f'block_size must be odd and in 1..{MAX_BLOCK}, got {value}')
+        self._block = int(value)
+
+    # ------------------------------------------------------------------ outputs
+    def camera_pose(self, stamp_from_ns: int, stamp_to_ns: int) -> np.ndarray:
+        """Return ``T_camTo_camFrom`` (4x4) from the ego-motion.
+
+        Raises:
+            EgoMotionError: Where the ego-motion does not cover the stamps.
+        """
+        return self.integrator.relative_camera_pose(stamp_from_ns, stamp_to_ns)
+
+    def merged(self, stamp_t_ns: int) -> MergedSweeps:
+        """Return the registered sweeps in camera frame t (the nearest ``num_sweeps``)."""
+        return self.sweeps.merged(stamp_t_ns, self.camera_pose, self._num_sweeps)
+
+    def flows(self, stamp_t_ns: int, neighbour_stamps_ns: Sequence[int]) -> FrameFlows:
+        """Flows of frame t towards each temporal frame, without images (no warp).
+
+        Args:
+            stamp_t_ns: Stamp of frame t.
+            neighbour_stamps_ns: Stamps of the temporal frames k.
+
+        Returns:
+            The :class:`FrameFlows` (``warped`` is None; photometric confidence is skipped).
+
+        Raises:
+            EgoMotionError: Where the ego-motion from t to a temporal frame is unknown.
+        """
+        return self.process(stamp_t_ns, None, [(s, None) for s in neighbour_stamps_ns])
+
+    def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> FrameFlows:
+        """Flows of frame t towards each temporal frame, and the warped temporal frames.
+
+        Args:
+            stamp_t_ns: Stamp of frame t.
+            image_t: (H, W, 3) uint8 frame t (for the photometric cue), or None.
+            neighbours: ``(stamp_ns, image)`` of each temporal frame k; an image of None
+                skips its warp. Images are (H, W, 3) uint8 RGB (or any type cv2.remap takes).
+
+        Returns:
+            The :class:`FrameFlows`.
+
+        Raises:
+            EgoMotionError: Where the ego-motion from t to a temporal frame is unknown.
+        """
+        cfg = self.config
+        width, height = self.size
+        poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
+        merged = self.merged(stamp_t_ns)
+        x, y, z, u, v, sweep_id = self._project(merged)
+        count = len(z)
+        col = (u + 0.5).astype(np.int32)   # u >= -0.5, so truncation is the floor
+        row = (v + 0.5).astype(np.int32)
+        winners, single = winners_from_pixels(col, row, z, self._block, self.size,
+                                              single=cfg.sparse_depth)
+        row0, row1 = winners.row0, winners.row0 + winners.index.shape[0]
+        # Per-point tables, one extra row for the empty pixels; gathered once per pixel.
+        packed_table = np.zeros((count + 1, 8), np.uint8)   # depth f32 | valid_k bytes
+        packed_table[:count, :4] = z.view(np.uint8).reshape(count, 4)
+        flows = []
+        for k, T in enumerate(poses):
+            flow_table = np.zeros((count + 1, 2), np.float32)
+            flow_table[:count], packed_table[:count, 4 + k] = _point_flow(
+                x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m)
+            flow = np.zeros((height, width, 2), np.float32)
+            if count:
+                np.take(flow_table.view(np.complex64)[:, 0], winners.index, mode='clip',
+                        out=flow[row0:row1].view(np.complex64)[..., 0])
+            flows.append(flow)
+        packed = np.zeros((height, width, 8), np.uint8)
+        if count:
+            np.take(packed_table.view(np.uint64)[:, 0], winners.index, mode='clip',
+                    out=packed[row0:row1].view(np.uint64)[..., 0])
+        depth = packed[..., :4].view(np.float32)[..., 0]
+        geometric = None
+        if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
+            geometric = sweep_confidence(
+                np.stack([u, v], axis=1), z, sweep_id, merged.reference, self.size,
+                cell=cfg.confidence_cell, rel_tol=cfg.confidence_rel_tol,
+                abs_tol_m=cfg.confidence_abs_tol_m)
+        source_t = None if image_t is None else self._source(stamp_t_ns, image_t)
+        results = []
+        for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
+            flow = flows[k]
+            valid = packed[..., 4 + k].view(np.bool_)
+            warped = warped_source = None
+            if image_k is not None:
+                warped_source = self._warp(self._source(stamp_k, image_k), flow, row0, row1)
+                warped = warped_source[..., :3] if warped_source.shape[-1:] == (4,) and \
+                    np.ndim(image_k) == 3 and image_k.shape[2] == 3 else warped_source
+            photometric = None
+            if cfg.confidence in ('photometric', 'both') and warped_source is not None \
+                    and source_t is not None:
+                photometric = photometric_confidence(source_t, warped_source, valid,
+                                                     scale=cfg.photometric_scale,
+                                                     sigma=cfg.photometric_sigma)
+            confidence = flow_confidence(geometric=geometric, photometric=photometric,
+                                         valid=valid)
+            results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
+        sparse = single.gather(z) if single is not None else None
+        self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
+        return FrameFlows(int(stamp_t_ns), results, sparse, count, merged.stamps_ns)
+
+    def _project(self, merged: MergedSweeps) -> tuple[np.ndarray, ...]:
+        """Project the merged points; keep those inside the image (rows x, y, z, u, v, id)."""
+        x, y, z = merged.points_cam
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        width, height = self.size
+        with np.errstate(divide='ignore', invalid='ignore'):
+            inv_z = np.float32(1.0) / z
+            u = x * inv_z
+            u *= np.float32(fx)
+            u += np.float32(cx)
+            v = y * inv_z
+            v *= np.float32(fy)
+            v += np.float32(cy)
+            keep = z > self.config.min_depth_m
+            keep &= u >= -0.5
+            keep &= u < width - 0.5
+            keep &= v >= -0.5
+            keep &= v < height - 0.5
+        sel = np.flatnonzero(keep)
+        return (x[sel], y[sel], z[sel], u[sel], v[sel], merged.sweep_id[sel])
+
+    def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
+        """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""
+        key = int(stamp_ns)
+        cached = self._sources.get(key)
+        if cached is not None and cached[0] is image:
+            return cached[1]
+        source = image
+        if image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
+            source = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
+        self._sources[key] = (image, source)
+        return source
+
+    def _trim_sources(self, stamp_t_ns: int, neighbour_stamps: list[int]) -> None:
+        keep = 2 * (len(neighbour_stamps) + 1)
+        if len(self._sources) > keep:
+            for stamp in sorted(self._sources, key=lambda s: abs(s - stamp_t_ns))[keep:]:
+                del self._sources[stamp]
+
+    def _warp(self, source: np.ndarray, flow: np.ndarray, row0: int, row1: int) -> np.ndarray:
+        """Backward-warp ``source`` with ``flow`` on rows [row0, row1); identity elsewhere."""
+        out = np.empty_like(source)
+        out[:row0] = source[:row0]
+        out[row1:] = source[row1:]
+        if row1 > row0:
+            grid = self._grid[row0:row1]
+            # The sampling map is scratch: one buffer reused across calls.
+            if self._map_buffer.shape[0] < row1 - row0:
+                self._map_buffer = np.empty_like(self._grid)
+            sample = np.add(grid, flow[row0:row1], out=self._map_buffer[:row1 - row0])
+            cv2.remap(source, sample, None, cv2.INTER_LINEAR, dst=out[row0:row1],
+                      borderMode=cv2.BORDER_REPLICATE)
+        return out
+
+
+def _point_flow(x: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray,
+                T: np.ndarray, K: np.ndarray, size: tuple[int, int], min_depth_m: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Apply Eq. 1 to rows of points whose projection (u, v) in frame t is known."""
+    R = T[:3, :3].astype(np.float32)
+    t = T[:3, 3].astype(np.float32)
+    width, height = size
+
+    def row(i: int) -> np.ndarray:
+        out = x * R[i, 0]
+        out += y * R[i, 1]
+        out += z * R[i, 2]
+        out += t[i]
+        return out
+
+    qz = row(2)
+    valid = qz > min_depth_m
+    qz[~valid] = 1.0
+    np.divide(np.float32(1.0), qz, out=qz)
+    flow = np.empty((len(x), 2), np.float32)
+    for i, (focal, centre, limit, own) in enumerate(((K[0, 0], K[0, 2], width, u),
+                                                     (K[1, 1], K[1, 2], height, v))):
+        target = row(i)
+        target *= qz
+        target *= np.float32(focal)
+        target += np.float32(centre)
+        valid &= target >= -0.5
+        valid &= target < limit - 0.5
+        target -= own
+        flow[:, i] = target
+    flow[~valid] = 0.0
+    return flow, valid
+
+
+__all__ = ['CONFIDENCE_CUES', 'EgoMotionError', 'FlowFrontEnd', 'FlowResult', 'FrameFlows',
+           'FrontEndConfig', 'FRONTEND_MODES']

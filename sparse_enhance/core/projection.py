@@ -1,0 +1,187 @@
+"""Pinhole projection of camera-frame points and the z-buffer (nearest point wins).
+
+Pixel convention: pixel (u, v) covers [u - 0.5, u + 0.5) x [v - 0.5, v + 0.5), the centre of the
+top-left pixel is (0, 0) (OpenCV's). ``size`` is always ``(width, height)``.
+
+The z-buffer works on float64 *keys* ``round(depth_mm) * 2**INDEX_BITS + point_index``: they
+are exact integers, the smaller key is the nearer point (ties: the lower index), and the
+point index comes back out of a key with one integer mask. :mod:`sparse_enhance.core.warp`
+reuses the same keys for the blocked fill.
+"""
+
+import numpy as np
+
+from sparse_enhance.errors import ConfigError
+
+INDEX_BITS = 21
+MAX_POINTS = 2 ** INDEX_BITS - 1
+# Keys of empty pixels: larger than every real key, and their index bits decode to MAX_POINTS.
+EMPTY_KEY = float((2 ** 31 - 1) * 2 ** INDEX_BITS + MAX_POINTS)
+_MAX_DEPTH_MM = 2 ** 31 - 2
+
+
+def transform_rows(T: np.ndarray, rows: np.ndarray, out: 'np.ndarray | None' = None
+                   ) -> np.ndarray:
+    """Apply a rigid transform to points stored as rows x, y, z.
+
+    Row-wise multiply-adds instead of a matrix product: numpy's ``(N, 3) @ (3, 3)`` takes a
+    slow path for such thin matrices (measured 88 ms for 370k points here, against ~1 ms).
+
+    Args:
+        T: (4, 4) float64 transform ``T_b_a``.
+        rows: (3, N) float32 points in frame a.
+        out: Optional (3, N) float32 output (may not alias ``rows``).
+
+    Returns:
+        (3, N) float32 points in frame b.
+    """
+    if out is None:
+        out = np.empty(rows.shape, np.float32)
+    R = T[:3, :3].astype(np.float32)
+    t = T[:3, 3].astype(np.float32)
+    tmp = np.empty(rows.shape[1], np.float32)
+    for i in range(3):
+        np.multiply(rows[0], R[i, 0], out=out[i])
+        out[i] += t[i]
+        np.multiply(rows[1], R[i, 1], out=tmp)
+        out[i] += tmp
+        np.multiply(rows[2], R[i, 2], out=tmp)
+        out[i] += tmp
+    return out
+
+
+def cull_to_frustum(points_cam: np.ndarray, K: np.ndarray, size: tuple[int, int], *,
+                    margin_px: float = 0.0, min_depth_m: float = 0.1) -> np.ndarray:
+    """Return which points lie in front of the camera and inside the image (plus a margin).
+
+    Args:
+        points_cam: (N, 3) float points in the camera frame (x right, y down, z forward), m.
+        K: (3, 3) float64 intrinsics.
+        size: (width, height) of the image in pixels.
+        margin_px: Extra border in pixels on every side (keeps points that ego-motion may
+            bring into view).
+        min_depth_m: Points nearer than this (or behind the camera) are culled.
+
+    Returns:
+        (N,) bool mask of the kept points.
+    """
+    z = points_cam[:, 2]
+    front = z > min_depth_m
+    zs = np.where(front, z, 1.0)
+    u = (K[0, 0] * points_cam[:, 0] + K[0, 1] * points_cam[:, 1]) / zs + K[0, 2]
+    v = K[1, 1] * points_cam[:, 1] / zs + K[1, 2]
+    width, height = size
+    return (front & (u >= -0.5 - margin_px) & (u < width - 0.5 + margin_px)
+            & (v >= -0.5 - margin_px) & (v < height - 0.5 + margin_px))
+
+
+def project_points(points_cam: np.ndarray, K: np.ndarray, size: tuple[int, int], *,
+                   min_depth_m: float = 0.1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Project camera-frame points with the pinhole model, keeping those inside the image.
+
+    Args:
+        points_cam: (N, 3) float points in the camera frame, m.
+        K: (3, 3) float64 intrinsics (zero skew).
+        size: (width, height) in pixels.
+        min_depth_m: Points nearer than this (or behind the camera) are dropped.
+
+    Returns:
+        ``(uv, depth, index)``: (M, 2) float32 pixel coordinates, (M,) float32 depth z in m,
+        (M,) int64 index of each kept point in ``points_cam``.
+    """
+    z = points_cam[:, 2]
+    front = z > min_depth_m
+    zs = np.where(front, z, 1.0)
+    u = K[0, 0] * points_cam[:, 0] / zs + K[0, 2]
+    v = K[1, 1] * points_cam[:, 1] / zs + K[1, 2]
+    width, height = size
+    keep = front & (u >= -0.5) & (u < width - 0.5) & (v >= -0.5) & (v < height - 0.5)
+    index = np.flatnonzero(keep)
+    uv = np.empty((len(index), 2), np.float32)
+    uv[:, 0] = u[index]
+    uv[:, 1] = v[index]
+    return uv, z[index].astype(np.float32), index
+
+
+def pixel_of(uv: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Return the integer pixel (column, row) that contains each coordinate.
+
+    Args:
+        uv: (M, 2) float pixel coordinates inside the image.
+        size: (width, height).
+
+    Returns:
+        (M,) int32 columns and (M,) int32 rows, clipped to the image.
+    """
+    width, height = size
+    col = np.clip(np.floor(uv[:, 0] + 0.5), 0, width - 1).astype(np.int32)
+    row = np.clip(np.floor(uv[:, 1] + 0.5), 0, height - 1).astype(np.int32)
+    return col, row
+
+
+def depth_keys(depth: np.ndarray) -> np.ndarray:
+    """Return the z-buffer key of each point: ``round(depth_mm) * 2**INDEX_BITS + index``.
+
+    Args:
+        depth: (M,) float depth in m, M <= MAX_POINTS.
+
+    Returns:
+        (M,) float64 exact-integer keys; smaller is nearer.
+
+    Raises:
+        ConfigError: With more than MAX_POINTS points.
+    """
+    n = len(depth)
+    if n > MAX_POINTS:
+        raise ConfigError(f'{n} points exceed the z-buffer limit of {MAX_POINTS}')
+    depth_mm = np.minimum(np.rint(depth.astype(np.float64) * 1000.0), _MAX_DEPTH_MM)
+    return depth_mm * float(2 ** INDEX_BITS) + np.arange(n, dtype=np.float64)
+
+
+def key_image(col: np.ndarray, row: np.ndarray, keys: np.ndarray, width: int, height: int,
+              row0: int = 0) -> np.ndarray:
+    """Scatter keys into an image keeping the minimum (nearest) per pixel.
+
+    Args:
+        col: (M,) int columns.
+        row: (M,) int rows, in [row0, row0 + height).
+        keys: (M,) float64 keys from :func:`depth_keys`.
+        width: Image width.
+        height: Rows of the (band of the) image.
+        row0: First image row of the band.
+
+    Returns:
+        (height, width) float64 keys, EMPTY_KEY where no point falls.
+    """
+    image = np.full(height * width, EMPTY_KEY)
+    np.minimum.at(image, (row.astype(np.int64) - row0) * width + col, keys)
+    return image.reshape(height, width)
+
+
+def decode_index(keys: np.ndarray) -> np.ndarray:
+    """Return the point index in each key (MAX_POINTS for EMPTY_KEY), int64, same shape."""
+    return keys.astype(np.int64) & MAX_POINTS
+
+
+def zbuffer(uv: np.ndarray, depth: np.ndarray, size: tuple[int, int]
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Rasterise projected points keeping the nearest point per pixel.
+
+    Args:
+        uv: (M, 2) float pixel coordinates inside the image (from :func:`project_points`).
+        depth: (M,) float depth in m.
+        size: (width, height).
+
+    Returns:
+        ``(depth_image, winner)``: (H, W) float32 depth of the nearest point (0 where empty)
+        and (H, W) int32 index into ``uv`` of that point (-1 where empty).
+    """
+    width, height = size
+    if len(depth) == 0:
+        return np.zeros((height, width), np.float32), np.full((height, width), -1, np.int32)
+    col, row = pixel_of(uv, size)
+    index = decode_index(key_image(col, row, depth_keys(depth), width, height))
+    empty = index == MAX_POINTS
+    winner = np.where(empty, -1, index).astype(np.int32)
+    depth_image = np.where(empty, 0.0, np.asarray(depth, np.float32)[np.where(empty, 0, index)])
+    return depth_image.astype(np.float32), winner

@@ -1,0 +1,167 @@
+"""A ring buffer of LiDAR sweeps, culled once on arrival and merged into a camera frame.
+
+The paper's multi-sweep registration (Sec. 3.2): the last N sweeps are moved into the camera
+frame of the current image with the ego-motion and concatenated ("Ours-M"; N = 1 is
+"Ours-S"). Each sweep is moved into its own camera frame and culled to the camera frustum
+(plus a margin for ego-motion) once, when it arrives; merging then costs one rigid transform
+per stored sweep.
+"""
+
+from collections import deque
+from dataclasses import dataclass
+import logging
+from typing import Callable
+
+import numpy as np
+
+from sparse_enhance.core.projection import cull_to_frustum, transform_rows
+from sparse_enhance.errors import ConfigError, EgoMotionError
+
+_LOG = logging.getLogger(__name__)
+
+PoseFn = Callable[[int, int], np.ndarray]
+"""``pose_fn(stamp_from_ns, stamp_to_ns) -> T_camTo_camFrom`` (4x4), may raise EgoMotionError."""
+
+
+@dataclass(frozen=True)
+class MergedSweeps:
+    """Registered sweeps in one camera frame.
+
+    Attributes:
+        points_cam: (3, M) float32 points (rows x, y, z) in the camera frame at
+            ``stamp_ns``, m; ``points_cam.T`` is the usual (M, 3).
+        sweep_id: (M,) int16 position in ``stamps_ns`` of the sweep each point comes from.
+        stamps_ns: Stamps of the merged sweeps, oldest first.
+        reference: Position in ``stamps_ns`` of the sweep nearest to ``stamp_ns``.
+        stamp_ns: The camera stamp the points are expressed at.
+    """
+
+    points_cam: np.ndarray
+    sweep_id: np.ndarray
+    stamps_ns: tuple[int, ...]
+    reference: int
+    stamp_ns: int
+
+
+class SweepBuffer:
+    """Ring buffer of the last ``capacity`` sweeps, stored culled in their camera frame.
+
+    Args:
+        capacity: Number of sweeps kept (N >= 1); change it with :meth:`resize`.
+        K: (3, 3) float64 camera intrinsics.
+        size: (width, height) of the camera image.
+        T_cam_lidar: (4, 4) float64 camera <- LiDAR extrinsics.
+        margin_px: Culling margin around the image, pixels (ego-motion brings points from
+            just outside the frustum into view).
+        min_depth_m: Points nearer than this to the camera are culled.
+
+    Raises:
+        ConfigError: On a capacity below 1.
+    """
+
+    def __init__(self, capacity: int, K: np.ndarray, size: tuple[int, int],
+                 T_cam_lidar: np.ndarray, *, margin_px: float = 0.0,
+                 min_depth_m: float = 0.5) -> None:
+        self.K = np.asarray(K, np.float64)
+        self.size = (int(size[0]), int(size[1]))
+        self.T_cam_lidar = np.asarray(T_cam_lidar, np.float64)
+        self.margin_px = float(margin_px)
+        self.min_depth_m = float(min_depth_m)
+        self._sweeps: deque = deque()
+        self._capacity = 0
+        self.resize(capacity)
+
+    @property
+    def capacity(self) -> int:
+        """The number of sweeps kept."""
+        return self._capacity
+
+    def __len__(self) -> int:
+        return len(self._sweeps)
+
+    @property
+    def stamps_ns(self) -> tuple[int, ...]:
+        """Stamps of the stored sweeps, in arrival order."""
+        return tuple(stamp for stamp, _ in self._sweeps)
+
+    def resize(self, capacity: int) -> None:
+        """Change the number of sweeps kept; shrinking drops the oldest ones.
+
+        Raises:
+            ConfigError: On a capacity below 1.
+        """
+        if int(capacity) < 1:
+            raise ConfigError(f'the sweep buffer needs a capacity >= 1, got {capacity}')
+        self._capacity = int(capacity)
+        while len(self._sweeps) > self._capacity:
+            self._sweeps.popleft()
+
+    def clear(self) -> None:
+        """Drop every stored sweep."""
+        self._sweeps.clear()
+
+    def add(self, stamp_ns: int, points_lidar: np.ndarray) -> int:
+        """Store one sweep: move it into the camera frame and cull it to the frustum.
+
+        Args:
+            stamp_ns: Sweep stamp (the time the LiDAR faced the camera's view), int ns.
+            points_lidar: (N, 3+) float points in the LiDAR frame, m (extra columns, e.g.
+                reflectance, are ignored).
+
+        Returns:
+            The number of points kept.
+        """
+        xyz = np.asarray(points_lidar)[:, :3]
+        points_cam = transform_rows(self.T_cam_lidar, xyz.T.astype(np.float32))
+        keep = cull_to_frustum(points_cam.T, self.K, self.size, margin_px=self.margin_px,
+                               min_depth_m=self.min_depth_m)
+        # Stored as (3, N) rows: every later transform is nine row-wise multiply-adds.
+        points_cam = np.ascontiguousarray(points_cam[:, keep])
+        self._sweeps.append((int(stamp_ns), points_cam))
+        if len(self._sweeps) > self._capacity:
+            self._sweeps.popleft()
+        return points_cam.shape[1]
+
+    def merged(self, stamp_ns: int, pose_fn: PoseFn, count: 'int | None' = None
+               ) -> MergedSweeps:
+        """Merge the stored sweeps nearest in time to ``stamp_ns`` into camera frame there.
+
+        Args:
+            stamp_ns: The camera stamp to register into, int ns.
+            pose_fn: ``pose_fn(sweep_stamp_ns, stamp_ns) -> T_cam@stamp_cam@sweep`` (4x4).
+            count: Use at most this many sweeps (nearest in time first); all if None.
+
+        Returns:
+            The :class:`MergedSweeps`; sweeps without ego-motion (EgoMotionError) are left
+            out, so it may hold fewer sweeps, or none (then ``points_cam`` is empty).
+        """
+        stamp_ns = int(stamp_ns)
+        chosen = sorted(self._sweeps, key=lambda s: (abs(s[0] - stamp_ns), -s[0]))
+        chosen = sorted(chosen[:count if count is not None else len(chosen)])
+        poses, parts, stamps = [], [], []
+        for stamp, points in chosen:
+            if stamp == stamp_ns:
+                poses.append(None)
+            else:
+                try:
+                    poses.append(pose_fn(stamp, stamp_ns))
+                except EgoMotionError as exc:
+                    _LOG.debug('sweep at %d ns left out: %s', stamp, exc)
+                    continue
+            parts.append(points)
+            stamps.append(stamp)
+        if not parts:
+            return MergedSweeps(np.zeros((3, 0), np.float32), np.zeros(0, np.int16), (), -1,
+                                stamp_ns)
+        counts = [p.shape[1] for p in parts]
+        out = np.empty((3, sum(counts)), np.float32)
+        start = 0
+        for T, points, n in zip(poses, parts, counts):
+            if T is None:
+                out[:, start:start + n] = points
+            else:
+                transform_rows(T, points, out[:, start:start + n])
+            start += n
+        sweep_id = np.repeat(np.arange(len(parts), dtype=np.int16), counts)
+        reference = int(np.argmin([abs(s - stamp_ns) for s in stamps]))
+        return MergedSweeps(out, sweep_id, tuple(stamps), reference, stamp_ns)

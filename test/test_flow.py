@@ -1,0 +1,109 @@
+"""Known-answer tests of the Eq. 1 flow and the confidence cues (sparse_enhance.core.flow)."""
+
+import numpy as np
+import pytest
+
+from sparse_enhance.core.flow import (depth_flow, flow_confidence, photometric_confidence,
+                                      sweep_confidence)
+from sparse_enhance.core.imu import euler_to_matrix
+
+K = np.array([[700.0, 0.0, 320.0], [0.0, 690.0, 120.0], [0.0, 0.0, 1.0]])
+SIZE = (640, 240)
+
+
+def _random_points(rng: np.random.Generator, n: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    uv = np.stack([rng.uniform(0, 639, n), rng.uniform(0, 239, n)], axis=1)
+    depth = rng.uniform(2.0, 60.0, n)
+    rays = np.linalg.solve(K, np.concatenate([uv, np.ones((n, 1))], axis=1).T).T
+    return rays * depth[:, None], uv
+
+
+def test_identity_motion_gives_zero_flow():
+    points, _ = _random_points(np.random.default_rng(0))
+    flow, valid = depth_flow(points, np.eye(4), K, SIZE)
+    assert valid.all()
+    np.testing.assert_array_equal(flow, 0.0)
+
+
+def test_pure_rotation_gives_the_homography():
+    points, uv = _random_points(np.random.default_rng(1))
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(0.01, -0.02, 0.015)
+    flow, valid = depth_flow(points, T, K)
+    H = K @ T[:3, :3] @ np.linalg.inv(K)
+    mapped = (H @ np.concatenate([uv, np.ones((len(uv), 1))], axis=1).T).T
+    expected = mapped[:, :2] / mapped[:, 2:] - uv
+    assert valid.all()
+    np.testing.assert_allclose(flow, expected, atol=2e-3)
+
+
+@pytest.mark.parametrize('t', [(0.5, 0.0, 0.0), (0.2, -0.1, 1.0), (0.0, 0.0, -0.8)])
+def test_translation_on_fronto_parallel_plane_gives_analytic_flow(t):
+    d = 10.0
+    u, v = np.meshgrid(np.arange(0, 640, 37.0), np.arange(0, 240, 29.0))
+    u, v = u.ravel(), v.ravel()
+    points = np.stack([(u - K[0, 2]) * d / K[0, 0], (v - K[1, 2]) * d / K[1, 1],
+                       np.full_like(u, d)], axis=1)
+    T = np.eye(4)
+    T[:3, 3] = t
+    flow, valid = depth_flow(points, T, K)
+    # A plane Z = d moved by t: u' - cx = ((u - cx) d + fx tx) / (d + tz), same for v.
+    expected_u = ((u - K[0, 2]) * d + K[0, 0] * t[0]) / (d + t[2]) + K[0, 2] - u
+    expected_v = ((v - K[1, 2]) * d + K[1, 1] * t[1]) / (d + t[2]) + K[1, 2] - v
+    assert valid.all()
+    np.testing.assert_allclose(flow[:, 0], expected_u, atol=2e-3)
+    np.testing.assert_allclose(flow[:, 1], expected_v, atol=2e-3)
+
+
+def test_points_leaving_frame_k_are_invalid_with_zero_flow():
+    points = np.array([[0.0, 0.0, 10.0], [4.3, 0.0, 10.0]])   # u = 320 and 621
+    T = np.eye(4)
+    T[0, 3] = 0.5                                            # +35 px
+    flow, valid = depth_flow(points, T, K, SIZE)
+    np.testing.assert_array_equal(valid, [True, False])
+    np.testing.assert_allclose(flow[0], [35.0, 0.0], atol=1e-4)
+    np.testing.assert_array_equal(flow[1], 0.0)
+    T[2, 3] = -10.0                                          # both behind camera k
+    assert not depth_flow(points, T, K)[1].any()
+
+
+def test_sweep_confidence_flags_a_moving_object():
+    size = (64, 32)
+    u, v = np.meshgrid(np.arange(64.0), np.arange(32.0))
+    uv = np.stack([u.ravel(), v.ravel()], axis=1)
+    wall = np.full(len(uv), 20.0)
+    car = (u.ravel() >= 16) & (u.ravel() < 32) & (v.ravel() >= 8) & (v.ravel() < 24)
+    depth_now = np.where(car, 8.0, wall)            # reference sweep: car at 8 m
+    depth_before = np.where(car, 6.0, wall)         # older sweep: the car was at 6 m
+    conf = sweep_confidence(np.concatenate([uv, uv]), np.concatenate([depth_before, depth_now]),
+                            np.repeat([0, 1], len(uv)), 1, size, cell=8)
+    assert conf.shape == (32, 64)
+    np.testing.assert_array_equal(conf[8:24, 16:32], 0.0)
+    np.testing.assert_array_equal(conf[:, 40:], 1.0)
+    # A static scene registers onto itself: full confidence.
+    static = sweep_confidence(np.concatenate([uv, uv]), np.concatenate([wall, wall]),
+                              np.repeat([0, 1], len(uv)), 1, size, cell=8)
+    np.testing.assert_array_equal(static, 1.0)
+
+
+def test_photometric_confidence_flags_a_wrong_patch():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 100, (64, 96, 3), dtype=np.uint8)
+    warped = image.copy()
+    warped[16:48, 32:64] += 120
+    mask = np.ones((64, 96), bool)
+    mask[:, :8] = False
+    conf = photometric_confidence(image, warped, mask, scale=4)
+    assert conf[:, 70:].min() > 0.99 and conf[24:40, 40:56].max() < 0.1
+    assert not conf[:, :8].any()
+
+
+def test_flow_confidence_combines_and_masks():
+    a = np.full((2, 2), 0.5, np.float32)
+    b = np.array([[1.0, 0.0], [0.5, 1.0]], np.float32)
+    valid = np.array([[True, True], [True, False]])
+    np.testing.assert_allclose(flow_confidence(geometric=a, photometric=b, valid=valid),
+                               [[0.5, 0.0], [0.25, 0.0]])
+    np.testing.assert_allclose(flow_confidence(valid=valid), valid.astype(np.float32))
+    with pytest.raises(ValueError, match='at least one'):
+        flow_confidence()

@@ -1,0 +1,117 @@
+"""End-to-end known answers of the composed front-end (sparse_enhance.core.frontend)."""
+
+import numpy as np
+import pytest
+
+from sparse_enhance.core.flow import depth_flow
+from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+from sparse_enhance.core.imu import invert_transform
+from sparse_enhance.core.projection import project_points
+from sparse_enhance.core.warp import warp_blocks
+from sparse_enhance.errors import ConfigError, EgoMotionError
+
+W, H = 64, 48
+K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
+T_CAM_LIDAR = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0],
+                        [0.0, 0.0, 0.0, 1.0]])
+MS = 1_000_000
+WALL_M = 10.0
+STEP_M = 0.1   # the car drives 0.1 m to its left per frame: the wall shifts 1 px right
+
+
+def _wall_lidar(rng: np.random.Generator) -> np.ndarray:
+    """Points on an (endless) wall 10 m ahead, in the LiDAR frame (LiDAR = IMU frame)."""
+    u = rng.uniform(-10.0, W + 10.0, 4000)
+    v = rng.uniform(-0.5, H - 0.5, 4000)
+    cam = np.stack([(u - K[0, 2]) * WALL_M / K[0, 0], (v - K[1, 2]) * WALL_M / K[1, 1],
+                    np.full_like(u, WALL_M)], axis=1)
+    return cam @ invert_transform(T_CAM_LIDAR)[:3, :3].T
+
+
+def _pose(frame: int) -> np.ndarray:
+    T = np.eye(4)
+    T[1, 3] = STEP_M * frame          # IMU y is left
+    return T
+
+
+def _frames(n: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(1)
+    texture = rng.integers(0, 255, (H, W + 2 * n, 3), dtype=np.uint8)
+    return [np.ascontiguousarray(texture[:, n - i:n - i + W]) for i in range(n)]
+
+
+def _front_end(n: int = 5, **kwargs) -> FlowFrontEnd:
+    rng = np.random.default_rng(0)
+    fe = FlowFrontEnd(FrontEndConfig(egomotion='pose', **kwargs), K, (W, H), T_CAM_LIDAR,
+                      T_CAM_LIDAR)
+    for i in range(n):
+        fe.add_pose(i * 100 * MS, _pose(i))
+        # Every sweep sees the static wall from where the car is.
+        fe.add_sweep(i * 100 * MS, _wall_lidar(rng))
+    return fe
+
+
+@pytest.mark.parametrize('block', [1, 3, 7])
+def test_static_wall_gives_the_analytic_flow_and_an_exact_warp(block):
+    frames = _frames(5)
+    fe = _front_end(block_size=block, confidence='both')
+    out = fe.process(200 * MS, frames[2], [(100 * MS, frames[1]), (300 * MS, frames[3])])
+    assert out.sweeps_used == tuple(i * 100 * MS for i in range(5))
+    for result, offset in zip(out.results, (-1, 1)):
+        valid = result.valid
+        assert valid.mean() > 0.9
+        np.testing.assert_allclose(result.flow[valid], np.tile([offset, 0.0], (valid.sum(), 1)),
+                                   atol=1e-3)
+        np.testing.assert_allclose(result.depth[valid], WALL_M, atol=1e-3)
+        inner = valid.copy()
+        inner[:, :2] = inner[:, -2:] = False
+        np.testing.assert_array_equal(result.warped[inner], frames[2][inner])
+        # A static scene keeps full confidence from both cues.
+        assert result.confidence[inner].min() > 0.9
+        assert not result.confidence[~valid].any()
+    assert out.sparse_depth[out.sparse_depth > 0].size > 0.3 * W * H
+
+
+def test_front_end_matches_the_public_building_blocks():
+    fe = _front_end(block_size=5, confidence='none')
+    out = fe.flows(200 * MS, [100 * MS, 400 * MS])
+    merged = fe.merged(200 * MS)
+    uv, depth, index = project_points(merged.points_cam.T, K, (W, H), min_depth_m=0.5)
+    for result in out.results:
+        point_flow, point_valid = depth_flow(merged.points_cam.T[index], result.T_camk_camt, K,
+                                             (W, H))
+        flow, covered, block_depth = warp_blocks(uv, point_flow, depth, 5, (W, H))
+        np.testing.assert_allclose(result.flow, flow, atol=1e-5)
+        np.testing.assert_allclose(result.depth, block_depth, atol=1e-6)
+        assert result.warped is None
+        assert (result.valid <= covered).all() and result.valid.sum() > 0.9 * covered.sum()
+
+
+def test_causal_mode_and_run_time_settings():
+    config = FrontEndConfig(mode='causal')
+    assert config.neighbour_offsets == (-1, -2)
+    assert FrontEndConfig().neighbour_offsets == (-1, 1)
+    fe = _front_end(num_sweeps=2)
+    assert len(fe.merged(200 * MS).stamps_ns) == 2
+    fe.num_sweeps = 4
+    assert fe.sweeps.capacity == 5
+    fe.block_size = 7
+    assert fe.block_size == 7
+    with pytest.raises(ConfigError, match='block_size'):
+        fe.block_size = 4
+
+
+@pytest.mark.parametrize('kwargs,match', [({'block_size': 4}, 'odd'),
+                                          ({'block_size': 17}, 'block_size'),
+                                          ({'egomotion': 'gps'}, 'egomotion'),
+                                          ({'num_sweeps': 0}, 'num_sweeps'),
+                                          ({'confidence': 'maybe'}, 'confidence')])
+def test_bad_config_raises(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        FrontEndConfig(**kwargs)
+
+
+def test_missing_egomotion_raises():
+    fe = _front_end(3)
+    with pytest.raises(EgoMotionError):
+        fe.flows(100 * MS, [900 * MS])

@@ -1,0 +1,83 @@
+"""Tests of the sweep ring buffer (sparse_enhance.core.sweeps)."""
+
+import numpy as np
+import pytest
+
+from sparse_enhance.core.sweeps import SweepBuffer
+from sparse_enhance.errors import ConfigError, EgoMotionError
+
+K = np.array([[100.0, 0.0, 20.0], [0.0, 100.0, 10.0], [0.0, 0.0, 1.0]])
+SIZE = (40, 20)
+# LiDAR x forward, y left, z up -> camera x right, y down, z forward.
+T_CAM_LIDAR = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0],
+                        [0.0, 0.0, 0.0, 1.0]])
+
+
+def _buffer(capacity: int = 3, **kwargs) -> SweepBuffer:
+    return SweepBuffer(capacity, K, SIZE, T_CAM_LIDAR, **kwargs)
+
+
+def _translation(dz: float) -> np.ndarray:
+    T = np.eye(4)
+    T[2, 3] = dz
+    return T
+
+
+def test_add_culls_to_the_frustum_once_with_margin():
+    points_lidar = np.array([[10.0, 0.0, 0.0, 0.5],     # centre of the image
+                             [-5.0, 0.0, 0.0, 0.5],     # behind
+                             [10.0, -2.3, 0.0, 0.5],    # u = 43: 3.5 px outside
+                             [10.0, 50.0, 0.0, 0.5]])   # far outside
+    assert _buffer().add(0, points_lidar) == 1
+    buffer = _buffer(margin_px=5.0)
+    assert buffer.add(0, points_lidar) == 2
+    merged = buffer.merged(0, lambda a, b: np.eye(4))
+    np.testing.assert_allclose(merged.points_cam.T, [[0.0, 0.0, 10.0], [2.3, 0.0, 10.0]],
+                               atol=1e-6)
+
+
+def test_ring_buffer_keeps_the_newest_and_resizes():
+    buffer = _buffer(3)
+    for i in range(5):
+        buffer.add(i, np.array([[10.0 + i, 0.0, 0.0]]))
+    assert buffer.stamps_ns == (2, 3, 4) and len(buffer) == 3
+    buffer.resize(2)
+    assert buffer.stamps_ns == (3, 4) and buffer.capacity == 2
+    buffer.resize(4)
+    buffer.add(5, np.array([[10.0, 0.0, 0.0]]))
+    assert buffer.stamps_ns == (3, 4, 5)
+    with pytest.raises(ConfigError, match='capacity'):
+        buffer.resize(0)
+
+
+def test_merged_registers_with_the_pose_and_picks_nearest_sweeps():
+    buffer = _buffer(4)
+    for i in range(4):
+        # A static point 1 m nearer in every sweep: the car drives 1 m per 100 ns.
+        buffer.add(i * 100, np.array([[13.0 - i, 0.0, 0.0]]))
+
+    def pose_fn(stamp_from, stamp_to):
+        return _translation(-(stamp_to - stamp_from) / 100.0)
+
+    merged = buffer.merged(200, pose_fn)
+    np.testing.assert_allclose(merged.points_cam[2], [11.0, 11.0, 11.0, 11.0], atol=1e-6)
+    assert merged.stamps_ns == (0, 100, 200, 300) and merged.reference == 2
+    np.testing.assert_array_equal(merged.sweep_id, [0, 1, 2, 3])
+    two = buffer.merged(200, pose_fn, count=2)
+    assert two.stamps_ns == (200, 300)
+
+
+def test_sweeps_without_egomotion_are_left_out():
+    buffer = _buffer(3)
+    for i in range(3):
+        buffer.add(i, np.array([[10.0, 0.0, 0.0]]))
+
+    def pose_fn(stamp_from, stamp_to):
+        if stamp_from == 0:
+            raise EgoMotionError('gap')
+        return np.eye(4)
+
+    merged = buffer.merged(2, pose_fn)
+    assert merged.stamps_ns == (1, 2) and merged.points_cam.shape == (3, 2)
+    empty = _buffer(2).merged(0, pose_fn)
+    assert empty.points_cam.shape == (3, 0) and empty.reference == -1

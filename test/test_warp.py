@@ -1,0 +1,73 @@
+"""Known-answer tests of sparse_enhance.core.warp (blocked fill, backward warp)."""
+
+import numpy as np
+import pytest
+
+from sparse_enhance.core.warp import backward_warp, block_winners, warp_blocks
+from sparse_enhance.errors import ConfigError
+
+SIZE = (12, 9)
+
+
+@pytest.mark.parametrize('block', [1, 3, 5, 7])
+def test_isolated_point_fills_its_block(block):
+    uv = np.array([[6.0, 4.0]], np.float32)
+    flow, valid, depth = warp_blocks(uv, np.array([[1.5, -2.0]], np.float32),
+                                     np.array([4.0], np.float32), block, SIZE)
+    r = block // 2
+    expected = np.zeros((9, 12), bool)
+    expected[4 - r:4 + r + 1, 6 - r:6 + r + 1] = True
+    np.testing.assert_array_equal(valid, expected)
+    np.testing.assert_allclose(flow[valid], np.tile([1.5, -2.0], (block * block, 1)))
+    assert not flow[~valid].any() and not depth[~valid].any()
+    np.testing.assert_allclose(depth[valid], 4.0)
+
+
+def test_blocked_fill_keeps_the_nearer_point():
+    uv = np.array([[4.0, 4.0], [6.0, 4.0]], np.float32)
+    flows = np.array([[1.0, 0.0], [-1.0, 0.0]], np.float32)
+    for near in (0, 1):
+        depth = np.array([10.0, 10.0], np.float32)
+        depth[near] = 2.0
+        flow, valid, out_depth = warp_blocks(uv, flows, depth, 3, SIZE)
+        # Column 5 lies in both 3x3 blocks: the nearer point's flow wins there.
+        np.testing.assert_allclose(flow[3:6, 5], np.tile(flows[near], (3, 1)))
+        np.testing.assert_allclose(out_depth[3:6, 5], 2.0)
+        far = 1 - near
+        np.testing.assert_allclose(flow[4, [3, 7][far]], flows[far])
+
+
+def test_block_winners_valid_and_gather():
+    uv = np.array([[0.0, 0.0], [11.0, 8.0]], np.float32)
+    winners = block_winners(uv, np.array([1.0, 2.0], np.float32), 3, SIZE)
+    assert winners.valid().sum() == 8   # two corner blocks, 2x2 pixels each inside
+    ids = winners.gather(np.array([7, 9], np.int32), empty=-1)
+    assert ids[0, 0] == 7 and ids[8, 11] == 9 and ids[4, 5] == -1
+
+
+@pytest.mark.parametrize('block', [0, 2, 17])
+def test_bad_block_size_raises(block):
+    with pytest.raises(ConfigError, match='block size'):
+        block_winners(np.zeros((1, 2), np.float32), np.ones(1, np.float32), block, SIZE)
+
+
+def test_backward_warp_constant_shift():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (9, 12, 3), dtype=np.uint8)
+    flow = np.zeros((9, 12, 2), np.float32)
+    flow[..., 0] = 2.0    # frame t at p is frame k at p + (2, 0)
+    warped, mask = backward_warp(image, flow, np.ones((9, 12), bool))
+    np.testing.assert_array_equal(warped[:, :10], image[:, 2:])
+    assert mask[:, :10].all() and not mask[:, 10:].any()
+    assert not warped[:, 10:].any()
+
+
+def test_backward_warp_bilinear_half_pixel():
+    image = np.tile(np.arange(12, dtype=np.float32) * 10.0, (9, 1))
+    flow = np.zeros((9, 12, 2), np.float32)
+    flow[..., 0] = 0.5
+    valid = np.ones((9, 12), bool)
+    valid[0] = False
+    warped, mask = backward_warp(image, flow, valid)
+    np.testing.assert_allclose(warped[1:, :11], image[1:, :11] + 5.0, atol=0.01)
+    assert not mask[0].any() and not warped[0].any()
