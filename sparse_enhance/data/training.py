@@ -1,0 +1,343 @@
+"""Training samples of the enhancement networks: degraded frame triples with their flows.
+
+A sample is built from three consecutive frames t-1, t, t+1 of a KITTI-layout drive (real or
+synthetic): all three are degraded for the task (one degradation strength drawn per sample, so
+the three frames look like one video; noise is independent per frame), the flow front-end runs
+on the degraded resolution exactly as at inference (``core.frontend.FlowFrontEnd`` fed with the
+drive's OXTS IMU / velocities and Velodyne sweeps as they would arrive), and the arrays of the
+network input contract (sparse_enhance/nets/__init__.py) are stored with the clean target in
+one ``.npz`` per sample under a cache folder, so that epochs only read and crop.
+
+Flow sources: ``'depth'`` (the paper's depth flow, Ours-S / Ours-M, with ``num_sweeps`` and
+``block_size``), ``'dis'`` (OpenCV DIS optical flow between the degraded frames, confidence 1
+where the flow lands inside frame k), ``'none'`` (single-frame and VEFusion, which need no
+warp; the sparse depth of the merged sweeps is stored for VEFusion all the same).
+
+Arrays of a sample (h x w: the degraded input size; H x W: the target size)::
+
+    current (h, w, 3) uint8, unwarped / warped (T, h, w, 3) uint8, mask (T, h, w) bool,
+    confidence (T, h, w) uint8 (x 255), depth (h, w) float16 (metres / 80, 0 where none),
+    target (H, W, 3) uint8, frame () int (index of frame t in the drive)
+"""
+
+import dataclasses
+from dataclasses import dataclass
+import hashlib
+import json
+import logging
+import math
+import os
+from pathlib import Path
+import tempfile
+from typing import Dict, Iterator, List, Optional, Sequence, Tuple
+
+import cv2
+import numpy as np
+
+from sparse_enhance.data import degrade as deg
+from sparse_enhance.data.kitti import KittiDrive, OxtsRecord
+from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
+
+_LOG = logging.getLogger(__name__)
+
+FLOW_SOURCES = ('depth', 'dis', 'none')
+#: Depth normalisation of the network input contract.
+DEPTH_SCALE_M = 80.0
+SAMPLE_VERSION = 1
+_KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
+
+
+@dataclass(frozen=True)
+class SampleSpec:
+    """How the samples of one training run are made (part of the cache key).
+
+    Attributes:
+        task: 'sr', 'deblur' or 'denoise'.
+        flow: Flow source: 'depth', 'dis' or 'none'.
+        num_sweeps: LiDAR sweeps the depth front-end merges (1 = Ours-S, 5 = Ours-M).
+        block_size: Blocked-warping block b (odd).
+        egomotion: Ego-motion source of the front-end ('paper', 'velocity' or 'pose').
+        mode: 'centered' (t-1, t+1) or 'causal' (t-1, t-2).
+        seed: Seed of the degradations (one stream per sample, from (seed, frame)).
+    """
+
+    task: str
+    flow: str = 'depth'
+    num_sweeps: int = 5
+    block_size: int = 3
+    egomotion: str = 'paper'
+    mode: str = 'centered'
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.task not in deg.TASKS:
+            raise ConfigError(f'task must be one of {deg.TASKS}, got {self.task!r}')
+        if self.flow not in FLOW_SOURCES:
+            raise ConfigError(f'flow must be one of {FLOW_SOURCES}, got {self.flow!r}')
+        if self.mode not in ('centered', 'causal'):
+            raise ConfigError(f"mode must be 'centered' or 'causal', got {self.mode!r}")
+        if self.block_size < 1 or self.block_size % 2 != 1:
+            raise ConfigError(f'block_size must be odd and positive, got {self.block_size}')
+        if self.num_sweeps < 1:
+            raise ConfigError(f'num_sweeps must be >= 1, got {self.num_sweeps}')
+
+    @property
+    def offsets(self) -> Tuple[int, int]:
+        """Frame offsets of the temporal frames."""
+        return (-1, 1) if self.mode == 'centered' else (-1, -2)
+
+    def key(self, drive_dir: Path) -> str:
+        """Return a short stable hash of this spec and a drive folder (the cache folder name)."""
+        text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
+                           **dataclasses.asdict(self)}, sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def _body_velocity(record: OxtsRecord) -> np.ndarray:
+    # vf, vl, vu are in the level heading frame; the IMU frame tilts by roll and pitch.
+    level_R_body = _rpy_matrix(record.roll, record.pitch, 0.0)
+    return level_R_body.T @ np.array([record.vf, record.vl, record.vu])
+
+
+def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
+                   size: Tuple[int, int]) -> 'object':
+    """Build the depth front-end of a drive and feed it every IMU / velocity / pose record.
+
+    IMU samples use OXTS's body triads (wx, wy, wz; ax, ay, az), as the bag converter does;
+    sweeps are fed later, frame by frame, as at inference.
+
+    Args:
+        drive: The drive.
+        spec: The sample spec (num_sweeps, block_size, egomotion, mode).
+        K: 3x3 intrinsics of the degraded images.
+        size: (width, height) of the degraded images.
+
+    Returns:
+        The core.frontend.FlowFrontEnd.
+    """
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    config = FrontEndConfig(num_sweeps=spec.num_sweeps, block_size=spec.block_size,
+                            mode=spec.mode, egomotion=spec.egomotion)
+    front = FlowFrontEnd(config, K, size, drive.calib.T_cam2_velo, drive.calib.T_cam2_imu)
+    records = drive.oxts_records
+    poses = drive.oxts_poses() if spec.egomotion == 'pose' else None
+    for i, (stamp, record) in enumerate(zip(drive.oxts_stamps_ns, records)):
+        front.add_imu(int(stamp), np.array([record.wx, record.wy, record.wz]),
+                      np.array([record.ax, record.ay, record.az]))
+        front.add_velocity(int(stamp), _body_velocity(record))
+        if poses is not None:
+            front.add_pose(int(stamp), poses[i])
+    return front
+
+
+def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    """Compute the OpenCV DIS optical flow of frame t towards frame k (the DIS-flow baseline).
+
+    Args:
+        image_t: (H, W, 3) uint8 frame t.
+        image_k: (H, W, 3) uint8 temporal frame k.
+
+    Returns:
+        ``(flow, valid)``: (H, W, 2) float32 on frame t's grid (pixel p of t is seen at
+        p + flow in k) and (H, W) bool, true where p + flow lies inside frame k.
+    """
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    gray_t = cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
+    gray_k = cv2.cvtColor(image_k, cv2.COLOR_RGB2GRAY)
+    flow = dis.calc(gray_t, gray_k, None).astype(np.float32)
+    height, width = gray_t.shape
+    x = np.arange(width, dtype=np.float32)[None, :] + flow[..., 0]
+    y = np.arange(height, dtype=np.float32)[:, None] + flow[..., 1]
+    valid = (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
+    return flow, valid
+
+
+def _degrade_triple(images: Sequence[np.ndarray], task: str,
+                    rng: np.random.Generator) -> List[np.ndarray]:
+    """Degrade the frames of one sample with one drawn strength (noise drawn per frame)."""
+    config = deg.DegradeConfig()
+    if task == 'deblur':
+        sigma = float(rng.uniform(*config.blur_sigma_train))
+        config = dataclasses.replace(config, blur_sigma_train=(sigma, sigma))
+    elif task == 'denoise':
+        sigma = float(rng.uniform(*config.noise_sigma_train))
+        config = dataclasses.replace(config, noise_sigma_train=(sigma, sigma))
+    return [deg.degrade(im, task, rng=rng, train=True, config=config) for im in images]
+
+
+def build_samples(drive: KittiDrive, spec: SampleSpec,
+                  frames: Optional[Sequence[int]] = None) -> Iterator[Dict[str, np.ndarray]]:
+    """Build the samples of a drive, in increasing frame order.
+
+    Args:
+        drive: The drive (its images are the clean targets).
+        spec: How to make them.
+        frames: Indices of the frames t to use (default: every frame whose temporal frames
+            exist). Frames without ego-motion are skipped with a warning.
+
+    Yields:
+        One dict of arrays per sample (see the module docstring).
+    """
+    from sparse_enhance.core.warp import backward_warp
+    offsets = spec.offsets
+    lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
+    wanted = sorted(set(range(lo, hi) if frames is None else
+                        (f for f in frames if lo <= f < hi)))
+    if not wanted:
+        return
+    probe = deg.degrade(drive.image(wanted[0]), spec.task)
+    height, width = probe.shape[:2]
+    K = deg.degraded_intrinsics(drive.calib.K, spec.task)
+    front = make_front_end(drive, spec, K, (width, height))
+    fed = -1
+    for t in wanted:
+        last = t + max(max(offsets), 0)
+        for i in range(fed + 1, last + 1):
+            front.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
+        fed = max(fed, last)
+        rng = np.random.default_rng([spec.seed, t])
+        indices = [t] + [t + o for o in offsets]
+        clean = [drive.image(i) for i in indices]
+        degraded = _degrade_triple(clean, spec.task, rng)
+        current, temporal = degraded[0], degraded[1:]
+        stamps = [int(drive.camera_stamps_ns[i]) for i in indices]
+        try:
+            flows = front.process(stamps[0], current, list(zip(stamps[1:], temporal)))
+        except EgoMotionError as exc:
+            _LOG.warning('%s frame %d skipped: %s', drive.drive_dir, t, exc)
+            continue
+        num = len(offsets)
+        warped = np.zeros((num, height, width, 3), np.uint8)
+        mask = np.zeros((num, height, width), bool)
+        confidence = np.zeros((num, height, width), np.float32)
+        for k, (image_k, result) in enumerate(zip(temporal, flows.results)):
+            if spec.flow == 'depth':
+                warped[k], mask[k] = result.warped, result.valid
+                confidence[k] = np.where(result.valid, result.confidence, 0.0)
+            elif spec.flow == 'dis':
+                flow, valid = dis_flow(current, image_k)
+                warped[k], mask[k] = backward_warp(image_k, flow, valid)
+                confidence[k] = mask[k]
+        sparse = flows.sparse_depth if flows.sparse_depth is not None else np.zeros(
+            (height, width), np.float32)
+        yield {
+            'current': current, 'unwarped': np.stack(temporal), 'warped': warped,
+            'mask': mask, 'confidence': np.round(confidence * 255).astype(np.uint8),
+            'depth': (sparse / DEPTH_SCALE_M).astype(np.float16),
+            'target': deg.target_for(clean[0], spec.task), 'frame': np.array(t),
+        }
+
+
+def _save_npz(path: Path, arrays: Dict[str, np.ndarray]) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def cache_samples(drive_dir: 'Path | str', spec: SampleSpec, cache_dir: 'Path | str', *,
+                  frames: Optional[Sequence[int]] = None, progress: bool = False) -> List[Path]:
+    """Build (or reuse) the cached samples of one drive.
+
+    Samples live in ``cache_dir / <spec.key(drive)> / frame_%06d.npz``; existing files are
+    reused, so an interrupted run resumes and later epochs cost no front-end work.
+
+    Args:
+        drive_dir: A KITTI-layout drive folder.
+        spec: How to make the samples.
+        cache_dir: The cache root.
+        frames: Frames t to use (default: all usable).
+        progress: Show a tqdm bar (stderr).
+
+    Returns:
+        The sample files, in frame order.
+
+    Raises:
+        DataError: The drive cannot be read.
+    """
+    drive = KittiDrive(Path(drive_dir))
+    folder = Path(cache_dir) / spec.key(drive.drive_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    offsets = spec.offsets
+    lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
+    wanted = sorted(set(range(lo, hi) if frames is None else
+                        (f for f in frames if lo <= f < hi)))
+    (folder / 'spec.json').write_text(json.dumps(
+        {'drive': str(drive.drive_dir), **dataclasses.asdict(spec)}, indent=1))
+    missing = [t for t in wanted if not (folder / f'frame_{t:06d}.npz').is_file()]
+    if missing:
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(missing), desc=f'samples {drive.drive_dir.name}', unit='frame')
+        for sample in build_samples(drive, spec, missing):
+            _save_npz(folder / f'frame_{int(sample["frame"]):06d}.npz', sample)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+    return [p for p in (folder / f'frame_{t:06d}.npz' for t in wanted) if p.is_file()]
+
+
+def load_sample(path: 'Path | str') -> Dict[str, np.ndarray]:
+    """Read one cached sample.
+
+    Args:
+        path: The .npz file.
+
+    Returns:
+        Its arrays (see the module docstring).
+
+    Raises:
+        DataError: Missing, unreadable or incomplete file.
+    """
+    path = Path(path)
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError) as exc:
+        raise DataError(path, f'cannot read sample ({exc})') from exc
+    missing = [k for k in _KEYS if k not in arrays]
+    if missing:
+        raise DataError(path, f'sample lacks {missing}')
+    return arrays
+
+
+def random_crop(sample: Dict[str, np.ndarray], crop_hw: Tuple[int, int], upscale: int,
+                rng: np.random.Generator) -> Dict[str, np.ndarray]:
+    """Crop a sample at a random position (input coordinates; the target follows x upscale).
+
+    Args:
+        sample: Arrays of one sample.
+        crop_hw: (height, width) of the crop in input pixels (clipped to the input size).
+        upscale: Target / input size ratio (4 for SR, else 1).
+        rng: Randomness of the position.
+
+    Returns:
+        The cropped arrays (views).
+    """
+    height, width = sample['current'].shape[:2]
+    ch, cw = min(crop_hw[0], height), min(crop_hw[1], width)
+    y = int(rng.integers(0, height - ch + 1))
+    x = int(rng.integers(0, width - cw + 1))
+    out = {'current': sample['current'][y:y + ch, x:x + cw],
+           'depth': sample['depth'][y:y + ch, x:x + cw]}
+    for key in ('unwarped', 'warped', 'mask', 'confidence'):
+        out[key] = sample[key][:, y:y + ch, x:x + cw]
+    s = upscale
+    out['target'] = sample['target'][y * s:(y + ch) * s, x * s:(x + cw) * s]
+    return out

@@ -1,0 +1,508 @@
+r"""``sparse-enhance train``: train one enhancement network from a YAML config.
+
+Usage::
+
+    sparse-enhance train --config config/train/sr_ours_m.yaml [--resume] [--device cpu|cuda]
+
+The config (schema: :class:`TrainConfig`, validated at load) names the task and method, the
+training data (KITTI raw drive folders and/or seeds of synthetic drives that ``train`` generates
+with ``data.synthetic.generate_drive``; never use the evaluation seeds), the sample settings
+(sweeps, block size, ego-motion) and the optimisation (steps, batch, crop, learning rate).
+Samples are built once through the real flow front-end and cached as ``.npz``
+(``data/training.py``); the run writes ``checkpoint.pt`` every ``checkpoint_every`` steps
+(``--resume`` continues from it, bit-for-bit the same data order), logs the validation PSNR of
+the network and of its input every ``val_every`` steps, and finally writes the weights file
+(``nets/weights.py`` format) with the best validation PSNR.
+
+GPU training. On a CUDA machine ``--device cuda`` trains on the GPU (raise ``batch_size`` and
+``crop`` in the config, e.g. 32 and 96x96 LR for SR). To train on the full KITTI raw set, list
+its drive folders under ``drives:`` (any ``<date>/<date>_drive_XXXX_sync`` folder with the
+calibration files in the date folder; leave the evaluation drives out) and point ``cache_dir``
+at a disk with room (about 11 MB per deblur / denoise sample, 2 MB per SR sample). Several GPUs:
+launch one process per GPU with torchrun, which sets ``WORLD_SIZE`` / ``RANK`` /
+``LOCAL_RANK``; the tool then wraps the network in DistributedDataParallel (NCCL), draws a
+different sample stream per rank (the effective batch is ``batch_size x WORLD_SIZE``) and only
+rank 0 validates and writes checkpoints and weights::
+
+    torchrun --standalone --nproc_per_node=4 $(which sparse-enhance) train \\
+        --config config/train/sr_ours_m.yaml --device cuda
+
+Build the sample cache once beforehand (``--prepare-only``) so that the ranks do not race.
+"""
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+import logging
+import math
+import os
+from pathlib import Path
+import sys
+import typing
+from typing import Any, Dict, List, Optional, Tuple
+
+HELP = 'Train an enhancement network from a YAML config (checkpoints, resume, validation PSNR).'
+
+_LOG = logging.getLogger(__name__)
+_NONE = type(None)
+
+_TASKS = ('sr', 'deblur', 'denoise')
+_VARIANTS = ('single', 'vefusion', 'dis', 'ours_s', 'ours_m')
+#: Flow source of the samples per method.
+_FLOW_OF_VARIANT = {'single': 'none', 'vefusion': 'none', 'dis': 'dis', 'ours_s': 'depth',
+                    'ours_m': 'depth'}
+#: Sample arrays that end with a colour axis (their width axis is -2, others' is -1).
+_IMAGE_KEYS = ('current', 'target', 'warped', 'unwarped')
+
+
+@dataclass
+class TrainConfig:
+    """Schema of a training YAML file (every key optional except ``task`` and ``variant``).
+
+    Attributes:
+        task: 'sr', 'deblur' or 'denoise'.
+        variant: 'single', 'vefusion', 'dis', 'ours_s' or 'ours_m'.
+        drives: KITTI-layout drive folders to train on (relative paths: to the YAML file).
+        drive_frames: [start, stop) of the frames t taken from each of ``drives`` (empty: all),
+            e.g. to keep the other frames of a real drive for evaluation.
+        synth_seeds: Seeds of synthetic drives to generate and train on.
+        synth_frames: Frames per synthetic drive.
+        synth_moving: Moving vehicles per synthetic drive.
+        val_fraction: Fraction of each drive's samples (its last frames) kept for validation.
+        max_samples_per_drive: Use at most this many (evenly spaced) frames per drive; 0: all.
+        num_sweeps: Sweeps of the depth front-end (default: 1 for ours_s, else 5).
+        block_size: Blocked-warp block (default: 3 for SR, 7 otherwise).
+        egomotion: Ego-motion source of the front-end ('paper', 'velocity', 'pose').
+        mode: 'centered' or 'causal' temporal frames.
+        arch_kwargs: Extra network arguments (e.g. ``{features: 24}``).
+        steps: Optimisation steps.
+        batch_size: Crops per step (per process).
+        crop: [height, width] of a crop in input pixels (SR: low-resolution pixels).
+        lr: Initial Adam learning rate (cosine decay to ``lr_min``).
+        lr_min: Final learning rate.
+        loss: 'l1' or 'charbonnier'.
+        val_every: Validate every this many steps.
+        checkpoint_every: Write checkpoint.pt every this many steps.
+        seed: Seed of initialisation, sampling and degradations.
+        cache_dir: Sample cache root (relative: to the current directory).
+        out_dir: Checkpoints and logs (default ``out/train/<task>_<variant>``).
+        weights_out: Final weights file (default ``<out_dir>/<task>_<variant>.pt``).
+    """
+
+    task: str
+    variant: str
+    drives: List[str] = field(default_factory=list)
+    drive_frames: List[int] = field(default_factory=list)
+    synth_seeds: List[int] = field(default_factory=list)
+    synth_frames: int = 24
+    synth_moving: int = 0
+    val_fraction: float = 0.15
+    max_samples_per_drive: int = 0
+    num_sweeps: Optional[int] = None
+    block_size: Optional[int] = None
+    egomotion: str = 'paper'
+    mode: str = 'centered'
+    arch_kwargs: Dict[str, Any] = field(default_factory=dict)
+    steps: int = 2000
+    batch_size: int = 8
+    crop: List[int] = field(default_factory=lambda: [64, 64])
+    lr: float = 1e-3
+    lr_min: float = 1e-5
+    loss: str = 'l1'
+    val_every: int = 200
+    checkpoint_every: int = 200
+    seed: int = 0
+    cache_dir: str = '~/.cache/sparse_enhance/train'
+    out_dir: str = ''
+    weights_out: str = ''
+
+    def __post_init__(self) -> None:
+        from sparse_enhance.errors import ConfigError
+
+        def need(ok: bool, message: str) -> None:
+            if not ok:
+                raise ConfigError(message)
+
+        need(self.task in _TASKS, f'task must be one of {_TASKS}, got {self.task!r}')
+        need(self.variant in _VARIANTS,
+             f'variant must be one of {_VARIANTS}, got {self.variant!r}')
+        need(bool(self.drives or self.synth_seeds), 'give drives and/or synth_seeds')
+        need(self.synth_frames >= 3, 'synth_frames must be >= 3')
+        need(len(self.drive_frames) in (0, 2), 'drive_frames must be [start, stop] or empty')
+        need(0.0 <= self.val_fraction < 1.0, 'val_fraction must be in [0, 1)')
+        need(self.egomotion in ('paper', 'velocity', 'pose'),
+             f"egomotion must be 'paper', 'velocity' or 'pose', got {self.egomotion!r}")
+        need(self.mode in ('centered', 'causal'), f'bad mode {self.mode!r}')
+        need(self.steps >= 1 and self.batch_size >= 1, 'steps and batch_size must be >= 1')
+        need(len(self.crop) == 2 and min(self.crop) >= 8, 'crop must be [height, width] >= 8')
+        need(self.lr > 0 and 0 <= self.lr_min <= self.lr, 'need lr > 0 and 0 <= lr_min <= lr')
+        need(self.loss in ('l1', 'charbonnier'),
+             f"loss must be 'l1' or 'charbonnier', got {self.loss!r}")
+        need(self.val_every >= 1 and self.checkpoint_every >= 1,
+             'val_every and checkpoint_every must be >= 1')
+        if self.num_sweeps is None:
+            self.num_sweeps = 1 if self.variant == 'ours_s' else 5
+        if self.block_size is None:
+            self.block_size = 3 if self.task == 'sr' else 7
+        need(self.num_sweeps >= 1, 'num_sweeps must be >= 1')
+        need(self.block_size >= 1 and self.block_size % 2 == 1, 'block_size must be odd')
+        if not self.out_dir:
+            self.out_dir = f'out/train/{self.task}_{self.variant}'
+        if not self.weights_out:
+            self.weights_out = str(Path(self.out_dir) / f'{self.task}_{self.variant}.pt')
+
+
+def load_config(path: 'Path | str') -> TrainConfig:
+    """Read and validate a training YAML file.
+
+    Args:
+        path: The YAML file.
+
+    Returns:
+        The config; relative ``drives`` are resolved against the file's folder.
+
+    Raises:
+        ConfigError: Unreadable YAML, unknown keys, wrong types or invalid values.
+    """
+    import yaml
+
+    from sparse_enhance.errors import ConfigError
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConfigError(f'{path}: cannot read config ({exc})') from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: a training config is a YAML mapping')
+    names = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise ConfigError(f'{path}: unknown keys {unknown}; known: {sorted(names)}')
+    for key, value in data.items():
+        _check_type(path, key, value, names[key].type)
+    try:
+        config = TrainConfig(**data)
+    except TypeError as exc:
+        raise ConfigError(f'{path}: {exc}') from exc
+    except ConfigError as exc:
+        raise ConfigError(f'{path}: {exc}') from exc
+    config.drives = [str((path.parent / d).resolve()) if not Path(d).is_absolute() else d
+                     for d in config.drives]
+    return config
+
+
+def _type_ok(value: Any, annotation: Any) -> bool:
+    origin, args = typing.get_origin(annotation), typing.get_args(annotation)
+    if origin is typing.Union:
+        return any(value is None if a is _NONE else _type_ok(value, a) for a in args)
+    if origin is list:
+        return isinstance(value, list) and all(_type_ok(v, args[0]) for v in value)
+    if origin is dict:
+        return isinstance(value, dict)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, annotation)
+
+
+def _check_type(path: Path, key: str, value: Any, annotation: Any) -> None:
+    from sparse_enhance.errors import ConfigError
+    if not _type_ok(value, annotation):
+        name = getattr(annotation, '__name__', str(annotation).replace('typing.', ''))
+        raise ConfigError(f'{path}: {key} must be of type {name}, got {value!r}')
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the train options."""
+    parser.add_argument('--config', required=True, help='training YAML (config/train/*.yaml)')
+    parser.add_argument('--resume', action='store_true',
+                        help='continue from <out_dir>/checkpoint.pt')
+    parser.add_argument('--device', choices=['cpu', 'cuda'], default='cpu',
+                        help='training device (default cpu)')
+    parser.add_argument('--steps', type=int, default=None, help='override the config steps')
+    parser.add_argument('--prepare-only', action='store_true',
+                        help='build the sample cache and stop')
+
+
+# --------------------------------------------------------------------------- data
+def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Path], List[Path]]:
+    """Generate the synthetic drives and cache every sample; split train / validation.
+
+    Args:
+        config: The training config.
+        progress: Show tqdm bars.
+
+    Returns:
+        (training sample files, validation sample files).
+
+    Raises:
+        DataError: A drive cannot be read.
+        ConfigError: No sample could be built.
+    """
+    import numpy as np
+
+    from sparse_enhance.data.training import cache_samples, SampleSpec
+    from sparse_enhance.errors import ConfigError
+    cache = Path(os.path.expanduser(config.cache_dir))
+    drives = [Path(d) for d in config.drives]
+    ranges = {d: config.drive_frames for d in drives}
+    for seed in config.synth_seeds:
+        drive = cache / 'synth' / f'seed{seed}_f{config.synth_frames}_m{config.synth_moving}'
+        if not (drive / 'image_02').is_dir():
+            from sparse_enhance.data.synthetic import generate_drive
+            generate_drive(drive, frames=config.synth_frames, seed=seed,
+                           moving=config.synth_moving, progress=progress, force=True)
+        drives.append(drive)
+    spec = SampleSpec(config.task, flow=_FLOW_OF_VARIANT[config.variant],
+                      num_sweeps=config.num_sweeps, block_size=config.block_size,
+                      egomotion=config.egomotion, mode=config.mode, seed=config.seed)
+    train, val = [], []
+    for drive in drives:
+        frames = None
+        start, stop = ranges.get(drive) or (0, 1 << 30)
+        if config.max_samples_per_drive or drive in ranges:
+            from sparse_enhance.data.kitti import KittiDrive
+            count = KittiDrive(drive).num_frames
+            start, stop = max(start, 1), min(stop, count - 1)
+            frames = list(range(start, stop))
+            if config.max_samples_per_drive and len(frames) > config.max_samples_per_drive:
+                frames = sorted(set(np.linspace(start, stop - 1, config.max_samples_per_drive)
+                                    .round().astype(int).tolist()))
+        files = cache_samples(drive, spec, cache / 'samples', frames=frames, progress=progress)
+        num_val = int(round(len(files) * config.val_fraction))
+        if config.val_fraction > 0 and len(files) >= 2:
+            num_val = max(1, num_val)
+        train += files[:len(files) - num_val]
+        val += files[len(files) - num_val:]
+    if not train:
+        raise ConfigError('no training sample could be built from the configured drives')
+    return train, val
+
+
+def _to_tensors(items: List[Dict[str, Any]], device: Any) -> Tuple[Dict[str, Any], Any]:
+    import numpy as np
+    import torch
+
+    def stack(key: str) -> np.ndarray:
+        return np.stack([item[key] for item in items])
+
+    def image(a: np.ndarray) -> torch.Tensor:
+        # (..., H, W, 3) uint8 -> (..., 3, H, W) float in [0, 1].
+        t = torch.from_numpy(np.ascontiguousarray(a)).to(device)
+        return t.movedim(-1, -3).float() / 255.0
+
+    inputs = {
+        'current': image(stack('current')),
+        'warped': image(stack('warped')),
+        'unwarped': image(stack('unwarped')),
+        'mask': torch.from_numpy(stack('mask')).to(device).float()[:, :, None],
+        'confidence': torch.from_numpy(stack('confidence')).to(device).float()[:, :, None] / 255,
+        'depth': torch.from_numpy(stack('depth').astype(np.float32)).to(device)[:, None],
+    }
+    return inputs, image(stack('target'))
+
+
+def _batch(files: List[Path], config: TrainConfig, upscale: int, rng: Any,
+           device: Any) -> Tuple[Dict[str, Any], Any]:
+    import numpy as np
+
+    from sparse_enhance.data.training import load_sample, random_crop
+    items = []
+    for index in rng.integers(0, len(files), config.batch_size):
+        crop = random_crop(load_sample(files[int(index)]), tuple(config.crop), upscale, rng)
+        if rng.random() < 0.5:  # A mirrored drive is a drive; flows mirror with the images.
+            crop = {k: np.flip(v, axis=-2 if k in _IMAGE_KEYS else -1) for k, v in crop.items()}
+        items.append(crop)
+    return _to_tensors(items, device)
+
+
+def psnr(output: Any, target: Any) -> float:
+    """Return the PSNR in dB of (..., 3, H, W) tensors in [0, 1] (all pixels, RGB)."""
+    mse = float(((output.clamp(0, 1) - target) ** 2).mean())
+    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
+
+
+def validate(net: Any, files: List[Path], device: Any) -> Tuple[float, float]:
+    """Return the mean (network, input baseline) PSNR over full validation frames.
+
+    Args:
+        net: The network (put in eval mode for the call, then back).
+        files: Validation sample files.
+        device: Torch device.
+
+    Returns:
+        (mean PSNR of the network, mean PSNR of its baseline: the input or its bicubic
+        upscale), in dB; NaN when there is no validation sample.
+    """
+    import torch
+
+    from sparse_enhance.data.training import load_sample
+    if not files:
+        return float('nan'), float('nan')
+    was_training = net.training
+    net.eval()
+    ours, base = [], []
+    with torch.inference_mode():
+        for path in files:
+            inputs, target = _to_tensors([load_sample(path)], device)
+            ours.append(psnr(net(**inputs), target))
+            base.append(psnr(net.baseline(inputs['current']), target))
+    net.train(was_training)
+    return sum(ours) / len(ours), sum(base) / len(base)
+
+
+# --------------------------------------------------------------------------- training
+def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
+          progress: bool = True, log: Any = print) -> Dict[str, Any]:
+    """Train one network; write checkpoints and the final weights file.
+
+    Args:
+        config: The validated config.
+        device: 'cpu' or 'cuda'.
+        resume: Continue from ``<out_dir>/checkpoint.pt``.
+        progress: Show tqdm bars.
+        log: Function taking one line of text (validation results).
+
+    Returns:
+        Summary: steps, final loss, best validation PSNR, baseline PSNR, weights path.
+
+    Raises:
+        ConfigError: CUDA asked for but unavailable, or no samples.
+        SparseEnhanceError: From the data or weights layers.
+    """
+    import numpy as np
+    import torch
+
+    from sparse_enhance.errors import ConfigError
+    from sparse_enhance.nets import build_net, count_parameters, save_weights
+    if device == 'cuda' and not torch.cuda.is_available():
+        raise ConfigError('--device cuda but torch sees no CUDA device')
+    world = int(os.environ.get('WORLD_SIZE', '1'))
+    rank = int(os.environ.get('RANK', '0'))
+    dev = torch.device(device)
+    if world > 1:
+        import torch.distributed as dist
+        dist.init_process_group('nccl' if device == 'cuda' else 'gloo')
+        if device == 'cuda':
+            dev = torch.device('cuda', int(os.environ.get('LOCAL_RANK', '0')))
+            torch.cuda.set_device(dev)
+    train_files, val_files = prepare_samples(config, progress=progress and rank == 0)
+    torch.manual_seed(config.seed)
+    net = build_net(config.task, config.variant, **config.arch_kwargs).to(dev).train()
+    upscale = net.upscale
+    model = net
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+        model = DistributedDataParallel(
+            net, device_ids=[dev.index] if dev.type == 'cuda' else None)
+    optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, config.steps,
+                                                           eta_min=config.lr_min)
+    out_dir = Path(config.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ckpt_path = out_dir / 'checkpoint.pt'
+    rng = np.random.default_rng([config.seed, rank])
+    step, best, best_state, base_psnr = 0, -math.inf, None, float('nan')
+    if resume:
+        if not ckpt_path.is_file():
+            raise ConfigError(f'--resume but no checkpoint at {ckpt_path}')
+        ckpt = torch.load(ckpt_path, map_location=dev, weights_only=True)
+        net.load_state_dict(ckpt['net'])
+        optimiser.load_state_dict(ckpt['optimiser'])
+        scheduler.load_state_dict(ckpt['scheduler'])
+        step, best, base_psnr = ckpt['step'], ckpt['best_psnr'], ckpt['base_psnr']
+        best_state = ckpt['best_state']
+        rng.bit_generator.state = ckpt['rng']
+        torch.set_rng_state(ckpt['torch_rng'])
+    if rank == 0:
+        log(f'{config.task}/{config.variant}: {count_parameters(net)} parameters, '
+            f'{len(train_files)} training / {len(val_files)} validation samples, device {dev}'
+            + (f', {world} processes' if world > 1 else ''))
+    charbonnier = config.loss == 'charbonnier'
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+        bar = tqdm(total=config.steps, initial=step, desc=f'train {config.task}_{config.variant}',
+                   unit='step')
+    loss_value = float('nan')
+    while step < config.steps:
+        inputs, target = _batch(train_files, config, upscale, rng, dev)
+        output = model(**inputs)
+        diff = output - target
+        loss = (torch.sqrt(diff * diff + 1e-6).mean() if charbonnier else diff.abs().mean())
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        optimiser.step()
+        scheduler.step()
+        step += 1
+        loss_value = float(loss.detach())
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f'{loss_value:.4f}')
+        if rank != 0:
+            continue
+        if step % config.val_every == 0 or step == config.steps:
+            val_psnr, base_psnr = validate(net, val_files, dev)
+            if math.isnan(val_psnr) or val_psnr > best:
+                best = val_psnr if not math.isnan(val_psnr) else best
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            log(f'step {step}: loss {loss_value:.4f}, validation PSNR {val_psnr:.2f} dB '
+                f'(input {base_psnr:.2f} dB, best {best:.2f} dB)')
+        if step % config.checkpoint_every == 0 or step == config.steps:
+            _save_checkpoint(ckpt_path, net, optimiser, scheduler, step, best, base_psnr,
+                             best_state, rng, torch)
+    if bar is not None:
+        bar.close()
+    summary = {'steps': step, 'loss': loss_value, 'val_psnr': best, 'base_psnr': base_psnr,
+               'weights': None}
+    if rank == 0:
+        if best_state is not None:
+            net.load_state_dict(best_state)
+        training_data = [str(d) for d in config.drives] + [
+            f'synthetic seed {s} ({config.synth_frames} frames, {config.synth_moving} moving)'
+            for s in config.synth_seeds]
+        path = save_weights(
+            config.weights_out, net.cpu(), task=config.task, variant=config.variant,
+            block_size=config.block_size, num_sweeps=config.num_sweeps,
+            training_data=training_data, val_psnr=None if math.isinf(best) else best,
+            config=dataclasses.asdict(config),
+            extra={'steps': step, 'val_input_psnr': base_psnr, 'egomotion': config.egomotion,
+                   'mode': config.mode})
+        summary['weights'] = str(path)
+        log(f'wrote {path} (validation PSNR {best:.2f} dB, input {base_psnr:.2f} dB)')
+    if world > 1:
+        import torch.distributed as dist
+        dist.destroy_process_group()
+    return summary
+
+
+def _save_checkpoint(path: Path, net: Any, optimiser: Any, scheduler: Any, step: int,
+                     best: float, base_psnr: float, best_state: Any, rng: Any,
+                     torch: Any) -> None:
+    tmp = path.with_suffix('.tmp')
+    torch.save({'net': net.state_dict(), 'optimiser': optimiser.state_dict(),
+                'scheduler': scheduler.state_dict(), 'step': step, 'best_psnr': best,
+                'base_psnr': base_psnr, 'best_state': best_state,
+                'rng': rng.bit_generator.state, 'torch_rng': torch.get_rng_state()}, tmp)
+    os.replace(tmp, path)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``sparse-enhance train``."""
+    config = load_config(args.config)
+    if args.steps is not None:
+        config = dataclasses.replace(config, steps=args.steps)
+    if args.prepare_only:
+        train_files, val_files = prepare_samples(config)
+        print(f'{len(train_files)} training / {len(val_files)} validation samples cached')
+        return 0
+    summary = train(config, device=args.device, resume=args.resume)
+    print(f"done: {summary['steps']} steps, validation PSNR {summary['val_psnr']:.2f} dB "
+          f"(input {summary['base_psnr']:.2f} dB), weights {summary['weights']}")
+    return 0
+
+
+if __name__ == '__main__':
+    from sparse_enhance.tools.cli import main
+    sys.exit(main(['train'] + sys.argv[1:]))

@@ -1,0 +1,184 @@
+"""Tests of the training data (data/training.py) and ``sparse-enhance train`` (tools/train.py)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sparse_enhance.data import synthetic
+from sparse_enhance.data.training import (cache_samples, dis_flow, load_sample, random_crop,
+                                          SampleSpec)
+from sparse_enhance.errors import ConfigError, DataError
+from sparse_enhance.nets import build_net, load_weights
+from sparse_enhance.tools import cli
+from sparse_enhance.tools.train import load_config, train
+import torch
+
+# Full height: the road and every LiDAR point lie in the lower part of the frame.
+SMALL = synthetic.SynthConfig(width=256, height=375, lidar_columns=720)
+
+
+@pytest.fixture(scope='module')
+def small_drive(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp('drive') / 'syn'
+    return synthetic.generate_drive(out, frames=5, seed=7, progress=False, config=SMALL)
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text, encoding='utf-8')
+    return path
+
+
+@pytest.mark.parametrize('text,match', [
+    ('task: sr\nvariant: ours_m\ndrives: [a]\nlearning_rate: 1\n',
+     "unknown keys \\['learning_rate'\\]"),
+    ('task: sr\nvariant: ours_m\ndrives: [a]\nsteps: many\n', 'steps must be of type int'),
+    ('task: sr\nvariant: ours_m\ndrives: a\n', 'drives must be of type List'),
+    ('task: inpaint\nvariant: ours_m\ndrives: [a]\n', 'task must be one of'),
+    ('task: sr\nvariant: rbpn\ndrives: [a]\n', 'variant must be one of'),
+    ('task: sr\nvariant: ours_m\n', 'give drives and/or synth_seeds'),
+    ('task: sr\nvariant: ours_m\ndrives: [a]\nblock_size: 4\n', 'block_size must be odd'),
+    ('task: sr\nvariant: ours_m\ndrives: [a]\ncrop: [4, 64]\n', 'crop must be'),
+    ('- just\n- a list\n', 'YAML mapping'),
+    ('task: [unclosed\n', 'cannot read config'),
+])
+def test_bad_configs_raise(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(_write(tmp_path / 'c.yaml', text))
+
+
+def test_config_defaults_and_relative_drives(tmp_path):
+    config = load_config(_write(tmp_path / 'c.yaml',
+                                'task: deblur\nvariant: ours_s\ndrives: [d/x]\n'))
+    assert config.num_sweeps == 1 and config.block_size == 7
+    assert config.drives == [str(tmp_path / 'd' / 'x')]
+    assert config.weights_out.endswith('deblur_ours_s.pt')
+    sr = load_config(_write(tmp_path / 's.yaml', 'task: sr\nvariant: dis\nsynth_seeds: [3]\n'))
+    assert sr.num_sweeps == 5 and sr.block_size == 3
+
+
+@pytest.mark.parametrize('task,flow', [('sr', 'depth'), ('denoise', 'dis'), ('deblur', 'none')])
+def test_cached_samples_shapes_and_determinism(small_drive, tmp_path, task, flow):
+    spec = SampleSpec(task, flow=flow, num_sweeps=2, block_size=3, seed=5)
+    files = cache_samples(small_drive, spec, tmp_path / 'a')
+    assert [load_sample(f)['frame'] for f in files] == [1, 2, 3]
+    sample = load_sample(files[0])
+    h, w = (93, 64) if task == 'sr' else (375, 256)
+    up = 4 if task == 'sr' else 1
+    assert sample['current'].shape == (h, w, 3) and sample['current'].dtype == np.uint8
+    assert sample['warped'].shape == sample['unwarped'].shape == (2, h, w, 3)
+    assert sample['mask'].shape == sample['confidence'].shape == (2, h, w)
+    assert sample['depth'].shape == (h, w) and sample['target'].shape == (h * up, w * up, 3)
+    assert (sample['depth'] > 0).any()
+    if flow == 'none':
+        assert not sample['mask'].any()
+    else:
+        assert sample['mask'].mean() > 0.2
+    again = load_sample(cache_samples(small_drive, spec, tmp_path / 'b')[0])
+    for key in sample:
+        np.testing.assert_array_equal(sample[key], again[key])
+
+
+def test_depth_warp_aligns_temporal_frames(small_drive, tmp_path):
+    # On a static synthetic street the depth flow must align frame k with frame t.
+    spec = SampleSpec('denoise', flow='depth', num_sweeps=3, block_size=3, egomotion='pose')
+    sample = load_sample(cache_samples(small_drive, spec, tmp_path)[1])
+    current = sample['current'].astype(np.float64)
+    for k in range(2):
+        mask = sample['mask'][k]
+        err_warp = np.abs(sample['warped'][k][mask] - current[mask]).mean()
+        err_none = np.abs(sample['unwarped'][k][mask] - current[mask]).mean()
+        assert err_warp < 0.8 * err_none, (k, err_warp, err_none)
+
+
+def test_dis_flow_recovers_a_shift():
+    rng = np.random.default_rng(0)
+    base = (rng.random((60, 80, 3)) * 255).astype(np.uint8)
+    import cv2
+    base = cv2.GaussianBlur(base, (0, 0), 2.0)
+    shifted = np.roll(base, 3, axis=1)  # content moves 3 px right in frame k
+    flow, valid = dis_flow(base, shifted)
+    np.testing.assert_allclose(np.median(flow[10:-10, 10:-10, 0]), 3.0, atol=0.3)
+    np.testing.assert_allclose(np.median(flow[10:-10, 10:-10, 1]), 0.0, atol=0.3)
+    assert valid[10:-10, 10:-14].all() and not valid[:, -1].any()
+
+
+def test_random_crop_keeps_target_aligned():
+    rng = np.random.default_rng(0)
+    sample = {'current': rng.integers(0, 255, (20, 30, 3), dtype=np.uint8),
+              'depth': np.zeros((20, 30), np.float16),
+              'warped': np.zeros((2, 20, 30, 3), np.uint8),
+              'unwarped': np.zeros((2, 20, 30, 3), np.uint8),
+              'mask': np.zeros((2, 20, 30), bool), 'confidence': np.zeros((2, 20, 30), np.uint8)}
+    sample['target'] = np.repeat(np.repeat(sample['current'], 4, 0), 4, 1)
+    crop = random_crop(sample, (8, 12), 4, rng)
+    assert crop['current'].shape == (8, 12, 3) and crop['target'].shape == (32, 48, 3)
+    np.testing.assert_array_equal(crop['target'][::4, ::4], crop['current'])
+
+
+def test_corrupt_sample_raises(tmp_path):
+    bad = tmp_path / 'frame_000001.npz'
+    bad.write_bytes(b'garbage')
+    with pytest.raises(DataError, match='cannot read sample'):
+        load_sample(bad)
+
+
+def test_few_steps_on_a_tiny_batch_lower_the_loss():
+    torch.manual_seed(0)
+    gen = torch.Generator().manual_seed(0)
+    pool = torch.nn.functional.avg_pool2d
+    clean = torch.rand(4, 3, 32, 32, generator=gen)
+    for _ in range(2):  # smooth, so that denoising is learnable in a few steps
+        clean = pool(clean, 7, 1, 3, count_include_pad=False)
+    clean = (clean - clean.mean()) * 4 + 0.5
+    noisy = (clean + 0.1 * torch.randn(clean.shape, generator=gen)).clamp(0, 1)
+    net = build_net('denoise', 'single', features=8).train()
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss = (net(noisy) - clean).abs().mean()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.9 * losses[0], losses[::10]
+
+
+def test_train_writes_weights_and_resumes(small_drive, tmp_path):
+    config_path = _write(tmp_path / 'c.yaml', f"""
+task: deblur
+variant: ours_m
+drives: [{small_drive}]
+num_sweeps: 2
+arch_kwargs: {{features: 8}}
+steps: 4
+batch_size: 2
+crop: [32, 32]
+val_every: 2
+checkpoint_every: 2
+cache_dir: {tmp_path / 'cache'}
+out_dir: {tmp_path / 'out'}
+""")
+    lines = []
+    summary = train(load_config(config_path), progress=False, log=lines.append)
+    assert summary['steps'] == 4 and Path(summary['weights']).is_file()
+    assert any('validation PSNR' in line for line in lines)
+    net, meta = load_weights(summary['weights'], expected_task='deblur')
+    assert meta['variant'] == 'ours_m' and meta['num_sweeps'] == 2 and meta['steps'] == 4
+    assert meta['val_psnr'] == pytest.approx(summary['val_psnr'])
+    assert net.features == 8
+    assert cli.main(['train', '--config', str(config_path), '--resume', '--steps', '6']) == 0
+    _, meta = load_weights(summary['weights'])
+    assert meta['steps'] == 6
+
+
+def test_resume_without_checkpoint_fails(small_drive, tmp_path, capsys):
+    config_path = _write(tmp_path / 'c.yaml', f"""
+task: denoise
+variant: single
+drives: [{small_drive}]
+steps: 1
+cache_dir: {tmp_path / 'cache'}
+out_dir: {tmp_path / 'out'}
+""")
+    assert cli.main(['train', '--config', str(config_path), '--resume']) == 1
+    assert 'no checkpoint' in capsys.readouterr().err
