@@ -15,6 +15,7 @@ from sparse_enhance.errors import SparseEnhanceError
 SUBCOMMANDS = {
     'convert': 'sparse_enhance.tools.convert',
     'synth': 'sparse_enhance.tools.synth',
+    'train': 'sparse_enhance.tools.train',
 }
 
 
