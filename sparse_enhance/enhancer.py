@@ -211,6 +211,73 @@ class CameraModel:
         return dataclasses.replace(self, K=scale_intrinsics(self.K, 1.0 / factor), size=size)
 
 
+def load_camera_model(path: 'Path | str') -> CameraModel:
+    """Read the camera geometry from a KITTI calibration folder or a YAML file.
+
+    The YAML holds ``K`` (3x3), ``size`` ([width, height]), ``T_cam_lidar`` and ``T_cam_imu``
+    (4x4 each, nested lists, metres).
+
+    Args:
+        path: A folder with the three ``calib_*.txt`` of a KITTI date, or a .yaml/.yml file.
+
+    Returns:
+        The calibrated camera (KITTI: rectified colour camera 2).
+
+    Raises:
+        ConfigError: A missing path, a YAML without those keys or with wrong shapes.
+        DataError: A KITTI calibration file that is missing or malformed.
+    """
+    path = Path(path)
+    if path.is_dir():
+        from sparse_enhance.data.kitti import load_calibration
+        cal = load_calibration(path)
+        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
+                           T_cam_lidar=np.array(cal.T_cam2_velo),
+                           T_cam_imu=np.array(cal.T_cam2_imu))
+    if not path.is_file():
+        raise ConfigError(f'calibration {path} not found (a KITTI calibration folder or a YAML)')
+    import yaml
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping with K, size, T_cam_lidar, T_cam_imu')
+    shapes = {'K': (3, 3), 'T_cam_lidar': (4, 4), 'T_cam_imu': (4, 4), 'size': (2,)}
+    values = {}
+    for key, shape in shapes.items():
+        if key not in data:
+            raise ConfigError(f'{path}: missing {key}')
+        try:
+            values[key] = np.asarray(data[key], np.float64).reshape(shape)
+        except (TypeError, ValueError):
+            raise ConfigError(f'{path}: {key} must be {"x".join(map(str, shape))} numbers') \
+                from None
+    return CameraModel(K=values['K'], size=(int(values['size'][0]), int(values['size'][1])),
+                       T_cam_lidar=values['T_cam_lidar'], T_cam_imu=values['T_cam_imu'])
+
+
+def flow_to_rgb(flow: np.ndarray, max_px: 'float | None' = None) -> np.ndarray:
+    """Colour-code a flow for viewing: hue = direction, brightness = magnitude.
+
+    Args:
+        flow: (H, W, 2) float32 (dx, dy) in pixels.
+        max_px: Magnitude shown at full brightness (default the 99th percentile).
+
+    Returns:
+        (H, W, 3) uint8 RGB; black where the flow is zero.
+    """
+    import cv2
+    magnitude, angle = cv2.cartToPolar(flow[..., 0].astype(np.float32),
+                                       flow[..., 1].astype(np.float32), angleInDegrees=True)
+    top = max_px if max_px is not None else float(np.percentile(magnitude, 99))
+    hsv = np.empty(flow.shape[:2] + (3,), np.uint8)
+    hsv[..., 0] = (angle / 2).astype(np.uint8)
+    hsv[..., 1] = 255
+    hsv[..., 2] = np.clip(magnitude / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
+
+
 @dataclass
 class Enhanced:
     """One enhanced frame and how it was made.
@@ -397,6 +464,7 @@ class Enhancer:
         self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
                              on_reset=self._on_reset)
         self._pending: list[int] = []
+        self._ready: list[Enhanced] = []
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
@@ -459,6 +527,11 @@ class Enhancer:
             self._watermark = stamp_ns
 
     def _push(self, stream: str, stamp_ns: int, item: Any) -> bool:
+        last = self.sync[stream].latest_stamp
+        if last is not None and int(stamp_ns) <= last and self._pending:
+            # A reset is coming (looping bag): enhance what waits with the data there is,
+            # rather than losing those frames; the next poll() returns them.
+            self._ready = self.poll(force=True)  # poll() hands back what was ready too
         reset = self.sync.push(stream, stamp_ns, item)
         if reset:
             self._watermark = None
@@ -553,7 +626,7 @@ class Enhancer:
         Returns:
             The enhanced frames, in stamp order.
         """
-        out = []
+        out, self._ready = self._ready, []
         wait_ns = int(self.config.sensor_wait * _NS)
         while self._pending:
             stamp = self._pending[0]

@@ -228,16 +228,20 @@ def test_invalid_live_change_is_rejected_without_effect(change, match):
     assert enh.config.block_size == 7 and enh._pending_config is None
 
 
-def test_backward_jump_resets_and_keeps_working():
-    enh, warnings = make('causal')
+@pytest.mark.parametrize('mode', ['causal', 'centered'])
+def test_backward_jump_resets_and_keeps_working(mode):
+    enh, warnings = make(mode)
     outs = [o for i in range(4) for o in feed(enh, i)]
-    # A looping bag starts over.
+    # A looping bag starts over; the frame still waiting for its t+1 (centered) is enhanced
+    # before the buffers are cleared, not lost.
     outs += [o for i in range(4) for o in feed(enh, i)]
+    outs += enh.flush()
     assert enh.counters['resets'] >= 1
     assert sum('time sync reset' in w for w in warnings) == 1
-    assert len(outs) == 8
-    assert outs[-1].fallback == ''
-    assert outs[-1].neighbour_stamps == (T0 + PERIOD, T0 + 2 * PERIOD)
+    assert [o.stamp_ns for o in outs] == [T0 + i * PERIOD for i in range(4)] * 2
+    full = [o for o in outs[4:] if o.neighbour_stamps and len(o.neighbour_stamps) == 2]
+    assert full and all(o.fallback == '' for o in full)
+    assert all(T0 <= s <= T0 + 3 * PERIOD for o in outs[4:] for s in o.neighbour_stamps)
 
 
 def test_latest_frame_policy_drops_oldest_pending():

@@ -1,0 +1,24 @@
+# enhance_node parameters for the deblur task:
+#   ros2 run sparse_enhance enhance_node --ros-args --params-file config/deblur.yaml \
+#     -p calibration:=/path/to/kitti/2011_09_26 -r image:=/kitti/camera_color_left/image_deblur_input ...
+# Every parameter, its range and its meaning: sparse_enhance/enhancer.py (EnhancerConfig) and
+# sparse_enhance/node.py (NodeConfig). block_size and num_sweeps can be changed live
+# (ros2 param set /enhance_node block_size 5).
+enhance_node:
+  ros__parameters:
+    task: deblur
+    weights: ''            # empty: the shipped weights/deblur_ours_m.pt (untrained net if absent)
+    block_size: 7          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
+    num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
+    mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
+    egomotion: paper       # paper (IMU integration) | velocity (measured velocity + gyro)
+    sync_tolerance: 0.05   # s, frame <-> LiDAR sweep stamp match
+    sensor_wait: 0.15      # s past a frame before it goes without missing IMU / LiDAR data
+    stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
+    device: cpu            # cpu | cuda (falls back to cpu with a warning)
+    debug: false           # also publish debug/depth and debug/flow
+    calibration: ''        # KITTI calibration folder or YAML (K, size, T_cam_lidar, T_cam_imu)
+    image_qos: sensor_data # sensor_data | reliable | best_effort
+    queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)
+    lookahead_timeout: 0.5 # s a frame waits for t+1 / data on a live stream
+    diagnostics_period: 1.0

@@ -1,0 +1,405 @@
+"""``enhance_node``: the ROS 2 adapter around :class:`sparse_enhance.enhancer.Enhancer`.
+
+Subscribes (relative names, remap them): ``image`` (sensor_msgs/Image), ``points``
+(PointCloud2), ``imu`` (Imu), optional ``camera_info`` and ``velocity`` (TwistStamped), all
+with ``qos_profile_sensor_data`` unless the ``image_qos`` parameter or a REP-2003
+``qos_overrides.<topic>.subscription.*`` parameter says otherwise. Publishes
+``image_enhanced`` (same stamp and frame_id as the input; SR: 4x the size),
+``camera_info_enhanced`` (K of the output, D = 0), ``debug/depth`` (32FC1, metres) and
+``debug/flow`` (rgb8 colour-coded flow) when ``debug`` is true, and ``/diagnostics``.
+
+Callbacks only store messages; a worker thread converts them, runs the enhancer and publishes.
+Frames wait in a bounded queue (``queue_size``); when it is full the oldest pending frame is
+dropped and counted (latest-frame policy).
+"""
+
+import collections
+import dataclasses
+from dataclasses import dataclass, field
+import threading
+import time
+from typing import Any, Callable
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data, QoSProfile
+from rclpy.qos_overriding_options import QoSOverridingOptions
+from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
+
+from sparse_enhance import msgconv
+from sparse_enhance.enhancer import (check_field, Enhanced, Enhancer, EnhancerConfig,
+                                     flow_to_rgb, load_camera_model)
+from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
+from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
+from sparse_enhance.timesync import Throttle
+from sparse_enhance.transport import apply_transport_profile
+
+NODE_NAME = 'enhance_node'
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """The node's own (transport and scheduling) parameters; see EnhancerConfig for the rest."""
+
+    calibration: str = field(default='', metadata={
+        'description': 'KITTI calibration folder (calib_cam_to_cam.txt, calib_velo_to_cam.txt, '
+                       'calib_imu_to_velo.txt) or a YAML with K, size, T_cam_lidar, T_cam_imu',
+        'choices': None, 'int_range': None, 'float_range': None, 'live': False})
+    image_qos: str = field(default='sensor_data', metadata={
+        'description': 'QoS of the image subscription (qos_overrides.* still apply on top)',
+        'choices': QOS_CHOICES, 'int_range': None, 'float_range': None, 'live': False})
+    queue_size: int = field(default=2, metadata={
+        'description': 'Frames waiting to be enhanced; beyond it the oldest is dropped',
+        'choices': None, 'int_range': (1, 100, 1), 'float_range': None, 'live': False})
+    lookahead_timeout: float = field(default=0.5, metadata={
+        'description': 'Seconds a frame waits for its t+1 (centered) or data before it is '
+                       'enhanced without them',
+        'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
+    diagnostics_period: float = field(default=1.0, metadata={
+        'description': 'Seconds between /diagnostics messages',
+        'choices': None, 'int_range': None, 'float_range': (0.05, 60.0), 'live': False})
+
+
+_PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
+                float: ParameterType.PARAMETER_DOUBLE, bool: ParameterType.PARAMETER_BOOL}
+
+
+def parameter_descriptor(f: 'dataclasses.Field') -> ParameterDescriptor:
+    """Build the ROS parameter descriptor of one config dataclass field.
+
+    Args:
+        f: A field of EnhancerConfig or NodeConfig (metadata: description, choices, int_range
+            (from, to, step), float_range (from, to), live).
+
+    Returns:
+        The descriptor: typed, with ranges, read-only unless the field is live.
+    """
+    meta = f.metadata
+    desc = ParameterDescriptor(name=f.name, type=_PARAM_TYPES[f.type],
+                               description=meta['description'], read_only=not meta['live'])
+    if meta['choices']:
+        desc.additional_constraints = 'one of: ' + ', '.join(meta['choices'])
+    if meta['int_range']:
+        lo, hi, step = meta['int_range']
+        desc.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=step)]
+    if meta['float_range']:
+        lo, hi = meta['float_range']
+        desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
+                                                        to_value=float(hi), step=0.0)]
+    return desc
+
+
+def _check_node_field(name: str, value: Any) -> None:
+    meta = {f.name: f.metadata for f in dataclasses.fields(NodeConfig)}[name]
+    if meta['choices'] and value not in meta['choices']:
+        raise ConfigError(f'{name} must be one of {", ".join(meta["choices"])}, got {value!r}')
+    if meta['int_range'] and not meta['int_range'][0] <= value <= meta['int_range'][1]:
+        raise ConfigError(f'{name} must be in {meta["int_range"][0]}..{meta["int_range"][1]}')
+    if meta['float_range'] and not meta['float_range'][0] <= value <= meta['float_range'][1]:
+        raise ConfigError(f'{name} must be in [{meta["float_range"][0]}, '
+                          f'{meta["float_range"][1]}]')
+
+
+class _Stats:
+    """Rates and latency percentiles over the last diagnostics window."""
+
+    def __init__(self) -> None:
+        self.window_start = time.monotonic()
+        self.inputs = 0
+        self.outputs = 0
+        self.latencies_ms: collections.deque = collections.deque(maxlen=1000)
+        self.coverage = 0.0
+
+    def snapshot(self) -> dict[str, float]:
+        now = time.monotonic()
+        span = max(now - self.window_start, 1e-6)
+        lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([np.nan])
+        out = {'input_rate_hz': self.inputs / span, 'output_rate_hz': self.outputs / span,
+               'latency_p50_ms': float(np.percentile(lat, 50)),
+               'latency_p99_ms': float(np.percentile(lat, 99))}
+        self.window_start, self.inputs, self.outputs = now, 0, 0
+        return out
+
+
+class EnhanceNode(Node):
+    """Video enhancement from sparse LiDAR depth and IMU ego-motion (see the module docstring).
+
+    Args:
+        node_name: Node name (default 'enhance_node').
+        net: Network to use instead of the one the parameters name (tests).
+        front_end_factory: Flow front-end factory for the Enhancer (tests).
+        **kwargs: Passed to rclpy's Node (context, parameter_overrides, cli_args, namespace).
+
+    Raises:
+        ConfigError: A missing or unreadable calibration, or invalid parameters.
+        WeightsError: A weights file that cannot be loaded.
+    """
+
+    def __init__(self, node_name: str = NODE_NAME, *, net: Any = None,
+                 front_end_factory: 'Callable | None' = None, **kwargs: Any) -> None:
+        super().__init__(node_name, **kwargs)
+        task_field = dataclasses.fields(EnhancerConfig)[0]
+        task = self._declare(task_field, task_field.default)
+        check_field('task', task)
+        defaults = EnhancerConfig.for_task(task)
+        values = {f.name: self._declare(f, getattr(defaults, f.name))
+                  for f in dataclasses.fields(EnhancerConfig)[1:]}
+        self.config = EnhancerConfig.for_task(task, **values)
+        self.node_config = NodeConfig(**{f.name: self._declare(f, f.default)
+                                         for f in dataclasses.fields(NodeConfig)})
+        for f in dataclasses.fields(NodeConfig):
+            _check_node_field(f.name, getattr(self.node_config, f.name))
+        if not self.node_config.calibration:
+            raise ConfigError('the calibration parameter is required (a KITTI calibration '
+                              'folder or a YAML with K, size, T_cam_lidar, T_cam_imu)')
+        camera = load_camera_model(self.node_config.calibration)
+        queue = self.node_config.queue_size
+        self.enhancer = Enhancer(self.config, camera, net=net,
+                                 front_end_factory=front_end_factory, max_pending=queue,
+                                 warn=self.get_logger().warning)
+        self._throttle = Throttle(5.0, log=self.get_logger().warning)
+
+        self._lock = threading.Condition()
+        # Everything in arrival order: at a loop of the bag, the order of the streams' jumps
+        # back is what the enhancer's reset logic sees.
+        self._inbox: collections.deque = collections.deque()
+        self._inbox_frames = 0
+        self._updates: dict[str, Any] = {}
+        self._camera_info: 'Any | None' = None
+        self._stop = False
+        self.dropped = 0
+        self._stats = _Stats()
+        self.last_fallback = ''
+
+        overrides = QoSOverridingOptions.with_default_policies()
+        image_qos = qos_from_string(self.node_config.image_qos, depth=max(queue, 5))
+        sensor_qos = QoSProfile(**{k: getattr(qos_profile_sensor_data, k) for k in (
+            'reliability', 'durability', 'history')}, depth=10)
+        imu_qos = QoSProfile(**{k: getattr(qos_profile_sensor_data, k) for k in (
+            'reliability', 'durability', 'history')}, depth=200)
+        self.create_subscription(Image, 'image', self._on_image, image_qos,
+                                 qos_overriding_options=overrides)
+        self.create_subscription(PointCloud2, 'points', self._on_sensor('points'), sensor_qos,
+                                 qos_overriding_options=overrides)
+        self.create_subscription(Imu, 'imu', self._on_sensor('imu'), imu_qos,
+                                 qos_overriding_options=overrides)
+        self.create_subscription(TwistStamped, 'velocity', self._on_sensor('velocity'),
+                                 imu_qos, qos_overriding_options=overrides)
+        self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, sensor_qos,
+                                 qos_overriding_options=overrides)
+        self.image_pub = self.create_publisher(Image, 'image_enhanced', 10,
+                                               qos_overriding_options=overrides)
+        self.info_pub = self.create_publisher(CameraInfo, 'camera_info_enhanced', 10,
+                                              qos_overriding_options=overrides)
+        self.depth_pub = self.create_publisher(Image, 'debug/depth', 5)
+        self.flow_pub = self.create_publisher(Image, 'debug/flow', 5)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(self.node_config.diagnostics_period, self._publish_diagnostics)
+
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._factory = msgconv.RclpyFactory()
+        self._worker = threading.Thread(target=self._work, name='enhance_worker', daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f'{task}: block_size {self.config.block_size}, num_sweeps {self.config.num_sweeps},'
+            f' {self.config.mode}, egomotion {self.config.egomotion}, device '
+            f'{self.enhancer.device}, weights '
+            f'{"untrained" if self.enhancer.weights_metadata.get("untrained") else "loaded"}')
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self, f: 'dataclasses.Field', default: Any) -> Any:
+        return self.declare_parameter(f.name, default, parameter_descriptor(f)).value
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        enhancer_fields = {f.name for f in dataclasses.fields(EnhancerConfig)}
+        changes = {}
+        for p in params:
+            try:
+                if p.name in enhancer_fields:
+                    check_field(p.name, p.value)
+                    changes[p.name] = p.value
+            except ConfigError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            dataclasses.replace(self.config, **changes).validate()
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        live = {f.name for f in dataclasses.fields(EnhancerConfig) if f.metadata['live']}
+        with self._lock:
+            for p in params:
+                if p.name in live:
+                    self._updates[p.name] = p.value
+            self._lock.notify()
+        changed = {p.name: p.value for p in params if p.name in live}
+        if changed:
+            self.config = dataclasses.replace(self.config, **changed)
+            self.get_logger().info(f'from the next frame: {changed}')
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_image(self, msg: Image) -> None:
+        with self._lock:
+            if self._inbox_frames >= self.node_config.queue_size:
+                oldest = next(i for i, item in enumerate(self._inbox) if item[0] == 'image')
+                del self._inbox[oldest]
+                self._inbox_frames -= 1
+                self.dropped += 1
+            self._inbox.append(('image', msg, time.monotonic()))
+            self._inbox_frames += 1
+            self._stats.inputs += 1
+            self._lock.notify()
+
+    def _on_sensor(self, kind: str) -> Callable[[Any], None]:
+        def callback(msg: Any) -> None:
+            with self._lock:
+                if len(self._inbox) > 100_000:
+                    self._inbox.popleft()  # nobody drains it: never grow without bound
+                self._inbox.append((kind, msg, 0.0))
+                self._lock.notify()
+        return callback
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        self._camera_info = msg
+
+    # ------------------------------------------------------------------ worker
+    def _work(self) -> None:
+        timeout = self.node_config.lookahead_timeout
+        while True:
+            with self._lock:
+                if not (self._inbox or self._updates or self._stop):
+                    self._lock.wait(timeout=0.05)
+                if self._stop:
+                    return
+                item = self._inbox.popleft() if self._inbox else None
+                if item is not None and item[0] == 'image':
+                    self._inbox_frames -= 1
+                updates, self._updates = self._updates, {}
+            try:
+                if updates:
+                    self.enhancer.update(**updates)
+                if item is not None:
+                    kind, msg, arrived = item
+                    if kind == 'image':
+                        self._feed_frame(msg, arrived)
+                    else:
+                        self._feed_sensor(kind, msg)
+                for result in self.enhancer.poll(timeout_s=timeout):
+                    self._publish(result)
+            except SparseEnhanceError as exc:
+                self._throttle('worker', f'frame skipped: {exc}')
+            except Exception as exc:  # noqa: B902 - the worker must outlive one bad frame
+                if not self.context.ok():
+                    return  # shut down (Ctrl-C) while publishing
+                self.get_logger().error(f'enhancement failed: {exc!r}')
+
+    def _feed_sensor(self, kind: str, msg: Any) -> None:
+        try:
+            if kind == 'imu':
+                s = msgconv.imu_to_sample(msg)
+                self.enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
+                                      s.orientation_xyzw)
+            elif kind == 'points':
+                self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
+                                        msgconv.pointcloud2_to_numpy(msg))
+            else:
+                stamp, linear, _ = msgconv.twist_to_velocity(msg)
+                self.enhancer.add_velocity(stamp, linear)
+        except MessageError as exc:
+            self._throttle(f'bad:{kind}', f'{kind} message ignored: {exc}')
+
+    def _feed_frame(self, msg: Image, arrived: float) -> None:
+        try:
+            image = msgconv.image_to_rgb(msg)
+        except MessageError as exc:
+            self._throttle('bad:image', f'image ignored: {exc}')
+            return
+        self.enhancer.add_frame(msgconv.stamp_to_ns(msg.header.stamp), image,
+                                meta=(msg.header.frame_id, arrived))
+        info = self._camera_info
+        if info is not None and (info.width, info.height) == (image.shape[1], image.shape[0]):
+            K_info, _ = msgconv.camera_info_to_K(info)
+            if np.abs(K_info - self.enhancer.camera.K).max() > 1.0:
+                self._throttle('camera_info', 'camera_info K differs from the calibration by '
+                               'more than 1 px; using the calibration')
+
+    def _publish(self, result: Enhanced) -> None:
+        frame_id, arrived = result.meta
+        stamp = result.stamp_ns
+        f = self._factory
+        self.image_pub.publish(msgconv.numpy_to_image(result.image, 'rgb8', stamp_ns=stamp,
+                                                      frame_id=frame_id, factory=f))
+        size = (result.image.shape[1], result.image.shape[0])
+        self.info_pub.publish(msgconv.make_camera_info(result.K, size, stamp_ns=stamp,
+                                                       frame_id=frame_id, factory=f))
+        if self.config.debug and result.depth is not None:
+            self.depth_pub.publish(msgconv.numpy_to_image(
+                result.depth.astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=frame_id,
+                factory=f))
+        if self.config.debug and result.flow is not None:
+            self.flow_pub.publish(msgconv.numpy_to_image(
+                flow_to_rgb(result.flow), 'rgb8', stamp_ns=stamp, frame_id=frame_id, factory=f))
+        with self._lock:
+            self._stats.outputs += 1
+            self._stats.latencies_ms.append((time.monotonic() - arrived) * 1e3)
+            self._stats.coverage = result.flow_coverage
+            self.last_fallback = result.fallback
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            snap = self._stats.snapshot()
+            coverage = self._stats.coverage
+            dropped = self.dropped + self.enhancer.counters['dropped']
+            counters = dict(self.enhancer.counters)
+            fallback = self.last_fallback
+        level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
+        values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
+                  'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
+                  'frames_in': str(counters['frames_in']),
+                  'frames_out': str(counters['frames_out']),
+                  'fallback_frames': str(counters['fallback_frames']),
+                  'resets': str(counters['resets']), 'task': self.config.task,
+                  'device': self.enhancer.device, 'block_size': str(self.config.block_size),
+                  'num_sweeps': str(self.config.num_sweeps)}
+        status = DiagnosticStatus(
+            level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',
+            message=f'single-frame fallback ({fallback})' if fallback else 'full path',
+            values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        """Stop the worker thread, then destroy the node."""
+        with self._lock:
+            self._stop = True
+            self._lock.notify()
+        self._worker.join(timeout=30.0)
+        super().destroy_node()
+
+
+def main(args: 'list[str] | None' = None) -> None:
+    """Run enhance_node (``ros2 run sparse_enhance enhance_node --ros-args ...``)."""
+    apply_transport_profile()  # before rclpy.init: Fast DDS reads it once per process
+    rclpy.init(args=args)
+    node = EnhanceNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
