@@ -25,6 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sparse-enhance = sparse_enhance.tools.cli:main',
+            'enhance_node = sparse_enhance.node:main',
         ],
     },
 )

@@ -16,6 +16,7 @@ SUBCOMMANDS = {
     'convert': 'sparse_enhance.tools.convert',
     'synth': 'sparse_enhance.tools.synth',
     'train': 'sparse_enhance.tools.train',
+    'replay': 'sparse_enhance.tools.replay',
 }
 
 
