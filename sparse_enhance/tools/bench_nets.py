@@ -2,8 +2,9 @@
 
 Meant as the 'nets' target of ``sparse-enhance bench`` (``run_nets_bench(args)`` after
 ``add_nets_arguments(parser)``); also runs alone as ``python -m sparse_enhance.tools.bench_nets``.
-For each task and method it prints the parameter count, the weights size and the median and
-p90 latency per frame of each CPU runtime: eager, channels_last, and torch.jit.trace + freeze
+For each task and method it prints the parameter count, the weights size and the median, p90
+and minimum latency per frame (the minimum is the least disturbed by other processes on a
+shared machine) of each CPU runtime: eager, channels_last, and torch.jit.trace + freeze
 (on channels_last). torch stays the source of truth; the fastest runtime is reported.
 """
 
@@ -84,7 +85,12 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
         if runtime in ('channels_last', 'jit'):
             model = model.to(memory_format=torch.channels_last)
         if runtime == 'jit':
-            model = torch.jit.freeze(torch.jit.trace(model, args, check_trace=False))
+            import warnings
+            with warnings.catch_warnings():
+                # Shape checks become constants of the trace: right for one fixed frame size.
+                warnings.simplefilter('ignore', torch.jit.TracerWarning)
+                warnings.simplefilter('ignore', DeprecationWarning)
+                model = torch.jit.freeze(torch.jit.trace(model, args, check_trace=False))
         for _ in range(warmup):
             model(*args)
         times = []
@@ -115,7 +121,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
           f'after {args.warmup} warm-up; KITTI frame {KITTI_HW[1]}x{KITTI_HW[0]} '
           f'(SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x{4 * SR_LR_HW[0]})')
     print(f'{"task":8s} {"method":9s} {"params":>8s} {"MB":>5s} {"runtime":14s} '
-          f'{"median ms":>9s} {"p90 ms":>7s}')
+          f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s}')
     for task in args.tasks:
         inputs = _inputs(task)
         for variant in args.variants:
@@ -125,12 +131,14 @@ def run_nets_bench(args: argparse.Namespace) -> int:
             for runtime in args.runtimes:
                 times = np.array(time_net(net, inputs, runtime, args.runs, args.warmup))
                 median, p90 = float(np.median(times)), float(np.percentile(times, 90))
+                fastest = float(times.min())
                 flag = '' if median <= args.budget_ms else f'  > {args.budget_ms:g} ms budget'
                 print(f'{task:8s} {variant:9s} {params:8d} {size_mb:5.2f} {runtime:14s} '
-                      f'{median:9.1f} {p90:7.1f}{flag}', flush=True)
+                      f'{median:9.1f} {p90:7.1f} {fastest:7.1f}{flag}', flush=True)
                 results.append({'task': task, 'variant': variant, 'params': params,
                                 'size_mb': size_mb, 'runtime': runtime, 'median_ms': median,
-                                'p90_ms': p90, 'runs': args.runs, 'threads': args.threads})
+                                'p90_ms': p90, 'min_ms': fastest, 'runs': args.runs,
+                                'threads': args.threads})
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(results, f, indent=2)

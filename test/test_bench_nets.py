@@ -1,0 +1,20 @@
+"""Tests of ``bench nets`` (sparse_enhance/tools/bench_nets.py); no timing assertions."""
+
+import json
+
+from sparse_enhance.tools import bench_nets
+
+
+def test_bench_nets_reports_each_runtime(tmp_path, capsys):
+    out = tmp_path / 'nets.json'
+    rc = bench_nets.main(['--tasks', 'sr', '--variants', 'single', 'ours_m', '--runs', '2',
+                          '--warmup', '0', '--runtimes', 'eager', 'jit', '--json', str(out)])
+    assert rc == 0
+    rows = json.loads(out.read_text())
+    assert [(r['variant'], r['runtime']) for r in rows] == [
+        ('single', 'eager'), ('single', 'jit'), ('ours_m', 'eager'), ('ours_m', 'jit')]
+    for row in rows:
+        assert row['min_ms'] <= row['median_ms'] <= row['p90_ms']
+        assert row['params'] > 10_000 and row['size_mb'] < 5
+    text = capsys.readouterr().out
+    assert 'sr       ours_m' in text and 'jit' in text
