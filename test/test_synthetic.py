@@ -269,11 +269,11 @@ def test_moving_vehicles_are_flagged_and_lie_in_their_boxes(drive: Path) -> None
         assert np.all(np.linalg.norm(np.diff(positions, axis=0), axis=1) > 0.3)
 
 
-def test_same_seed_gives_identical_bytes(tmp_path: Path) -> None:
+def test_same_seed_gives_identical_bytes_with_any_workers(tmp_path: Path) -> None:
     paths = []
-    for name, seed in (('a', 5), ('b', 5), ('c', 6)):
+    for name, seed, workers in (('a', 5, 1), ('b', 5, 2), ('c', 6, 1)):
         out = synthetic.generate_drive(tmp_path / name, frames=2, seed=seed, moving=1,
-                                       progress=False, config=SMALL)
+                                       progress=False, config=SMALL, workers=workers)
         paths.append(out)
     files = sorted(p.relative_to(paths[0]) for p in paths[0].rglob('*') if p.is_file())
     assert len(files) > 20

@@ -24,6 +24,7 @@ import dataclasses
 import json
 import logging
 import math
+import os
 from pathlib import Path
 import shutil
 import tempfile
@@ -258,7 +259,7 @@ def _cumtrapz(values: np.ndarray, dt: float) -> np.ndarray:
 
 @dataclasses.dataclass
 class _Material:
-    """A repeating texture with its mip pyramid (level 0 first, RGB float32 in [0, 1])."""
+    """A repeating texture with its mip pyramid (level 0 first, RGB uint8)."""
 
     levels: list
     texel_m: float
@@ -274,16 +275,24 @@ def _gray(image: np.ndarray) -> np.ndarray:
 def _noise(rng: np.random.Generator, shape: tuple[int, int], octaves: int = 5) -> np.ndarray:
     """Return tileable fractal value noise in about [-1, 1], float32 (procedural detail)."""
     height, width = shape
-    out = np.zeros(shape, np.float32)
+    # Summed at a quarter of the size (the finest octave still has > 3 px per cell), then
+    # upsampled once with wrap-around padding so that the result stays tileable.
+    h4, w4 = max(8, height // 4), max(8, width // 4)
+    small = np.zeros((h4, w4), np.float32)
     amp = 1.0
     for octave in range(octaves):
         cells = 2 ** (octave + 2)
         grid = rng.standard_normal((cells, cells)).astype(np.float32)
         tiled = np.tile(grid, (2, 2))
-        up = cv2.resize(tiled, (2 * width, 2 * height), interpolation=cv2.INTER_CUBIC)
-        out += amp * up[height // 2:height // 2 + height, width // 2:width // 2 + width]
+        up = cv2.resize(tiled, (2 * w4, 2 * h4), interpolation=cv2.INTER_CUBIC)
+        small += amp * up[h4 // 2:h4 // 2 + h4, w4 // 2:w4 // 2 + w4]
         amp *= 0.55
-    return out / 2.0
+    padded = np.pad(small, 2, mode='wrap')
+    sy, sx = height / h4, width / w4
+    big = cv2.resize(padded, (int(round((w4 + 4) * sx)), int(round((h4 + 4) * sy))),
+                     interpolation=cv2.INTER_LINEAR)
+    oy, ox = int(round(2 * sy)), int(round(2 * sx))
+    return big[oy:oy + height, ox:ox + width] / 2.0
 
 
 def _tile_to(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -293,9 +302,11 @@ def _tile_to(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def _pyramid(image: np.ndarray) -> list:
-    levels = [np.ascontiguousarray(np.clip(image, 0.0, 1.0).astype(np.float32))]
-    while min(levels[-1].shape[:2]) > 8:
-        levels.append(cv2.pyrDown(levels[-1]))
+    level = np.clip(image, 0.0, 1.0).astype(np.float32)
+    levels = [_to_srgb8(level)]
+    while min(level.shape[:2]) > 8:
+        level = cv2.pyrDown(level)
+        levels.append(_to_srgb8(level))
     return levels
 
 
@@ -317,7 +328,7 @@ def _facade(rng: np.random.Generator, photos: dict, texel_m: float) -> np.ndarra
     """Bake one building façade design (20 m x 20 m, row 0 = top) with windows and shops."""
     size = int(round(20.0 / texel_m))
     brick = _gray(photos['brick'] * 255)
-    scale = rng.uniform(0.5, 0.9)
+    scale = rng.uniform(0.25, 0.4)
     brick = cv2.resize(brick, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     wall = _tile_to(brick, (size, size))
     colour = rng.choice(np.array([[0.62, 0.33, 0.25], [0.80, 0.72, 0.58], [0.60, 0.60, 0.62],
@@ -371,14 +382,19 @@ def _facade(rng: np.random.Generator, photos: dict, texel_m: float) -> np.ndarra
     return image
 
 
-def _build_materials(rng: np.random.Generator, facades: int) -> tuple[dict, list]:
-    """Return ({name: material id}, [materials])."""
+_FACADES = 8
+_MATERIAL_NAMES = ('asphalt', 'curb', 'sidewalk', 'grass', 'marking', 'roof', 'car_body',
+                   'car_glass', 'tyre', 'metal', 'bark', 'foliage') + tuple(
+                       f'facade{i}' for i in range(_FACADES))
+
+
+def _build_materials(rng: np.random.Generator) -> list:
+    """Return the materials, indexed like ``_MATERIAL_NAMES``."""
     photos = _photos()
-    names: dict = {}
     materials: list = []
 
     def add(name: str, image: np.ndarray, texel_m: float, reflectance: float) -> None:
-        names[name] = len(materials)
+        assert _MATERIAL_NAMES[len(materials)] == name
         materials.append(_Material(_pyramid(image), texel_m, reflectance))
 
     gravel = _gray(photos['gravel'] * 255)
@@ -413,9 +429,9 @@ def _build_materials(rng: np.random.Generator, facades: int) -> tuple[dict, list
         0.004, 0.2)
     leaves = (0.35 + 0.9 * (grass - grass.mean()) + 0.15 * n512)[..., None]
     add('foliage', leaves * np.array([0.3, 0.55, 0.2]), 0.008, 0.3)
-    for i in range(facades):
+    for i in range(_FACADES):
         add(f'facade{i}', _facade(rng, photos, 0.02), 0.02, 0.3)
-    return names, materials
+    return materials
 
 
 def _sky_texture(rng: np.random.Generator) -> np.ndarray:
@@ -453,6 +469,20 @@ class _Prims:
 
     def __len__(self) -> int:
         return int(self.kind.shape[0])
+
+    def tables(self, origin: np.ndarray) -> dict:
+        """Return per-primitive float32 lookup tables for shading, centres relative to origin."""
+        key = tuple(origin)
+        if getattr(self, '_tables_key', None) != key:
+            self._tables = {
+                'rel': (self.centre - origin).astype(np.float32),
+                'cos': np.cos(self.yaw).astype(np.float32),
+                'sin': np.sin(self.yaw).astype(np.float32),
+                'half': self.half.astype(np.float32), 'kind': self.kind,
+                'mat_top': self.mat_top, 'mat_side': self.mat_side, 'tint': self.tint,
+                'uoff': self.uoff.astype(np.float32)}
+            self._tables_key = key
+        return self._tables
 
     def corners(self) -> np.ndarray:
         """Return (P, 8, 3) corners of each primitive's (yawed) bounding box."""
@@ -521,18 +551,21 @@ class _Scene:
     """The static street around a trajectory plus the moving vehicles' motion."""
 
     def __init__(self, rng: np.random.Generator, traj: _Trajectory, moving: int,
-                 duration_s: float) -> None:
+                 duration_s: float, texture_rng: 'np.random.Generator | None' = None) -> None:
         from scipy.spatial import cKDTree
-        self.facades = 8
-        self.mats, self.materials = _build_materials(rng, self.facades)
-        self.sky = _sky_texture(rng)
+        self.facades = _FACADES
+        self.mats = {name: k for k, name in enumerate(_MATERIAL_NAMES)}
+        if texture_rng is not None:
+            self.materials = _build_materials(texture_rng)
+            self.sky = _sky_texture(texture_rng)
         sun_az = rng.uniform(-math.pi, math.pi)
         sun_el = math.radians(rng.uniform(30.0, 60.0))
         self.sun = np.array([math.cos(sun_el) * math.cos(sun_az),
                              math.cos(sun_el) * math.sin(sun_az), math.sin(sun_el)])
         self.path_s, self.path_xy, self.path_yaw = traj.path(0.5)
         self.tree = cKDTree(self.path_xy)
-        self._build_layout_map()
+        if texture_rng is not None:
+            self._build_layout_map()
         prims = _PrimList()
         mats = self.mats
         s_min, s_max = self.path_s[0], self.path_s[-1]
@@ -725,13 +758,16 @@ def _remap_points(image: np.ndarray, mx: np.ndarray, my: np.ndarray, border: int
                   value: float = 0.0) -> np.ndarray:
     """Bilinearly sample ``image`` at N points (cv2.remap needs maps under 32767 wide)."""
     n = mx.shape[0]
-    cols = 1024
-    rows = -(-n // cols)
-    pad = rows * cols - n
-    mxp = np.pad(mx, (0, pad)).reshape(rows, cols)
-    myp = np.pad(my, (0, pad)).reshape(rows, cols)
     if n == 0:
         return np.zeros((0,) + image.shape[2:], image.dtype)
+    cols = 1024
+    rows = -(-n // cols)
+    mxp = np.zeros(rows * cols, np.float32)
+    myp = np.zeros(rows * cols, np.float32)
+    mxp[:n] = mx
+    myp[:n] = my
+    mxp = mxp.reshape(rows, cols)
+    myp = myp.reshape(rows, cols)
     out = cv2.remap(image, mxp, myp, cv2.INTER_LINEAR, borderMode=border, borderValue=value)
     return out.reshape((rows * cols,) + image.shape[2:])[:n]
 
@@ -946,9 +982,11 @@ def _lidar_rects(corners_velo: np.ndarray, elevations: np.ndarray, columns: int)
 # ---------------------------------------------------------------------------------------------
 # Shading.
 
-def _face_normals_local() -> np.ndarray:
-    return np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
-                    np.float32)
+_FACE_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
+                         np.float32)
+# Texture u per box face (faces +x, -x, +y, -y, top, bottom) as a combination of local x, y.
+_FACE_UX = np.array([0, 0, -1, 1, 1, 1], np.float32)
+_FACE_UY = np.array([1, -1, 0, 0, 0, 0], np.float32)
 
 
 def _surface(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray,
@@ -985,48 +1023,48 @@ def _surface(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray,
         mat[ground] = table[gz]
         u[ground] = s
         v[ground] = lat
-    obj = hits.pid >= 0
-    if obj.any():
+    obj = np.nonzero(hits.pid >= 0)[0]
+    if obj.size:
+        tab = prims.tables(origin)
         pid = hits.pid[obj]
         face = hits.face[obj]
-        t = hits.t[obj][:, None]
-        p = t * d[obj] - (prims.centre[pid] - origin).astype(np.float32)
-        kind = prims.kind[pid]
-        yaw = prims.yaw[pid].astype(np.float32)
-        cs, sn = np.cos(yaw), np.sin(yaw)
+        p = hits.t[obj][:, None] * d[obj] - tab['rel'][pid]
+        cs, sn = tab['cos'][pid], tab['sin'][pid]
         lx = cs * p[:, 0] + sn * p[:, 1]
         ly = cs * p[:, 1] - sn * p[:, 0]
         lz = p[:, 2]
-        half = prims.half[pid].astype(np.float32)
-        uu = np.zeros(pid.shape, np.float32)
-        vv = lz + half[:, 2]
-        nl = np.zeros((pid.shape[0], 3), np.float32)
-        box = kind == _KIND_BOX
-        fb = face[box]
-        nl[box] = _face_normals_local()[fb]
+        half = tab['half'][pid]
+        # Box formulas for all, then cylinders and spheres (few samples) overwrite theirs.
         # u runs to the viewer's right on each vertical face so photos are not mirrored.
-        ub = np.select([fb == 0, fb == 1, fb == 2, fb == 3],
-                       [ly[box], -ly[box], -lx[box], lx[box]], lx[box])
-        uu[box] = ub
-        vv[box] = np.where(fb >= 4, ly[box], vv[box])
-        cyl = kind == _KIND_CYL
-        ang = np.arctan2(ly[cyl], lx[cyl])
-        uu[cyl] = np.where(face[cyl] == 1, lx[cyl], ang * half[cyl, 0])
-        vv[cyl] = np.where(face[cyl] == 1, ly[cyl], vv[cyl])
-        rr = np.maximum(np.hypot(lx[cyl], ly[cyl]), 1e-6)
-        nl[cyl] = np.where((face[cyl] == 1)[:, None], np.array([0, 0, 1], np.float32),
-                           np.stack([lx[cyl] / rr, ly[cyl] / rr, np.zeros_like(rr)], axis=1))
-        sph = kind == _KIND_SPHERE
-        r = half[sph, 0]
-        nl[sph] = np.stack([lx[sph], ly[sph], lz[sph]], axis=1) / r[:, None]
-        uu[sph] = np.arctan2(ly[sph], lx[sph]) * r
-        vv[sph] = np.arcsin(np.clip(lz[sph] / r, -1, 1)) * r
+        uu = _FACE_UX[face] * lx + _FACE_UY[face] * ly
+        vv = np.where(face >= 4, ly, lz + half[:, 2])
+        nl = _FACE_NORMALS[face]
+        kind = tab['kind'][pid]
+        other = np.nonzero(kind != _KIND_BOX)[0]
+        if other.size:
+            ox, oy, oz = lx[other], ly[other], lz[other]
+            radius = half[other, 0]
+            sphere = kind[other] == _KIND_SPHERE
+            top = (face[other] == 1) & ~sphere
+            ang = np.arctan2(oy, ox)
+            rr = np.maximum(np.hypot(ox, oy), 1e-6)
+            n_other = np.stack([ox / rr, oy / rr, np.zeros_like(rr)], axis=1)
+            n_other[top] = (0.0, 0.0, 1.0)
+            n_other[sphere] = (np.stack([ox, oy, oz], axis=1)[sphere]
+                               / radius[sphere, None])
+            u_other = np.where(top, ox, ang * radius)
+            v_other = np.where(top, oy, vv[other])
+            v_other = np.where(sphere, np.arcsin(np.clip(oz / radius, -1, 1)) * radius,
+                               v_other)
+            uu[other] = u_other
+            vv[other] = v_other
+            nl[other] = n_other
         normal[obj] = np.stack([cs * nl[:, 0] - sn * nl[:, 1], sn * nl[:, 0] + cs * nl[:, 1],
                                 nl[:, 2]], axis=1)
-        top = ((kind == _KIND_BOX) & (face == 4)) | ((kind == _KIND_CYL) & (face == 1))
-        mat[obj] = np.where(top, prims.mat_top[pid], prims.mat_side[pid])
-        tint[obj] = prims.tint[pid]
-        u[obj] = uu + prims.uoff[pid].astype(np.float32)
+        is_top = np.where(kind == _KIND_BOX, face == 4, (kind == _KIND_CYL) & (face == 1))
+        mat[obj] = np.where(is_top, tab['mat_top'][pid], tab['mat_side'][pid])
+        tint[obj] = tab['tint'][pid]
+        u[obj] = uu + tab['uoff'][pid]
         v[obj] = vv
     return {'normal': normal, 'u': u, 'v': v, 'mat': mat, 'tint': tint, 'zone': zone,
             'marking': marking, 's': s_coord, 'l': l_coord, 'ground': ground}
@@ -1049,34 +1087,33 @@ def _sample_materials(scene: _Scene, surf: dict, footprint: np.ndarray) -> np.nd
     n = surf['u'].shape[0]
     out = np.zeros((n, 3), np.float32)
     mats = surf['mat']
-    for m in np.unique(mats):
-        if m < 0:
+    order = np.argsort(mats, kind='stable')
+    bounds = np.searchsorted(mats[order], np.arange(len(scene.materials) + 1))
+    for m, material in enumerate(scene.materials):
+        sel = order[bounds[m]:bounds[m + 1]]
+        if sel.size == 0:
             continue
-        sel = np.nonzero(mats == m)[0]
-        material = scene.materials[int(m)]
         levels = material.levels
         h0, w0 = levels[0].shape[:2]
-        x0 = np.mod(surf['u'][sel] / material.texel_m, w0).astype(np.float32)
-        y0 = np.mod(-surf['v'][sel] / material.texel_m, h0).astype(np.float32)
+        x0 = np.mod(surf['u'][sel] / material.texel_m, w0)
+        y0 = np.mod(-surf['v'][sel] / material.texel_m, h0)
         lod = np.log2(np.maximum(footprint[sel] / material.texel_m, 1e-6))
-        lod = np.clip(lod, 0, len(levels) - 1.001).astype(np.float32)
-        base = np.floor(lod).astype(np.int64)
-        frac = (lod - base)[:, None]
+        lod = np.clip(lod, 0, len(levels) - 1.001)
+        base = lod.astype(np.int64)
+        frac = (lod - base).astype(np.float32)
         colour = np.zeros((sel.size, 3), np.float32)
-        for lvl in np.unique(base):
+        for lvl in np.nonzero(np.bincount(base))[0]:
             group = np.nonzero(base == lvl)[0]
+            gx, gy, gf = x0[group] + 0.5, y0[group] + 0.5, frac[group, None]
             acc = np.zeros((group.size, 3), np.float32)
-            for k, weight in ((lvl, 1.0 - frac[group]), (lvl + 1, frac[group])):
+            for k, weight in ((lvl, 1.0 - gf), (lvl + 1, gf)):
                 tex = levels[k]
-                sy = tex.shape[0] / h0
-                sx = tex.shape[1] / w0
-                mx = (x0[group] + 0.5) * sx - 0.5
-                my = (y0[group] + 0.5) * sy - 0.5
-                acc += weight * _remap_points(tex, mx.astype(np.float32),
-                                              my.astype(np.float32), cv2.BORDER_WRAP)
+                mx = (gx * (tex.shape[1] / w0) - 0.5).astype(np.float32)
+                my = (gy * (tex.shape[0] / h0) - 0.5).astype(np.float32)
+                acc += weight * _remap_points(tex, mx, my, cv2.BORDER_WRAP)
             colour[group] = acc
         out[sel] = colour
-    return out
+    return out * np.float32(1.0 / 255.0)
 
 
 def _shade(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray, hits: _Hits,
@@ -1350,7 +1387,7 @@ def _prepare_out(out_dir: Path, force: bool) -> None:
 
 def generate_drive(out_dir: Path, *, frames: int, seed: int, moving: int = 0,
                    progress: bool = True, force: bool = False,
-                   config: 'SynthConfig | None' = None) -> Path:
+                   config: 'SynthConfig | None' = None, workers: 'int | None' = None) -> Path:
     """Synthesize a KITTI-layout drive with ground truth (atomically: temp folder + rename).
 
     Args:
@@ -1361,6 +1398,8 @@ def generate_drive(out_dir: Path, *, frames: int, seed: int, moving: int = 0,
         progress: Show a tqdm progress bar on stderr.
         force: Replace an existing non-empty ``out_dir``.
         config: Sensor and scene parameters (default ``SynthConfig()``).
+        workers: Rendering processes (default: 2 where the machine has 2 or more CPUs and
+            there are at least 8 frames, else 1); the output does not depend on it.
 
     Returns:
         ``out_dir``.
@@ -1380,7 +1419,9 @@ def generate_drive(out_dir: Path, *, frames: int, seed: int, moving: int = 0,
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{out_dir.name}.tmp-', dir=out_dir.parent))
     try:
-        _generate(tmp, frames, seed, moving, progress, cfg)
+        if workers is None:
+            workers = min(2, os.cpu_count() or 1) if frames >= 8 else 1
+        _generate(tmp, frames, seed, moving, progress, cfg, max(1, int(workers)))
         if out_dir.exists():
             trash = Path(tempfile.mkdtemp(prefix=f'.{out_dir.name}.old-', dir=out_dir.parent))
             out_dir.rename(trash / 'old')
@@ -1394,21 +1435,97 @@ def generate_drive(out_dir: Path, *, frames: int, seed: int, moving: int = 0,
     return out_dir
 
 
-def _generate(root: Path, frames: int, seed: int, moving: int, progress: bool,
-              cfg: SynthConfig) -> None:
-    seeds = np.random.SeedSequence(seed).spawn(4)
-    rng_traj, rng_scene, rng_imu, rng_misc = (np.random.default_rng(s) for s in seeds)
-    period = 1.0 / cfg.frame_rate_hz
-    duration = (frames - 1) * period
-    traj = _Trajectory(rng_traj, duration, cfg)
-    scene = _Scene(rng_scene, traj, moving, duration)
+def _streams(seed: int) -> list:
+    return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(5)]
+
+
+def _drive_calibration(cfg: SynthConfig) -> kitti.KittiCalibration:
     calib = kitti.kitti_2011_09_26_calibration()
     if (cfg.width, cfg.height) != calib.image_size:
         # A smaller image is a top-left crop: same K, smaller S_rect_02.
         calib = kitti.KittiCalibration.from_matrices(
             P_rect_02=calib.P_rect_02, R_rect_00=calib.R_rect_00, T_cam0_velo=calib.T_cam0_velo,
             T_velo_imu=calib.T_velo_imu, image_size=(cfg.width, cfg.height))
-    renderer = _Renderer(scene, calib, cfg)
+    return calib
+
+
+class _FrameWriter:
+    """Renders and writes the sensor and ground-truth files of single frames."""
+
+    def __init__(self, root: Path, frames: int, seed: int, moving: int,
+                 cfg: SynthConfig) -> None:
+        rng_traj, rng_layout, rng_texture, _, _ = _streams(seed)
+        duration = (frames - 1) / cfg.frame_rate_hz
+        self.traj = _Trajectory(rng_traj, duration, cfg)
+        self.scene = _Scene(rng_layout, self.traj, moving, duration, texture_rng=rng_texture)
+        self.renderer = _Renderer(self.scene, _drive_calibration(cfg), cfg)
+        self.root, self.seed, self.cfg = root, seed, cfg
+
+    def write(self, i: int) -> int:
+        """Render frame ``i`` and write its files; return ``i``."""
+        time_s = i / self.cfg.frame_rate_hz
+        T_enu_imu = self.traj.T_enu_imu(int(self.traj.index(time_s)))
+        prims = self.scene.prims_at(time_s)
+        rgb, depth, moving_mask = self.renderer.camera(prims, T_enu_imu @ self.renderer.T_imu_cam2)
+        frame_rng = np.random.default_rng([self.seed, i, 7])
+        points, _ = self.renderer.lidar(prims, T_enu_imu @ self.renderer.T_imu_velo, frame_rng)
+        name = f'{i:010d}'
+        root, gt = self.root, self.root / 'ground_truth'
+        _write_png(root / 'image_02' / 'data' / f'{name}.png', rgb, self.cfg.png_compression)
+        points.astype('<f4').tofile(root / 'velodyne_points' / 'data' / f'{name}.bin')
+        np.save(gt / 'depth' / f'{name}.npy', depth)
+        _write_png(gt / 'moving' / f'{name}.png', moving_mask.astype(np.uint8) * 255, 1)
+        return i
+
+
+_WORKER: 'list[_FrameWriter]' = []
+
+
+def _worker_init(*args: object) -> None:
+    import cv2 as cv
+    cv.setNumThreads(1)
+    _WORKER.append(_FrameWriter(*args))
+
+
+def _worker_write(i: int) -> int:
+    return _WORKER[0].write(i)
+
+
+def _render_all(root: Path, frames: int, seed: int, moving: int, cfg: SynthConfig,
+                workers: int, progress: bool) -> None:
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=frames, desc='synth', unit='frame', leave=False)
+    try:
+        if workers <= 1:
+            writer = _FrameWriter(root, frames, seed, moving, cfg)
+            for i in range(frames):
+                writer.write(i)
+                if bar is not None:
+                    bar.update(1)
+            return
+        import multiprocessing
+        # spawn, not fork: a forked OpenCV thread pool can deadlock the children.
+        ctx = multiprocessing.get_context('spawn')
+        with ctx.Pool(workers, initializer=_worker_init,
+                      initargs=(root, frames, seed, moving, cfg)) as pool:
+            for _ in pool.imap_unordered(_worker_write, range(frames)):
+                if bar is not None:
+                    bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _generate(root: Path, frames: int, seed: int, moving: int, progress: bool,
+              cfg: SynthConfig, workers: int) -> None:
+    rng_traj, rng_layout, _, rng_imu, rng_misc = _streams(seed)
+    period = 1.0 / cfg.frame_rate_hz
+    duration = (frames - 1) * period
+    traj = _Trajectory(rng_traj, duration, cfg)
+    scene = _Scene(rng_layout, traj, moving, duration)  # geometry only: no textures
+    calib = _drive_calibration(cfg)
 
     kitti.write_calibration(root, calib)
     frame_ns = int(round(1e9 * period))
@@ -1434,29 +1551,14 @@ def _generate(root: Path, frames: int, seed: int, moving: int, progress: bool,
     kitti.write_timestamps(root / 'image_02' / 'timestamps.txt', stamps)
     kitti.write_timestamps(root / 'velodyne_points' / 'timestamps.txt', stamps)
 
-    T_enu_imu0 = traj.T_enu_imu(int(traj.index(0.0)))
-    T_world_enu = np.linalg.inv(T_enu_imu0)
+    T_imu_cam2 = np.linalg.inv(calib.T_cam2_imu)
+    T_world_enu = np.linalg.inv(traj.T_enu_imu(int(traj.index(0.0))))
     poses = []
     boxes = [{'id': k, 'kind': v['kind'], 'size_m': list(v['size']), 'T_world_vehicle': []}
              for k, v in enumerate(scene.vehicles)]
-    iterator: 'range | object' = range(frames)
-    if progress:
-        from tqdm import tqdm
-        iterator = tqdm(iterator, desc='synth', unit='frame', leave=False)
-    for i in iterator:
+    for i in range(frames):
         time_s = i * period
-        T_enu_imu = traj.T_enu_imu(int(traj.index(time_s)))
-        prims = scene.prims_at(time_s)
-        T_enu_cam = T_enu_imu @ renderer.T_imu_cam2
-        rgb, depth, moving_mask = renderer.camera(prims, T_enu_cam)
-        frame_rng = np.random.default_rng([seed, i, 7])
-        points, _ = renderer.lidar(prims, T_enu_imu @ renderer.T_imu_velo, frame_rng)
-        name = f'{i:010d}'
-        _write_png(root / 'image_02' / 'data' / f'{name}.png', rgb, cfg.png_compression)
-        points.astype('<f4').tofile(root / 'velodyne_points' / 'data' / f'{name}.bin')
-        np.save(gt / 'depth' / f'{name}.npy', depth)
-        _write_png(gt / 'moving' / f'{name}.png', moving_mask.astype(np.uint8) * 255, 1)
-        poses.append(T_world_enu @ T_enu_cam)
+        poses.append(T_world_enu @ traj.T_enu_imu(int(traj.index(time_s))) @ T_imu_cam2)
         for k, (xy, yaw) in enumerate(scene.vehicle_poses(time_s)):
             T = np.eye(4)
             T[:3, :3] = _rot_z(yaw)
@@ -1478,6 +1580,7 @@ def _generate(root: Path, frames: int, seed: int, moving: int, progress: bool,
             'image_size': [cfg.width, cfg.height]}
     (gt / 'meta.json').write_text(json.dumps(meta, indent=2) + '\n', encoding='ascii')
     (gt / 'README.md').write_text(_GT_README, encoding='ascii')
+    _render_all(root, frames, seed, moving, cfg, workers, progress)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--seed', type=int, default=0, metavar='S', help='seed (default 0)')
     parser.add_argument('--moving', type=int, default=0, metavar='K',
                         help='number of moving vehicles, flagged in the ground truth (default 0)')
+    parser.add_argument('--workers', type=int, default=None, metavar='W',
+                        help='rendering processes (default: 2 on a multi-core machine, '
+                             '1 for fewer than 8 frames); the output does not depend on it')
     parser.add_argument('--force', action='store_true', help='replace an existing non-empty OUT')
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
 
@@ -31,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     out = generate_drive(Path(args.out), frames=args.frames, seed=args.seed, moving=args.moving,
-                         progress=not args.no_progress, force=args.force)
+                         progress=not args.no_progress, force=args.force,
+                         workers=args.workers)
     seconds = time.perf_counter() - start
     size = sum(p.stat().st_size for p in out.rglob('*') if p.is_file())
     print(f'{out}: {args.frames} frames, seed {args.seed}, {args.moving} moving vehicles, '
