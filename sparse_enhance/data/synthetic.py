@@ -884,17 +884,39 @@ def _cast_grid(dirs: tuple, prims: _Prims, rel: np.ndarray, rects: np.ndarray,
         hits.face[region][closer] = face[closer]
 
 
-def _cast_list(dirs: tuple, rows: np.ndarray, cols: np.ndarray, prims: _Prims,
-               rel: np.ndarray, rects: np.ndarray, hits: _Hits) -> None:
-    """Like ``_cast_grid`` for N scattered rays with (row, col) keys sorted by row."""
+def _cast_subsamples(dirs: tuple, centre_pid: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                     per_pixel: int, prims: _Prims, rel: np.ndarray, hits: _Hits) -> None:
+    """Cast sub-pixel rays against the primitives their pixel's 3x3 centre rays hit.
+
+    A ray inside a pixel can only meet a surface that a neighbouring centre ray meets too
+    (unless it is thinner than a pixel, and then no neighbour marks the pixel as an edge).
+
+    Args:
+        dirs: (dx, dy, dz) float32 (E * per_pixel,) ray directions, pixel-major.
+        centre_pid: H x W primitive index of the centre rays.
+        rows: (E,) edge pixel rows.
+        cols: (E,) edge pixel columns.
+        per_pixel: Sub-rays per edge pixel.
+        prims: The primitives.
+        rel: (P, 3) primitive centres relative to the ray origin.
+        hits: (E * per_pixel,) hits, updated in place.
+    """
     dx, dy, dz = dirs
-    for p, r0, r1, c0, c1 in rects:
-        a, b = np.searchsorted(rows, (r0, r1))
-        if a == b:
-            continue
-        sel = np.arange(a, b)[(cols[a:b] >= c0) & (cols[a:b] < c1)]
-        if sel.size == 0:
-            continue
+    padded = np.pad(centre_pid, 1, constant_values=_SKY)
+    cand = np.stack([padded[rows + 1 + a, cols + 1 + b] for a in (-1, 0, 1) for b in (-1, 0, 1)],
+                    axis=1)
+    cand.sort(axis=1)
+    cand[:, 1:][cand[:, 1:] == cand[:, :-1]] = _SKY
+    pixel, slot = np.nonzero(cand >= 0)
+    pid = cand[pixel, slot]
+    order = np.argsort(pid, kind='stable')
+    pid, pixel = pid[order], pixel[order]
+    starts = np.flatnonzero(np.diff(pid, prepend=-10))
+    ends = np.append(starts[1:], pid.size)
+    offsets = np.arange(per_pixel)
+    for a, b in zip(starts, ends):
+        p = int(pid[a])
+        sel = (pixel[a:b, None] * per_pixel + offsets).reshape(-1)
         t, face = _hit(int(prims.kind[p]), rel[p], float(prims.yaw[p]), prims.half[p],
                        dx[sel], dy[sel], dz[sel])
         closer = t < hits.t[sel]
@@ -1230,8 +1252,7 @@ class _Renderer:
             ds = (dc @ R.T).astype(np.float32)
             sub_planes = (ds[:, 0].copy(), ds[:, 1].copy(), ds[:, 2].copy())
             sub = _ground(origin[2], sub_planes[2], 4000.0)
-            _cast_list(sub_planes, np.repeat(rows, 4), np.repeat(cols, 4), near, rel, rects,
-                       sub)
+            _cast_subsamples(sub_planes, hits.pid, rows, cols, 4, near, rel, sub)
             sub_colour, _ = _shade(self.scene, near, origin, ds, sub, self.K[0, 0])
             sub_mean = sub_colour.reshape(-1, 4, 3).mean(axis=1)
             colour[rows, cols] = 0.2 * colour[rows, cols] + 0.8 * sub_mean
@@ -1273,7 +1294,7 @@ class _Renderer:
         # Dropouts: weak echoes at grazing incidence, long range and on dark surfaces.
         rng_t = sub.t
         echo = refl * np.sqrt(cos) / (1.0 + (rng_t / 60.0) ** 2)
-        keep = rng.uniform(size=echo.shape) < np.clip(echo * 4.0, 0.0, 0.97)
+        keep = rng.uniform(size=echo.shape) < np.clip(echo * 3.3, 0.0, 0.97)
         noisy = rng_t + rng.normal(0.0, cfg.lidar_noise_m, size=rng_t.shape)
         intensity = np.clip(refl * (0.4 + 0.6 * cos) + rng.normal(0, 0.02, refl.shape), 0, 1)
         local = self.lidar_dirs.reshape(-1, 3)[idx]
