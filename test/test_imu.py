@@ -174,3 +174,15 @@ def test_bad_configuration_raises():
         ImuIntegrator('magic')
     with pytest.raises(ConfigError, match='initial_velocity'):
         ImuIntegrator('paper', initial_velocity='guess')
+
+
+def test_paper_mode_levels_from_accelerometer_less_measured_acceleration():
+    # Braking at 1 m/s^2 without an orientation: the measured velocities give dv/dt, so the
+    # initial attitude stays level and the deceleration is not mistaken for a pitch.
+    imu = ImuIntegrator('paper')
+    for i in range(101):
+        stamp = i * 10 * MS
+        imu.add_imu(stamp, np.zeros(3), [-1.0, 0.0, GRAVITY_M_S2])
+        imu.add_velocity(stamp, [3.0 - 0.01 * i, 0.0, 0.0])
+    T = imu.relative_pose(0, 1_000 * MS)
+    np.testing.assert_allclose(T[:3, 3], [-2.5, 0.0, 0.0], atol=1e-6)

@@ -31,7 +31,8 @@ def depth_flow(points_cam_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
 
     Returns:
         ``(flow, valid)``: (M, 2) float32 flow (dx, dy) in pixels, (M,) bool validity (in
-        front of camera k, and inside frame k if ``size`` is given). Invalid flows are 0.
+        front of cameras t and k, and inside frame k if ``size`` is given). Invalid flows
+        are 0.
     """
     P = np.asarray(points_cam_t)
     R = T_camk_camt[:3, :3].astype(P.dtype)
@@ -40,12 +41,13 @@ def depth_flow(points_cam_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     zt = P[:, 2]
     zk = Q[:, 2]
-    valid = zk > min_depth_m
+    valid = (zk > min_depth_m) & (zt > 0)
     zk_safe = np.where(valid, zk, 1.0)
+    zt_safe = np.where(valid, zt, 1.0)
     flow = np.empty((len(P), 2), np.float32)
     # p_k - p_t with the principal point cancelled: fewer operations, same value.
-    flow[:, 0] = fx * (Q[:, 0] / zk_safe - P[:, 0] / zt)
-    flow[:, 1] = fy * (Q[:, 1] / zk_safe - P[:, 1] / zt)
+    flow[:, 0] = fx * (Q[:, 0] / zk_safe - P[:, 0] / zt_safe)
+    flow[:, 1] = fy * (Q[:, 1] / zk_safe - P[:, 1] / zt_safe)
     if size is not None:
         width, height = size
         uk = fx * Q[:, 0] / zk_safe + cx

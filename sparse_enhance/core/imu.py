@@ -223,8 +223,9 @@ class ImuIntegrator:
             accel_m_s2: (3,) specific force (gravity included, as accelerometers measure), m/s^2.
             orientation_xyzw: Optional (4,) attitude of the IMU in the z-up world frame; used
                 for the initial attitude of a segment. Without it, paper mode levels roll
-                and pitch from the first sample's accelerometer (assumed to read gravity
-                only), velocity mode starts level; yaw starts at 0.
+                and pitch from the first sample's accelerometer (less the kinematic
+                acceleration dv/dt + w x v where velocities are measured), velocity mode
+                starts level; yaw starts at 0.
         """
         quat = (np.full(4, np.nan) if orientation_xyzw is None
                 else np.asarray(orientation_xyzw, np.float64).reshape(4))
@@ -442,9 +443,17 @@ class ImuIntegrator:
         if self.mode != 'paper':
             # Gravity plays no part without the accelerometer: start level.
             return np.zeros(3)
-        # Accelerometer at rest reads +g along world z: level the attitude from it (wrong by
-        # atan(a / g) while accelerating; give an orientation to avoid it).
-        ax, ay, az = samples[0, 3:6]
+        # The accelerometer reads gravity plus the kinematic acceleration; with velocity
+        # measurements the latter is dv/dt + w x v (body frame) and is removed first, else
+        # the level is off by atan(a / g) while accelerating (give an orientation to avoid it).
+        gravity = samples[0, 3:6].copy()
+        if len(stamps) > 1:
+            velocity, covered = self._velocities_at(stamps[:2])
+            if covered.all():
+                dt = (int(stamps[1]) - int(stamps[0])) * 1e-9
+                spin = np.cross(samples[0, 0:3], velocity[0])
+                gravity -= (velocity[1] - velocity[0]) / dt + spin
+        ax, ay, az = gravity
         return np.array([math.atan2(ay, az), math.atan2(-ax, math.hypot(ay, az)), 0.0])
 
     def _integrate_segment(self, stamps: np.ndarray, samples: np.ndarray

@@ -1,0 +1,158 @@
+"""``sparse-enhance bench TARGET``: timing benchmarks, one target per part of the pipeline.
+
+``TARGETS`` maps a target name to ``(module, add_arguments function, run function)``; a run
+function takes the parsed arguments and returns an exit code. Heavy imports stay inside them.
+"""
+
+import argparse
+import importlib
+import json
+import os
+from pathlib import Path
+import time
+from typing import Any
+
+import numpy as np
+
+HELP = 'Time a part of the pipeline (median and p90 per frame): bench TARGET.'
+
+# Target -> (module, add_arguments function name, run function name).
+TARGETS = {
+    'flow': ('sparse_enhance.tools.bench', 'add_flow_arguments', 'run_flow_bench'),
+    'nets': ('sparse_enhance.tools.bench_nets', 'add_nets_arguments', 'run_nets_bench'),
+}
+
+_SAMPLE = Path('data') / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0052_sync'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one sub-parser per target."""
+    targets = parser.add_subparsers(dest='target', metavar='TARGET', required=True)
+    for name, (module_name, add_name, run_name) in TARGETS.items():
+        module = importlib.import_module(module_name)
+        sub = targets.add_parser(name, help=f'benchmark {name}')
+        getattr(module, add_name)(sub)
+        sub.set_defaults(_bench=(module_name, run_name))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the chosen target."""
+    module_name, run_name = args._bench
+    return int(getattr(importlib.import_module(module_name), run_name)(args) or 0)
+
+
+def default_drive() -> Path:
+    """Return the real KITTI sample drive in ../shared (or $SPARSE_ENHANCE_SHARED)."""
+    shared = os.environ.get('SPARSE_ENHANCE_SHARED')
+    root = Path(shared) if shared else Path(__file__).resolve().parents[3] / 'shared'
+    return root / _SAMPLE
+
+
+def add_flow_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the arguments of ``bench flow``."""
+    parser.add_argument('--data', type=Path, default=None,
+                        help='KITTI drive (default: the real sample drive in ../shared)')
+    parser.add_argument('--repeat', type=int, default=3,
+                        help='passes over the drive (default 3)')
+    parser.add_argument('--frames', type=int, default=None,
+                        help='time at most this many frames t per pass (default all)')
+    parser.add_argument('--json', type=Path, help='write the timings to this JSON file')
+
+
+def _stats(times_ms: list) -> dict:
+    return {'median_ms': float(np.median(times_ms)), 'p90_ms': float(np.percentile(times_ms, 90)),
+            'frames': len(times_ms)}
+
+
+def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict:
+    """Time the whole front-end and OpenCV DIS on the same frames, interleaved.
+
+    Per frame t the front-end registers 5 sweeps, projects them, z-buffers, fills 3 x 3 blocks
+    and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end); a
+    second configuration adds both confidence cues and the sparse depth. DIS computes the two
+    flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
+    same two frames.
+
+    Args:
+        data: KITTI drive folder.
+        repeat: Passes over the drive.
+        frames: Time at most this many frames per pass.
+
+    Returns:
+        JSON-ready timings.
+
+    Raises:
+        DataError: On a bad drive.
+    """
+    import cv2
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    from sparse_enhance.core.warp import backward_warp
+    from sparse_enhance.tools.flow_eval import feed_egomotion, load_drive
+    drive = load_drive(data, 'none')
+    n = len(drive.camera_ns)
+    if frames is not None:
+        n = min(n, frames + 2)
+    configs = {'frontend': FrontEndConfig(egomotion='velocity', confidence='none',
+                                          sparse_depth=False),
+               'frontend+confidence+depth': FrontEndConfig(egomotion='velocity',
+                                                           confidence='both')}
+    presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+               'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
+    dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
+    times: dict[str, list] = {name: [] for name in list(configs) + list(dis)}
+    points = []
+    for _ in range(repeat):
+        fronts = {}
+        for name, config in configs.items():
+            fronts[name] = FlowFrontEnd(config, drive.K, drive.size, drive.T_cam_velo,
+                                        drive.T_cam_imu)
+            feed_egomotion(fronts[name], drive)
+        for i in range(n):
+            for fe in fronts.values():
+                fe.add_sweep(int(drive.velo_ns[i]), drive.scans[i])
+            t = i - 1
+            if t < 1:
+                continue
+            stamps = [int(drive.camera_ns[j]) for j in (t - 1, t, t + 1)]
+            images = [drive.inputs[j] for j in (t - 1, t, t + 1)]
+            for name, fe in fronts.items():
+                start = time.perf_counter()
+                out = fe.process(stamps[1], images[1], [(stamps[0], images[0]),
+                                                        (stamps[2], images[2])])
+                times[name].append((time.perf_counter() - start) * 1e3)
+            points.append(out.num_points)
+            for name, flow_engine in dis.items():
+                start = time.perf_counter()
+                gray = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
+                for k in (0, 2):
+                    flow = flow_engine.calc(gray[1], gray[k], None)
+                    backward_warp(images[k], flow, np.ones(flow.shape[:2], bool))
+                times[name].append((time.perf_counter() - start) * 1e3)
+    result: dict[str, Any] = {'data': str(data), 'size': list(drive.size),
+                              'points_in_image_median': float(np.median(points)),
+                              'cv2_threads': cv2.getNumThreads(), 'cpus': os.cpu_count()}
+    for name, values in times.items():
+        result[name] = _stats(values)
+    for name in dis:
+        result[f'ratio_{name}_over_frontend'] = (result[name]['median_ms']
+                                                 / result['frontend']['median_ms'])
+    return result
+
+
+def run_flow_bench(args: argparse.Namespace) -> int:
+    """Run ``bench flow`` and print the table."""
+    data = args.data if args.data is not None else default_drive()
+    result = flow_bench(data, args.repeat, args.frames)
+    width, height = result['size']
+    print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
+          f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
+    for name in ('frontend', 'frontend+confidence+depth', 'dis_ultrafast', 'dis_medium'):
+        r = result[name]
+        print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
+              f'({r["frames"]} frames)')
+    print(f'  DIS medium / front-end: {result["ratio_dis_medium_over_frontend"]:.1f}x, '
+          f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x')
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1) + '\n')
+    return 0

@@ -1,0 +1,630 @@
+"""``sparse-enhance flow-eval``: accuracy, coverage and speed of the depth flow (paper Table 4).
+
+Protocol. For every evaluated frame t and temporal frame k in {t-1, t+1}: each row's flow
+(ours: from depth and ego-motion; OpenCV DIS and Farneback: from the *degraded* frames, as a
+user would run them) warps the clean frame k of the working resolution onto frame t
+(bilinear, :func:`sparse_enhance.core.warp.backward_warp`); where a row has no flow the
+unwarped frame k stands in. The PSNR against the clean frame t is pooled (one MSE) over all
+pairs, on the same pixel masks for every row:
+
+* ``valid``: pixels where the reference configuration of ours (5 sweeps, block 3) has a flow;
+* ``static``: the static part of ``valid``. Synthetic drives: not on a moving vehicle (ground
+  truth). Real drive: pixels whose nearest point of the current sweep (7 x 7 blocks at full
+  resolution, 3 x 3 at the SR resolution) lies on the road surface (a plane fitted to the
+  points 1.2 to 2.3 m below the Velodyne, +-0.2 m), so static by construction; it is the
+  road, not all of the static scene, and it is independent of every flow evaluated;
+* synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
+  ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
+
+The working resolution is the degraded one: 1/4 for ``--degrade sr`` (ours then uses the
+scaled intrinsics), full for the others. "Clean" is the frame before blur or noise at that
+resolution. Confidence rows blend the warp with the unwarped frame by the confidence
+(``c * warped + (1 - c) * unwarped``) on the same masks, and also give the PSNR of the
+confident pixels (c >= 0.5) alone with the fraction they keep.
+"""
+
+import argparse
+from dataclasses import dataclass, field, replace
+import json
+import math
+from pathlib import Path
+import time
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+HELP = 'Evaluate the depth flow front-end: warp PSNR, EPE, coverage and time vs image flow.'
+
+DEGRADES = ('none', 'sr', 'deblur', 'denoise')
+REFERENCE = {'num_sweeps': 5, 'block_size': 3}
+GROUND_BAND_M = (-2.3, -1.2)      # below the Velodyne (1.73 m above the road on KITTI)
+GROUND_TOL_M = 0.2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the flow-eval arguments."""
+    parser.add_argument('data', type=Path, help='KITTI drive folder (real or synthetic)')
+    parser.add_argument('--degrade', choices=DEGRADES, default='none',
+                        help='degradation of the input frames (default none)')
+    parser.add_argument('--json', type=Path, help='write the figures to this JSON file')
+    parser.add_argument('--figure', type=Path, help='write a Fig. 3-like PNG here')
+    parser.add_argument('--egomotion', choices=('paper', 'velocity', 'pose'),
+                        default='velocity',
+                        help='ego-motion of the reference and of the sweep/block rows '
+                             '(default velocity; every mode gets its own row anyway)')
+    parser.add_argument('--frames', type=int, default=None,
+                        help='evaluate at most this many frames t (default all usable)')
+    parser.add_argument('--quick', action='store_true',
+                        help='only the reference, confidence, DIS ultrafast and no-warp rows')
+
+
+@dataclass
+class _Accumulator:
+    """Pooled squared errors and EPEs of one row on each mask."""
+
+    sse: dict = field(default_factory=dict)
+    count: dict = field(default_factory=dict)
+    epe: dict = field(default_factory=dict)
+    coverage: list = field(default_factory=list)
+    times_ms: list = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    def add_psnr(self, name: str, error: np.ndarray, mask: np.ndarray) -> None:
+        self.sse[name] = self.sse.get(name, 0.0) + float(np.square(error[mask]).sum())
+        self.count[name] = self.count.get(name, 0) + int(mask.sum()) * error.shape[-1]
+
+    def psnr(self, name: str) -> 'float | None':
+        if not self.count.get(name):
+            return None
+        mse = self.sse[name] / self.count[name]
+        return float('inf') if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
+
+    def summary(self) -> dict:
+        out: dict[str, Any] = {f'psnr_{m}': self.psnr(m) for m in self.sse}
+        for name, values in self.epe.items():
+            values = np.concatenate(values) if values else np.zeros(0)
+            out[f'epe_{name}_median'] = float(np.median(values)) if values.size else None
+            out[f'epe_{name}_mean'] = float(np.mean(values)) if values.size else None
+        out['coverage'] = float(np.mean(self.coverage)) if self.coverage else None
+        if self.times_ms:
+            out['time_ms_median'] = float(np.median(self.times_ms))
+            out['time_ms_p90'] = float(np.percentile(self.times_ms, 90))
+        out.update(self.extra)
+        return out
+
+
+def _quaternion_xyzw(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+
+
+def _body_velocity(record: Any) -> np.ndarray:
+    from sparse_enhance.core.imu import euler_to_matrix
+    # vf, vl, vu are in the levelled heading frame; the IMU (body) frame tilts by roll, pitch.
+    level_R_body = euler_to_matrix(record.roll, record.pitch, 0.0)
+    return level_R_body.T @ np.array([record.vf, record.vl, record.vu])
+
+
+@dataclass
+class _Drive:
+    """Everything evaluated, loaded once."""
+
+    path: Path
+    synthetic: bool
+    camera_ns: np.ndarray
+    velo_ns: np.ndarray
+    imu_ns: np.ndarray
+    imu_records: list
+    pose_ns: np.ndarray
+    T_world_imu: np.ndarray
+    K: np.ndarray
+    size: tuple[int, int]
+    T_cam_velo: np.ndarray
+    T_cam_imu: np.ndarray
+    scans: list
+    inputs: list          # degraded frames (what a user has), working resolution
+    clean: list           # clean frames at the working resolution
+    scale: float
+    gt: Any = None
+    warnings: list = field(default_factory=list)
+
+
+def load_drive(path: Path, degrade: str) -> _Drive:
+    """Load a drive and degrade its frames (deterministic seeds).
+
+    Args:
+        path: The drive folder.
+        degrade: One of DEGRADES.
+
+    Returns:
+        The loaded drive.
+
+    Raises:
+        DataError: On a missing or malformed drive.
+    """
+    from sparse_enhance.data import degrade as deg
+    from sparse_enhance.data.kitti import KittiDrive, read_oxts_dir
+    drive = KittiDrive(path)
+    calib = drive.calib
+    images = [drive.image(i) for i in range(drive.num_frames)]
+    task = None if degrade == 'none' else degrade
+    if task is None:
+        inputs, clean, K = images, images, calib.K.copy()
+    else:
+        inputs = [deg.degrade(im, task, rng=np.random.default_rng(1000 + i))
+                  for i, im in enumerate(images)]
+        clean = inputs if task == 'sr' else images
+        K = deg.degraded_intrinsics(calib.K, task)
+    height, width = inputs[0].shape[:2]
+    synthetic = (path / 'ground_truth').is_dir()
+    gt = None
+    if synthetic:
+        from sparse_enhance.data.synthetic import load_ground_truth
+        gt = load_ground_truth(path)
+    fast = path / 'oxts_100hz'
+    if fast.is_dir():
+        imu_ns, records = read_oxts_dir(fast)
+    else:
+        imu_ns, records = drive.oxts_stamps_ns, drive.oxts_records
+    if gt is not None:
+        pose_ns = drive.camera_stamps_ns
+        T_world_imu = gt.poses_cam2 @ calib.T_cam2_imu
+    else:
+        pose_ns, T_world_imu = drive.oxts_stamps_ns, drive.oxts_poses()
+    return _Drive(path=path, synthetic=synthetic, camera_ns=drive.camera_stamps_ns,
+                  velo_ns=drive.velodyne_stamps_ns, imu_ns=np.asarray(imu_ns),
+                  imu_records=list(records), pose_ns=np.asarray(pose_ns),
+                  T_world_imu=T_world_imu, K=K, size=(width, height),
+                  T_cam_velo=calib.T_cam2_velo, T_cam_imu=calib.T_cam2_imu,
+                  scans=[drive.scan(i) for i in range(drive.num_frames)], inputs=inputs,
+                  clean=clean, scale=width / images[0].shape[1], gt=gt,
+                  warnings=list(drive.warnings))
+
+
+def feed_egomotion(target: Any, drive: _Drive) -> None:
+    """Feed IMU samples (body gyro/accel, OXTS orientation), velocities and poses."""
+    for stamp, rec in zip(drive.imu_ns, drive.imu_records):
+        target.add_imu(int(stamp), np.array([rec.wx, rec.wy, rec.wz]),
+                       np.array([rec.ax, rec.ay, rec.az]),
+                       _quaternion_xyzw(rec.roll, rec.pitch, rec.yaw))
+        target.add_velocity(int(stamp), _body_velocity(rec))
+    for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
+        target.add_pose(int(stamp), T)
+
+
+def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
+    """Relative-pose errors of each ego-motion mode against the pose source (OXTS or GT).
+
+    Args:
+        drive: The drive.
+        spans: Frame distances of the evaluated pairs.
+
+    Returns:
+        ``{mode: {span: {rot_deg_median, rot_deg_max, trans_m_median, trans_m_max,
+        trans_pct_median, distance_m_median, pairs}}}``.
+    """
+    from sparse_enhance.core.imu import ImuIntegrator, invert_transform, rotation_angle_deg
+    from sparse_enhance.errors import EgoMotionError
+    modes = {'paper': {'mode': 'paper'},
+             'paper_zero_v0': {'mode': 'paper', 'initial_velocity': 'zero'},
+             'velocity': {'mode': 'velocity'}}
+    stamps = drive.camera_ns
+    ref = ImuIntegrator('pose')
+    for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
+        ref.add_pose(int(stamp), T)
+    out: dict[str, Any] = {}
+    for name, kwargs in modes.items():
+        mode = kwargs.pop('mode')
+        integrator = ImuIntegrator(mode, **kwargs)
+        feed_egomotion(integrator, replace(drive, pose_ns=np.zeros(0), T_world_imu=[]))
+        out[name] = {}
+        for span in spans:
+            rot, trans, dist = [], [], []
+            for i in range(len(stamps) - span):
+                a, b = int(stamps[i]), int(stamps[i + span])
+                try:
+                    T_est = integrator.relative_pose(a, b)
+                    T_ref = ref.relative_pose(a, b)
+                except EgoMotionError:
+                    continue
+                delta = invert_transform(T_ref) @ T_est
+                rot.append(rotation_angle_deg(delta[:3, :3]))
+                trans.append(float(np.linalg.norm(T_est[:3, 3] - T_ref[:3, 3])))
+                dist.append(float(np.linalg.norm(T_ref[:3, 3])))
+            rot, trans, dist = map(np.asarray, (rot, trans, dist))
+            pct = 100.0 * trans / np.maximum(dist, 1e-6)
+            out[name][str(span)] = {
+                'pairs': int(len(rot)),
+                'rot_deg_median': float(np.median(rot)) if len(rot) else None,
+                'rot_deg_max': float(np.max(rot)) if len(rot) else None,
+                'trans_m_median': float(np.median(trans)) if len(rot) else None,
+                'trans_m_max': float(np.max(trans)) if len(rot) else None,
+                'trans_pct_median': float(np.median(pct)) if len(rot) else None,
+                'distance_m_median': float(np.median(dist)) if len(rot) else None}
+    return out
+
+
+def ground_mask(scan: np.ndarray, T_cam_velo: np.ndarray, K: np.ndarray,
+                size: tuple[int, int], block: int) -> np.ndarray:
+    """Pixels whose nearest LiDAR point (b x b blocks) lies on the fitted road plane.
+
+    Args:
+        scan: (N, 3+) points of the current sweep, Velodyne frame.
+        T_cam_velo: (4, 4) camera <- Velodyne.
+        K: (3, 3) intrinsics of the working resolution.
+        size: (width, height).
+        block: Block size of the nearest-point fill.
+
+    Returns:
+        (H, W) bool mask.
+    """
+    from sparse_enhance.core.projection import project_points
+    from sparse_enhance.core.warp import block_winners
+    xyz = np.asarray(scan[:, :3], np.float64)
+    band = ((xyz[:, 2] > GROUND_BAND_M[0]) & (xyz[:, 2] < GROUND_BAND_M[1])
+            & (xyz[:, 0] > 3.0) & (xyz[:, 0] < 40.0) & (np.abs(xyz[:, 1]) < 15.0))
+    on_plane = band
+    coeffs = np.array([0.0, 0.0, -1.73])
+    for tolerance in (0.4, GROUND_TOL_M, GROUND_TOL_M):
+        sel = xyz[on_plane]
+        if len(sel) < 50:
+            return np.zeros((size[1], size[0]), bool)
+        A = np.column_stack([sel[:, 0], sel[:, 1], np.ones(len(sel))])
+        coeffs = np.linalg.lstsq(A, sel[:, 2], rcond=None)[0]
+        residual = np.abs(xyz[:, 0] * coeffs[0] + xyz[:, 1] * coeffs[1] + coeffs[2] - xyz[:, 2])
+        on_plane = residual < tolerance
+    cam = xyz @ T_cam_velo[:3, :3].T + T_cam_velo[:3, 3]
+    uv, depth, index = project_points(cam, K, size, min_depth_m=0.5)
+    winners = block_winners(uv, depth, block, size)
+    return winners.gather(on_plane[index], empty=False)
+
+
+def gt_flow(depth_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, scale: float
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Ground-truth flow of every pixel with depth (static scene), at the working resolution.
+
+    Args:
+        depth_t: (H0, W0) float32 ground-truth depth at full resolution (0 = sky).
+        T_camk_camt: (4, 4) true camera k <- camera t.
+        K: (3, 3) intrinsics of the working resolution.
+        scale: Working / full resolution (the depth is sampled at the nearest pixel).
+
+    Returns:
+        ``(flow, has_depth)``: (H, W, 2) float32 and (H, W) bool.
+    """
+    from sparse_enhance.core.flow import depth_flow
+    height0, width0 = depth_t.shape
+    width, height = int(round(width0 * scale)), int(round(height0 * scale))
+    if scale != 1.0:
+        width, height = int(width0 * scale), int(height0 * scale)
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    u0 = np.clip(np.rint((u + 0.5) / scale - 0.5), 0, width0 - 1).astype(int)
+    v0 = np.clip(np.rint((v + 0.5) / scale - 0.5), 0, height0 - 1).astype(int)
+    z = depth_t[v0, u0].astype(np.float64)
+    has = z > 0
+    x = (u - K[0, 2]) / K[0, 0] * z
+    y = (v - K[1, 2]) / K[1, 1] * z
+    flow, ok = depth_flow(np.stack([x, y, z], -1).reshape(-1, 3), T_camk_camt, K, None)
+    return flow.reshape(height, width, 2), has & ok.reshape(height, width)
+
+
+def _image_flow(method: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    import cv2
+    if method.startswith('dis_'):
+        preset = {'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+                  'dis_fast': cv2.DISOPTICAL_FLOW_PRESET_FAST,
+                  'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}[method]
+        dis = cv2.DISOpticalFlow_create(preset)
+        return lambda gray_t, gray_k: dis.calc(gray_t, gray_k, None)
+    return lambda gray_t, gray_k: cv2.calcOpticalFlowFarneback(
+        gray_t, gray_k, None, 0.5, 3, 15, 3, 5, 1.2, 0)
+
+
+def _in_bounds(flow: np.ndarray) -> np.ndarray:
+    height, width = flow.shape[:2]
+    x = np.arange(width, dtype=np.float32)[None, :] + flow[..., 0]
+    y = np.arange(height, dtype=np.float32)[:, None] + flow[..., 1]
+    return (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
+
+
+def _ours_rows(ego: str, quick: bool) -> dict:
+    """Row name -> FrontEndConfig keyword arguments (confidence rows are separate)."""
+    rows = {'ours': {'egomotion': ego, **REFERENCE}}
+    if quick:
+        return rows
+    for n in (1, 3, 7):
+        rows[f'ours S{n}'] = {'egomotion': ego, 'num_sweeps': n, 'block_size': 3}
+    for b in (1, 5, 7):
+        rows[f'ours b{b}'] = {'egomotion': ego, 'num_sweeps': 5, 'block_size': b}
+    for mode in ('paper', 'velocity', 'pose'):
+        if mode != ego:
+            rows[f'ours ego={mode}'] = {'egomotion': mode, **REFERENCE}
+    rows['ours ego=paper v0=0'] = {'egomotion': 'paper', 'initial_velocity': 'zero',
+                                   **REFERENCE}
+    return rows
+
+
+def _run_front_end(drive: _Drive, kwargs: dict, frames: list[int], confidence: str,
+                   ) -> tuple[dict, list]:
+    """Run one front-end configuration; return {(t, k): FlowResult} and per-frame times."""
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    from sparse_enhance.errors import EgoMotionError
+    config = FrontEndConfig(confidence=confidence, **kwargs)
+    fe = FlowFrontEnd(config, drive.K, drive.size, drive.T_cam_velo, drive.T_cam_imu)
+    feed_egomotion(fe, drive)
+    results, times, fed = {}, [], 0
+    for t in frames:
+        while fed <= t + 1:
+            fe.add_sweep(int(drive.velo_ns[fed]), drive.scans[fed])
+            fed += 1
+        neighbours = [(int(drive.camera_ns[t + d]), drive.inputs[t + d]) for d in (-1, 1)]
+        start = time.perf_counter()
+        try:
+            out = fe.process(int(drive.camera_ns[t]), drive.inputs[t], neighbours)
+        except EgoMotionError:
+            continue
+        times.append((time.perf_counter() - start) * 1e3)
+        for d, result in zip((-1, 1), out.results):
+            results[(t, t + d)] = (result, out.sparse_depth)
+    return results, times
+
+
+def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
+             frames: 'int | None' = None, quick: bool = False,
+             progress: Callable[[Any], Any] = lambda it: it) -> dict:
+    """Run the whole evaluation (see the module docstring).
+
+    Args:
+        path: The drive folder.
+        degrade: One of DEGRADES.
+        egomotion: Ego-motion of the reference and sweep/block rows.
+        frames: At most this many frames t.
+        quick: Fewer rows.
+        progress: Wraps the row iterator (tqdm in the CLI).
+
+    Returns:
+        The JSON-ready result dict.
+
+    Raises:
+        DataError: On a bad drive. ConfigError: On too few frames.
+    """
+    import cv2
+    from sparse_enhance.core.warp import backward_warp
+    from sparse_enhance.errors import ConfigError
+    drive = load_drive(path, degrade)
+    n = len(drive.camera_ns)
+    first = 5    # the 7-sweep row has its 7 nearest sweeps from frame 5 on
+    usable = list(range(min(first, max(n - 2, 1)), n - 1))
+    if frames is not None:
+        usable = usable[:frames]
+    if not usable:
+        raise ConfigError(f'{path}: {n} frames are too few to evaluate')
+    pairs = [(t, t + d) for t in usable for d in (-1, 1)]
+    accs: dict[str, _Accumulator] = {}
+    masks: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+
+    # The reference defines the masks of every row.
+    reference, ref_times = _run_front_end(drive, {'egomotion': egomotion, **REFERENCE},
+                                          usable, 'none')
+    pairs = [p for p in pairs if p in reference]
+    ground = {}
+    for t, k in pairs:
+        result, sparse = reference[(t, k)]
+        valid = np.asarray(result.valid)
+        if drive.gt is not None:
+            static = ~_moving(drive, t)
+        else:
+            if t not in ground:
+                block = 3 if drive.scale < 0.5 else 7
+                ground[t] = ground_mask(drive.scans[t], drive.T_cam_velo, drive.K,
+                                        drive.size, block)
+            static = ground[t]
+        masks[(t, k)] = {'valid': valid, 'static': valid & static}
+        if drive.gt is not None:
+            flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
+                                drive.scale)
+            masks[(t, k)]['points'] = (sparse > 0) & static & has
+            masks[(t, k)]['gt_flow'] = flow
+            masks[(t, k)]['static'] &= has
+
+    def score(name: str, flow: np.ndarray, valid: np.ndarray, t: int, k: int,
+              confidence: 'np.ndarray | None' = None) -> None:
+        acc = accs.setdefault(name, _Accumulator())
+        clean_t = drive.clean[t].astype(np.float32)
+        clean_k = drive.clean[k]
+        warped, ok = backward_warp(clean_k, flow, valid)
+        image = np.where(ok[..., None], warped, clean_k).astype(np.float32)
+        if confidence is not None:
+            c = confidence[..., None]
+            image = c * image + (1.0 - c) * clean_k.astype(np.float32)
+        error = image - clean_t
+        m = masks[(t, k)]
+        acc.add_psnr('valid', error, m['valid'])
+        acc.add_psnr('static', error, m['static'])
+        if confidence is not None:
+            sure = confidence >= 0.5
+            acc.add_psnr('valid_confident', error, m['valid'] & sure)
+            acc.add_psnr('static_confident', error, m['static'] & sure)
+            plain = (np.where(ok[..., None], warped, clean_k).astype(np.float32) - clean_t)
+            acc.add_psnr('valid_confident_without', plain, m['valid'] & sure)
+            acc.extra.setdefault('_kept', []).append(
+                float((m['valid'] & sure).sum()) / max(int(m['valid'].sum()), 1))
+        acc.coverage.append(float(np.mean(ok)))
+        if 'gt_flow' in m:
+            epe = np.linalg.norm(flow - m['gt_flow'], axis=-1)
+            for mask_name in ('points', 'static'):
+                acc.epe.setdefault(mask_name, []).append(epe[m[mask_name] & ok])
+
+    rows = _ours_rows(egomotion, quick)
+    cached = {'ours': (reference, ref_times)}
+    for name, kwargs in progress(list(rows.items())):
+        results, times = cached.get(name) or _run_front_end(drive, kwargs, usable, 'none')
+        for t, k in pairs:
+            if (t, k) in results:
+                result = results[(t, k)][0]
+                score(name, np.asarray(result.flow), np.asarray(result.valid), t, k)
+        accs[name].times_ms = times
+    for cue in ('sweeps', 'photometric', 'both'):
+        name = f'ours +conf={cue}'
+        results, times = _run_front_end(drive, {'egomotion': egomotion, **REFERENCE}, usable,
+                                        cue)
+        for t, k in pairs:
+            result = results[(t, k)][0]
+            score(name, np.asarray(result.flow), np.asarray(result.valid), t, k,
+                  np.asarray(result.confidence))
+        accs[name].times_ms = times
+    methods = ['dis_ultrafast'] if quick else ['dis_ultrafast', 'dis_fast', 'dis_medium',
+                                               'farneback']
+    gray = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in drive.inputs]
+    for method in progress(methods):
+        flow_fn = _image_flow(method)
+        per_frame: dict[int, float] = {}
+        for t, k in pairs:
+            start = time.perf_counter()
+            flow = flow_fn(gray[t], gray[k]).astype(np.float32)
+            valid = _in_bounds(flow)
+            backward_warp(drive.inputs[k], flow, valid)
+            per_frame[t] = per_frame.get(t, 0.0) + (time.perf_counter() - start) * 1e3
+            score(method, flow, valid, t, k)
+        accs[method].times_ms = list(per_frame.values())
+    for t, k in pairs:
+        zero = np.zeros(drive.clean[t].shape[:2] + (2,), np.float32)
+        score('no warp', zero, np.ones(zero.shape[:2], bool), t, k)
+
+    table = {}
+    for name, acc in accs.items():
+        summary = acc.summary()
+        kept = summary.pop('_kept', None)
+        if kept:
+            summary['confident_fraction_of_valid'] = float(np.mean(kept))
+        table[name] = summary
+    mask_stats = {name: float(np.mean([masks[p][name].mean() for p in pairs]))
+                  for name in ('valid', 'static', 'points') if name in masks[pairs[0]]}
+    return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
+            'egomotion_reference': egomotion, 'size': list(drive.size),
+            'frames_t': usable, 'pairs': len(pairs), 'imu_rate_hz': _rate(drive.imu_ns),
+            'mask_fraction_of_image': mask_stats, 'rows': table,
+            'egomotion_errors': egomotion_errors(drive), 'warnings': drive.warnings}
+
+
+def _rate(stamps: np.ndarray) -> float:
+    return float(1e9 / np.median(np.diff(stamps))) if len(stamps) > 1 else 0.0
+
+
+def _moving(drive: _Drive, t: int) -> np.ndarray:
+    import cv2
+    mask = drive.gt.moving_mask(t)
+    width, height = drive.size
+    if mask.shape != (height, width):
+        # A pixel of the working resolution is moving if any of its full-res pixels is.
+        mask = cv2.resize(mask.astype(np.uint8)[:height * 4, :width * 4], (width, height),
+                          interpolation=cv2.INTER_AREA) > 0
+    return mask
+
+
+def _true_pose(drive: _Drive, t: int, k: int) -> np.ndarray:
+    from sparse_enhance.core.imu import invert_transform
+    poses = drive.gt.poses_cam2
+    return invert_transform(poses[k]) @ poses[t]
+
+
+def write_figure(path: Path, drive_path: Path, degrade: str, egomotion: str) -> None:
+    """Write a Fig. 3-like PNG: (a) one sweep, (b) five sweeps, (c) b = 1 warp, (d) b = 5.
+
+    Args:
+        path: Output PNG.
+        drive_path: The drive.
+        degrade: Degradation (sets the resolution).
+        egomotion: Ego-motion mode.
+    """
+    import cv2
+    from sparse_enhance.core.warp import backward_warp
+    drive = load_drive(drive_path, degrade)
+    n = len(drive.camera_ns)
+    t = min(max(n // 2, 5), n - 2)
+    panels = []
+    for sweeps, block, title in ((1, 1, '(a) one sweep projected'),
+                                 (5, 1, '(b) five merged sweeps'),
+                                 (5, 1, '(c) warped t+1, no blocks'),
+                                 (5, 5, '(d) warped t+1, 5x5 blocks')):
+        results, _ = _run_front_end(drive, {'egomotion': egomotion, 'num_sweeps': sweeps,
+                                            'block_size': block}, [t], 'none')
+        result, sparse = results[(t, t + 1)]
+        image = drive.clean[t].copy()
+        if title.startswith(('(a)', '(b)')):
+            image[sparse > 0] = (255, 0, 0)
+        else:
+            image, _ = backward_warp(drive.clean[t + 1], np.asarray(result.flow),
+                                     np.asarray(result.valid))
+        panel = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        if panel.shape[1] < 600:
+            panel = cv2.resize(panel, None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+        cv2.putText(panel, title, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2)
+        panels.append(panel)
+    grid = np.vstack([np.hstack(panels[:2]), np.hstack(panels[2:])])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), grid)
+
+
+def format_table(result: dict) -> str:
+    """Render the rows as a text table."""
+    synthetic = result['synthetic']
+    head = f'{"row":24s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
+    if synthetic:
+        head += f' {"EPE pts":>8s} {"EPE stat":>8s}'
+    lines = [head]
+    for name, row in result['rows'].items():
+        def fmt(value: 'float | None', spec: str = '10.2f') -> str:
+            if value is None:
+                return format('-', '>' + spec.split('.')[0] + 's')
+            return format(value, spec)
+        line = (f'{name:24s} {fmt(row.get("psnr_valid"))} '
+                f'{fmt(row.get("psnr_static"), "8.2f")} {fmt(row.get("coverage"), "6.3f")} '
+                f'{fmt(row.get("time_ms_median"), "9.2f")}')
+        if synthetic:
+            line += (f' {fmt(row.get("epe_points_median"), "8.3f")}'
+                     f' {fmt(row.get("epe_static_median"), "8.3f")}')
+        if 'psnr_valid_confident' in row:
+            line += (f'  conf>=.5: {row["psnr_valid_confident"]:.2f} dB vs '
+                     f'{row["psnr_valid_confident_without"]:.2f} without blend, keeps '
+                     f'{row["confident_fraction_of_valid"]:.2f}')
+        lines.append(line)
+    lines.append('ego-motion error vs ' + ('ground truth' if synthetic else 'OXTS pose')
+                 + f' (IMU at {result["imu_rate_hz"]:.0f} Hz), per frame pair span:')
+    for mode, spans in result['egomotion_errors'].items():
+        for span, e in spans.items():
+            if e['pairs']:
+                lines.append(f'  {mode:14s} span {span}: rot {e["rot_deg_median"]:.3f} deg '
+                             f'(max {e["rot_deg_max"]:.3f}), trans {e["trans_m_median"]:.3f} m '
+                             f'(max {e["trans_m_max"]:.3f}) = {e["trans_pct_median"]:.1f}% of '
+                             f'{e["distance_m_median"]:.2f} m')
+    return '\n'.join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run flow-eval from parsed arguments."""
+    from tqdm import tqdm
+    result = evaluate(args.data, degrade=args.degrade, egomotion=args.egomotion,
+                      frames=args.frames, quick=args.quick,
+                      progress=lambda it: tqdm(it, desc='flow-eval', leave=False))
+    print(f'{result["data"]}: {result["pairs"]} frame pairs, degrade={result["degrade"]}, '
+          f'{result["size"][0]}x{result["size"][1]}; masks (fraction of the image): '
+          + ', '.join(f'{k} {v:.3f}' for k, v in result['mask_fraction_of_image'].items()))
+    print(format_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1, default=_json_default) + '\n')
+    if args.figure:
+        write_figure(args.figure, args.data, args.degrade, args.egomotion)
+    return 0
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, float) and math.isinf(value):
+        return None
+    raise TypeError(f'not JSON serialisable: {type(value)}')
