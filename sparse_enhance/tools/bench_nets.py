@@ -67,7 +67,8 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
     Args:
         net: An EnhancementNet in eval mode.
         inputs: Keyword inputs of the network (see sparse_enhance.nets).
-        runtime: 'eager', 'channels_last' or 'jit' (trace + freeze on channels_last).
+        runtime: 'eager' (NCHW), 'channels_last' (what build_net gives) or 'jit'
+            (torch.jit.trace + freeze on channels_last).
         runs: Timed runs.
         warmup: Untimed runs before.
 
@@ -82,8 +83,9 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
     names = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
     args = tuple(inputs[n] for n in names)
     with torch.inference_mode():
-        if runtime in ('channels_last', 'jit'):
-            model = model.to(memory_format=torch.channels_last)
+        # build_net gives channels_last; 'eager' measures the plain NCHW layout for comparison.
+        layout = torch.contiguous_format if runtime == 'eager' else torch.channels_last
+        model = model.to(memory_format=layout)
         if runtime == 'jit':
             import warnings
             with warnings.catch_warnings():
