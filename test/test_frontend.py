@@ -115,3 +115,14 @@ def test_missing_egomotion_raises():
     fe = _front_end(3)
     with pytest.raises(EgoMotionError):
         fe.flows(100 * MS, [900 * MS])
+
+
+def test_causal_mode_warps_the_two_past_frames():
+    frames = _frames(5)
+    fe = _front_end(mode='causal', block_size=3)
+    assert fe.sweeps.capacity == 5
+    out = fe.process(400 * MS, frames[4], [(300 * MS, frames[3]), (200 * MS, frames[2])])
+    for result, offset in zip(out.results, (-1, -2)):
+        valid = result.valid
+        np.testing.assert_allclose(result.flow[valid], np.tile([offset, 0.0], (valid.sum(), 1)),
+                                   atol=1e-3)

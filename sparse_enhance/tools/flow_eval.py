@@ -9,10 +9,14 @@ pairs, on the same pixel masks for every row:
 
 * ``valid``: pixels where the reference configuration of ours (5 sweeps, block 3) has a flow;
 * ``static``: the static part of ``valid``. Synthetic drives: not on a moving vehicle (ground
-  truth). Real drive: pixels whose nearest point of the current sweep (7 x 7 blocks at full
-  resolution, 3 x 3 at the SR resolution) lies on the road surface (a plane fitted to the
-  points 1.2 to 2.3 m below the Velodyne, +-0.2 m), so static by construction; it is the
-  road, not all of the static scene, and it is independent of every flow evaluated;
+  truth). Real drive: ``road`` minus the surroundings of moving vehicles. ``road``: pixels
+  whose nearest point of the current sweep (7 x 7 blocks at full resolution, 3 x 3 at the
+  SR resolution) lies on the road surface (a plane fitted to the points 1.2 to 2.3 m below
+  the Velodyne, +-0.2 m). The road does not move, but the shadows of the (slow, dense)
+  traffic on it do, so :func:`moving_mask` removes the pixels around and below vehicles the
+  LiDAR sees moving (sweeps t-2 / t+2 registered with the OXTS pose). Both masks come from
+  the LiDAR and the pose source only, independently of every flow evaluated; they cover
+  the road, not all of the static scene;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
   ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
 
@@ -282,6 +286,60 @@ def ground_mask(scan: np.ndarray, T_cam_velo: np.ndarray, K: np.ndarray,
     return winners.gather(on_plane[index], empty=False)
 
 
+def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.25,
+                max_range_m: float = 50.0) -> np.ndarray:
+    """Pixels near LiDAR-detected moving objects, with room below them for their shadows.
+
+    A point of sweep t is moving when neither sweep t - span nor t + span, registered into
+    sweep t with the pose source (OXTS or ground truth), has a point within ``radius_m``
+    (a static point seen at t is almost always seen before or after; a moving one is not
+    where it was). Its pixels are dilated by 2.5% of the width sideways and upwards, and by
+    that plus 10% of the height downwards, to cover the shadow it casts on the road.
+
+    Args:
+        drive: The drive.
+        t: Frame index.
+        span: Frame distance of the compared sweeps.
+        radius_m: Distance beyond which a point has moved.
+        max_range_m: Points farther away are not judged (sparse sampling).
+
+    Returns:
+        (H, W) bool mask at the working resolution.
+    """
+    import cv2
+    from scipy.spatial import cKDTree
+    from sparse_enhance.core.imu import ImuIntegrator, invert_transform
+    from sparse_enhance.core.projection import project_points
+    from sparse_enhance.core.warp import block_winners
+    width, height = drive.size
+    poses = ImuIntegrator('pose')
+    for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
+        poses.add_pose(int(stamp), T)
+    T_velo_imu = invert_transform(drive.T_cam_velo) @ drive.T_cam_imu
+    T_imu_velo = invert_transform(T_velo_imu)
+    xyz = np.asarray(drive.scans[t][:, :3], np.float64)
+    cam = xyz @ drive.T_cam_velo[:3, :3].T + drive.T_cam_velo[:3, 3]
+    uv, depth, index = project_points(cam, drive.K, drive.size, min_depth_m=0.5)
+    xyz = xyz[index]
+    moved = depth < max_range_m
+    for s in (t - span, t + span):
+        if not 0 <= s < len(drive.scans):
+            continue
+        T = T_velo_imu @ poses.relative_pose(int(drive.velo_ns[s]),
+                                             int(drive.velo_ns[t])) @ T_imu_velo
+        other = np.asarray(drive.scans[s][:, :3], np.float64) @ T[:3, :3].T + T[:3, 3]
+        other = other[np.linalg.norm(other, axis=1) < max_range_m + 5.0]
+        distance, _ = cKDTree(other).query(xyz, distance_upper_bound=radius_m)
+        moved &= ~np.isfinite(distance)
+    winners = block_winners(uv, depth, 3, drive.size)
+    mask = winners.gather(moved, empty=False).astype(np.uint8)
+    side = max(int(0.025 * width), 1)
+    down = max(int(0.10 * height), 1)
+    kernel = np.ones((2 * side + 1 + down, 2 * side + 1), np.uint8)
+    # Anchor near the top of the kernel: the dilation reaches further down than up.
+    return cv2.dilate(mask, kernel, anchor=(side, side + down)) > 0
+
+
 def gt_flow(depth_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, scale: float
             ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth flow of every pixel with depth (static scene), at the working resolution.
@@ -423,6 +481,11 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
                                         drive.size, block)
             static = ground[t]
         masks[(t, k)] = {'valid': valid, 'static': valid & static}
+        if drive.gt is None:
+            if ('moving', t) not in ground:
+                ground[('moving', t)] = moving_mask(drive, t)
+            masks[(t, k)]['road'] = masks[(t, k)]['static']
+            masks[(t, k)]['static'] = masks[(t, k)]['static'] & ~ground[('moving', t)]
         if drive.gt is not None:
             flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
                                 drive.scale)
@@ -444,6 +507,8 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
         m = masks[(t, k)]
         acc.add_psnr('valid', error, m['valid'])
         acc.add_psnr('static', error, m['static'])
+        if 'road' in m:
+            acc.add_psnr('road', error, m['road'])
         if confidence is not None:
             sure = confidence >= 0.5
             acc.add_psnr('valid_confident', error, m['valid'] & sure)
@@ -502,7 +567,7 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             summary['confident_fraction_of_valid'] = float(np.mean(kept))
         table[name] = summary
     mask_stats = {name: float(np.mean([masks[p][name].mean() for p in pairs]))
-                  for name in ('valid', 'static', 'points') if name in masks[pairs[0]]}
+                  for name in ('valid', 'static', 'road', 'points') if name in masks[pairs[0]]}
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
             'egomotion_reference': egomotion, 'size': list(drive.size),
             'frames_t': usable, 'pairs': len(pairs), 'imu_rate_hz': _rate(drive.imu_ns),
@@ -572,7 +637,10 @@ def write_figure(path: Path, drive_path: Path, degrade: str, egomotion: str) -> 
 def format_table(result: dict) -> str:
     """Render the rows as a text table."""
     synthetic = result['synthetic']
+    road = any('psnr_road' in row for row in result['rows'].values())
     head = f'{"row":24s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
+    if road:
+        head += f' {"road":>8s}'
     if synthetic:
         head += f' {"EPE pts":>8s} {"EPE stat":>8s}'
     lines = [head]
@@ -584,6 +652,8 @@ def format_table(result: dict) -> str:
         line = (f'{name:24s} {fmt(row.get("psnr_valid"))} '
                 f'{fmt(row.get("psnr_static"), "8.2f")} {fmt(row.get("coverage"), "6.3f")} '
                 f'{fmt(row.get("time_ms_median"), "9.2f")}')
+        if road:
+            line += f' {fmt(row.get("psnr_road"), "8.2f")}'
         if synthetic:
             line += (f' {fmt(row.get("epe_points_median"), "8.3f")}'
                      f' {fmt(row.get("epe_static_median"), "8.3f")}')
