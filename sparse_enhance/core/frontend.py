@@ -13,7 +13,9 @@ Everything is configured by one :class:`FrontEndConfig`; the ROS node generates 
 parameters from its fields (``metadata``: description, and range or choices).
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
+import threading
 from typing import Sequence
 
 import cv2
@@ -58,6 +60,8 @@ class FrontEndConfig:
         photometric_scale: Averaging size of the photometric cue, pixels.
         photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
         sparse_depth: Also return the nearest-point depth image (b = 1) of frame t.
+        threads: Worker threads that gather and warp the temporal frames concurrently
+            (1: in the calling thread).
     """
 
     num_sweeps: int = field(default=5, metadata=_meta('sweeps merged per frame', low=1,
@@ -92,6 +96,8 @@ class FrontEndConfig:
         'photometric grey tolerance (fraction of 255)', low=0.001, high=1.0))
     sparse_depth: bool = field(default=True, metadata=_meta(
         'also return the nearest-point depth image'))
+    threads: int = field(default=2, metadata=_meta(
+        'threads for the temporal frames (1: none)', low=1, high=8))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -194,7 +200,9 @@ class FlowFrontEnd:
         self._grid = np.empty((height, width, 2), np.float32)
         self._grid[..., 0] = np.arange(width, dtype=np.float32)[None, :]
         self._grid[..., 1] = np.arange(height, dtype=np.float32)[:, None]
-        self._map_buffer = np.empty_like(self._grid)
+        self._map_buffers: dict[int, np.ndarray] = {}
+        self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
+                      if config.threads > 1 else None)
 
     def _buffer_capacity(self, num_sweeps: int) -> int:
         return num_sweeps + (1 if self.config.mode == 'centered' else 0)
@@ -299,20 +307,35 @@ class FlowFrontEnd:
         # Per-point tables, one extra row for the empty pixels; gathered once per pixel.
         packed_table = np.zeros((count + 1, 8), np.uint8)   # depth f32 | valid_k bytes
         packed_table[:count, :4] = z.view(np.uint8).reshape(count, 4)
-        flows = []
+        flow_tables = []
         for k, T in enumerate(poses):
             flow_table = np.zeros((count + 1, 2), np.float32)
             flow_table[:count], packed_table[:count, 4 + k] = _point_flow(
                 x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m)
+            flow_tables.append(flow_table)
+
+        def flow_and_warp(k: int) -> tuple[np.ndarray, 'np.ndarray | None']:
             flow = np.zeros((height, width, 2), np.float32)
             if count:
-                np.take(flow_table.view(np.complex64)[:, 0], winners.index, mode='clip',
+                np.take(flow_tables[k].view(np.complex64)[:, 0], winners.index, mode='clip',
                         out=flow[row0:row1].view(np.complex64)[..., 0])
-            flows.append(flow)
+            stamp_k, image_k = neighbours[k]
+            if image_k is None:
+                return flow, None
+            return flow, self._warp(self._source(stamp_k, image_k), flow, row0, row1)
+
+        # numpy's large loops and cv2.remap release the GIL: the temporal frames overlap.
+        parallel = self._pool is not None and len(neighbours) > 1
+        if parallel:
+            futures = [self._pool.submit(flow_and_warp, k) for k in range(len(neighbours))]
         packed = np.zeros((height, width, 8), np.uint8)
         if count:
             np.take(packed_table.view(np.uint64)[:, 0], winners.index, mode='clip',
                     out=packed[row0:row1].view(np.uint64)[..., 0])
+        if parallel:
+            done = [future.result() for future in futures]
+        else:
+            done = [flow_and_warp(k) for k in range(len(neighbours))]
         depth = packed[..., :4].view(np.float32)[..., 0]
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
@@ -323,13 +346,12 @@ class FlowFrontEnd:
         source_t = None if image_t is None else self._source(stamp_t_ns, image_t)
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
-            flow = flows[k]
+            flow, warped_source = done[k]
             valid = packed[..., 4 + k].view(np.bool_)
-            warped = warped_source = None
-            if image_k is not None:
-                warped_source = self._warp(self._source(stamp_k, image_k), flow, row0, row1)
-                warped = warped_source[..., :3] if warped_source.shape[-1:] == (4,) and \
-                    np.ndim(image_k) == 3 and image_k.shape[2] == 3 else warped_source
+            warped = warped_source
+            if warped_source is not None and warped_source.shape[-1:] == (4,) and \
+                    np.ndim(image_k) == 3 and image_k.shape[2] == 3:
+                warped = warped_source[..., :3]
             photometric = None
             if cfg.confidence in ('photometric', 'both') and warped_source is not None \
                     and source_t is not None:
@@ -389,10 +411,12 @@ class FlowFrontEnd:
         out[row1:] = source[row1:]
         if row1 > row0:
             grid = self._grid[row0:row1]
-            # The sampling map is scratch: one buffer reused across calls.
-            if self._map_buffer.shape[0] < row1 - row0:
-                self._map_buffer = np.empty_like(self._grid)
-            sample = np.add(grid, flow[row0:row1], out=self._map_buffer[:row1 - row0])
+            # The sampling map is scratch: one buffer per thread, reused across calls.
+            buffer = self._map_buffers.get(threading.get_ident())
+            if buffer is None:
+                buffer = self._map_buffers.setdefault(threading.get_ident(),
+                                                      np.empty_like(self._grid))
+            sample = np.add(grid, flow[row0:row1], out=buffer[:row1 - row0])
             cv2.remap(source, sample, None, cv2.INTER_LINEAR, dst=out[row0:row1],
                       borderMode=cv2.BORDER_REPLICATE)
         return out
