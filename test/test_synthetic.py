@@ -270,19 +270,29 @@ def test_moving_vehicles_are_flagged_and_lie_in_their_boxes(drive: Path) -> None
 
 
 def test_same_seed_gives_identical_bytes_with_any_workers(tmp_path: Path) -> None:
-    paths = []
-    for name, seed, workers in (('a', 5, 1), ('b', 5, 2), ('c', 6, 1)):
-        out = synthetic.generate_drive(tmp_path / name, frames=2, seed=seed, moving=1,
-                                       progress=False, config=SMALL, workers=workers)
-        paths.append(out)
+    paths = [synthetic.generate_drive(tmp_path / name, frames=2, seed=5, moving=1,
+                                      progress=False, config=SMALL, workers=workers)
+             for name, workers in (('a', 1), ('b', 2))]
     files = sorted(p.relative_to(paths[0]) for p in paths[0].rglob('*') if p.is_file())
     assert len(files) > 20
     for rel in files:
         assert (paths[0] / rel).read_bytes() == (paths[1] / rel).read_bytes(), rel
-    other = (paths[2] / 'image_02' / 'data' / '0000000001.png').read_bytes()
-    assert other != (paths[0] / 'image_02' / 'data' / '0000000001.png').read_bytes()
     assert json.loads((paths[0] / 'ground_truth' / 'meta.json').read_text())['seed'] == 5
     assert kitti.KittiDrive(paths[0]).image(0).shape == (96, 320, 3)
+
+
+def test_other_seed_gives_other_drive(drive: Path) -> None:
+    cfg = synthetic.SynthConfig()
+    duration = (FRAMES - 1) / cfg.frame_rate_hz
+    same = synthetic._Trajectory(synthetic._streams(3)[0], duration, cfg)
+    other = synthetic._Trajectory(synthetic._streams(4)[0], duration, cfg)
+    poses = synthetic.load_ground_truth(drive).poses_cam2
+    T_imu_cam2 = np.linalg.inv(kitti.kitti_2011_09_26_calibration().T_cam2_imu)
+    for traj, close in ((same, True), (other, False)):
+        T0 = traj.T_enu_imu(int(traj.index(0.0)))
+        T3 = traj.T_enu_imu(int(traj.index(duration)))
+        pose = np.linalg.inv(T0) @ T3 @ T_imu_cam2
+        assert np.allclose(pose, poses[-1], atol=1e-9) == close
 
 
 def test_refuses_to_overwrite_and_force_replaces(tmp_path: Path,

@@ -1109,7 +1109,7 @@ def _sample_materials(scene: _Scene, surf: dict, footprint: np.ndarray) -> np.nd
     n = surf['u'].shape[0]
     out = np.zeros((n, 3), np.float32)
     mats = surf['mat']
-    order = np.argsort(mats, kind='stable')
+    order = np.argsort(mats.astype(np.int16), kind='stable')
     bounds = np.searchsorted(mats[order], np.arange(len(scene.materials) + 1))
     for m, material in enumerate(scene.materials):
         sel = order[bounds[m]:bounds[m + 1]]
@@ -1153,8 +1153,10 @@ def _shade(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray, hits
         paint = _lane_marking(surf['s'][ground], surf['l'][ground], footprint[ground])
         paint *= (surf['zone'][ground] == _ZONE_ASPHALT)
         white = np.array([0.9, 0.9, 0.88], np.float32)
-        albedo[ground] = albedo[ground] * (1 - paint[:, None]) + white * paint[:, None] * (
-            0.9 + 0.1 * albedo[ground] / np.maximum(albedo[ground].mean(), 1e-3))
+        under = albedo[ground]
+        # Paint keeps some of the asphalt texture underneath (per sample: view-independent).
+        albedo[ground] = under * (1 - paint[:, None]) + white * paint[:, None] * (
+            0.75 + 0.8 * under.mean(axis=1, keepdims=True))
         surf['marking'][ground] = paint
     lambert = np.maximum(surf['normal'] @ scene.sun.astype(np.float32), 0.0)
     sky_light = 0.5 + 0.5 * surf['normal'][:, 2]
