@@ -22,7 +22,7 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
-from sparse_enhance.timesync import Throttle, TimeSync
+from sparse_enhance.timesync import ADDED, RESET, STALE, Throttle, TimeSync
 
 _LOG = logging.getLogger(__name__)
 
@@ -527,16 +527,18 @@ class Enhancer:
             self._watermark = stamp_ns
 
     def _push(self, stream: str, stamp_ns: int, item: Any) -> bool:
+        """Buffer an item; True when it was simply appended (forward it to the front-end)."""
         last = self.sync[stream].latest_stamp
         if last is not None and int(stamp_ns) <= last and self._pending:
             # A reset is coming (looping bag): enhance what waits with the data there is,
             # rather than losing those frames; the next poll() returns them.
             self._ready = self.poll(force=True)  # poll() hands back what was ready too
-        reset = self.sync.push(stream, stamp_ns, item)
-        if reset:
+        status = self.sync.push(stream, stamp_ns, item)
+        if status == RESET:
             self._watermark = None
-        self._advance(stamp_ns)
-        return reset
+        if status != STALE:
+            self._advance(stamp_ns)
+        return status == ADDED
 
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
@@ -550,19 +552,19 @@ class Enhancer:
         """
         sample = (np.asarray(gyro_rad_s, np.float64), np.asarray(accel_m_s2, np.float64),
                   None if orientation_xyzw is None else np.asarray(orientation_xyzw))
-        if not self._push('imu', stamp_ns, sample) and self._front is not None:
+        if self._push('imu', stamp_ns, sample) and self._front is not None:
             self._front.add_imu(int(stamp_ns), *sample)
 
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
         """Add one linear velocity of the IMU in its own frame (m/s)."""
         linear = np.asarray(linear_m_s, np.float64)
-        if not self._push('velocity', stamp_ns, linear) and self._front is not None:
+        if self._push('velocity', stamp_ns, linear) and self._front is not None:
             self._front.add_velocity(int(stamp_ns), linear)
 
     def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
         """Add one LiDAR sweep: (N, 3) float points in the LiDAR frame, metres."""
         points = np.asarray(points_lidar, np.float32)
-        if not self._push('points', stamp_ns, points) and self._front is not None:
+        if self._push('points', stamp_ns, points) and self._front is not None:
             self._front.add_sweep(int(stamp_ns), points)
 
     def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
@@ -582,8 +584,11 @@ class Enhancer:
             self.camera = self._calibrated.for_image_size(size)
             self._front = None
         stamp_ns = int(stamp_ns)
-        self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock()))
         self.counters['frames_in'] += 1
+        if not self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock())) \
+                and self.sync['frames'].get(stamp_ns) is None:
+            self.counters['dropped'] += 1  # a straggler of the epoch before a reset
+            return
         self._pending.append(stamp_ns)
         while len(self._pending) > self.max_pending:
             self._pending.pop(0)
@@ -731,7 +736,8 @@ class Enhancer:
         dev = self.device
 
         def tensor(a: np.ndarray) -> Any:
-            return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
+            # Message buffers are read-only; torch wants a writeable array (copy only then).
+            return torch.from_numpy(np.require(a, requirements=['C', 'W'])).to(dev)
 
         with torch.inference_mode():
             cur = tensor(current).permute(2, 0, 1)[None].float() / 255.0

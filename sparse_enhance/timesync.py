@@ -3,7 +3,9 @@
 No ROS imports: the node, the offline ``process`` tool and the tests share these classes.
 A stream's stamps must strictly increase; a duplicate, out-of-order or backward-jumping stamp
 (a looping bag, a restarted driver) resets every stream at once with a single warning, so stale
-data of the previous epoch can never be paired with new data.
+data of the previous epoch can never be paired with new data. Right after a reset, messages of
+the old epoch that were still in flight on other topics (they arrive with stamps far ahead of
+the new epoch) are dropped as stragglers instead of starting another reset.
 """
 
 import bisect
@@ -14,6 +16,10 @@ from typing import Callable, Generic, Iterator, TypeVar
 T = TypeVar('T')
 
 _LOG = logging.getLogger(__name__)
+
+ADDED = 'added'
+RESET = 'reset'
+STALE = 'stale'
 
 
 class StampBuffer(Generic[T]):
@@ -122,24 +128,33 @@ class TimeSync:
         coalesce_s: Wall-clock window in seconds in which further resets are not re-warned.
         clock: Monotonic clock in seconds (injectable for tests).
         on_reset: Called (without arguments) after every reset, e.g. to rebuild dependent state.
+        straggler_s: Wall-clock seconds after a reset during which stragglers are dropped.
+        max_jump_ns: A message more than this ahead of the newest stamp since the reset is a
+            straggler of the old epoch (default 0.25 s: two 10 Hz frame periods and a half).
     """
 
     def __init__(self, capacities: dict[str, int], *,
                  warn: 'Callable[[str], None] | None' = None, coalesce_s: float = 2.0,
                  clock: Callable[[], float] = time.monotonic,
-                 on_reset: 'Callable[[], None] | None' = None) -> None:
+                 on_reset: 'Callable[[], None] | None' = None, straggler_s: float = 1.0,
+                 max_jump_ns: int = 250_000_000) -> None:
         self.buffers = {name: StampBuffer(cap) for name, cap in capacities.items()}
         self._warn = warn if warn is not None else _LOG.warning
         self._coalesce_s = coalesce_s
         self._clock = clock
         self._on_reset = on_reset
         self._last_warn: 'float | None' = None
+        self._straggler_s = straggler_s
+        self._max_jump_ns = int(max_jump_ns)
+        self._reset_wall: 'float | None' = None
+        self._epoch_max: 'int | None' = None
         self.resets = 0
+        self.stragglers = 0
 
     def __getitem__(self, name: str) -> StampBuffer:
         return self.buffers[name]
 
-    def push(self, name: str, stamp_ns: int, item: object) -> bool:
+    def push(self, name: str, stamp_ns: int, item: object) -> str:
         """Add an item to one stream, resetting every stream first if its stamp went backward.
 
         Args:
@@ -148,19 +163,31 @@ class TimeSync:
             item: The payload.
 
         Returns:
-            True if the buffers were reset before the item was added.
+            ADDED; RESET if the buffers were reset before the item was added; STALE if the
+            item was dropped as a straggler of the epoch before the last reset.
 
         Raises:
             KeyError: For an unknown stream name.
         """
         buf = self.buffers[name]
+        stamp_ns = int(stamp_ns)
+        if self._reset_wall is not None:
+            if self._clock() - self._reset_wall > self._straggler_s:
+                self._reset_wall = None
+            elif stamp_ns > self._epoch_max + self._max_jump_ns:
+                self.stragglers += 1
+                return STALE
         if buf.push(stamp_ns, item):
-            return False
+            self._epoch_max = stamp_ns if self._epoch_max is None else max(self._epoch_max,
+                                                                           stamp_ns)
+            return ADDED
         last = buf.latest_stamp
         self.reset(f'{name} stamp {stamp_ns} ns is not newer than {last} ns '
                    f'({"duplicate" if last == stamp_ns else "backward jump"})')
         buf.push(stamp_ns, item)
-        return True
+        self._epoch_max = stamp_ns
+        self._reset_wall = self._clock()
+        return RESET
 
     def reset(self, reason: str) -> None:
         """Clear every stream and warn once (per coalescing window) with the reason."""

@@ -203,17 +203,17 @@ def test_live_block_size_applies_next_frame_without_dropping():
     assert enh.counters['dropped'] == 0
 
 
-def test_front_end_built_at_first_frame_gets_the_buffered_history():
+def test_front_end_gets_the_buffered_history_then_live_data():
     enh, _ = make('causal')
     for i in range(3):
         feed(enh, i, frame=False)
     assert FakeFrontEnd.instances == []
-    feed(enh, 3)
-    feed(enh, 4)
+    for i in (3, 4, 5):  # built at frame 4 (the first with a temporal frame), then fed live
+        feed(enh, i)
     front = FakeFrontEnd.instances[-1]
     assert len(FakeFrontEnd.instances) == 1
-    assert front.imu == [T0 + i * PERIOD for i in range(5)]
-    assert front.sweeps == [T0 + i * PERIOD + 2 * MS for i in range(5)]
+    assert front.imu == [T0 + i * PERIOD for i in range(6)]
+    assert front.sweeps == [T0 + i * PERIOD + 2 * MS for i in range(6)]
     assert front.camera.size == (W, H)
 
 

@@ -24,7 +24,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.shared, pytest.mark.timeout(300)]
 CAM = '/kitti/camera_color_left'
 INPUT = f'{CAM}/image_sr_input'
 OUTPUT = f'{CAM}/image_sr_enhanced'
-OUTPUT_INFO = f'{CAM}/camera_info_sr_enhanced'
+OUTPUT_INFO = f'{OUTPUT}/camera_info'
 SENSORS = ['/kitti/velo/pointcloud', '/kitti/oxts/imu', '/kitti/oxts/gps/vel']
 REMAPS = {'image': INPUT, 'points': '/kitti/velo/pointcloud', 'imu': '/kitti/oxts/imu',
           'velocity': '/kitti/oxts/gps/vel', 'camera_info': f'{INPUT}/camera_info',
@@ -66,8 +66,8 @@ class Graph:
                                 cli_args=['--ros-args', *remaps])
         self._spin(self.node)
         self.peer = rclpy.create_node('e2e_peer', context=self._context())
-        types = {t: 'sensor_msgs/msg/Image' if 'image' in t else 'sensor_msgs/msg/CameraInfo'
-                 for t in topics}
+        types = {t: 'sensor_msgs/msg/CameraInfo' if t.endswith('camera_info')
+                 else 'sensor_msgs/msg/Image' for t in topics}
         types['/diagnostics'] = 'diagnostic_msgs/msg/DiagnosticArray'
         self.recorder = pl.Recorder(self.peer, types)
         self._spin(self.peer)
@@ -237,3 +237,24 @@ def test_looping_bag_does_not_break_the_node(sr_bag, graph_factory):
     assert counters['resets'] >= 1 and counters['dropped'] == 0
     # The second pass runs on the full multi-frame path again.
     assert g.node.last_fallback == ''
+
+
+def test_replay_cli_drives_the_node_records_and_reports(sr_bag, graph_factory, tmp_path,
+                                                        capsys):
+    import json
+
+    from sparse_enhance.tools import cli
+    graph_factory(topics=())  # the node under test; the CLI brings its own player/recorder
+    out, report_file = tmp_path / 'recorded', tmp_path / 'report.json'
+    rc = cli.main(['replay', str(sr_bag), '--topics', INPUT, f'{CAM}/image_raw', *SENSORS,
+                   '--wait-for', OUTPUT, '--record', OUTPUT_INFO, '--out', str(out),
+                   '--json', str(report_file), '--wait-timeout', str(DEADLINE_S)])
+    assert rc == 0
+    report = json.loads(report_file.read_text())
+    entry = report['outputs'][OUTPUT]
+    assert entry['ratio'] == 1.0 and entry['matched'] == 6 and 'psnr' in entry
+    assert report['recorded'] == {OUTPUT: 6, OUTPUT_INFO: 6}
+    assert 'PSNR' in capsys.readouterr().out
+    from sparse_enhance.bag import summarize_bag
+    assert {t: s.count for t, s in summarize_bag(out).topics.items()} == {OUTPUT: 6,
+                                                                          OUTPUT_INFO: 6}

@@ -2,7 +2,7 @@
 
 import pytest
 
-from sparse_enhance.timesync import StampBuffer, Throttle, TimeSync
+from sparse_enhance.timesync import ADDED, RESET, STALE, StampBuffer, Throttle, TimeSync
 
 
 class FakeClock:
@@ -64,15 +64,15 @@ def test_backward_jump_resets_all_streams_with_one_warning():
     sync = TimeSync({'image': 4, 'points': 4}, warn=warnings.append, clock=clock,
                     on_reset=lambda: resets.append(1))
     for s in (100, 200, 300):
-        assert not sync.push('image', s, s)
-        assert not sync.push('points', s + 1, s)
+        assert sync.push('image', s, s) == ADDED
+        assert sync.push('points', s + 1, s) == ADDED
     # A looping bag: every stream jumps back on its own, a moment apart.
-    assert sync.push('image', 100, 'loop')
+    assert sync.push('image', 100, 'loop') == RESET
     assert [s for s, _ in sync['image']] == [100]
     assert len(sync['points']) == 0
     clock.t = 0.5
-    assert sync.push('points', 101, 'stale?') is False  # points was cleared: plain append
-    assert sync.push('image', 100, 'dup')  # a duplicate resets too, but warns in the window
+    assert sync.push('points', 101, 'new') == ADDED  # points was cleared: plain append
+    assert sync.push('image', 100, 'dup') == RESET  # a duplicate resets too; no new warning
     assert len(warnings) == 1 and 'backward jump' in warnings[0]
     assert sync.resets == 2 and len(resets) == 2
     clock.t = 10.0
@@ -101,3 +101,24 @@ def test_throttle_per_key_and_suppressed_count():
     clock.t = 5.0
     assert throttle('imu', 'no imu')
     assert logged == ['no imu', 'no lidar', 'no imu (2 similar suppressed)']
+
+
+def test_stragglers_of_the_old_epoch_are_dropped_after_a_reset():
+    ms = 1_000_000
+    clock = FakeClock()
+    warnings = []
+    sync = TimeSync({'image': 8, 'imu': 8}, warn=warnings.append, clock=clock)
+    for i in range(6):
+        sync.push('image', 1000 * ms + i * 100 * ms, i)
+        sync.push('imu', 1000 * ms + i * 100 * ms, i)
+    sync.push('image', 1000 * ms + 6 * 100 * ms, 6)
+    assert sync.push('image', 1000 * ms, 'loop') == RESET
+    # The IMU sample of frame 6 was still in flight: far ahead of the new epoch.
+    assert sync.push('imu', 1600 * ms, 'late') == STALE
+    assert sync.push('imu', 1000 * ms, 'new') == ADDED
+    assert sync.push('imu', 1100 * ms, 'new') == ADDED
+    assert sync.push('image', 1100 * ms, 'new') == ADDED
+    assert sync.stragglers == 1 and sync.resets == 1 and len(warnings) == 1
+    # After the straggler window, a forward jump is a gap in the data, not a straggler.
+    clock.t = 5.0
+    assert sync.push('imu', 9000 * ms, 'gap') == ADDED

@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     'synth': 'sparse_enhance.tools.synth',
     'train': 'sparse_enhance.tools.train',
     'replay': 'sparse_enhance.tools.replay',
+    'process': 'sparse_enhance.tools.process',
     'flow-eval': 'sparse_enhance.tools.flow_eval',
     'bench': 'sparse_enhance.tools.bench',
 }
