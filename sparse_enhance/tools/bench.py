@@ -20,6 +20,7 @@ HELP = 'Time a part of the pipeline (median and p90 per frame): bench TARGET.'
 TARGETS = {
     'flow': ('sparse_enhance.tools.bench', 'add_flow_arguments', 'run_flow_bench'),
     'nets': ('sparse_enhance.tools.bench_nets', 'add_nets_arguments', 'run_nets_bench'),
+    'transport': ('sparse_enhance.tools.bench_transport', 'add_arguments', 'run'),
 }
 
 _SAMPLE = Path('data') / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0052_sync'
