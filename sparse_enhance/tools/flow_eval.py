@@ -293,8 +293,9 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
     A point of sweep t is moving when neither sweep t - span nor t + span, registered into
     sweep t with the pose source (OXTS or ground truth), has a point within ``radius_m``
     (a static point seen at t is almost always seen before or after; a moving one is not
-    where it was). Its pixels are dilated by 2.5% of the width sideways and upwards, and by
-    that plus 10% of the height downwards, to cover the shadow it casts on the road.
+    where it was). Its pixels are dilated by 8% of the width sideways and upwards, and by that
+    plus 10% of the height downwards, to cover the shadow it casts on the road (on drive 0052
+    the low sun throws the truck's shadow ~90 px to its left).
 
     Args:
         drive: The drive.
@@ -333,7 +334,7 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
         moved &= ~np.isfinite(distance)
     winners = block_winners(uv, depth, 3, drive.size)
     mask = winners.gather(moved, empty=False).astype(np.uint8)
-    side = max(int(0.025 * width), 1)
+    side = max(int(0.08 * width), 1)
     down = max(int(0.10 * height), 1)
     kernel = np.ones((2 * side + 1 + down, 2 * side + 1), np.uint8)
     # Anchor near the top of the kernel: the dilation reaches further down than up.
@@ -627,6 +628,7 @@ def write_figure(path: Path, drive_path: Path, degrade: str, egomotion: str) -> 
         panel = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
         if panel.shape[1] < 600:
             panel = cv2.resize(panel, None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+        cv2.rectangle(panel, (0, 0), (460, 42), (0, 0, 0), -1)
         cv2.putText(panel, title, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2)
         panels.append(panel)
     grid = np.vstack([np.hstack(panels[:2]), np.hstack(panels[2:])])
