@@ -1011,85 +1011,64 @@ _FACE_UX = np.array([0, 0, -1, 1, 1, 1], np.float32)
 _FACE_UY = np.array([1, -1, 0, 0, 0, 0], np.float32)
 
 
-def _surface(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray,
-             hits: _Hits) -> dict:
-    """Geometry of hit points (flattened): normal, texture coords (m), material, zone."""
-    n = hits.t.shape[0]
-    normal = np.zeros((n, 3), np.float32)
-    normal[:, 2] = 1.0
-    u = np.zeros(n, np.float32)
-    v = np.zeros(n, np.float32)
-    mat = np.full(n, -1, np.int32)
-    tint = np.ones((n, 3), np.float32)
-    zone = np.zeros(n, np.int8)
-    marking = np.zeros(n, np.float32)
-    s_coord = np.zeros(n, np.float32)
-    l_coord = np.zeros(n, np.float32)
-    ground = hits.pid == _GROUND
-    if ground.any():
-        t = hits.t[ground]
-        gx = origin[0] + t.astype(np.float64) * d[ground, 0]
-        gy = origin[1] + t.astype(np.float64) * d[ground, 1]
-        s, lat = scene.street_coords(gx, gy)
-        s_coord[ground] = s
-        l_coord[ground] = lat
-        gz = np.full(s.shape, _ZONE_GRASS, np.int8)
-        inner, outer = _ASPHALT
-        gz[(lat >= inner - _CURB_W - _SIDEWALK_W) & (lat < outer + _CURB_W + _SIDEWALK_W)] = \
-            _ZONE_SIDEWALK
-        gz[(lat >= inner - _CURB_W) & (lat < outer + _CURB_W)] = _ZONE_CURB
-        gz[(lat >= inner) & (lat < outer)] = _ZONE_ASPHALT
-        zone[ground] = gz
-        table = np.array([scene.mats['asphalt'], scene.mats['curb'], scene.mats['sidewalk'],
-                          scene.mats['grass']], np.int32)
-        mat[ground] = table[gz]
-        u[ground] = s
-        v[ground] = lat
-    obj = np.nonzero(hits.pid >= 0)[0]
-    if obj.size:
-        tab = prims.tables(origin)
-        pid = hits.pid[obj]
-        face = hits.face[obj]
-        p = hits.t[obj][:, None] * d[obj] - tab['rel'][pid]
-        cs, sn = tab['cos'][pid], tab['sin'][pid]
-        lx = cs * p[:, 0] + sn * p[:, 1]
-        ly = cs * p[:, 1] - sn * p[:, 0]
-        lz = p[:, 2]
-        half = tab['half'][pid]
-        # Box formulas for all, then cylinders and spheres (few samples) overwrite theirs.
-        # u runs to the viewer's right on each vertical face so photos are not mirrored.
-        uu = _FACE_UX[face] * lx + _FACE_UY[face] * ly
-        vv = np.where(face >= 4, ly, lz + half[:, 2])
-        nl = _FACE_NORMALS[face]
-        kind = tab['kind'][pid]
-        other = np.nonzero(kind != _KIND_BOX)[0]
-        if other.size:
-            ox, oy, oz = lx[other], ly[other], lz[other]
-            radius = half[other, 0]
-            sphere = kind[other] == _KIND_SPHERE
-            top = (face[other] == 1) & ~sphere
-            ang = np.arctan2(oy, ox)
-            rr = np.maximum(np.hypot(ox, oy), 1e-6)
-            n_other = np.stack([ox / rr, oy / rr, np.zeros_like(rr)], axis=1)
-            n_other[top] = (0.0, 0.0, 1.0)
-            n_other[sphere] = (np.stack([ox, oy, oz], axis=1)[sphere]
-                               / radius[sphere, None])
-            u_other = np.where(top, ox, ang * radius)
-            v_other = np.where(top, oy, vv[other])
-            v_other = np.where(sphere, np.arcsin(np.clip(oz / radius, -1, 1)) * radius,
-                               v_other)
-            uu[other] = u_other
-            vv[other] = v_other
-            nl[other] = n_other
-        normal[obj] = np.stack([cs * nl[:, 0] - sn * nl[:, 1], sn * nl[:, 0] + cs * nl[:, 1],
-                                nl[:, 2]], axis=1)
-        is_top = np.where(kind == _KIND_BOX, face == 4, (kind == _KIND_CYL) & (face == 1))
-        mat[obj] = np.where(is_top, tab['mat_top'][pid], tab['mat_side'][pid])
-        tint[obj] = tab['tint'][pid]
-        u[obj] = uu + tab['uoff'][pid]
-        v[obj] = vv
-    return {'normal': normal, 'u': u, 'v': v, 'mat': mat, 'tint': tint, 'zone': zone,
-            'marking': marking, 's': s_coord, 'l': l_coord, 'ground': ground}
+def _ground_surface(scene: _Scene, origin: np.ndarray, d: np.ndarray,
+                    t: np.ndarray) -> dict:
+    """Return street coordinates (s, l in m), zone and material of N ground hits of ``d``."""
+    gx = origin[0] + t.astype(np.float64) * d[:, 0]
+    gy = origin[1] + t.astype(np.float64) * d[:, 1]
+    s, lat = scene.street_coords(gx, gy)
+    inner, outer = _ASPHALT
+    walk = _CURB_W + _SIDEWALK_W
+    bounds = np.array([inner - walk, inner - _CURB_W, inner, outer, outer + _CURB_W,
+                       outer + walk], np.float32)
+    zones = np.array([_ZONE_GRASS, _ZONE_SIDEWALK, _ZONE_CURB, _ZONE_ASPHALT, _ZONE_CURB,
+                      _ZONE_SIDEWALK, _ZONE_GRASS], np.int8)
+    zone = zones[np.searchsorted(bounds, lat, side='right')]
+    table = np.array([scene.mats['asphalt'], scene.mats['curb'], scene.mats['sidewalk'],
+                      scene.mats['grass']], np.int32)
+    return {'s': s, 'l': lat, 'zone': zone, 'mat': table[zone]}
+
+
+def _object_surface(prims: _Prims, origin: np.ndarray, d: np.ndarray, hits: _Hits) -> dict:
+    """Return normal (ENU), texture coords u, v (m), material and tint of N primitive hits."""
+    tab = prims.tables(origin)
+    pid = hits.pid
+    face = hits.face
+    p = hits.t[:, None] * d - tab['rel'][pid]
+    cs, sn = tab['cos'][pid], tab['sin'][pid]
+    lx = cs * p[:, 0] + sn * p[:, 1]
+    ly = cs * p[:, 1] - sn * p[:, 0]
+    lz = p[:, 2]
+    half = tab['half'][pid]
+    # Box formulas for all, then cylinders and spheres (few samples) overwrite theirs.
+    # u runs to the viewer's right on each vertical face so photos are not mirrored.
+    uu = _FACE_UX[face] * lx + _FACE_UY[face] * ly
+    vv = np.where(face >= 4, ly, lz + half[:, 2])
+    nl = _FACE_NORMALS[face]
+    kind = tab['kind'][pid]
+    other = np.nonzero(kind != _KIND_BOX)[0]
+    if other.size:
+        ox, oy, oz = lx[other], ly[other], lz[other]
+        radius = half[other, 0]
+        sphere = kind[other] == _KIND_SPHERE
+        top = (face[other] == 1) & ~sphere
+        ang = np.arctan2(oy, ox)
+        rr = np.maximum(np.hypot(ox, oy), 1e-6)
+        n_other = np.stack([ox / rr, oy / rr, np.zeros_like(rr)], axis=1)
+        n_other[top] = (0.0, 0.0, 1.0)
+        n_other[sphere] = np.stack([ox, oy, oz], axis=1)[sphere] / radius[sphere, None]
+        u_other = np.where(top, ox, ang * radius)
+        v_other = np.where(top, oy, vv[other])
+        v_other = np.where(sphere, np.arcsin(np.clip(oz / radius, -1, 1)) * radius, v_other)
+        uu[other] = u_other
+        vv[other] = v_other
+        nl[other] = n_other
+    normal = np.stack([cs * nl[:, 0] - sn * nl[:, 1], sn * nl[:, 0] + cs * nl[:, 1], nl[:, 2]],
+                      axis=1)
+    is_top = np.where(kind == _KIND_BOX, face == 4, (kind == _KIND_CYL) & (face == 1))
+    return {'normal': normal, 'u': uu + tab['uoff'][pid], 'v': vv,
+            'mat': np.where(is_top, tab['mat_top'][pid], tab['mat_side'][pid]),
+            'tint': tab['tint'][pid]}
 
 
 def _lane_marking(s: np.ndarray, lat: np.ndarray, footprint: np.ndarray) -> np.ndarray:
@@ -1104,11 +1083,11 @@ def _lane_marking(s: np.ndarray, lat: np.ndarray, footprint: np.ndarray) -> np.n
     return np.maximum(edge, centre)
 
 
-def _sample_materials(scene: _Scene, surf: dict, footprint: np.ndarray) -> np.ndarray:
-    """Trilinearly mip-mapped texture colour (N, 3) float32 in [0, 1]."""
-    n = surf['u'].shape[0]
+def _sample_materials(scene: _Scene, mats: np.ndarray, u: np.ndarray, v: np.ndarray,
+                      footprint: np.ndarray) -> np.ndarray:
+    """Trilinearly mip-mapped texture colour (N, 3) float32 in [0, 1] at (u, v) metres."""
+    n = u.shape[0]
     out = np.zeros((n, 3), np.float32)
-    mats = surf['mat']
     order = np.argsort(mats.astype(np.int16), kind='stable')
     bounds = np.searchsorted(mats[order], np.arange(len(scene.materials) + 1))
     for m, material in enumerate(scene.materials):
@@ -1117,8 +1096,8 @@ def _sample_materials(scene: _Scene, surf: dict, footprint: np.ndarray) -> np.nd
             continue
         levels = material.levels
         h0, w0 = levels[0].shape[:2]
-        x0 = np.mod(surf['u'][sel] / material.texel_m, w0)
-        y0 = np.mod(-surf['v'][sel] / material.texel_m, h0)
+        x0 = np.mod(u[sel] / material.texel_m, w0)
+        y0 = np.mod(-v[sel] / material.texel_m, h0)
         lod = np.log2(np.maximum(footprint[sel] / material.texel_m, 1e-6))
         lod = np.clip(lod, 0, len(levels) - 1.001)
         base = lod.astype(np.int64)
@@ -1139,32 +1118,51 @@ def _sample_materials(scene: _Scene, surf: dict, footprint: np.ndarray) -> np.nd
 
 
 def _shade(scene: _Scene, prims: _Prims, origin: np.ndarray, d: np.ndarray, hits: _Hits,
-           focal: float) -> tuple[np.ndarray, dict]:
-    """Return (N, 3) float32 linear RGB in [0, 1] of rays ``d`` (N, 3) and their surface."""
-    surf = _surface(scene, prims, origin, d, hits)
-    d_len = np.linalg.norm(d, axis=1)
-    cos = np.abs(np.sum(surf['normal'] * d, axis=1)) / d_len
-    dist = np.where(np.isfinite(hits.t), hits.t * d_len, 0.0)
-    # Pixel footprint on the surface; the sqrt keeps grazing ground from blurring away.
-    footprint = (dist / focal / np.sqrt(np.maximum(cos, 0.02))).astype(np.float32)
-    albedo = _sample_materials(scene, surf, footprint) * surf['tint']
-    ground = surf['ground']
-    if ground.any():
-        paint = _lane_marking(surf['s'][ground], surf['l'][ground], footprint[ground])
-        paint *= (surf['zone'][ground] == _ZONE_ASPHALT)
+           focal: float) -> tuple[np.ndarray, np.ndarray]:
+    """Shade N rays ``d`` (N, 3) with their hits.
+
+    Returns:
+        (colour (N, 3) float32 linear RGB in [0, 1], zone (N,) int8 ground zone or -1).
+    """
+    n = hits.t.shape[0]
+    colour = np.zeros((n, 3), np.float32)
+    zone = np.full(n, -1, np.int8)
+    sun = scene.sun.astype(np.float32)
+    gi = np.flatnonzero(hits.pid == _GROUND)
+    if gi.size:
+        dg, tg = d[gi], hits.t[gi]
+        ground = _ground_surface(scene, origin, dg, tg)
+        d_len = np.sqrt(np.einsum('ij,ij->i', dg, dg))
+        cos = np.abs(dg[:, 2]) / d_len
+        # Pixel footprint on the surface; the sqrt keeps grazing ground from blurring away.
+        footprint = tg * d_len / focal / np.sqrt(np.maximum(cos, 0.02))
+        albedo = _sample_materials(scene, ground['mat'], ground['s'], ground['l'], footprint)
+        paint = _lane_marking(ground['s'], ground['l'], footprint)
+        paint *= ground['zone'] == _ZONE_ASPHALT
         white = np.array([0.9, 0.9, 0.88], np.float32)
-        under = albedo[ground]
         # Paint keeps some of the asphalt texture underneath (per sample: view-independent).
-        albedo[ground] = under * (1 - paint[:, None]) + white * paint[:, None] * (
-            0.75 + 0.8 * under.mean(axis=1, keepdims=True))
-        surf['marking'][ground] = paint
-    lambert = np.maximum(surf['normal'] @ scene.sun.astype(np.float32), 0.0)
-    sky_light = 0.5 + 0.5 * surf['normal'][:, 2]
-    colour = albedo * (0.42 + 0.22 * sky_light + 0.75 * lambert)[:, None]
-    sky = hits.pid == _SKY
-    if sky.any():
-        colour[sky] = _sky_colour(scene, d[sky] / d_len[sky, None])
-    return colour, surf
+        albedo = albedo * (1 - paint[:, None]) + white * paint[:, None] * (
+            0.75 + 0.8 * albedo.mean(axis=1, keepdims=True))
+        light = 0.42 + 0.22 + 0.75 * max(float(sun[2]), 0.0)
+        colour[gi] = albedo * np.float32(light)
+        zone[gi] = ground['zone']
+    oi = np.flatnonzero(hits.pid >= 0)
+    if oi.size:
+        do = d[oi]
+        sub = _Hits(hits.t[oi], hits.pid[oi], hits.face[oi])
+        obj = _object_surface(prims, origin, do, sub)
+        d_len = np.sqrt(np.einsum('ij,ij->i', do, do))
+        cos = np.abs(np.einsum('ij,ij->i', obj['normal'], do)) / d_len
+        footprint = sub.t * d_len / focal / np.sqrt(np.maximum(cos, 0.02))
+        albedo = _sample_materials(scene, obj['mat'], obj['u'], obj['v'], footprint)
+        lambert = np.maximum(obj['normal'] @ sun, 0.0)
+        light = 0.42 + 0.22 * (0.5 + 0.5 * obj['normal'][:, 2]) + 0.75 * lambert
+        colour[oi] = albedo * obj['tint'] * light[:, None]
+    si = np.flatnonzero(hits.pid == _SKY)
+    if si.size:
+        ds = d[si]
+        colour[si] = _sky_colour(scene, ds / np.linalg.norm(ds, axis=1, keepdims=True))
+    return colour, zone
 
 
 def _sky_colour(scene: _Scene, d: np.ndarray) -> np.ndarray:
@@ -1233,10 +1231,10 @@ class _Renderer:
         hits = _ground(origin[2], planes[2], 4000.0)
         _cast_grid(planes, near, rel, rects, hits)
         flat = _Hits(hits.t.reshape(-1), hits.pid.reshape(-1), hits.face.reshape(-1))
-        colour, surf = _shade(self.scene, near, origin, d.reshape(-1, 3), flat, self.K[0, 0])
+        colour, zone = _shade(self.scene, near, origin, d.reshape(-1, 3), flat, self.K[0, 0])
         # Adaptive supersampling where primitive, face or ground zone changes.
         key = (flat.pid.astype(np.int64) * 16 + np.where(
-            flat.pid == _GROUND, surf['zone'], flat.face)).reshape(cfg.height, cfg.width)
+            flat.pid == _GROUND, zone, flat.face)).reshape(cfg.height, cfg.width)
         edge = np.zeros(key.shape, bool)
         edge[:, 1:] |= key[:, 1:] != key[:, :-1]
         edge[:, :-1] |= key[:, 1:] != key[:, :-1]
@@ -1283,16 +1281,22 @@ class _Renderer:
         idx = np.nonzero(valid)[0]
         sub = _Hits(flat.t[idx], flat.pid[idx], flat.face[idx])
         dirs = d.reshape(-1, 3)[idx]
-        surf = _surface(self.scene, near, origin, dirs, sub)
-        cos = np.abs(np.sum(surf['normal'] * dirs, axis=1))
         refl_table = np.array([m.reflectance for m in self.scene.materials], np.float32)
-        refl = refl_table[surf['mat']]
-        ground = surf['ground']
-        if ground.any():
-            paint = _lane_marking(surf['s'][ground], surf['l'][ground],
-                                  np.full(int(ground.sum()), 0.02, np.float32))
-            paint *= (surf['zone'][ground] == _ZONE_ASPHALT)
-            refl[ground] = refl[ground] * (1 - paint) + 0.85 * paint
+        refl = np.zeros(idx.shape, np.float32)
+        cos = np.ones(idx.shape, np.float32)
+        gi = np.flatnonzero(sub.pid == _GROUND)
+        if gi.size:
+            ground = _ground_surface(self.scene, origin, dirs[gi], sub.t[gi])
+            paint = _lane_marking(ground['s'], ground['l'], np.full(gi.size, 0.02, np.float32))
+            paint *= ground['zone'] == _ZONE_ASPHALT
+            refl[gi] = refl_table[ground['mat']] * (1 - paint) + 0.85 * paint
+            cos[gi] = np.abs(dirs[gi, 2])
+        oi = np.flatnonzero(sub.pid >= 0)
+        if oi.size:
+            obj = _object_surface(near, origin, dirs[oi],
+                                  _Hits(sub.t[oi], sub.pid[oi], sub.face[oi]))
+            refl[oi] = refl_table[obj['mat']]
+            cos[oi] = np.abs(np.einsum('ij,ij->i', obj['normal'], dirs[oi]))
         # Dropouts: weak echoes at grazing incidence, long range and on dark surfaces.
         rng_t = sub.t
         echo = refl * np.sqrt(cos) / (1.0 + (rng_t / 60.0) ** 2)
