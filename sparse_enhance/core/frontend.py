@@ -131,8 +131,12 @@ class FlowResult:
         depth: (H, W) float32 depth in frame t of the point the flow comes from, m (0 where
             no point's block covers the pixel).
         T_camk_camt: (4, 4) float64 ego-motion used.
-        warped: (H, W, C) frame k warped onto frame t (0 where ``valid`` is False), or None
-            when no image was given.
+        warped: (H, W, C) frame k warped onto frame t (bilinear) where ``valid``; elsewhere
+            frame k unwarped (the flow there is 0), so mask it with ``valid``. None when no
+            image was given.
+
+    ``valid``, ``depth`` and ``warped`` may be strided views (of one packed per-pixel gather,
+    of an RGBA warp); ``np.ascontiguousarray`` them where a contiguous array is needed.
     """
 
     stamp_ns: int
