@@ -93,7 +93,7 @@ class SynthConfig:
     gyro_bias_rps: float = 5e-4
     accel_noise_mps2: float = 0.03
     accel_bias_mps2: float = 0.02
-    png_compression: int = 3
+    png_compression: int = 1
 
     def validate(self) -> None:
         """Check the values.
@@ -690,6 +690,9 @@ class _Scene:
         lo = self.path_xy.min(axis=0) - pad
         hi = self.path_xy.max(axis=0) + pad
         shape = (int((hi[1] - lo[1]) / res) + 1, int((hi[0] - lo[0]) / res) + 1)
+        if max(shape) >= 32000:  # cv2.remap's limit on the source size
+            raise ConfigError(f'the drive spans {max(hi - lo):.0f} m: too long for one '
+                              'street map (at most ~15 km)')
         s_map = np.zeros(shape, np.float32)
         l_map = np.full(shape, 1e4, np.float32)
         tile = 32
