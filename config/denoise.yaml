@@ -17,7 +17,7 @@ enhance_node:
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
     debug: false           # also publish debug/depth and debug/flow
-    calibration: ''        # KITTI calibration folder or YAML (K, size, T_cam_lidar, T_cam_imu)
+    calibration: kitti:2011_09_26  # or a KITTI calibration folder / YAML (K, size, T_cam_lidar, T_cam_imu)
     image_qos: sensor_data # sensor_data | reliable | best_effort
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)
     lookahead_timeout: 0.5 # s a frame waits for t+1 / data on a live stream

@@ -3,8 +3,8 @@
   Fast DDS (2.14, the rmw_fastrtps_cpp of the Jazzy wheels) transport profile for sparse_enhance.
   The default shared-memory segment (512 KiB) cannot hold one 1242x375 rgb8 Image (1.4 MB), so
   every camera frame falls back to fragmented UDP on loopback (~13 ms per cross-process hop).
-  A 32 MiB segment holds a dozen such frames (or SR outputs of 4960x1488x3 = 22 MB, one at a
-  time), so images cross processes through shared memory. UDPv4 stays for discovery and for
+  A 32 MiB segment holds about twenty such frames (the 4x SR output of a 310x93 input is
+  1240x372, the same size), so images cross processes through shared memory. UDPv4 stays for discovery and for
   peers on other hosts. Only transports are set here: QoS comes from the ROS side, because
   RMW_FASTRTPS_USE_QOS_FROM_XML stays unset (see docs/transport.md).
   Loaded with FASTRTPS_DEFAULT_PROFILES_FILE=<this file> before the process creates its context.

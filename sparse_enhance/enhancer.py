@@ -36,6 +36,9 @@ UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 DEPTH_SCALE_M = 80.0
 _NS = 1_000_000_000
 
+#: The calibration parameter value naming the KITTI 2011_09_26 calibration built into data/kitti.
+BUILTIN_CALIBRATION = 'kitti:2011_09_26'
+
 FALLBACK_NONE = ''
 FALLBACK_NO_IMU = 'no_imu'
 FALLBACK_NO_LIDAR = 'no_lidar'
@@ -218,7 +221,8 @@ def load_camera_model(path: 'Path | str') -> CameraModel:
     (4x4 each, nested lists, metres).
 
     Args:
-        path: A folder with the three ``calib_*.txt`` of a KITTI date, or a .yaml/.yml file.
+        path: A folder with the three ``calib_*.txt`` of a KITTI date, a .yaml/.yml file, or
+            ``'kitti:2011_09_26'`` (BUILTIN_CALIBRATION: the KITTI date stored in data/kitti).
 
     Returns:
         The calibrated camera (KITTI: rectified colour camera 2).
@@ -227,6 +231,12 @@ def load_camera_model(path: 'Path | str') -> CameraModel:
         ConfigError: A missing path, a YAML without those keys or with wrong shapes.
         DataError: A KITTI calibration file that is missing or malformed.
     """
+    if str(path) == BUILTIN_CALIBRATION:
+        from sparse_enhance.data.kitti import kitti_2011_09_26_calibration
+        cal = kitti_2011_09_26_calibration()
+        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
+                           T_cam_lidar=np.array(cal.T_cam2_velo),
+                           T_cam_imu=np.array(cal.T_cam2_imu))
     path = Path(path)
     if path.is_dir():
         from sparse_enhance.data.kitti import load_calibration

@@ -34,8 +34,8 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
 from sparse_enhance import msgconv
-from sparse_enhance.enhancer import (check_field, Enhanced, Enhancer, EnhancerConfig,
-                                     flow_to_rgb, load_camera_model)
+from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, check_field, Enhanced, Enhancer,
+                                     EnhancerConfig, flow_to_rgb, load_camera_model)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
 from sparse_enhance.timesync import Throttle
@@ -48,9 +48,10 @@ NODE_NAME = 'enhance_node'
 class NodeConfig:
     """The node's own (transport and scheduling) parameters; see EnhancerConfig for the rest."""
 
-    calibration: str = field(default='', metadata={
+    calibration: str = field(default=BUILTIN_CALIBRATION, metadata={
         'description': 'KITTI calibration folder (calib_cam_to_cam.txt, calib_velo_to_cam.txt, '
-                       'calib_imu_to_velo.txt) or a YAML with K, size, T_cam_lidar, T_cam_imu',
+                       'calib_imu_to_velo.txt), a YAML with K, size, T_cam_lidar, T_cam_imu, '
+                       f'or {BUILTIN_CALIBRATION} (the KITTI date the sample drives are from)',
         'choices': None, 'int_range': None, 'float_range': None, 'live': False})
     image_qos: str = field(default='sensor_data', metadata={
         'description': 'QoS of the image subscription (qos_overrides.* still apply on top)',
@@ -391,7 +392,12 @@ def main(args: 'list[str] | None' = None) -> None:
     """Run enhance_node (``ros2 run sparse_enhance enhance_node --ros-args ...``)."""
     apply_transport_profile()  # before rclpy.init: Fast DDS reads it once per process
     rclpy.init(args=args)
-    node = EnhanceNode()
+    try:
+        node = EnhanceNode()
+    except SparseEnhanceError as exc:  # a bad parameter or file: one clear line, no traceback
+        rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
+        rclpy.try_shutdown()
+        raise SystemExit(1)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -455,9 +455,11 @@ def build_report(bag: 'Path | str', played: Played, recorder: 'Recorder | None',
         stamps = {s for s, _, _ in msgs}
         # Every camera topic of a converted bag shares the stamps: prefer a degraded input
         # (image_<task>_input) over other topics, and anything over the ground truth.
+        out_task = _task_of(topic.replace('_enhanced', '_input'))
         best = max(played.sent_ns, key=lambda t: (
             len(stamps & set(played.sent_ns[t])), played.types.get(t) == recorder.types[topic],
-            '_input' in t, not t.endswith('/image_raw')), default=None)
+            out_task is not None and _task_of(t) == out_task, '_input' in t,
+            not t.endswith('/image_raw')), default=None)
         if best is None or not stamps & set(played.sent_ns[best]):
             continue
         sent = played.sent_ns[best]

@@ -351,3 +351,46 @@ def test_real_front_end_and_net_on_the_kitti_drive(kitti_drive_dir):
         base = enh.net.baseline(torch.from_numpy(inputs[middle.stamp_ns]).permute(2, 0, 1)[None]
                                 .float() / 255).clamp(0, 1)[0].permute(1, 2, 0).numpy() * 255
         np.testing.assert_allclose(middle.image, base, atol=1.0)
+
+
+def test_load_camera_model_from_yaml_and_kitti(tmp_path, kitti_drive_dir):
+    import yaml
+
+    from sparse_enhance.data.kitti import load_calibration
+    from sparse_enhance.enhancer import load_camera_model
+    cal = load_calibration(kitti_drive_dir.parent)
+    from_dir = load_camera_model(kitti_drive_dir.parent)
+    np.testing.assert_array_equal(from_dir.T_cam_lidar, cal.T_cam2_velo)
+    builtin = load_camera_model('kitti:2011_09_26')
+    np.testing.assert_array_equal(builtin.K, from_dir.K)
+    np.testing.assert_array_equal(builtin.T_cam_imu, from_dir.T_cam_imu)
+    path = tmp_path / 'calib.yaml'
+    path.write_text(yaml.safe_dump({'K': cal.K.tolist(), 'size': list(cal.image_size),
+                                    'T_cam_lidar': cal.T_cam2_velo.tolist(),
+                                    'T_cam_imu': cal.T_cam2_imu.tolist()}))
+    from_yaml = load_camera_model(path)
+    assert from_yaml.size == (1242, 375)
+    np.testing.assert_allclose(from_yaml.K, cal.K, rtol=0, atol=0)
+    np.testing.assert_allclose(from_yaml.T_cam_imu, cal.T_cam2_imu, rtol=0, atol=0)
+    path.write_text(yaml.safe_dump({'K': [[1, 0], [0, 1]], 'size': [4, 3],
+                                    'T_cam_lidar': np.eye(4).tolist(),
+                                    'T_cam_imu': np.eye(4).tolist()}))
+    with pytest.raises(ConfigError, match='K must be 3x3'):
+        load_camera_model(path)
+    path.write_text('size: [1, 2]\n')
+    with pytest.raises(ConfigError, match='missing'):
+        load_camera_model(path)
+    with pytest.raises(ConfigError, match='not found'):
+        load_camera_model(tmp_path / 'nope.yaml')
+
+
+def test_flow_to_rgb_codes_direction_and_magnitude():
+    from sparse_enhance.enhancer import flow_to_rgb
+    flow = np.zeros((2, 3, 2), np.float32)
+    flow[0, 1] = (2.0, 0.0)   # right: hue 0 (red)
+    flow[1, 2] = (0.0, -1.0)  # up: hue 270 degrees
+    rgb = flow_to_rgb(flow, max_px=2.0)
+    assert rgb.dtype == np.uint8 and rgb.shape == (2, 3, 3)
+    np.testing.assert_array_equal(rgb[0, 0], [0, 0, 0])
+    np.testing.assert_array_equal(rgb[0, 1], [255, 0, 0])
+    assert rgb[1, 2].max() < 255 and rgb[1, 2][2] > rgb[1, 2][1]

@@ -192,7 +192,8 @@ def _set(graph, **values):
 
 
 def test_live_block_size_change_is_accepted_and_invalid_ones_rejected(sr_bag, graph_factory):
-    g = graph_factory()
+    g = graph_factory(overrides=[('debug', True)],
+                      topics=(OUTPUT, '/debug/depth', '/debug/flow'))
     (ok,) = _set(g, block_size=5)
     assert ok.successful
     for bad, match in (({'block_size': 4}, 'step'), ({'block_size': 17}, 'out of range'),
@@ -213,6 +214,14 @@ def test_live_block_size_change_is_accepted_and_invalid_ones_rejected(sr_bag, gr
     assert g.node.dropped == 0 and g.node.enhancer.counters['dropped'] == 0
     assert g.node.enhancer.config.block_size == 7
     assert g.node.enhancer._front.block_size == 7 and g.node.enhancer._front.num_sweeps == 2
+    # debug: projected depth (32FC1, metres) and colour-coded flow on the input grid.
+    depth_msgs = g.wait_outputs(4, '/debug/depth')
+    flow_msgs = g.wait_outputs(4, '/debug/flow')
+    from sensor_msgs.msg import Image
+    depth = msgconv.image_to_numpy(deserialize_message(depth_msgs[-1][2], Image))
+    assert depth.shape == (93, 310) and depth.dtype == np.float32
+    assert 0.05 < (depth > 0).mean() < 0.9 and 1.0 < depth[depth > 0].mean() < 80.0
+    assert _images(flow_msgs[-1:])[flow_msgs[-1][0]].shape == (93, 310, 3)
 
 
 def test_fallback_without_imu_still_enhances_every_frame(sr_bag, graph_factory):

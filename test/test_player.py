@@ -66,3 +66,59 @@ def test_recorder_bag_roundtrip_and_report(tmp_path):
     np.testing.assert_allclose(entry['ratio'], 3 / 4)
     np.testing.assert_allclose(entry['frames'][0]['latency_ms'], 5.0, atol=1e-6)
     assert any('ratio 0.75' in line for line in pl.report_lines(report))
+
+
+class _FakePublisher:
+    def __init__(self, log, topic):
+        self.log, self.topic = log, topic
+
+    def publish(self, msg):
+        self.log.append((self.topic, msg))
+
+    def get_subscription_count(self):
+        return 1
+
+
+class _FakeNode:
+    def __init__(self):
+        self.log = []
+        self.qos = {}
+
+    def create_publisher(self, cls, topic, qos):
+        self.qos[topic] = qos
+        return _FakePublisher(self.log, topic)
+
+    def create_subscription(self, *args, **kwargs):
+        self.callback = args[2]
+
+
+def _small_bag(tmp_path, topics_stamps):
+    rec = pl.Recorder(_FakeNode(), {t: 'sensor_msgs/msg/Image' for t, _ in topics_stamps})
+    for topic, stamp in topics_stamps:
+        rec.messages[topic].append((stamp, stamp, _image_raw(stamp)))
+    return rec.write_bag(tmp_path / 'small')
+
+
+def test_player_remaps_orders_and_publishes_clock(tmp_path):
+    ms = 1_000_000
+    bag = _small_bag(tmp_path, [('/a', 1000 * ms), ('/b', 1010 * ms), ('/a', 1020 * ms)])
+    node = _FakeNode()
+    player = pl.Player(node, bag, remap={'/a': '/x'}, rate=4.0, clock=True)
+    played = player.play()
+    topics = [t for t, _ in node.log]
+    assert topics == ['/clock', '/x', '/clock', '/b', '/clock', '/x']
+    assert [m.clock.nanosec for t, m in node.log if t == '/clock'] == [0, 10 * ms, 20 * ms]
+    assert isinstance(node.log[1][1], bytes)  # raw CDR, no conversion
+    assert played.counts == {'/a': 2, '/b': 1} and played.loops == 1
+    assert sorted(played.sent_ns['/a']) == [1000 * ms, 1020 * ms]
+    node2 = _FakeNode()
+    played2 = pl.Player(node2, bag, start_offset=0.015).play(loops=2)
+    assert [t for t, _ in node2.log] == ['/a', '/a'] and played2.loops == 2
+
+
+def test_player_rejects_bad_options(tmp_path):
+    bag = _small_bag(tmp_path, [('/a', 1)])
+    with pytest.raises(ConfigError, match='rate'):
+        pl.Player(_FakeNode(), bag, rate=0)
+    with pytest.raises(ConfigError, match='not in'):
+        pl.Player(_FakeNode(), bag, topics=['/nope'])

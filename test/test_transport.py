@@ -16,8 +16,8 @@ def test_shipped_profile_has_large_shm_segment_and_udp():
     shm = [d for d in root.iterfind('.//f:transport_descriptor', _NS)
            if d.findtext('f:type', namespaces=_NS) == 'SHM']
     assert len(shm) == 1
-    # One 1242x375 rgb8 image is 1.4 MB; the SR output (4x) is 22 MB.
-    assert int(shm[0].findtext('f:segment_size', namespaces=_NS)) >= 4 * 1242 * 4 * 375 * 3
+    # One 1242x375 rgb8 image is 1.4 MB (the 1240x372 SR output too): room for several.
+    assert int(shm[0].findtext('f:segment_size', namespaces=_NS)) >= 8 * 1242 * 375 * 3
     types = {d.findtext('f:type', namespaces=_NS)
              for d in root.iterfind('.//f:transport_descriptor', _NS)}
     assert types == {'SHM', 'UDPv4'}
