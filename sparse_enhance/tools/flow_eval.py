@@ -16,7 +16,9 @@ pairs, on the same pixel masks for every row:
   traffic on it do, so :func:`moving_mask` removes the pixels around and below vehicles the
   LiDAR sees moving (sweeps t-2 / t+2 registered with the OXTS pose). Both masks come from
   the LiDAR and the pose source only, independently of every flow evaluated; they cover
-  the road, not all of the static scene;
+  the road, not all of the static scene. ``static_lit`` (diagnostic) further drops the
+  shadowed pixels of ``static`` (grey below 3/4 of its median): the shadows of the moving
+  traffic move over the static road;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
   ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
 
@@ -293,9 +295,10 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
     A point of sweep t is moving when neither sweep t - span nor t + span, registered into
     sweep t with the pose source (OXTS or ground truth), has a point within ``radius_m``
     (a static point seen at t is almost always seen before or after; a moving one is not
-    where it was). Its pixels are dilated by 8% of the width sideways and upwards, and by that
-    plus 10% of the height downwards, to cover the shadow it casts on the road (on drive 0052
-    the low sun throws the truck's shadow ~90 px to its left).
+    where it was). Its pixels are dilated by 2.5% of the width sideways and upwards, and by
+    that plus 10% of the height downwards, to cover part of the shadow it casts on the road
+    (8% sideways would cover the moving truck's shadow on drive 0052, but leaves < 0.01% of
+    the image).
 
     Args:
         drive: The drive.
@@ -334,7 +337,7 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
         moved &= ~np.isfinite(distance)
     winners = block_winners(uv, depth, 3, drive.size)
     mask = winners.gather(moved, empty=False).astype(np.uint8)
-    side = max(int(0.08 * width), 1)
+    side = max(int(0.025 * width), 1)
     down = max(int(0.10 * height), 1)
     kernel = np.ones((2 * side + 1 + down, 2 * side + 1), np.uint8)
     # Anchor near the top of the kernel: the dilation reaches further down than up.
@@ -487,6 +490,12 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
                 ground[('moving', t)] = moving_mask(drive, t)
             masks[(t, k)]['road'] = masks[(t, k)]['static']
             masks[(t, k)]['static'] = masks[(t, k)]['static'] & ~ground[('moving', t)]
+            # Diagnostic: the static road outside shadows (moving vehicles cast moving ones):
+            # grey level above 3/4 of the static road's median in the clean frame t.
+            gray = drive.clean[t].astype(np.float32).mean(axis=-1)
+            static = masks[(t, k)]['static']
+            level = float(np.median(gray[static])) if static.any() else 0.0
+            masks[(t, k)]['static_lit'] = static & (gray > 0.75 * level)
         if drive.gt is not None:
             flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
                                 drive.scale)
@@ -508,8 +517,9 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
         m = masks[(t, k)]
         acc.add_psnr('valid', error, m['valid'])
         acc.add_psnr('static', error, m['static'])
-        if 'road' in m:
-            acc.add_psnr('road', error, m['road'])
+        for extra in ('road', 'static_lit'):
+            if extra in m:
+                acc.add_psnr(extra, error, m[extra])
         if confidence is not None:
             sure = confidence >= 0.5
             acc.add_psnr('valid_confident', error, m['valid'] & sure)
@@ -568,7 +578,8 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             summary['confident_fraction_of_valid'] = float(np.mean(kept))
         table[name] = summary
     mask_stats = {name: float(np.mean([masks[p][name].mean() for p in pairs]))
-                  for name in ('valid', 'static', 'road', 'points') if name in masks[pairs[0]]}
+                  for name in ('valid', 'static', 'road', 'static_lit', 'points')
+                  if name in masks[pairs[0]]}
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
             'egomotion_reference': egomotion, 'size': list(drive.size),
             'frames_t': usable, 'pairs': len(pairs), 'imu_rate_hz': _rate(drive.imu_ns),
@@ -642,7 +653,7 @@ def format_table(result: dict) -> str:
     road = any('psnr_road' in row for row in result['rows'].values())
     head = f'{"row":24s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
     if road:
-        head += f' {"road":>8s}'
+        head += f' {"road":>8s} {"lit":>8s}'
     if synthetic:
         head += f' {"EPE pts":>8s} {"EPE stat":>8s}'
     lines = [head]
@@ -655,7 +666,8 @@ def format_table(result: dict) -> str:
                 f'{fmt(row.get("psnr_static"), "8.2f")} {fmt(row.get("coverage"), "6.3f")} '
                 f'{fmt(row.get("time_ms_median"), "9.2f")}')
         if road:
-            line += f' {fmt(row.get("psnr_road"), "8.2f")}'
+            line += (f' {fmt(row.get("psnr_road"), "8.2f")}'
+                     f' {fmt(row.get("psnr_static_lit"), "8.2f")}')
         if synthetic:
             line += (f' {fmt(row.get("epe_points_median"), "8.3f")}'
                      f' {fmt(row.get("epe_static_median"), "8.3f")}')
