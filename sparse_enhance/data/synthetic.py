@@ -169,19 +169,16 @@ class _Trajectory:
         # Curvature: Gaussian bumps (turns), the first soon after the start so that even a
         # short drive turns; amplitude keeps the lateral acceleration below ~3 m/s^2.
         kappa = np.zeros(n)
-        dkappa = np.zeros(n)
         centre = rng.uniform(1.5, 4.0)
         while centre < t[-1] + 5:
             width = rng.uniform(1.2, 2.5)
-            speed = mid
-            amp = rng.choice([-1.0, 1.0]) * min(1.0 / rng.uniform(30.0, 70.0), 2.5 / speed ** 2)
+            speed = float(np.interp(centre, t, v))
+            amp = rng.choice([-1.0, 1.0]) * min(1.0 / rng.uniform(30.0, 70.0), 3.0 / speed ** 2)
             bump = amp * np.exp(-0.5 * ((t - centre) / width) ** 2)
             kappa += bump
-            dkappa += bump * (-(t - centre) / width ** 2)
             centre += rng.uniform(6.0, 12.0)
         self.speed = v
         self.yaw_rate = v * kappa
-        dyaw_rate = dv * kappa + v * dkappa
         heading0 = rng.uniform(-math.pi, math.pi)
         i0 = int(round(-self.t0 / _FINE_DT_S))
         yaw = _cumtrapz(self.yaw_rate, _FINE_DT_S)
@@ -217,7 +214,6 @@ class _Trajectory:
         self.roll, self.pitch = roll, pitch
         self.z = _IMU_HEIGHT_M + z
         self.vz, self.az = dz, ddz
-        del dyaw_rate
         # Body angular rate of ZYX Euler angles.
         cr, sr = np.cos(roll), np.sin(roll)
         cp, sp = np.cos(pitch), np.sin(pitch)
@@ -383,7 +379,7 @@ def _facade(rng: np.random.Generator, photos: dict, texel_m: float) -> np.ndarra
 
 
 _FACADES = 8
-_MATERIAL_NAMES = ('asphalt', 'curb', 'sidewalk', 'grass', 'marking', 'roof', 'car_body',
+_MATERIAL_NAMES = ('asphalt', 'curb', 'sidewalk', 'grass', 'roof', 'car_body',
                    'car_glass', 'tyre', 'metal', 'bark', 'foliage') + tuple(
                        f'facade{i}' for i in range(_FACADES))
 
@@ -409,8 +405,6 @@ def _build_materials(rng: np.random.Generator) -> list:
     add('sidewalk', paving[..., None] * np.array([1.0, 0.96, 0.9]), 0.006, 0.3)
     lawn = (0.45 + 0.7 * (grass - grass.mean()) + 0.1 * n512)[..., None]
     add('grass', lawn * np.array([0.42, 0.62, 0.24]), 0.005, 0.25)
-    add('marking', np.repeat((0.88 + 0.15 * (gravel - gravel.mean()))[..., None], 3, axis=2),
-        0.008, 0.8)
     roof = 0.35 + 0.4 * (gravel - gravel.mean())
     add('roof', roof[..., None] * np.array([0.9, 0.85, 0.85]), 0.02, 0.15)
     paint = 0.8 + 0.06 * _noise(rng, (256, 512), 4)
