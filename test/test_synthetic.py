@@ -330,3 +330,44 @@ def test_load_ground_truth_names_the_bad_file(tmp_path: Path) -> None:
     (gt / 'poses_cam2.txt').write_text('1 2 3\n')
     with pytest.raises(DataError, match='12 values'):
         synthetic.load_ground_truth(tmp_path)
+
+
+def test_culled_ray_casting_matches_brute_force() -> None:
+    cfg = synthetic.SynthConfig(lidar_columns=720)
+    streams = synthetic._streams(2)
+    traj = synthetic._Trajectory(streams[0], 1.0, cfg)
+    scene = synthetic._Scene(streams[1], traj, 2, 1.0)  # geometry only
+    calib = kitti.kitti_2011_09_26_calibration()
+    renderer = synthetic._Renderer(scene, calib, cfg)
+    T_enu_imu = traj.T_enu_imu(int(traj.index(0.5)))
+    prims = scene.prims_at(0.5)
+    # The LiDAR sees all around (the azimuth seam is behind the car) ...
+    T = T_enu_imu @ renderer.T_imu_velo
+    near = prims.take(synthetic._cull(prims, T[:3, 3], cfg.lidar_range_m))
+    corners = (near.corners() - T[:3, 3]) @ T[:3, :3]
+    rects = synthetic._lidar_rects(corners, renderer.elevations, cfg.lidar_columns)
+    dirs = renderer.lidar_dirs @ T[:3, :3].T
+    # ... and a quarter-resolution camera sees ahead.
+    K = calib.K.copy()
+    K[:2] /= 4.0
+    T_cam = T_enu_imu @ renderer.T_imu_cam2
+    u, v = np.meshgrid(np.arange(310.0), np.arange(93.0))
+    cam_dirs = np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(K).T @ T_cam[:3, :3].T
+    near_cam = prims.take(synthetic._cull(prims, T_cam[:3, 3], cfg.camera_far_m))
+    corners_cam = (near_cam.corners() - T_cam[:3, 3]) @ T_cam[:3, :3]
+    cam_rects = synthetic._camera_rects(near_cam, corners_cam, K, 310, 93)
+    for origin, d, sub, culled in ((T[:3, 3], dirs, near, rects),
+                                   (T_cam[:3, 3], cam_dirs, near_cam, cam_rects)):
+        planes = tuple(np.ascontiguousarray(d[..., k], dtype=np.float32) for k in range(3))
+        shape = planes[0].shape
+        brute = np.array([(p, 0, shape[0], 0, shape[1]) for p in range(len(sub))])
+        results = []
+        for rect_set in (culled, brute):
+            hits = synthetic._ground(origin[2], planes[2], 4000.0)
+            synthetic._cast_grid(planes, sub, sub.centre - origin, rect_set, hits)
+            results.append(hits)
+        area = [np.sum((r[:, 2] - r[:, 1]) * (r[:, 4] - r[:, 3])) for r in (culled, brute)]
+        assert area[0] < 0.2 * area[1]  # the culling does cull
+        np.testing.assert_array_equal(results[0].pid, results[1].pid)
+        np.testing.assert_array_equal(results[0].t, results[1].t)
+        assert (results[0].pid >= 0).mean() > 0.2
