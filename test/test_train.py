@@ -182,3 +182,13 @@ out_dir: {tmp_path / 'out'}
 """)
     assert cli.main(['train', '--config', str(config_path), '--resume']) == 1
     assert 'no checkpoint' in capsys.readouterr().err
+
+
+def test_evaluation_samples_use_the_fixed_degradation(small_drive, tmp_path):
+    from sparse_enhance.data import degrade
+    spec = SampleSpec('deblur', flow='none', num_sweeps=1, evaluation=True)
+    sample = load_sample(cache_samples(small_drive, spec, tmp_path, frames=[2])[0])
+    expected = degrade.degrade(sample['target'], 'deblur')  # evaluation sigma 2.0
+    np.testing.assert_array_equal(sample['current'], expected)
+    train_spec = SampleSpec('deblur', flow='none', num_sweeps=1)
+    assert train_spec.key(small_drive) != spec.key(small_drive)

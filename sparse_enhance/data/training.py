@@ -59,6 +59,8 @@ class SampleSpec:
         egomotion: Ego-motion source of the front-end ('paper', 'velocity' or 'pose').
         mode: 'centered' (t-1, t+1) or 'causal' (t-1, t-2).
         seed: Seed of the degradations (one stream per sample, from (seed, frame)).
+        evaluation: Use the evaluation degradations (fixed blur / noise sigma, see
+            data/degrade.py) instead of the training ranges, for ``eval`` and validation.
     """
 
     task: str
@@ -68,6 +70,7 @@ class SampleSpec:
     egomotion: str = 'paper'
     mode: str = 'centered'
     seed: int = 0
+    evaluation: bool = False
 
     def __post_init__(self) -> None:
         if self.task not in deg.TASKS:
@@ -162,9 +165,11 @@ def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.n
     return flow, valid
 
 
-def _degrade_triple(images: Sequence[np.ndarray], task: str,
-                    rng: np.random.Generator) -> List[np.ndarray]:
+def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
+                    evaluation: bool = False) -> List[np.ndarray]:
     """Degrade the frames of one sample with one drawn strength (noise drawn per frame)."""
+    if evaluation:
+        return [deg.degrade(im, task, rng=rng, train=False) for im in images]
     config = deg.DegradeConfig()
     if task == 'deblur':
         sigma = float(rng.uniform(*config.blur_sigma_train))
@@ -208,7 +213,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         rng = np.random.default_rng([spec.seed, t])
         indices = [t] + [t + o for o in offsets]
         clean = [drive.image(i) for i in indices]
-        degraded = _degrade_triple(clean, spec.task, rng)
+        degraded = _degrade_triple(clean, spec.task, rng, spec.evaluation)
         current, temporal = degraded[0], degraded[1:]
         stamps = [int(drive.camera_stamps_ns[i]) for i in indices]
         try:
