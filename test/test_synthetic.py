@@ -269,6 +269,7 @@ def test_moving_vehicles_are_flagged_and_lie_in_their_boxes(drive: Path) -> None
         assert np.all(np.linalg.norm(np.diff(positions, axis=0), axis=1) > 0.3)
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_bytes_with_any_workers(tmp_path: Path) -> None:
     paths = [synthetic.generate_drive(tmp_path / name, frames=2, seed=5, moving=1,
                                       progress=False, config=SMALL, workers=workers)
