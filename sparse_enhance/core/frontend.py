@@ -135,8 +135,9 @@ class FlowResult:
             frame k unwarped (the flow there is 0), so mask it with ``valid``. None when no
             image was given.
 
-    ``valid``, ``depth`` and ``warped`` may be strided views (of one packed per-pixel gather,
-    of an RGBA warp); ``np.ascontiguousarray`` them where a contiguous array is needed.
+    ``valid``, ``confidence``, ``depth`` and ``warped`` may be strided views (of one packed
+    per-pixel gather, of an RGBA warp); ``np.ascontiguousarray`` them where a contiguous
+    array is needed.
     """
 
     stamp_ns: int
@@ -309,13 +310,21 @@ class FlowFrontEnd:
                                               single=cfg.sparse_depth)
         row0, row1 = winners.row0, winners.row0 + winners.index.shape[0]
         # Per-point tables, one extra row for the empty pixels; gathered once per pixel.
-        packed_table = np.zeros((count + 1, 8), np.uint8)   # depth f32 | valid_k bytes
+        # One row per point: depth f32 | valid_k as f32 (the cue-free confidence) | valid_k
+        # bytes, padded to 8 or 16 bytes so that one wide-item gather moves it per pixel.
+        n_k = len(neighbours)
+        row_bytes = -(-(4 + 5 * n_k) // 8) * 8
+        packed_table = np.zeros((count + 1, row_bytes), np.uint8)
         packed_table[:count, :4] = z.view(np.uint8).reshape(count, 4)
+        valid_at = 4 + 4 * n_k
         flow_tables = []
         for k, T in enumerate(poses):
             flow_table = np.zeros((count + 1, 2), np.float32)
-            flow_table[:count], packed_table[:count, 4 + k] = _point_flow(
+            flow_table[:count], packed_table[:count, valid_at + k] = _point_flow(
                 x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m)
+            packed_table[:count, 4 + 4 * k:8 + 4 * k] = (
+                packed_table[:count, valid_at + k].astype(np.float32).view(np.uint8)
+                .reshape(count, 4))
             flow_tables.append(flow_table)
 
         def flow_and_warp(k: int) -> tuple[np.ndarray, 'np.ndarray | None']:
@@ -332,10 +341,15 @@ class FlowFrontEnd:
         parallel = self._pool is not None and len(neighbours) > 1
         if parallel:
             futures = [self._pool.submit(flow_and_warp, k) for k in range(len(neighbours))]
-        packed = np.zeros((height, width, 8), np.uint8)
+        packed = np.zeros((height, width, row_bytes), np.uint8)
         if count:
-            np.take(packed_table.view(np.uint64)[:, 0], winners.index, mode='clip',
-                    out=packed[row0:row1].view(np.uint64)[..., 0])
+            wide = {8: np.uint64, 16: np.complex128}.get(row_bytes)
+            if wide is not None:
+                np.take(packed_table.view(wide)[:, 0], winners.index, mode='clip',
+                        out=packed[row0:row1].view(wide)[..., 0])
+            else:
+                np.take(packed_table, winners.index, axis=0, mode='clip',
+                        out=packed[row0:row1])
         if parallel:
             done = [future.result() for future in futures]
         else:
@@ -351,7 +365,8 @@ class FlowFrontEnd:
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
             flow, warped_source = done[k]
-            valid = packed[..., 4 + k].view(np.bool_)
+            valid = packed[..., valid_at + k].view(np.bool_)
+            plain = packed[..., 4 + 4 * k:8 + 4 * k].view(np.float32)[..., 0]
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
@@ -362,8 +377,11 @@ class FlowFrontEnd:
                 photometric = photometric_confidence(source_t, warped_source, valid,
                                                      scale=cfg.photometric_scale,
                                                      sigma=cfg.photometric_sigma)
-            confidence = flow_confidence(geometric=geometric, photometric=photometric,
-                                         valid=valid)
+            if geometric is None and photometric is None:
+                confidence = plain      # valid as float32, gathered with it
+            else:
+                confidence = flow_confidence(geometric=geometric, photometric=photometric,
+                                             valid=valid)
             results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
         sparse = single.gather(z) if single is not None else None
         self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
