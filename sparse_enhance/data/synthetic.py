@@ -1368,6 +1368,8 @@ z forward); `velo` = Velodyne. Extrinsics are KITTI 2011_09_26 (the calib_*.txt 
   `oxts_poses(records)[i] @ inv(T_cam2_imu) == T_world_cam2[i]` to float precision.
 - `depth/%010d.npy`: float32 H x W, z in the cam2 frame (metres) of the surface seen through
   the pixel centre (pixel (u, v) has centre (u, v) in K's convention); 0 where only sky is seen.
+  Near the horizon values get large: the ground plane is cast out to 4 km, while objects
+  farther than `camera_far_m` (220 m) are not rendered.
 - `moving/%010d.png`: uint8 H x W, 255 where the pixel centre sees a moving vehicle, else 0.
 - `moving_boxes.json`: per moving vehicle its `size_m` [length, width, height] and per frame
   `T_world_vehicle` (16 values of a row-major 4x4; vehicle frame: x forward, y left, z up,
