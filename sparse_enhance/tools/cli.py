@@ -13,6 +13,7 @@ from sparse_enhance.errors import SparseEnhanceError
 
 # Subcommand name -> module. Order is the order shown by --help.
 SUBCOMMANDS = {
+    'demo': 'sparse_enhance.tools.demo',
     'convert': 'sparse_enhance.tools.convert',
     'synth': 'sparse_enhance.tools.synth',
     'train': 'sparse_enhance.tools.train',
