@@ -73,7 +73,7 @@ def test_static_wall_gives_the_analytic_flow_and_an_exact_warp(block):
 
 
 def test_front_end_matches_the_public_building_blocks():
-    fe = _front_end(block_size=5, confidence='none')
+    fe = _front_end(block_size=5, confidence='none', threads=2)
     out = fe.flows(200 * MS, [100 * MS, 400 * MS])
     merged = fe.merged(200 * MS)
     uv, depth, index = project_points(merged.points_cam.T, K, (W, H), min_depth_m=0.5)

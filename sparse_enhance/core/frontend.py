@@ -61,7 +61,7 @@ class FrontEndConfig:
         photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
         sparse_depth: Also return the nearest-point depth image (b = 1) of frame t.
         threads: Worker threads that gather and warp the temporal frames concurrently
-            (1: in the calling thread).
+            (1: in the calling thread; 2 measured no faster on the loaded 2-core machine).
     """
 
     num_sweeps: int = field(default=5, metadata=_meta('sweeps merged per frame', low=1,
@@ -96,7 +96,7 @@ class FrontEndConfig:
         'photometric grey tolerance (fraction of 255)', low=0.001, high=1.0))
     sparse_depth: bool = field(default=True, metadata=_meta(
         'also return the nearest-point depth image'))
-    threads: int = field(default=2, metadata=_meta(
+    threads: int = field(default=1, metadata=_meta(
         'threads for the temporal frames (1: none)', low=1, high=8))
 
     def __post_init__(self) -> None:

@@ -95,8 +95,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
         n = min(n, frames + 2)
     configs = {'frontend': FrontEndConfig(egomotion='velocity', confidence='none',
                                           sparse_depth=False),
-               'frontend threads=1': FrontEndConfig(egomotion='velocity', confidence='none',
-                                                    sparse_depth=False, threads=1),
+               'frontend threads=2': FrontEndConfig(egomotion='velocity', confidence='none',
+                                                    sparse_depth=False, threads=2),
                'frontend+confidence+depth': FrontEndConfig(egomotion='velocity',
                                                            confidence='both')}
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
@@ -149,7 +149,7 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     width, height = result['size']
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
-    for name in ('frontend', 'frontend threads=1', 'frontend+confidence+depth', 'dis_ultrafast',
+    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'dis_ultrafast',
                  'dis_medium'):
         r = result[name]
         print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
