@@ -29,7 +29,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frames', type=int, default=12,
                         help='frames to synthesize / convert (default 12)')
     parser.add_argument('--seed', type=int, default=1001,
-                        help='synthetic drive seed (default 1001; seeds >= 1000 are held out of training)')
+                        help='synthetic drive seed (default 1001; seeds >= 1000 are held out of '
+                             'training)')
     parser.add_argument('--moving', type=int, default=1,
                         help='moving vehicles in the synthetic drive (default 1)')
     parser.add_argument('--rate', type=float, default=1.0, help='replay rate (default 1 = 10 Hz)')
