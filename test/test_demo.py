@@ -11,7 +11,8 @@ from sparse_enhance.tools import cli
 @pytest.mark.slow
 def test_demo_runs_end_to_end_for_one_task(tmp_path, capsys):
     out = tmp_path / 'demo'
-    rc = cli.main(['demo', '--task', 'denoise', '--frames', '4', '--moving', '0',
+    # Rate 0.1 (1 s a frame): this shared CI machine must not turn into a drop test.
+    rc = cli.main(['demo', '--task', 'denoise', '--frames', '4', '--moving', '0', '--rate', '0.1',
                    '--out', str(out)])
     printed = capsys.readouterr().out
     assert rc == 0
