@@ -13,7 +13,7 @@ enhance_node:
     mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
     egomotion: paper       # paper (IMU integration) | velocity (measured velocity + gyro)
     sync_tolerance: 0.05   # s, frame <-> LiDAR sweep stamp match
-    sensor_wait: 0.15      # s past a frame before it goes without missing IMU / LiDAR data
+    sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
     debug: false           # also publish debug/depth and debug/flow

@@ -80,7 +80,7 @@ class EnhancerConfig:
     sync_tolerance: float = field(default=0.05, metadata=_meta(
         'Largest stamp difference in seconds between a frame and its LiDAR sweep',
         float_range=(0.0, 1.0)))
-    sensor_wait: float = field(default=0.15, metadata=_meta(
+    sensor_wait: float = field(default=0.3, metadata=_meta(
         'How far in seconds the newest stamp may run past a frame before it is enhanced '
         'without the IMU / LiDAR data it still lacks', float_range=(0.0, 5.0)))
     stale_after: float = field(default=0.5, metadata=_meta(
@@ -436,7 +436,7 @@ class Enhancer:
         front_end_factory: Builds the flow front-end from (config, camera); default
             :func:`default_front_end`. Called again after a reset or a live config change.
         warp: backward_warp(image, flow, valid) -> (warped, mask); default core.warp's.
-        max_pending: Frames waiting to be enhanced beyond this drop the oldest (counted).
+        max_pending: Frames waiting for data beyond this: the oldest is enhanced at once.
         warn: Throttled warnings go here (default this module's logger).
         clock: Monotonic clock in seconds for the wall-clock timeouts and timings.
     """
@@ -474,6 +474,7 @@ class Enhancer:
         self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
                              on_reset=self._on_reset)
         self._pending: list[int] = []
+        self._forced: set[int] = set()
         self._ready: list[Enhanced] = []
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
@@ -515,6 +516,7 @@ class Enhancer:
     def _on_reset(self) -> None:
         self._front = None
         self._pending.clear()
+        self._forced.clear()
         self.counters['resets'] += 1
 
     def _front_end(self) -> FrontEnd:
@@ -600,9 +602,10 @@ class Enhancer:
             self.counters['dropped'] += 1  # a straggler of the epoch before a reset
             return
         self._pending.append(stamp_ns)
-        while len(self._pending) > self.max_pending:
-            self._pending.pop(0)
-            self.counters['dropped'] += 1
+        # Frames waiting for data are never dropped: beyond max_pending the oldest ones stop
+        # waiting and are enhanced with what there is (dropping for a compute backlog is the
+        # caller's queue's job, e.g. the node's inbox).
+        self._forced.update(self._pending[:max(0, len(self._pending) - self.max_pending)])
 
     # ------------------------------------------------------------------ scheduling
     def _neighbours(self, stamp_ns: int) -> tuple[list['_Frame | None'], bool]:
@@ -655,12 +658,15 @@ class Enhancer:
             timed_out = (timeout_s is not None
                          and self._clock() - frame.arrived >= timeout_s)
             passed = self._watermark is not None and self._watermark > end + wait_ns
+            if stamp in self._forced:
+                timed_out = True
             if not force and not timed_out:
                 if not complete:
                     break
                 if not self._data_ready(stamp, end) and not passed:
                     break
             self._pending.pop(0)
+            self._forced.discard(stamp)
             if not complete:
                 neighbours = [n if n is not None and n.stamp_ns < stamp else None
                               for n in neighbours]

@@ -244,12 +244,15 @@ def test_backward_jump_resets_and_keeps_working(mode):
     assert all(T0 <= s <= T0 + 3 * PERIOD for o in outs[4:] for s in o.neighbour_stamps)
 
 
-def test_latest_frame_policy_drops_oldest_pending():
-    enh, _ = make('centered', sensor_wait=5.0)
+def test_frames_waiting_beyond_max_pending_go_without_the_data():
+    enh, _ = make('causal', sensor_wait=5.0)
     enh.max_pending = 2
+    outs = []
     for i in range(5):
-        feed(enh, i, imu=False)  # nothing is due: IMU never comes and sensor_wait is long
-    assert enh.counters['dropped'] == 3
+        outs += feed(enh, i, imu=False)  # IMU never comes and sensor_wait is long
+    assert [o.stamp_ns for o in outs] == [T0 + i * PERIOD for i in range(3)]
+    assert all(o.fallback in (FALLBACK_NO_IMU, FALLBACK_NO_FRAMES) for o in outs)
+    assert enh.counters['dropped'] == 0
     assert [o.stamp_ns for o in enh.flush()] == [T0 + 3 * PERIOD, T0 + 4 * PERIOD]
 
 

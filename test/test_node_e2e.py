@@ -6,6 +6,7 @@ every wait is a condition with a deadline. The CPU here is slow and shared, so d
 generous and the node's queue holds a whole short bag (no frame may be dropped).
 """
 
+import os
 import threading
 
 import numpy as np
@@ -30,6 +31,8 @@ REMAPS = {'image': INPUT, 'points': '/kitti/velo/pointcloud', 'imu': '/kitti/oxt
           'velocity': '/kitti/oxts/gps/vel', 'camera_info': f'{INPUT}/camera_info',
           'image_enhanced': OUTPUT, 'camera_info_enhanced': OUTPUT_INFO}
 DEADLINE_S = 90.0
+# A DDS domain of our own: other test runs on this host use the same topic names.
+DOMAIN_ID = 1 + os.getpid() % 100
 
 
 @pytest.fixture(scope='module')
@@ -74,7 +77,7 @@ class Graph:
 
     def _context(self):
         context = rclpy.Context()
-        rclpy.init(context=context)
+        rclpy.init(context=context, domain_id=DOMAIN_ID)
         self.contexts.append(context)
         return context
 
@@ -145,6 +148,15 @@ def test_every_frame_is_enhanced_with_its_stamp_size_and_camera_info(sr_bag_full
                                                                      graph_factory):
     sr_bag = sr_bag_full
     g = graph_factory()
+    from rclpy.qos import ReliabilityPolicy
+
+    # qos_profile_sensor_data by default; the REP-2003 overrides made it reliable.
+    def node_subs():
+        return [i for i in g.peer.get_subscriptions_info_by_topic(INPUT)
+                if i.node_name == 'enhance_node']
+
+    assert g.recorder.wait_for(lambda: len(node_subs()) == 1, DEADLINE_S)
+    assert node_subs()[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
     played = g.play(sr_bag, [INPUT, f'{INPUT}/camera_info'] + SENSORS + [f'{CAM}/image_raw'])
     sent = played.sent_ns[INPUT]
     outs = g.wait_outputs(len(sent))
@@ -249,8 +261,9 @@ def test_looping_bag_does_not_break_the_node(sr_bag, graph_factory):
 
 
 def test_replay_cli_drives_the_node_records_and_reports(sr_bag, graph_factory, tmp_path,
-                                                        capsys):
+                                                        capsys, monkeypatch):
     import json
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(DOMAIN_ID))
 
     from sparse_enhance.tools import cli
     graph_factory(topics=())  # the node under test; the CLI brings its own player/recorder
