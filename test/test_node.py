@@ -1,0 +1,86 @@
+"""Tests of EnhanceNode's parameter layer and inbox policy (private context, no traffic)."""
+
+import os
+
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image, Imu
+from sparse_enhance.errors import ConfigError
+from sparse_enhance.node import EnhanceNode
+
+
+@pytest.fixture
+def make_node():
+    made = []
+
+    def make(**params):
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=1 + os.getpid() % 100)
+        overrides = [Parameter(k, value=v) for k, v in params.items()]
+        node = EnhanceNode(context=context, parameter_overrides=overrides)
+        made.append((node, context))
+        return node
+
+    yield make
+    for node, context in made:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def test_parameters_are_declared_from_the_config_with_ranges(make_node):
+    node = make_node(task='deblur')
+    assert node.get_parameter('block_size').value == 7  # the task default
+    desc = node.describe_parameter('block_size')
+    r = desc.integer_range[0]
+    assert (r.from_value, r.to_value, r.step) == (1, 15, 2) and not desc.read_only
+    assert node.describe_parameter('num_sweeps').integer_range[0].to_value == 10
+    assert node.describe_parameter('task').read_only
+    assert 'sr, deblur, denoise' in node.describe_parameter('task').additional_constraints
+    assert node.describe_parameter('sync_tolerance').floating_point_range[0].to_value == 1.0
+    assert node.get_parameter('calibration').value == 'kitti:2011_09_26'
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('block_size', 4, 'step'), ('block_size', 0, 'out of range'),
+    ('num_sweeps', 11, 'out of range'), ('mode', 'causal', 'read-only'),
+    ('block_size', 'three', 'type')])
+def test_invalid_changes_are_rejected_without_side_effects(make_node, name, value, reason):
+    node = make_node()
+    (result,) = node.set_parameters([Parameter(name, value=value)])
+    assert not result.successful and reason in result.reason.lower(), result.reason
+    assert node.get_parameter('block_size').value == 3 and node._updates == {}
+    assert node.enhancer.config.block_size == 3
+
+
+def test_valid_live_change_is_handed_to_the_worker(make_node):
+    node = make_node()
+    with node._lock:  # hold the worker off to see what it will apply
+        (result,) = node.set_parameters([Parameter('block_size', value=9)])
+        assert result.successful and node._updates == {'block_size': 9}
+        assert node.config.block_size == 9
+
+
+def test_bad_task_and_calibration_fail_at_start(make_node):
+    with pytest.raises(ConfigError, match='task must be one of'):
+        make_node(task='inpaint')
+    with pytest.raises(ConfigError, match='not found'):
+        make_node(calibration='/no/such/calib')
+
+
+def test_inbox_keeps_queue_size_frames_and_counts_the_dropped(make_node):
+    node = make_node(queue_size=2)
+    images = []
+    for i in range(5):
+        msg = Image(height=1, width=1, encoding='rgb8', step=3, data=bytes(3))
+        msg.header.stamp.sec = i + 1
+        images.append(msg)
+    with node._lock:
+        for msg in images:
+            node._on_image(msg)
+            node._on_sensor('imu')(Imu())
+        kept = [item[1].header.stamp.sec for item in node._inbox if item[0] == 'image']
+        assert kept == [4, 5] and node.dropped == 3
+        assert sum(item[0] == 'imu' for item in node._inbox) == 5  # sensors are never dropped
+        node._inbox.clear()  # nothing for the worker to convert after the test
+        node._inbox_frames = 0
