@@ -135,9 +135,9 @@ class FlowResult:
             frame k unwarped (the flow there is 0), so mask it with ``valid``. None when no
             image was given.
 
-    ``valid``, ``confidence``, ``depth`` and ``warped`` may be strided views (of one packed
-    per-pixel gather, of an RGBA warp); ``np.ascontiguousarray`` them where a contiguous
-    array is needed.
+    ``flow``, ``valid``, ``confidence``, ``depth`` and ``warped`` may be strided views (of
+    one packed per-pixel gather, of an RGBA warp); ``np.ascontiguousarray`` them where a
+    contiguous array is needed.
     """
 
     stamp_ns: int
@@ -309,52 +309,40 @@ class FlowFrontEnd:
         winners, single = winners_from_pixels(col, row, z, self._block, self.size,
                                               single=cfg.sparse_depth)
         row0, row1 = winners.row0, winners.row0 + winners.index.shape[0]
-        # Per-point tables, one extra row for the empty pixels; gathered once per pixel.
-        # One row per point: depth f32 | valid_k as f32 (the cue-free confidence) | valid_k
-        # bytes, padded to 8 or 16 bytes so that one wide-item gather moves it per pixel.
+        # One table row per point (one extra row for the empty pixels), gathered once per
+        # pixel as one wide item: every per-pixel output is a view of that one gather.
         n_k = len(neighbours)
-        row_bytes = -(-(4 + 5 * n_k) // 8) * 8
-        packed_table = np.zeros((count + 1, row_bytes), np.uint8)
-        packed_table[:count, :4] = z.view(np.uint8).reshape(count, 4)
-        valid_at = 4 + 4 * n_k
-        flow_tables = []
+        layout = _PackedLayout(n_k)
+        table = np.zeros((count + 1, layout.row_bytes), np.uint8)
+        floats = table[:, :layout.float_bytes].view(np.float32)
+        floats[:count, 2 * n_k] = z
         for k, T in enumerate(poses):
-            flow_table = np.zeros((count + 1, 2), np.float32)
-            flow_table[:count], packed_table[:count, valid_at + k] = _point_flow(
-                x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m)
-            packed_table[:count, 4 + 4 * k:8 + 4 * k] = (
-                packed_table[:count, valid_at + k].astype(np.float32).view(np.uint8)
-                .reshape(count, 4))
-            flow_tables.append(flow_table)
+            valid_k = _point_flow(x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m,
+                                  floats[:count, 2 * k:2 * k + 2])
+            floats[:count, 2 * n_k + 1 + k] = valid_k
+            table[:count, layout.valid_at + k] = valid_k
+        if count:
+            # Only the rows outside the band need zeros (the band is written by the gather).
+            packed = np.empty((height, width, layout.row_bytes), np.uint8)
+            packed[:row0] = 0
+            packed[row1:] = 0
+            np.take(table, winners.index, axis=0, mode='clip', out=packed[row0:row1])
+        else:
+            packed = np.zeros((height, width, layout.row_bytes), np.uint8)
+        flows = [packed[..., 8 * k:8 * k + 8].view(np.float32) for k in range(n_k)]
 
-        def flow_and_warp(k: int) -> tuple[np.ndarray, 'np.ndarray | None']:
-            flow = np.zeros((height, width, 2), np.float32)
-            if count:
-                np.take(flow_tables[k].view(np.complex64)[:, 0], winners.index, mode='clip',
-                        out=flow[row0:row1].view(np.complex64)[..., 0])
+        def warp(k: int) -> 'np.ndarray | None':
             stamp_k, image_k = neighbours[k]
             if image_k is None:
-                return flow, None
-            return flow, self._warp(self._source(stamp_k, image_k), flow, row0, row1)
+                return None
+            return self._warp(self._source(stamp_k, image_k), flows[k], row0, row1)
 
-        # numpy's large loops and cv2.remap release the GIL: the temporal frames overlap.
-        parallel = self._pool is not None and len(neighbours) > 1
-        if parallel:
-            futures = [self._pool.submit(flow_and_warp, k) for k in range(len(neighbours))]
-        packed = np.zeros((height, width, row_bytes), np.uint8)
-        if count:
-            wide = {8: np.uint64, 16: np.complex128}.get(row_bytes)
-            if wide is not None:
-                np.take(packed_table.view(wide)[:, 0], winners.index, mode='clip',
-                        out=packed[row0:row1].view(wide)[..., 0])
-            else:
-                np.take(packed_table, winners.index, axis=0, mode='clip',
-                        out=packed[row0:row1])
-        if parallel:
-            done = [future.result() for future in futures]
+        # cv2.remap releases the GIL: the temporal frames overlap.
+        if self._pool is not None and n_k > 1:
+            warps = list(self._pool.map(warp, range(n_k)))
         else:
-            done = [flow_and_warp(k) for k in range(len(neighbours))]
-        depth = packed[..., :4].view(np.float32)[..., 0]
+            warps = [warp(k) for k in range(n_k)]
+        depth = packed[..., 8 * n_k:8 * n_k + 4].view(np.float32)[..., 0]
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
             geometric = sweep_confidence(
@@ -364,9 +352,10 @@ class FlowFrontEnd:
         source_t = None if image_t is None else self._source(stamp_t_ns, image_t)
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
-            flow, warped_source = done[k]
-            valid = packed[..., valid_at + k].view(np.bool_)
-            plain = packed[..., 4 + 4 * k:8 + 4 * k].view(np.float32)[..., 0]
+            flow, warped_source = flows[k], warps[k]
+            valid = packed[..., layout.valid_at + k].view(np.bool_)
+            at = 4 * (2 * n_k + 1 + k)
+            plain = packed[..., at:at + 4].view(np.float32)[..., 0]
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
@@ -392,12 +381,14 @@ class FlowFrontEnd:
         x, y, z = merged.points_cam
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         width, height = self.size
+        uv = np.empty((2, len(z)), np.float32)
+        u, v = uv
         with np.errstate(divide='ignore', invalid='ignore'):
             inv_z = np.float32(1.0) / z
-            u = x * inv_z
+            np.multiply(x, inv_z, out=u)
             u *= np.float32(fx)
             u += np.float32(cx)
-            v = y * inv_z
+            np.multiply(y, inv_z, out=v)
             v *= np.float32(fy)
             v += np.float32(cy)
             keep = z > self.config.min_depth_m
@@ -405,8 +396,9 @@ class FlowFrontEnd:
             keep &= u < width - 0.5
             keep &= v >= -0.5
             keep &= v < height - 0.5
-        sel = np.flatnonzero(keep)
-        return (x[sel], y[sel], z[sel], u[sel], v[sel], merged.sweep_id[sel])
+        x, y, z = np.compress(keep, merged.points_cam, axis=1)
+        u, v = np.compress(keep, uv, axis=1)
+        return (x, y, z, u, v, np.compress(keep, merged.sweep_id))
 
     def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
         """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""
@@ -438,44 +430,84 @@ class FlowFrontEnd:
             if buffer is None:
                 buffer = self._map_buffers.setdefault(threading.get_ident(),
                                                       np.empty_like(self._grid))
-            sample = np.add(grid, flow[row0:row1], out=buffer[:row1 - row0])
+            sample = buffer[:row1 - row0]
+            # (dx, dy) pairs as complex64: one strided item per pixel for numpy's inner loop
+            # (the flow is a view of a wide packed item); complex addition is the same
+            # float32 addition per component.
+            np.add(grid.view(np.complex64)[..., 0], flow[row0:row1].view(np.complex64)[..., 0],
+                   out=sample.view(np.complex64)[..., 0])
             cv2.remap(source, sample, None, cv2.INTER_LINEAR, dst=out[row0:row1],
                       borderMode=cv2.BORDER_REPLICATE)
         return out
 
 
+class _PackedLayout:
+    """Byte layout of the per-point (and per-pixel) packed item for n temporal frames.
+
+    float32 words: flow_k (dx, dy) at 2k, 2k+1; depth at 2n; valid_k as float32 (the cue-free
+    confidence) at 2n + 1 + k; then valid_k as bytes; padded to a multiple of 8 bytes.
+    """
+
+    def __init__(self, n: int) -> None:
+        self.float_bytes = 4 * (3 * n + 1)
+        self.valid_at = self.float_bytes
+        self.row_bytes = -(-(self.float_bytes + n) // 8) * 8
+
+
 def _point_flow(x: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray,
-                T: np.ndarray, K: np.ndarray, size: tuple[int, int], min_depth_m: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Apply Eq. 1 to rows of points whose projection (u, v) in frame t is known."""
+                T: np.ndarray, K: np.ndarray, size: tuple[int, int], min_depth_m: float,
+                out: np.ndarray) -> np.ndarray:
+    """Apply Eq. 1 to rows of points whose projection (u, v) in frame t is known.
+
+    Args:
+        x: (M,) float32 camera-t x of the points, m (y, z likewise).
+        y: (M,) float32.
+        z: (M,) float32.
+        u: (M,) float32 column of the points in frame t (v: row).
+        v: (M,) float32.
+        T: (4, 4) float64 ``T_camk_camt``.
+        K: (3, 3) float64 intrinsics.
+        size: (width, height).
+        min_depth_m: Points nearer than this in frame k are invalid.
+        out: (M, 2) float32 (may be strided) receiving the flow (dx, dy), 0 where invalid.
+
+    Returns:
+        (M,) bool validity: in front of camera k and inside its image.
+    """
     R = T[:3, :3].astype(np.float32)
     t = T[:3, 3].astype(np.float32)
     width, height = size
+    tmp = np.empty_like(x)
 
-    def row(i: int) -> np.ndarray:
-        out = x * R[i, 0]
-        out += y * R[i, 1]
-        out += z * R[i, 2]
-        out += t[i]
-        return out
+    def row(i: int, dst: np.ndarray) -> np.ndarray:
+        np.multiply(x, R[i, 0], out=dst)
+        dst += np.multiply(y, R[i, 1], out=tmp)
+        dst += np.multiply(z, R[i, 2], out=tmp)
+        dst += t[i]
+        return dst
 
-    qz = row(2)
+    qz = row(2, np.empty_like(x))
     valid = qz > min_depth_m
-    qz[~valid] = 1.0
+    # Invalid points get a finite stand-in depth (their flow is zeroed below): no boolean
+    # indexing, no inf/nan.
+    np.maximum(qz, np.float32(min_depth_m), out=qz)
     np.divide(np.float32(1.0), qz, out=qz)
-    flow = np.empty((len(x), 2), np.float32)
+    targets = np.empty((2,) + x.shape, np.float32)
     for i, (focal, centre, limit, own) in enumerate(((K[0, 0], K[0, 2], width, u),
                                                      (K[1, 1], K[1, 2], height, v))):
-        target = row(i)
+        target = row(i, targets[i])
         target *= qz
         target *= np.float32(focal)
         target += np.float32(centre)
         valid &= target >= -0.5
         valid &= target < limit - 0.5
         target -= own
-        flow[:, i] = target
-    flow[~valid] = 0.0
-    return flow, valid
+    for i in range(2):
+        # Zero the invalid flows: multiply by the mask, then + 0 turns -0.0 into 0.0.
+        targets[i] *= valid
+        targets[i] += np.float32(0.0)
+        out[:, i] = targets[i]
+    return valid
 
 
 __all__ = ['CONFIDENCE_CUES', 'EgoMotionError', 'FlowFrontEnd', 'FlowResult', 'FrameFlows',

@@ -3,10 +3,12 @@
 Pixel convention: pixel (u, v) covers [u - 0.5, u + 0.5) x [v - 0.5, v + 0.5), the centre of the
 top-left pixel is (0, 0) (OpenCV's). ``size`` is always ``(width, height)``.
 
-The z-buffer works on float64 *keys* ``round(depth_mm) * 2**INDEX_BITS + point_index``: they
-are exact integers, the smaller key is the nearer point (ties: the lower index), and the
-point index comes back out of a key with one integer mask. :mod:`sparse_enhance.core.warp`
-reuses the same keys for the blocked fill.
+The z-buffer works on float64 *keys* ``2**52 + round(depth_mm) * 2**INDEX_BITS +
+point_index``: they are exact integers, the smaller key is the nearer point (ties: the lower
+index). The ``2**52`` bias gives every key the same binary exponent, so the integer part is the
+float's mantissa bits and the point index comes back out of a key by masking its bit pattern
+(no float -> int conversion pass). :mod:`sparse_enhance.core.warp` reuses the same keys for the
+blocked fill.
 """
 
 import numpy as np
@@ -15,8 +17,10 @@ from sparse_enhance.errors import ConfigError
 
 INDEX_BITS = 21
 MAX_POINTS = 2 ** INDEX_BITS - 1
+# Every key lies in [2**52, 2**53), where float64 integers are exact and share one exponent.
+KEY_BIAS = float(2 ** 52)
 # Keys of empty pixels: larger than every real key, and their index bits decode to MAX_POINTS.
-EMPTY_KEY = float((2 ** 31 - 1) * 2 ** INDEX_BITS + MAX_POINTS)
+EMPTY_KEY = KEY_BIAS + float((2 ** 31 - 1) * 2 ** INDEX_BITS + MAX_POINTS)
 _MAX_DEPTH_MM = 2 ** 31 - 2
 
 
@@ -120,7 +124,7 @@ def pixel_of(uv: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndar
 
 
 def depth_keys(depth: np.ndarray) -> np.ndarray:
-    """Return the z-buffer key of each point: ``round(depth_mm) * 2**INDEX_BITS + index``.
+    """Return each point's z-buffer key ``2**52 + round(depth_mm) * 2**INDEX_BITS + index``.
 
     Args:
         depth: (M,) float depth in m, M <= MAX_POINTS.
@@ -134,8 +138,13 @@ def depth_keys(depth: np.ndarray) -> np.ndarray:
     n = len(depth)
     if n > MAX_POINTS:
         raise ConfigError(f'{n} points exceed the z-buffer limit of {MAX_POINTS}')
-    depth_mm = np.minimum(np.rint(depth.astype(np.float64) * 1000.0), _MAX_DEPTH_MM)
-    return depth_mm * float(2 ** INDEX_BITS) + np.arange(n, dtype=np.float64)
+    keys = np.multiply(depth, 1000.0, dtype=np.float64)
+    np.rint(keys, out=keys)
+    np.minimum(keys, _MAX_DEPTH_MM, out=keys)
+    keys *= float(2 ** INDEX_BITS)
+    keys += KEY_BIAS
+    keys += np.arange(n, dtype=np.float64)
+    return keys
 
 
 def key_image(col: np.ndarray, row: np.ndarray, keys: np.ndarray, width: int, height: int,
@@ -158,9 +167,22 @@ def key_image(col: np.ndarray, row: np.ndarray, keys: np.ndarray, width: int, he
     return image.reshape(height, width)
 
 
-def decode_index(keys: np.ndarray) -> np.ndarray:
-    """Return the point index in each key (MAX_POINTS for EMPTY_KEY), int64, same shape."""
-    return keys.astype(np.int64) & MAX_POINTS
+def decode_index(keys: np.ndarray, *, in_place: bool = False) -> np.ndarray:
+    """Return the point index in each key (MAX_POINTS for EMPTY_KEY), int64, same shape.
+
+    Args:
+        keys: float64 keys from :func:`depth_keys` (or EMPTY_KEY), any shape.
+        in_place: Overwrite ``keys`` (C-contiguous float64) with the indices and return an
+            int64 view of it: no new image is allocated.
+
+    Returns:
+        int64 point indices.
+    """
+    if in_place:
+        bits = keys.view(np.int64)
+        np.bitwise_and(bits, MAX_POINTS, out=bits)
+        return bits
+    return np.ascontiguousarray(keys, np.float64).view(np.int64) & MAX_POINTS
 
 
 def zbuffer(uv: np.ndarray, depth: np.ndarray, size: tuple[int, int]

@@ -122,16 +122,18 @@ def winners_from_pixels(col: np.ndarray, row: np.ndarray, depth: np.ndarray, blo
     row1 = min(int(row.max()) + radius + 1, height)
     keys = key_image(col, row, depth_keys(depth), width, row1 - row0, row0)
     single_winners = None
-    if single or block == 1:
-        single_winners = BlockWinners(_clip_empty(decode_index(keys), count), row0, count,
-                                      size)
     if block == 1:
+        single_winners = BlockWinners(_clip_empty(decode_index(keys, in_place=True), count),
+                                      row0, count, size)
         return single_winners, (single_winners if single else None)
     # Rectangular kernels are separable in OpenCV; the constant border is +max, so pixels
     # near the border only see the points inside the image.
-    keys = cv2.erode(keys, np.ones((block, block), np.uint8))
-    return (BlockWinners(_clip_empty(decode_index(keys), count), row0, count, size),
-            single_winners)
+    blocked = cv2.erode(keys, np.ones((block, block), np.uint8))
+    if single:
+        single_winners = BlockWinners(_clip_empty(decode_index(keys, in_place=True), count),
+                                      row0, count, size)
+    return (BlockWinners(_clip_empty(decode_index(blocked, in_place=True), count), row0,
+                         count, size), single_winners)
 
 
 def _clip_empty(index: np.ndarray, count: int) -> np.ndarray:
