@@ -150,3 +150,18 @@ def test_gradients_reach_every_parameter():
     loss.backward()
     missing = [n for n, p in net.named_parameters() if p.grad is None or not p.grad.abs().sum()]
     assert missing == []
+
+
+def test_temporal_blend_adds_masked_warped_frames():
+    torch.manual_seed(0)
+    net = build_net('denoise', 'ours_m', **TINY).eval()
+    assert net.temporal_blend and not build_net('denoise', 'single', **TINY).temporal_blend
+    with torch.no_grad():
+        net.tail.bias[-2:] = torch.tensor([0.25, 0.5])  # constant blend weights a_k
+    inputs = _inputs(height=16, width=20)
+    with torch.no_grad():
+        out = net(**inputs)
+    cur, warped, mask = inputs['current'], inputs['warped'], inputs['mask']
+    expected = cur + 0.25 * mask[:, 0] * (warped[:, 0] - cur) + 0.5 * mask[:, 1] * (
+        warped[:, 1] - cur)
+    np.testing.assert_allclose(out.numpy(), expected.clamp(0, 1).numpy(), atol=1e-5, rtol=0)

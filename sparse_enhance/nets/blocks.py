@@ -223,10 +223,15 @@ class EnhancementNet(nn.Module):
         scale: Space-to-depth factor of the front-end (1 or a power of 2).
         upscale: Output / input size ratio (4 for SR, 1 otherwise).
         num_temporal: Temporal frames T the network iterates over (default 2).
+        temporal_blend: 'flow' mode at upscale 1 only: the tail also predicts one weight map
+            a_k per temporal frame (at 1/scale, bilinearly upsampled) and the output adds
+            sum_k a_k * mask_k * (WF_k - F_t), a per-pixel blend of the aligned frames (zero at
+            initialisation), which a small net at 1/4 resolution cannot easily learn through
+            its patch embedding.
     """
 
     def __init__(self, *, inputs: str, features: int, scale: int, upscale: int,
-                 num_temporal: int = 2) -> None:
+                 num_temporal: int = 2, temporal_blend: bool = False) -> None:
         super().__init__()
         if inputs not in INPUT_MODES:
             raise ValueError(f'inputs must be one of {INPUT_MODES}, got {inputs!r}')
@@ -237,11 +242,14 @@ class EnhancementNet(nn.Module):
         self.scale = scale
         self.upscale = upscale
         self.num_temporal = num_temporal
+        self.temporal_blend = bool(temporal_blend) and inputs == 'flow' and upscale == 1
         if scale > 1 and upscale > 1:
             raise ValueError('scale and upscale cannot both exceed 1')
         self.front = TemporalFrontEnd(*input_channels(inputs), features, scale)
         self.phases = BicubicPhases(upscale) if upscale > 1 else None
-        self.tail = nn.Conv2d(features, 3 * (scale * upscale) ** 2, 3, padding=1)
+        phases = (scale * upscale) ** 2
+        extra = num_temporal if self.temporal_blend else 0
+        self.tail = nn.Conv2d(features, 3 * phases + extra, 3, padding=1)
         self.shuffle = nn.PixelShuffle(scale * upscale)
         nn.init.zeros_(self.tail.weight)
         nn.init.zeros_(self.tail.bias)
@@ -284,7 +292,15 @@ class EnhancementNet(nn.Module):
             # SR: the bicubic baseline is added in phase form, so one pixel shuffle makes both.
             out = self.shuffle(self.phases(shared_p[:, :3]) + residual)
         else:
-            out = current + self.shuffle(residual)[..., :height, :width]
+            out = current + self.shuffle(residual[:, :3 * self.scale ** 2])[..., :height, :width]
+            if self.temporal_blend:
+                # One weight per block and frame, smoothly upsampled: the mask and the
+                # confidence-aware weights still switch the blend per pixel.
+                weights = F.interpolate(residual[:, 3 * self.scale ** 2:],
+                                        scale_factor=self.scale, mode='bilinear',
+                                        align_corners=False)[..., :height, :width]
+                gate = weights[:, :, None] * mask.to(current.dtype)  # (B, T, 1, h, w)
+                out = out + (gate * (warped - current[:, None])).sum(dim=1)
         if not self.training:
             out = out.clamp(0.0, 1.0)
         return out

@@ -65,10 +65,13 @@ class DeblurNet(EnhancementNet):
         growth: RDB growth (default 16).
         num_layers: RDB dense layers (default 3).
         num_temporal: Temporal frames (default 2).
+        temporal_blend: Add the per-pixel blend of the warped frames (default True; used by
+            'flow' inputs only, see EnhancementNet).
     """
 
     def __init__(self, inputs: str = 'flow', features: int = 32, scale: int = 4,
-                 growth: int = 16, num_layers: int = 3, num_temporal: int = 2) -> None:
+                 growth: int = 16, num_layers: int = 3, num_temporal: int = 2,
+                 temporal_blend: bool = True) -> None:
         super().__init__(inputs=inputs, features=features, scale=scale, upscale=1,
-                         num_temporal=num_temporal)
+                         num_temporal=num_temporal, temporal_blend=temporal_blend)
         self.backend = DeblurBackend(features, growth, num_layers)

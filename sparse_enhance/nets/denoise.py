@@ -42,10 +42,13 @@ class DenoiseNet(EnhancementNet):
         scale: Pixel-unshuffle factor (default 4).
         num_blocks: Residual blocks (default 3).
         num_temporal: Temporal frames (default 2).
+        temporal_blend: Add the per-pixel blend of the warped frames (default True; used by
+            'flow' inputs only, see EnhancementNet).
     """
 
     def __init__(self, inputs: str = 'flow', features: int = 32, scale: int = 4,
-                 num_blocks: int = 3, num_temporal: int = 2) -> None:
+                 num_blocks: int = 3, num_temporal: int = 2,
+                 temporal_blend: bool = True) -> None:
         super().__init__(inputs=inputs, features=features, scale=scale, upscale=1,
-                         num_temporal=num_temporal)
+                         num_temporal=num_temporal, temporal_blend=temporal_blend)
         self.backend = DenoiseBackend(features, num_temporal, num_blocks)
