@@ -1,5 +1,6 @@
 """End-to-end known answers of the composed front-end (sparse_enhance.core.frontend)."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -126,3 +127,97 @@ def test_causal_mode_warps_the_two_past_frames():
         valid = result.valid
         np.testing.assert_allclose(result.flow[valid], np.tile([offset, 0.0], (valid.sum(), 1)),
                                    atol=1e-3)
+
+
+def _scene_lidar(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
+    """Points at random depths (many overlapping blocks) across the view, LiDAR frame."""
+    depth = rng.uniform(2.0, 30.0, n)
+    u = rng.uniform(-15.0, W + 15.0, n)
+    v = rng.uniform(-0.5, H - 0.5, n)
+    cam = np.stack([(u - K[0, 2]) * depth / K[0, 0], (v - K[1, 2]) * depth / K[1, 1], depth],
+                   axis=1)
+    return cam @ invert_transform(T_CAM_LIDAR)[:3, :3].T
+
+
+def _turning_pose(frame: int) -> np.ndarray:
+    T = np.eye(4)
+    yaw = 0.01 * frame
+    T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    T[:3, 3] = [0.3 * frame, 0.05 * frame, 0.01 * frame]   # IMU x forward, y left, z up
+    return T
+
+
+def _reference(merged_points: np.ndarray, poses: list, frames: list, block: int) -> tuple:
+    """Straightforward blocked warping: every point's b x b block, the nearest per pixel."""
+    z = merged_points[2]
+    P = merged_points.T.astype(np.float64)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        u = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
+        v = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
+    keep = (z > 0.5) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
+    col = np.floor(u[keep] + 0.5).astype(np.int64)
+    row = np.floor(v[keep] + 0.5).astype(np.int64)
+    depth_mm = np.rint(z[keep].astype(np.float64) * 1000.0)
+    count = len(col)
+
+    def winners(b: int) -> np.ndarray:
+        r = b // 2
+        dr, dc = np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1), indexing='ij')
+        point = np.repeat(np.arange(count), b * b)
+        rows = (row[:, None] + dr.ravel()).ravel()
+        cols = (col[:, None] + dc.ravel()).ravel()
+        inside = (rows >= 0) & (rows < H) & (cols >= 0) & (cols < W)
+        point, pixel = point[inside], (rows * W + cols)[inside]
+        # Sort by pixel, then depth, then point index: the first of each pixel wins.
+        order = np.lexsort((point, depth_mm[point], pixel))
+        first = np.ones(len(order), bool)
+        first[1:] = pixel[order][1:] != pixel[order][:-1]
+        winner = np.full(H * W, -1)
+        winner[pixel[order][first]] = point[order][first]
+        return winner.reshape(H, W)
+
+    winner = winners(block)
+    covered = winner >= 0
+    depth = np.where(covered, z[keep][winner], 0.0)
+    sparse = np.where(winners(1) >= 0, z[keep][winners(1)], 0.0)
+    grid = np.stack(np.meshgrid(np.arange(W), np.arange(H)), axis=-1).astype(np.float32)
+    expected = []
+    for T, frame in zip(poses, frames):
+        point_flow, point_valid = depth_flow(merged_points.T[keep], T, K, (W, H),
+                                             min_depth_m=0.5)
+        flow = np.where(covered[..., None], point_flow[winner], 0.0).astype(np.float32)
+        valid = covered & point_valid[winner]
+        flow[~valid] = 0.0
+        warped = cv2.remap(frame, grid + flow, None, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        expected.append((flow, valid, depth, warped))
+    return expected, sparse
+
+
+@pytest.mark.parametrize('block,threads,mode', [(1, 1, 'centered'), (3, 2, 'centered'),
+                                                (5, 1, 'causal'), (7, 1, 'centered')])
+def test_process_matches_a_brute_force_reference(block, threads, mode):
+    rng = np.random.default_rng(0)
+    fe = FlowFrontEnd(FrontEndConfig(egomotion='pose', block_size=block, threads=threads,
+                                     mode=mode, confidence='none'),
+                      K, (W, H), T_CAM_LIDAR, T_CAM_LIDAR)
+    for i in range(6):
+        fe.add_pose(i * 100 * MS, _turning_pose(i))
+        fe.add_sweep(i * 100 * MS, _scene_lidar(rng))
+    frames = [rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for _ in range(6)]
+    t = 3
+    ks = [t + offset for offset in fe.config.neighbour_offsets]
+    out = fe.process(t * 100 * MS, frames[t], [(k * 100 * MS, frames[k]) for k in ks])
+    expected, sparse = _reference(fe.merged(t * 100 * MS).points_cam,
+                                  [r.T_camk_camt for r in out.results], [frames[k] for k in ks],
+                                  block)
+    np.testing.assert_array_equal(out.sparse_depth, sparse)
+    for result, (flow, valid, depth, warped) in zip(out.results, expected):
+        assert valid.mean() > 0.3
+        np.testing.assert_array_equal(result.valid, valid)
+        np.testing.assert_allclose(result.flow, flow, atol=2e-4)
+        np.testing.assert_array_equal(result.depth, depth)
+        np.testing.assert_array_equal(result.confidence, valid.astype(np.float32))
+        # Bilinear weights are quantised to 1/32 px: a flow 2e-4 px off may round apart.
+        assert np.abs(result.warped.astype(int) - warped).max() <= 1
+        assert (result.warped != warped).mean() < 0.01
