@@ -29,6 +29,7 @@ import math
 import os
 from pathlib import Path
 import tempfile
+import time
 from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 import cv2
@@ -181,7 +182,8 @@ def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Gene
 
 
 def build_samples(drive: KittiDrive, spec: SampleSpec,
-                  frames: Optional[Sequence[int]] = None) -> Iterator[Dict[str, np.ndarray]]:
+                  frames: Optional[Sequence[int]] = None,
+                  timings: Optional[List[float]] = None) -> Iterator[Dict[str, np.ndarray]]:
     """Build the samples of a drive, in increasing frame order.
 
     Args:
@@ -189,6 +191,8 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         spec: How to make them.
         frames: Indices of the frames t to use (default: every frame whose temporal frames
             exist). Frames without ego-motion are skipped with a warning.
+        timings: If given, the seconds of the depth front-end's ``process`` call (flows,
+            warps, sparse depth) of each yielded sample are appended to it (for ``eval``).
 
     Yields:
         One dict of arrays per sample (see the module docstring).
@@ -217,10 +221,14 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         current, temporal = degraded[0], degraded[1:]
         stamps = [int(drive.camera_stamps_ns[i]) for i in indices]
         try:
+            start = time.perf_counter()
             flows = front.process(stamps[0], current, list(zip(stamps[1:], temporal)))
+            elapsed = time.perf_counter() - start
         except EgoMotionError as exc:
             _LOG.warning('%s frame %d skipped: %s', drive.drive_dir, t, exc)
             continue
+        if timings is not None:
+            timings.append(elapsed)
         num = len(offsets)
         warped = np.zeros((num, height, width, 3), np.uint8)
         mask = np.zeros((num, height, width), bool)
