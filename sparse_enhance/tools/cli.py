@@ -17,6 +17,7 @@ SUBCOMMANDS = {
     'convert': 'sparse_enhance.tools.convert',
     'synth': 'sparse_enhance.tools.synth',
     'train': 'sparse_enhance.tools.train',
+    'eval': 'sparse_enhance.tools.evaluate',
     'replay': 'sparse_enhance.tools.replay',
     'process': 'sparse_enhance.tools.process',
     'flow-eval': 'sparse_enhance.tools.flow_eval',

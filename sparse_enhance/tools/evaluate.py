@@ -1,0 +1,564 @@
+"""``sparse-enhance eval DATA --task sr|deblur|denoise``: the paper's Tables 1-3 and 5 on a drive.
+
+Every method runs on the same frames t of one KITTI-layout drive (real or synthetic), built by
+the training-sample code (data/training.build_samples with the evaluation degradations: SR 4x
+bicubic, blur sigma 2.0, noise sigma 20/255; degradation seed 0 per (seed, frame)), so inputs,
+targets and pixels are identical for every row:
+
+- the degraded input: for SR its bicubic 4x upscale in the networks' own form (PyTorch bicubic,
+  a = -0.75, replicated border; what every SR net adds its residual to), plus a
+  ``Bicubic (PIL)`` reference row (a = -0.5, as MATLAB imresize); else the degraded frame;
+- single-frame, VEFusion (sparse depth of the Ours-M front-end setting), DIS-flow (OpenCV DIS
+  flow between the degraded frames, warped with core.warp.backward_warp);
+- Ours-S: the Ours-M weights run with a 1-sweep front-end, and, when
+  ``<task>_ours_s.pt`` exists, a second row with its own weights and front-end setting;
+- Ours-M; with ``--sensitivity`` also Ours-M with block size 1/3/5/7 (5 sweeps) and sweeps
+  1/3/5/7 (its block size), the same weights (Table 5).
+
+Metrics, on 8-bit RGB outputs (network output x 255, rounded): PSNR with peak 255 and SSIM as
+skimage.metrics.structural_similarity(channel_axis=2, data_range=255, gaussian_weights=True,
+sigma=1.5, use_sample_covariance=False) (Wang et al. 2004), both on the target image cropped by
+``--crop`` px on every side (default 8 for SR, 0 otherwise), averaged over frames. Time per
+frame is the whole pipeline of the method (depth front-end ``process`` or DIS flows + warps, plus
+the network forward), median over frames in this run; 'rel' is that time over Ours-M's. The
+front-end runs once per (sweeps, block size) setting and frame, shared by every method that
+uses it. A missing weights file gives a row marked 'untrained (no weights)' that runs the
+zero-initialised network (it returns its baseline) and a warning line.
+"""
+
+import argparse
+from dataclasses import dataclass, field
+import json
+import logging
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+HELP = 'Evaluate the enhancement methods on a drive: PSNR, SSIM, time (Tables 1-3 and 5)'
+
+_LOG = logging.getLogger(__name__)
+
+#: Rows of the main table: (method key, weights variant, label).
+_MAIN_ROWS = (('single', 'single', 'Single-frame'), ('vefusion', 'vefusion', 'VEFusion'),
+              ('dis', 'dis', 'DIS-flow'),
+              ('ours_s', 'ours_m', 'Ours-S (Ours-M weights, 1 sweep)'),
+              ('ours_s_own', 'ours_s', 'Ours-S (own weights)'), ('ours_m', 'ours_m', 'Ours-M'))
+#: Table 5 values.
+SENSITIVITY_VALUES = (1, 3, 5, 7)
+SSIM_KWARGS = {'channel_axis': 2, 'data_range': 255, 'gaussian_weights': True, 'sigma': 1.5,
+               'use_sample_covariance': False}
+
+
+@dataclass
+class Row:
+    """One method's results over the evaluated frames.
+
+    Attributes:
+        method: Key ('input', 'input_pil', 'single', 'vefusion', 'dis', 'ours_s', 'ours_s_own',
+            'ours_m', 'ours_m_b<b>', 'ours_m_s<s>').
+        label: Table label.
+        weights: Weights file used ('' when the row needs none).
+        trained: False for a network evaluated untrained (no weights file).
+        num_sweeps: Sweeps of the depth front-end (0: none used).
+        block_size: Block size of the depth front-end (0: none used).
+        psnr: Per-frame PSNR in dB.
+        ssim: Per-frame SSIM.
+        time_s: Per-frame pipeline seconds.
+        sensitivity: True for the Table 5 rows.
+    """
+
+    method: str
+    label: str
+    weights: str = ''
+    trained: bool = True
+    num_sweeps: int = 0
+    block_size: int = 0
+    psnr: List[float] = field(default_factory=list)
+    ssim: List[float] = field(default_factory=list)
+    time_s: List[float] = field(default_factory=list)
+    sensitivity: bool = False
+
+    @property
+    def mean_psnr(self) -> float:
+        """Mean PSNR over frames, dB."""
+        return float(np.mean(self.psnr)) if self.psnr else math.nan
+
+    @property
+    def mean_ssim(self) -> float:
+        """Mean SSIM over frames."""
+        return float(np.mean(self.ssim)) if self.ssim else math.nan
+
+    @property
+    def median_time_s(self) -> float:
+        """Median pipeline time per frame, s."""
+        return float(np.median(self.time_s)) if self.time_s else math.nan
+
+
+@dataclass
+class EvalResult:
+    """The outcome of :func:`evaluate`.
+
+    Attributes:
+        drive: The drive folder.
+        task: 'sr', 'deblur' or 'denoise'.
+        frames: Frames t every row was evaluated on.
+        skipped: Frames t asked for but skipped (no ego-motion or no temporal frames).
+        crop: Border crop in target pixels.
+        rows: Main rows, then the Table 5 rows.
+        warnings: Warning lines (missing weights, skipped frames).
+        figure: Method label -> (h, w, 3) uint8 crop of one frame, plus 'Ground truth'.
+        figure_frame: The frame of ``figure`` (-1: none).
+    """
+
+    drive: str
+    task: str
+    frames: List[int]
+    skipped: List[int]
+    crop: int
+    rows: List[Row]
+    warnings: List[str]
+    figure: Dict[str, np.ndarray] = field(default_factory=dict)
+    figure_frame: int = -1
+
+    def row(self, method: str) -> Row:
+        """Return the row of a method key (KeyError if absent)."""
+        for r in self.rows:
+            if r.method == method:
+                return r
+        raise KeyError(method)
+
+
+def psnr_u8(output: np.ndarray, target: np.ndarray) -> float:
+    """Return the PSNR in dB of two uint8 images (peak 255, mean over all given values).
+
+    Args:
+        output: (H, W, 3) uint8.
+        target: (H, W, 3) uint8.
+
+    Returns:
+        PSNR in dB (inf for identical images).
+    """
+    mse = float(np.mean((output.astype(np.float64) - target.astype(np.float64)) ** 2))
+    return math.inf if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
+
+
+def ssim_u8(output: np.ndarray, target: np.ndarray) -> float:
+    """Return the SSIM of two (H, W, 3) uint8 images with the settings of Wang et al. 2004."""
+    from skimage.metrics import structural_similarity
+    return float(structural_similarity(target, output, **SSIM_KWARGS))
+
+
+def parse_frames(text: str) -> Tuple[int, int]:
+    """Parse ``A:B`` (frames t with A <= t < B) into (A, B).
+
+    Raises:
+        ConfigError: Not two integers A < B with A >= 0.
+    """
+    from sparse_enhance.errors import ConfigError
+    parts = text.split(':')
+    try:
+        start, stop = (int(p) for p in parts)
+    except ValueError:
+        raise ConfigError(f'--frames must be A:B (integers), got {text!r}') from None
+    if start < 0 or stop <= start:
+        raise ConfigError(f'--frames A:B needs 0 <= A < B, got {text!r}')
+    return start, stop
+
+
+def _crop(image: np.ndarray, border: int) -> np.ndarray:
+    return image[border:image.shape[0] - border, border:image.shape[1] - border]
+
+
+def _to_u8(tensor: Any) -> np.ndarray:
+    """(1, 3, H, W) float in [0, 1] -> (H, W, 3) uint8, rounded."""
+    import torch
+    array = tensor[0].clamp(0, 1).mul(255).round().to(dtype=torch.uint8)
+    return np.ascontiguousarray(array.permute(1, 2, 0).cpu().numpy())
+
+
+def _figure_box(shape: Tuple[int, int], task: str) -> Tuple[int, int, int, int]:
+    # The lower middle of the frame: road, vehicles and the LiDAR-covered structure.
+    height, width = shape
+    ch, cw = min(height, 160), min(width, 320)
+    y0 = max(0, min(height - ch, int(height * 0.55) - ch // 2))
+    x0 = (width - cw) // 2
+    return y0, y0 + ch, x0, x0 + cw
+
+
+def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, int]] = None,
+             sensitivity: bool = False, weights_dir: 'Path | str | None' = None,
+             crop: Optional[int] = None, seed: int = 0, figure: bool = False,
+             progress: bool = False) -> EvalResult:
+    """Evaluate every method of one task on one drive.
+
+    Args:
+        drive_dir: A KITTI-layout drive folder (real or synthetic).
+        task: 'sr', 'deblur' or 'denoise'.
+        frames: (A, B): evaluate frames A <= t < B (clipped to frames with both temporal
+            frames); default: every usable frame after the frames of this drive that any loaded
+            weights file was trained on (its metadata's config drives / drive_frames).
+        sensitivity: Add the Table 5 rows.
+        weights_dir: Folder of ``<task>_<variant>.pt`` (default: the shipped weights).
+        crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
+        seed: Degradation seed (noise of denoising).
+        figure: Keep a labelled crop of each method's output on the middle frame.
+        progress: Show a tqdm bar on stderr.
+
+    Returns:
+        The :class:`EvalResult`.
+
+    Raises:
+        ConfigError: Bad task, frames or crop.
+        DataError: The drive cannot be read or gives no usable frame.
+        WeightsError: A weights file exists but is corrupt or does not fit.
+    """
+    import torch
+
+    from sparse_enhance.core.warp import backward_warp
+    from sparse_enhance.data import degrade as deg
+    from sparse_enhance.data.kitti import KittiDrive
+    from sparse_enhance.data.training import build_samples, dis_flow, SampleSpec
+    from sparse_enhance.errors import ConfigError, DataError
+    from sparse_enhance.nets import (build_net, DEFAULT_BLOCK_SIZE, DEFAULT_NUM_SWEEPS,
+                                     load_weights, TASKS, weights_path)
+    from sparse_enhance.nets.blocks import BicubicPhases
+    from sparse_enhance.tools.train import _to_tensors
+
+    if task not in TASKS:
+        raise ConfigError(f'--task must be one of {list(TASKS)}, got {task!r}')
+    border = (8 if task == 'sr' else 0) if crop is None else int(crop)
+    if border < 0:
+        raise ConfigError(f'--crop must be >= 0, got {border}')
+    drive_dir = Path(drive_dir)
+    if not drive_dir.is_dir():
+        raise DataError(drive_dir, 'no such drive folder')
+    drive = KittiDrive(drive_dir)
+    warnings: List[str] = []
+
+    # Networks: one per weights variant (missing file: the zero-initialised net, its baseline).
+    nets: Dict[str, Tuple[Any, Dict[str, Any], str, bool]] = {}
+    for variant in ('single', 'vefusion', 'dis', 'ours_m', 'ours_s'):
+        path = weights_path(task, variant, weights_dir)
+        if path.is_file():
+            net, meta = load_weights(path, task, variant)
+            nets[variant] = (net, meta, str(path), True)
+        elif variant != 'ours_s':
+            net = build_net(task, variant).eval()
+            nets[variant] = (net, {}, str(path), False)
+            warnings.append(f'{path}: no weights file; {variant} is evaluated untrained '
+                            '(zero-initialised: its bicubic / identity baseline)')
+        else:
+            warnings.append(f'{path}: no separate Ours-S weights; Ours-S is the Ours-M '
+                            'weights with a 1-sweep front-end')
+
+    def setting(variant: str, default_sweeps: int) -> Tuple[int, int]:
+        meta = nets[variant][1]
+        return (int(meta.get('num_sweeps') or default_sweeps),
+                int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
+
+    sweeps_m, block_m = setting('ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
+    vef_setting = (setting('vefusion', DEFAULT_NUM_SWEEPS['vefusion'])[0], block_m)
+    main_setting = (sweeps_m, block_m)
+
+    # Frames: default after the frames any loaded weights trained on from this drive (KITTI
+    # drive folder names are unique; config paths are relative to their YAML file).
+    if frames is None:
+        start = 0
+        for _, meta, _, _ in nets.values():
+            config = meta.get('config') or {}
+            trained_here = any(Path(d).name == drive.drive_dir.name
+                               for d in config.get('drives') or [])
+            if trained_here:
+                span = config.get('drive_frames') or []
+                # Without a frame range the whole drive was trained on: nothing is held out.
+                start = max(start, int(span[1]) if len(span) == 2 else drive.num_frames)
+        frames = (start, drive.num_frames)
+    wanted = [t for t in range(frames[0], min(frames[1], drive.num_frames - 1)) if t >= 1]
+    if not wanted:
+        raise ConfigError(f'--frames {frames[0]}:{frames[1]} leaves no frame t with both '
+                          f'temporal frames in a drive of {drive.num_frames} frames')
+
+    # Rows and the front-end setting each needs.
+    rows: List[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
+    if task == 'sr':
+        rows.append(Row('input_pil', 'Bicubic (PIL)'))
+    plan: Dict[str, Tuple[str, Tuple[int, int]]] = {}  # method -> (net variant, setting)
+    for method, variant, label in _MAIN_ROWS:
+        if variant not in nets:
+            continue
+        _, meta, path, trained = nets[variant]
+        if method == 'ours_s':
+            used = (1, block_m)
+        elif method == 'ours_s_own':
+            used = setting('ours_s', 1)
+        elif method == 'vefusion':
+            used = vef_setting
+        elif method == 'ours_m':
+            used = main_setting
+        else:
+            used = (0, 0)
+        plan[method] = (variant, used if used != (0, 0) else main_setting)
+        rows.append(Row(method, label + ('' if trained else ' [untrained (no weights)]'),
+                        path, trained, *used))
+    if sensitivity:
+        _, _, path, trained = nets['ours_m']
+        tag = '' if trained else ' [untrained (no weights)]'
+        for b in SENSITIVITY_VALUES:
+            plan[f'ours_m_b{b}'] = ('ours_m', (sweeps_m, b))
+            rows.append(Row(f'ours_m_b{b}', f'Ours-M b={b}, {sweeps_m} sweeps{tag}', path,
+                            trained, sweeps_m, b, sensitivity=True))
+        for s in SENSITIVITY_VALUES:
+            plan[f'ours_m_s{s}'] = ('ours_m', (s, block_m))
+            rows.append(Row(f'ours_m_s{s}', f'Ours-M {s} sweeps, b={block_m}{tag}', path,
+                            trained, s, block_m, sensitivity=True))
+    by_method = {r.method: r for r in rows}
+    settings = sorted({used for _, used in plan.values()} | {main_setting},
+                      key=lambda s: (s != main_setting, s))
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(settings) * len(wanted), desc=f'eval {task}', unit='frame',
+                   file=sys.stderr)
+    phases = BicubicPhases(4) if task == 'sr' else None
+    shuffle = torch.nn.PixelShuffle(4) if task == 'sr' else None
+    per_frame: Dict[str, Dict[int, Tuple[float, float, float]]] = {r.method: {} for r in rows}
+    memo: Dict[Tuple[str, Tuple[int, int], int], Tuple[float, float, float]] = {}
+    fig_frame = wanted[len(wanted) // 2] if figure else -1
+    fig: Dict[str, np.ndarray] = {}
+    box = None
+
+    def score(method: str, t: int, output: np.ndarray, target: np.ndarray,
+              seconds: float) -> Tuple[float, float, float]:
+        if t == fig_frame and not by_method[method].sensitivity:
+            fig[by_method[method].label] = output[box[0]:box[1], box[2]:box[3]].copy()
+        out_c, tgt_c = _crop(output, border), _crop(target, border)
+        return psnr_u8(out_c, tgt_c), ssim_u8(out_c, tgt_c), seconds
+
+    warm: set = set()
+
+    def run_net(variant: str, inputs: Dict[str, Any]) -> Tuple[np.ndarray, float]:
+        net = nets[variant][0]
+        with torch.inference_mode():
+            if variant not in warm:  # The first call allocates and picks kernels: untimed.
+                net(**inputs)
+                warm.add(variant)
+            start = time.perf_counter()
+            out = net(**inputs)
+            seconds = time.perf_counter() - start
+        return _to_u8(out), seconds
+
+    with torch.inference_mode():
+        for used in settings:
+            spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
+                              seed=seed, evaluation=True)
+            timings: List[float] = []
+            methods = [m for m, (_, s) in plan.items() if s == used]
+            for sample in build_samples(drive, spec, wanted, timings=timings):
+                t = int(sample['frame'])
+                front_s = timings[-1]
+                target = sample['target']
+                if box is None:
+                    box = _figure_box(target.shape[:2], task)
+                if t == fig_frame and 'Ground truth' not in fig:
+                    fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
+                inputs, _ = _to_tensors([sample], 'cpu')
+                if used == main_setting:
+                    start = time.perf_counter()
+                    if task == 'sr':
+                        base = _to_u8(shuffle(phases(inputs['current'])))
+                        base_s = time.perf_counter() - start
+                        per_frame['input'][t] = score('input', t, base, target, base_s)
+                        start = time.perf_counter()
+                        pil = deg.upscale_bicubic(sample['current'])
+                        per_frame['input_pil'][t] = score(
+                            'input_pil', t, pil, target, time.perf_counter() - start)
+                    else:
+                        per_frame['input'][t] = score('input', t, sample['current'], target,
+                                                      0.0)
+                for method in methods:
+                    variant = plan[method][0]
+                    key = (variant, used, t)
+                    if method == 'dis':
+                        start = time.perf_counter()
+                        dis_inputs = dict(sample)
+                        warped = np.zeros_like(sample['warped'])
+                        mask = np.zeros_like(sample['mask'])
+                        for k, image_k in enumerate(sample['unwarped']):
+                            flow, valid = dis_flow(sample['current'], image_k)
+                            warped[k], mask[k] = backward_warp(image_k, flow, valid)
+                        flow_s = time.perf_counter() - start
+                        dis_inputs.update(warped=warped, mask=mask,
+                                          confidence=mask.astype(np.uint8) * 255)
+                        output, net_s = run_net(variant, _to_tensors([dis_inputs], 'cpu')[0])
+                        per_frame[method][t] = score(method, t, output, target, flow_s + net_s)
+                        continue
+                    # Main rows come first in plan, so a main row never reuses a Table 5
+                    # row's result (which keeps no figure crop).
+                    if key in memo:
+                        per_frame[method][t] = memo[key]
+                        continue
+                    output, net_s = run_net(variant, inputs)
+                    extra = 0.0 if method == 'single' else front_s
+                    memo[key] = per_frame[method][t] = score(method, t, output, target,
+                                                             net_s + extra)
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    # Same frames for every row: those every setting could process.
+    common = sorted(set.intersection(*(set(v) for v in per_frame.values())))
+    if not common:
+        raise DataError(drive.drive_dir, f'no frame of {wanted[0]}..{wanted[-1]} could be '
+                        'evaluated (no ego-motion or LiDAR data)')
+    skipped = [t for t in wanted if t not in common]
+    if skipped:
+        warnings.append(f'frames {skipped} skipped (no ego-motion for every setting)')
+    for r in rows:
+        r.psnr = [per_frame[r.method][t][0] for t in common]
+        r.ssim = [per_frame[r.method][t][1] for t in common]
+        r.time_s = [per_frame[r.method][t][2] for t in common]
+    if fig_frame not in common:
+        fig, fig_frame = {}, -1
+    return EvalResult(str(drive.drive_dir), task, common, skipped, border, rows, warnings,
+                      fig, fig_frame)
+
+
+def format_table(result: EvalResult) -> str:
+    """Return the printed table of a result (main rows, then Table 5 rows)."""
+    ours_m = result.row('ours_m').median_time_s
+    lines = [f'{result.task}: {Path(result.drive).name}, frames {result.frames[0]}..'
+             f'{result.frames[-1]} ({len(result.frames)}), crop {result.crop} px']
+    header = f'{"method":<58} {"PSNR dB":>8} {"SSIM":>7} {"ms/frame":>9} {"rel":>6}'
+    lines += [header, '-' * len(header)]
+    for i, r in enumerate(result.rows):
+        if r.sensitivity and not result.rows[i - 1].sensitivity:
+            lines += ['', 'Table 5 (sensitivity, Ours-M weights):', header, '-' * len(header)]
+        ms = r.median_time_s * 1e3
+        time_text = f'{ms:9.1f}' if ms > 0 else f'{"-":>9}'
+        rel = f'{r.median_time_s / ours_m:6.2f}' if ms > 0 and ours_m > 0 else f'{"-":>6}'
+        lines.append(f'{r.label:<58} {r.mean_psnr:8.2f} {r.mean_ssim:7.4f} {time_text} {rel}')
+    return '\n'.join(lines)
+
+
+def to_json(result: EvalResult) -> Dict[str, Any]:
+    """Return every figure of a result as a JSON-ready dict."""
+    ours_m = result.row('ours_m').median_time_s
+
+    def finite(x: float) -> Optional[float]:
+        return float(x) if math.isfinite(x) else None
+
+    return {
+        'drive': result.drive, 'task': result.task, 'frames': result.frames,
+        'skipped_frames': result.skipped, 'crop_px': result.crop,
+        'metrics': {'psnr': 'dB, 8-bit RGB, peak 255, mean over frames',
+                    'ssim': {'function': 'skimage.metrics.structural_similarity',
+                             **SSIM_KWARGS},
+                    'time': 'median seconds per frame: front-end or DIS + network'},
+        'warnings': result.warnings,
+        'rows': [{
+            'method': r.method, 'label': r.label, 'weights': r.weights, 'trained': r.trained,
+            'num_sweeps': r.num_sweeps, 'block_size': r.block_size,
+            'sensitivity': r.sensitivity, 'psnr_db': finite(r.mean_psnr),
+            'ssim': finite(r.mean_ssim), 'time_ms': finite(r.median_time_s * 1e3),
+            'time_rel_ours_m': finite(r.median_time_s / ours_m) if ours_m > 0 else None,
+            'per_frame': [{'frame': t, 'psnr_db': finite(p), 'ssim': s, 'time_ms': dt * 1e3}
+                          for t, p, s, dt in zip(result.frames, r.psnr, r.ssim, r.time_s)],
+        } for r in result.rows],
+    }
+
+
+def figure_grid(result: EvalResult, columns: int = 4) -> np.ndarray:
+    """Lay the figure crops out as a labelled grid (ground truth first), like the paper's Fig. 4.
+
+    Args:
+        result: A result evaluated with ``figure=True``.
+        columns: Tiles per grid row.
+
+    Returns:
+        (H, W, 3) uint8 RGB image.
+
+    Raises:
+        DataError: The result holds no figure.
+    """
+    import cv2
+
+    from sparse_enhance.errors import DataError
+    if not result.figure:
+        raise DataError(Path(result.drive), 'no figure frame was evaluated')
+    names = ['Ground truth'] + [r.label for r in result.rows if r.label in result.figure]
+    tile_h, tile_w = result.figure['Ground truth'].shape[:2]
+    label_h = 22
+    rows = -(-len(names) // columns)
+    grid = np.full((rows * (tile_h + label_h), columns * tile_w, 3), 255, np.uint8)
+    for i, name in enumerate(names):
+        y, x = (i // columns) * (tile_h + label_h), (i % columns) * tile_w
+        grid[y + label_h:y + label_h + tile_h, x:x + tile_w] = result.figure[name]
+        text = name.replace(' [untrained (no weights)]', ' [untrained]')
+        row = next((r for r in result.rows if r.label == name), None)
+        if row is not None:
+            psnr_frame = row.psnr[result.frames.index(result.figure_frame)]
+            text += f' {psnr_frame:.2f}dB'
+        cv2.putText(grid, text[:48], (x + 3, y + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    return grid
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``eval`` options."""
+    parser.add_argument('data', metavar='DATA', help='KITTI-layout drive folder')
+    parser.add_argument('--task', required=True, choices=('sr', 'deblur', 'denoise'))
+    parser.add_argument('--json', metavar='F', help='write every figure to this JSON file')
+    parser.add_argument('--figure', metavar='F',
+                        help='write a PNG grid of one frame crop per method and ground truth')
+    parser.add_argument('--sensitivity', action='store_true',
+                        help='add Table 5: Ours-M with block size and sweeps 1/3/5/7')
+    parser.add_argument('--frames', metavar='A:B',
+                        help='evaluate frames A <= t < B (default: after the frames the '
+                        'weights trained on from this drive)')
+    parser.add_argument('--weights-dir', metavar='D',
+                        help='folder of <task>_<variant>.pt (default: the shipped weights)')
+    parser.add_argument('--crop', type=int, metavar='PX',
+                        help='border crop of the metrics in target pixels (default 8 for sr, '
+                        '0 otherwise)')
+    parser.add_argument('--seed', type=int, default=0, help='degradation seed (default 0)')
+    parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the evaluation, print the table, write the JSON and figure files."""
+    from PIL import Image
+
+    frames = parse_frames(args.frames) if args.frames else None
+    start = time.perf_counter()
+    result = evaluate(args.data, args.task, frames=frames, sensitivity=args.sensitivity,
+                      weights_dir=args.weights_dir, crop=args.crop, seed=args.seed,
+                      figure=bool(args.figure), progress=not args.no_progress)
+    for line in result.warnings:
+        print(f'warning: {line}')
+    print(format_table(result))
+    print(f'({time.perf_counter() - start:.1f} s)')
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(to_json(result), indent=1))
+        print(f'wrote {args.json}')
+    if args.figure:
+        Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
+        Image.fromarray(figure_grid(result)).save(args.figure)
+        print(f'wrote {args.figure} (frame {result.figure_frame})')
+    return 0
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run ``sparse-enhance eval`` (for ``python -m``)."""
+    from sparse_enhance.tools.cli import main as cli_main
+    return cli_main(['eval', *(argv if argv is not None else sys.argv[1:])])
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,205 @@
+"""Tests of ``sparse-enhance eval`` (tools/evaluate.py) on a tiny synthetic drive."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+import pytest
+from skimage.metrics import structural_similarity
+from sparse_enhance.data import degrade as deg
+from sparse_enhance.data import synthetic
+from sparse_enhance.data.kitti import KittiDrive
+from sparse_enhance.errors import ConfigError, DataError, WeightsError
+from sparse_enhance.nets import build_net, save_weights
+from sparse_enhance.tools import cli
+from sparse_enhance.tools.evaluate import evaluate, figure_grid, format_table, parse_frames
+import torch
+import torch.nn.functional as F
+
+# Full height: the road and every LiDAR point lie in the lower part of the frame.
+SMALL = synthetic.SynthConfig(width=256, height=375, lidar_columns=720)
+MAIN = ['single', 'vefusion', 'dis', 'ours_s', 'ours_m']
+
+
+@pytest.fixture(scope='module')
+def small_drive(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp('drive') / 'syn'
+    return synthetic.generate_drive(out, frames=4, seed=1000, progress=False, config=SMALL)
+
+
+@pytest.fixture(scope='module')
+def no_weights(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp('no_weights')
+
+
+@pytest.fixture(scope='module')
+def results(small_drive, no_weights):
+    cache = {}
+
+    def get(task: str):
+        if task not in cache:
+            cache[task] = evaluate(small_drive, task, weights_dir=no_weights, figure=True,
+                                   sensitivity=task == 'sr')
+        return cache[task]
+    return get
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+def test_untrained_rows_equal_the_degraded_input(results, task):
+    result = results(task)
+    methods = [r.method for r in result.rows if not r.sensitivity]
+    assert methods == ['input'] + (['input_pil'] if task == 'sr' else []) + MAIN
+    assert result.frames == [1, 2] and result.skipped == []
+    base = result.row('input')
+    assert np.all(np.isfinite(base.psnr)) and len(base.psnr) == 2
+    # Known answer: a zero-initialised network returns its baseline, so every untrained row
+    # equals the input row (SR: the bicubic the networks add their residual to).
+    for r in result.rows:
+        if r.method.startswith('input'):
+            continue
+        assert not r.trained and 'untrained (no weights)' in r.label
+        np.testing.assert_allclose(r.psnr, base.psnr, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(r.ssim, base.ssim, rtol=0, atol=1e-9)
+        assert all(t > 0 for t in r.time_s)
+    assert sum('no weights file' in w for w in result.warnings) == 4
+    assert any('no separate Ours-S weights' in w for w in result.warnings)
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+def test_input_row_is_a_direct_psnr_of_degrade(results, small_drive, task):
+    result = results(task)
+    drive = KittiDrive(small_drive)
+    border = 8 if task == 'sr' else 0
+    assert result.crop == border
+    psnr, ssim, psnr_pil = [], [], []
+    for t in result.frames:
+        clean = drive.image(t)
+        # Frame t is the first frame degraded from the sample's stream (seed 0, frame t).
+        degraded = deg.degrade(clean, task, rng=np.random.default_rng([0, t]), train=False)
+        target = deg.target_for(clean, task)
+        if task == 'sr':
+            x = torch.from_numpy(degraded).permute(2, 0, 1)[None].float() / 255
+            up = F.interpolate(x, scale_factor=4, mode='bicubic', align_corners=False)
+            pil = deg.upscale_bicubic(degraded)[border:-border, border:-border]
+            output = (up[0].clamp(0, 1) * 255).round().byte().permute(1, 2, 0).numpy()
+            output, target = output[border:-border, border:-border], \
+                target[border:-border, border:-border]
+            psnr_pil.append(10 * math.log10(255 ** 2 / np.mean(
+                (pil.astype(float) - target) ** 2)))
+        else:
+            output = degraded
+        psnr.append(10 * math.log10(255 ** 2 / np.mean((output.astype(float) - target) ** 2)))
+        ssim.append(structural_similarity(target, output, channel_axis=2, data_range=255,
+                                          gaussian_weights=True, sigma=1.5,
+                                          use_sample_covariance=False))
+    base = result.row('input')
+    if task == 'sr':
+        # The nets' phase-form bicubic equals F.interpolate up to float rounding.
+        np.testing.assert_allclose(base.psnr, psnr, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(base.ssim, ssim, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(result.row('input_pil').psnr, psnr_pil, rtol=0, atol=1e-9)
+    else:
+        np.testing.assert_allclose(base.psnr, psnr, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(base.ssim, ssim, rtol=0, atol=1e-9)
+
+
+def test_sensitivity_rows_share_the_ours_m_weights(results):
+    result = results('sr')
+    rows = [r for r in result.rows if r.sensitivity]
+    assert [(r.num_sweeps, r.block_size) for r in rows] == (
+        [(5, b) for b in (1, 3, 5, 7)] + [(s, 3) for s in (1, 3, 5, 7)])
+    ours_m = result.row('ours_m')
+    assert (ours_m.num_sweeps, ours_m.block_size) == (5, 3)
+    assert result.row('ours_m_b3').time_s == ours_m.time_s  # the same computation
+    assert result.row('ours_s').time_s == result.row('ours_m_s1').time_s
+    table = format_table(result)
+    assert 'Table 5' in table and 'Ours-M b=7, 5 sweeps' in table
+
+
+def test_figure_grid_has_every_method_and_ground_truth(results):
+    result = results('deblur')
+    assert result.figure_frame in result.frames
+    labels = set(result.figure)
+    assert labels == {'Ground truth'} | {r.label for r in result.rows}
+    grid = figure_grid(result, columns=4)
+    tile_h, tile_w = result.figure['Ground truth'].shape[:2]
+    assert grid.shape == (2 * (tile_h + 22), 4 * tile_w, 3) and grid.dtype == np.uint8
+    np.testing.assert_array_equal(grid[22:22 + tile_h, :tile_w], result.figure['Ground truth'])
+
+
+def test_cli_prints_table_and_writes_json_and_png(small_drive, no_weights, tmp_path, capsys):
+    out_json, out_png = tmp_path / 'e.json', tmp_path / 'f.png'
+    rc = cli.main(['eval', str(small_drive), '--task', 'denoise', '--weights-dir',
+                   str(no_weights), '--frames', '2:3', '--json', str(out_json), '--figure',
+                   str(out_png), '--no-progress'])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert text.count('warning: ') == 5 and 'Degraded input' in text and 'Ours-M' in text
+    data = json.loads(out_json.read_text())
+    assert data['task'] == 'denoise' and data['frames'] == [2] and data['crop_px'] == 0
+    assert data['metrics']['ssim']['sigma'] == 1.5
+    assert [r['method'] for r in data['rows']] == ['input'] + MAIN
+    for row in data['rows']:
+        assert set(row) == {'method', 'label', 'weights', 'trained', 'num_sweeps',
+                            'block_size', 'sensitivity', 'psnr_db', 'ssim', 'time_ms',
+                            'time_rel_ours_m', 'per_frame'}
+        assert len(row['per_frame']) == 1 and row['per_frame'][0]['frame'] == 2
+    assert data['rows'][-1]['time_rel_ours_m'] == 1.0
+    assert out_png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    with Image.open(out_png) as image:
+        assert image.mode == 'RGB' and image.size[0] > 0
+
+
+def test_trained_weights_are_used_and_frames_default_after_training(small_drive, tmp_path):
+    torch.manual_seed(0)
+    net = build_net('deblur', 'ours_m')
+    with torch.no_grad():
+        net.tail.weight.normal_(0, 0.01)
+    config = {'drives': [f'../elsewhere/{small_drive.name}'], 'drive_frames': [0, 2]}
+    save_weights(tmp_path / 'deblur_ours_m.pt', net, task='deblur', variant='ours_m',
+                 block_size=5, num_sweeps=3, training_data=['test'], val_psnr=None,
+                 config=config)
+    result = evaluate(small_drive, 'deblur', weights_dir=tmp_path)
+    # Frames 0..1 trained (per the metadata), so only frame 2 is evaluated.
+    assert result.frames == [2]
+    ours_m = result.row('ours_m')
+    assert ours_m.trained and 'untrained' not in ours_m.label
+    assert (ours_m.num_sweeps, ours_m.block_size) == (3, 5)
+    assert (result.row('ours_s').num_sweeps, result.row('ours_s').block_size) == (1, 5)
+    assert abs(ours_m.psnr[0] - result.row('input').psnr[0]) > 1e-3
+    assert sum('no weights file' in w for w in result.warnings) == 3
+
+
+def test_bad_weights_raise(small_drive, tmp_path):
+    (tmp_path / 'sr_dis.pt').write_bytes(b'not a torch file')
+    with pytest.raises(WeightsError, match='cannot read weights'):
+        evaluate(small_drive, 'sr', weights_dir=tmp_path)
+    (tmp_path / 'sr_dis.pt').unlink()
+    save_weights(tmp_path / 'sr_single.pt', build_net('deblur', 'single'), task='deblur',
+                 variant='single', block_size=7, num_sweeps=0, training_data=[],
+                 val_psnr=None)
+    with pytest.raises(WeightsError, match="weights are for task 'deblur'"):
+        evaluate(small_drive, 'sr', weights_dir=tmp_path)
+
+
+@pytest.mark.parametrize('kwargs,error,match', [
+    ({'task': 'inpaint'}, ConfigError, 'task must be one of'),
+    ({'task': 'sr', 'crop': -1}, ConfigError, 'crop must be >= 0'),
+    ({'task': 'sr', 'frames': (10, 20)}, ConfigError, 'leaves no frame'),
+])
+def test_bad_arguments(small_drive, no_weights, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        evaluate(small_drive, weights_dir=no_weights, **kwargs)
+
+
+def test_bad_drive_and_frames(tmp_path, capsys):
+    with pytest.raises(DataError, match='no such drive folder'):
+        evaluate(tmp_path / 'absent', 'sr')
+    for text in ('5:2', 'a:b', '3', '-1:4'):
+        with pytest.raises(ConfigError, match='--frames'):
+            parse_frames(text)
+    assert parse_frames('10:20') == (10, 20)
+    assert cli.main(['eval', str(tmp_path), '--task', 'sr', '--no-progress']) == 1
+    assert 'sparse-enhance eval: error:' in capsys.readouterr().err
