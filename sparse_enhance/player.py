@@ -143,10 +143,10 @@ def _qos(latched: bool, depth: int = 100) -> Any:
 
 @dataclass
 class Played:
-    """What the player sent: per topic the count and (header stamp -> wall time ns) of each."""
+    """What the player sent: per topic the count and header stamp -> wall times (ns) sent."""
 
     counts: dict[str, int] = field(default_factory=dict)
-    sent_ns: dict[str, dict[int, int]] = field(default_factory=dict)
+    sent_ns: dict[str, dict[int, list[int]]] = field(default_factory=dict)
     types: dict[str, str] = field(default_factory=dict)
     skipped: dict[str, str] = field(default_factory=dict)
     loops: int = 0
@@ -287,7 +287,8 @@ class Player:
         self.played.counts[topic] = self.played.counts.get(topic, 0) + 1
         self.played.types[topic] = self.info[topic].msgtype
         if self.info[topic].has_header:
-            self.played.sent_ns.setdefault(topic, {})[header_stamp_ns(raw)] = time.time_ns()
+            self.played.sent_ns.setdefault(topic, {}).setdefault(
+                header_stamp_ns(raw), []).append(time.time_ns())
 
 
 class Recorder:
@@ -308,7 +309,12 @@ class Recorder:
                          reliability=(ReliabilityPolicy.RELIABLE if reliable
                                       else ReliabilityPolicy.BEST_EFFORT),
                          durability=DurabilityPolicy.VOLATILE)
+        from rosbags.typesys import get_typestore, Stores
+        store = get_typestore(Stores.ROS2_JAZZY)
         self.types = dict(topics)
+        self._has_header = {t: bool(store.fielddefs.get(m, ((), ()))[1])
+                            and store.fielddefs[m][1][0][0] == 'header'
+                            for t, m in topics.items()}
         self.messages: dict[str, list[tuple[int, int, bytes]]] = {t: [] for t in topics}
         self._lock = threading.Condition()
         for topic, msgtype in topics.items():
@@ -320,10 +326,12 @@ class Recorder:
     def _callback(self, topic: str) -> Callable[[bytes], None]:
         def on_message(raw: bytes) -> None:
             now = time.time_ns()
-            try:
-                stamp = header_stamp_ns(raw)
-            except DataError:
-                stamp = -1
+            stamp = -1  # no header: kept and counted, never paired
+            if self._has_header[topic]:
+                try:
+                    stamp = header_stamp_ns(raw)
+                except DataError:
+                    pass
             with self._lock:
                 self.messages[topic].append((stamp, now, bytes(raw)))
                 self._lock.notify_all()
@@ -462,24 +470,29 @@ def build_report(bag: 'Path | str', played: Played, recorder: 'Recorder | None',
             not t.endswith('/image_raw')), default=None)
         if best is None or not stamps & set(played.sent_ns[best]):
             continue
-        sent = played.sent_ns[best]
-        firsts: dict[int, tuple[int, bytes]] = {}
-        for stamp, recv, raw in msgs:
-            firsts.setdefault(stamp, (recv, raw))
-        matched = sorted(s for s in firsts if s in sent)
-        latencies = [(firsts[s][0] - sent[s]) / 1e6 for s in matched]
-        recvs = sorted(r for r, _ in firsts.values())
+        # Pair each output with the latest unpaired send of its stamp before it (a looping
+        # bag sends every stamp once per pass).
+        sends = {st: sorted(times) for st, times in played.sent_ns[best].items()}
+        used: set[tuple[int, int]] = set()
+        pairs, firsts = [], {}
+        for stamp, recv, raw in sorted(msgs, key=lambda m: m[1]):
+            firsts.setdefault(stamp, raw)
+            before = [t for t in sends.get(stamp, ()) if t <= recv and (stamp, t) not in used]
+            if before:
+                used.add((stamp, before[-1]))
+                pairs.append((stamp, (recv - before[-1]) / 1e6))
+        total_sent = sum(len(t) for t in sends.values())
+        recvs = sorted(r for _, r, _ in msgs)
         span = (recvs[-1] - recvs[0]) / _NS if len(recvs) > 1 else 0.0
         entry: dict[str, Any] = {
             'input_topic': best, 'input_frames': played.counts.get(best, 0),
-            'output_frames': len(msgs), 'matched': len(matched),
-            'ratio': len(matched) / max(len(set(sent)), 1),
-            'latency_ms': _stats_ms(latencies),
+            'output_frames': len(msgs), 'matched': len(pairs),
+            'ratio': len(pairs) / max(total_sent, 1),
+            'latency_ms': _stats_ms([lat for _, lat in pairs]),
             'fps': (len(recvs) - 1) / span if span > 0 else 0.0,
-            'frames': [{'stamp_ns': s, 'latency_ms': round(lat, 3)}
-                       for s, lat in zip(matched, latencies)]}
+            'frames': [{'stamp_ns': st, 'latency_ms': round(lat, 3)} for st, lat in pairs]}
         if quality and recorder.types[topic] == 'sensor_msgs/msg/Image':
-            _add_quality(entry, bag, best, {s: firsts[s][1] for s in matched})
+            _add_quality(entry, bag, best, {st: firsts[st] for st, _ in pairs})
         report['outputs'][topic] = entry
     return report
 
@@ -504,7 +517,9 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
         (truth if topic == raw_topics[0] else inputs)[stamp] = image
     task = _task_of(input_topic)
     scores, input_scores = [], []
-    by_stamp = {f['stamp_ns']: f for f in entry['frames']}
+    by_stamp: dict[int, list[dict]] = {}
+    for f in entry['frames']:
+        by_stamp.setdefault(f['stamp_ns'], []).append(f)
     for stamp, raw in outputs.items():
         if stamp not in truth:
             continue
@@ -515,8 +530,8 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
         if out.shape != target.shape:
             continue
         psnr, ssim = score_image(out, target)
-        frame = by_stamp[stamp]
-        frame.update(psnr=round(psnr, 3), ssim=round(ssim, 4))
+        for frame in by_stamp[stamp]:
+            frame.update(psnr=round(psnr, 3), ssim=round(ssim, 4))
         scores.append((psnr, ssim))
         if stamp in inputs:
             baseline = inputs[stamp]
@@ -525,7 +540,8 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
                 baseline = degrade.upscale_bicubic(baseline, scale)
             if baseline.shape == target.shape:
                 ip, iss = score_image(baseline, target)
-                frame.update(input_psnr=round(ip, 3), input_ssim=round(iss, 4))
+                for frame in by_stamp[stamp]:
+                    frame.update(input_psnr=round(ip, 3), input_ssim=round(iss, 4))
                 input_scores.append((ip, iss))
     entry['task'] = task
     entry['ground_truth_topic'] = raw_topics[0]

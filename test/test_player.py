@@ -56,8 +56,8 @@ def test_recorder_bag_roundtrip_and_report(tmp_path):
     assert got == [('/out', 10), ('/out', 20), ('/out', 30)]
     with pytest.raises(DataError, match='already exists'):
         rec.write_bag(tmp_path / 'rec')
-    sent = {10: rec.messages['/out'][0][1] - 5_000_000, 20: rec.messages['/out'][1][1],
-            30: 0, 40: 0}
+    sent = {10: [rec.messages['/out'][0][1] - 5_000_000], 20: [rec.messages['/out'][1][1]],
+            30: [0], 40: [0]}
     played = pl.Played(counts={'/in': 4}, sent_ns={'/in': sent},
                        types={'/in': 'sensor_msgs/msg/Image'})
     report = pl.build_report(tmp_path / 'none', played, rec, rate=1.0, quality=False)
@@ -111,6 +111,7 @@ def test_player_remaps_orders_and_publishes_clock(tmp_path):
     assert isinstance(node.log[1][1], bytes)  # raw CDR, no conversion
     assert played.counts == {'/a': 2, '/b': 1} and played.loops == 1
     assert sorted(played.sent_ns['/a']) == [1000 * ms, 1020 * ms]
+    assert all(len(times) == 1 for times in played.sent_ns['/a'].values())
     node2 = _FakeNode()
     played2 = pl.Player(node2, bag, start_offset=0.015).play(loops=2)
     assert [t for t, _ in node2.log] == ['/a', '/a'] and played2.loops == 2
@@ -122,3 +123,30 @@ def test_player_rejects_bad_options(tmp_path):
         pl.Player(_FakeNode(), bag, rate=0)
     with pytest.raises(ConfigError, match='not in'):
         pl.Player(_FakeNode(), bag, topics=['/nope'])
+
+
+def test_report_pairs_each_loop_with_its_own_send(tmp_path):
+    class FakeNode:
+        callbacks = {}
+
+        def create_subscription(self, cls, topic, callback, qos, raw=False):
+            self.callbacks[topic] = callback
+
+    node = FakeNode()
+    rec = pl.Recorder(node, {'/out': 'sensor_msgs/msg/Image', '/clock':
+                             'rosgraph_msgs/msg/Clock'})
+    for stamp in (10, 20, 10, 20):  # two passes of a looping bag
+        node.callbacks['/out'](_image_raw(stamp))
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+    node.callbacks['/clock'](serialize_message(Clock()))
+    assert rec.messages['/clock'][0][0] == -1  # no header: never paired
+    first, last = rec.messages['/out'][0][1], rec.messages['/out'][-1][1]
+    played = pl.Played(counts={'/in': 4}, types={'/in': 'sensor_msgs/msg/Image'},
+                       sent_ns={'/in': {10: [first - 2_000_000, rec.messages['/out'][2][1]
+                                             - 3_000_000],
+                                        20: [first, last - 1_000_000]}})
+    entry = pl.build_report(tmp_path, played, rec, rate=1.0, quality=False)['outputs']['/out']
+    assert entry['matched'] == 4 and entry['ratio'] == 1.0
+    assert entry['latency_ms']['max'] < 1e3 and min(
+        f['latency_ms'] for f in entry['frames']) >= 0.0

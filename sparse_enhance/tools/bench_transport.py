@@ -108,7 +108,7 @@ def _role_echo(qos: str) -> int:
     from std_msgs.msg import String
 
     from sparse_enhance.rosutil import qos_from_string
-    rclpy.init()
+    rclpy.init(args=[])
     node = rclpy.create_node('bench_transport_echo')
     pub = node.create_publisher(String, _PONG, qos_from_string('reliable', 50))
 
@@ -144,7 +144,7 @@ def _role_ping(frames: int, width: int, height: int, rate: float, qos: str) -> i
     from sparse_enhance.rosutil import qos_from_string
     echo = subprocess.Popen([sys.executable, '-m', 'sparse_enhance.tools.bench_transport',
                              '--role', 'echo', '--qos', qos])
-    rclpy.init()
+    rclpy.init(args=[])
     node = rclpy.create_node('bench_transport_ping')
     hops: dict[int, float] = {}
 

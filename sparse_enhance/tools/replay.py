@@ -53,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     loops = args.loops if args.loops is not None else (None if args.loop else 1)
     apply_transport_profile()
     context = rclpy.Context()
-    rclpy.init(context=context)
+    rclpy.init(args=[], context=context)  # our argv is not ROS arguments ('A:=B' remaps!)
     node = rclpy.create_node('sparse_enhance_replay', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
