@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sparse_enhance.tools import cli
-from sparse_enhance.tools.flow_eval import ground_mask, gt_flow
+from sparse_enhance.tools.flow_eval import ground_mask, gt_flow, sunlit_mask
 
 K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
 # Velodyne x forward, y left, z up -> camera x right, y down, z forward.
@@ -36,6 +36,47 @@ def test_gt_flow_of_identity_is_zero_and_sky_has_none():
     assert small.shape == (12, 16, 2) and has_small[3:].all()
 
 
+def _road_pair(shadow_t: slice, shadow_k: slice) -> tuple[np.ndarray, np.ndarray]:
+    """Return frames t, k of a lit road (grey ~150) shadowed (grey 60) on the given columns."""
+    rng = np.random.default_rng(0)
+    frames = []
+    for columns in (shadow_t, shadow_k):
+        image = rng.integers(145, 156, (40, 80, 3)).astype(np.uint8)
+        image[10:, columns] = 60
+        frames.append(image)
+    return frames[0], frames[1]
+
+
+@pytest.mark.parametrize('scale, radius', [(1.0, 12), (0.25, 3)])
+def test_sunlit_mask_drops_the_moving_shadow_in_both_frames(scale, radius):
+    # The shadow moves from columns 20..24 (frame t) to columns 50..54 (frame k).
+    clean_t, clean_k = _road_pair(slice(20, 25), slice(50, 55))
+    region = np.zeros((40, 80), bool)
+    region[5:] = True
+    mask = sunlit_mask(clean_t, clean_k, region, scale)
+    expected = region.copy()
+    # The dilation is a square: rows 10 - radius and below, columns within radius.
+    top = max(10 - radius, 0)
+    expected[top:, 20 - radius:25 + radius] = False
+    expected[top:, 50 - radius:55 + radius] = False
+    np.testing.assert_array_equal(mask, expected)
+
+
+def test_sunlit_mask_threshold_is_three_quarters_of_the_median():
+    clean_t, clean_k = _road_pair(slice(0, 0), slice(0, 0))
+    # 0.8 x 150 is lit, 0.7 x 150 is a shadow; frame k alone darkens the second patch.
+    clean_t[20:22, 10:12] = 120
+    clean_k[20:22, 60:62] = 105
+    region = np.ones((40, 80), bool)
+    mask = sunlit_mask(clean_t, clean_k, region, 0.25)
+    expected = region.copy()
+    expected[17:25, 57:65] = False
+    np.testing.assert_array_equal(mask, expected)
+    assert not sunlit_mask(clean_t, clean_k, np.zeros_like(region), 1.0).any()
+    with pytest.raises(ValueError, match='shapes differ'):
+        sunlit_mask(clean_t, clean_k[:, :40], region, 1.0)
+
+
 @pytest.mark.shared
 def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path, capsys):
     out = tmp_path / 'flow.json'
@@ -49,7 +90,11 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
                                    'ours +conf=both', 'dis_ultrafast', 'no warp'}
     for row in result['rows'].values():
         assert 5.0 < row['psnr_valid'] < 60.0 and 0.0 < row['coverage'] <= 1.0
-    assert 0.2 < result['mask_fraction_of_image']['valid'] < 0.8
+    fractions = result['mask_fraction_of_image']
+    assert 0.2 < fractions['valid'] < 0.8
+    # The low sun's moving shadows cover a good part of the static road of drive 0052.
+    assert 0.0 < fractions['static_sunlit'] < fractions['static']
+    assert all('psnr_static_sunlit' in row for row in result['rows'].values())
     assert result['rows']['ours']['time_ms_median'] > 0.0
     errors = result['egomotion_errors']
     assert set(errors) == {'paper', 'paper_zero_v0', 'velocity'}

@@ -19,6 +19,20 @@ pairs, on the same pixel masks for every row:
   the road, not all of the static scene. ``static_lit`` (diagnostic) further drops the
   shadowed pixels of ``static`` (grey below 3/4 of its median): the shadows of the moving
   traffic move over the static road;
+* ``static_sunlit`` (real drives; :func:`sunlit_mask`): the pixels of ``static`` that are
+  sunlit in *both* frame t and frame k. A shadow pixel is one whose grey level (mean of
+  R, G, B of the clean frame) is below 3/4 of the median grey of ``static`` in frame t; the
+  shadow pixels of frame t and of frame k are united and dilated by 12 px at full
+  resolution (3 px at the SR resolution), and ``static_sunlit`` is ``static`` minus that.
+  Why: on drive 0052 the low sun makes the dense, slow traffic cast long shadows onto the
+  road; :func:`moving_mask` covers only part of them, and they are 38% of ``static``. A
+  moving shadow changes the road's brightness between t and k where no static-scene warp
+  (ours or any other that is right about the road) can follow it, so on ``static`` the
+  warp is penalised for the shadows' motion, not for its own errors. Excluding the
+  surroundings of a shadow in either frame (t: where it is now; k: where it was or will
+  be; the margin: penumbra and the shadow's motion) leaves the road pixels whose
+  appearance only the camera's motion changes. The mask comes from the clean frames t and
+  k and the LiDAR/pose masks only, never from a flow, so it is the same for every row;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
   ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
 
@@ -45,6 +59,8 @@ DEGRADES = ('none', 'sr', 'deblur', 'denoise')
 REFERENCE = {'num_sweeps': 5, 'block_size': 3}
 GROUND_BAND_M = (-2.3, -1.2)      # below the Velodyne (1.73 m above the road on KITTI)
 GROUND_TOL_M = 0.2
+SHADOW_RATIO = 0.75           # shadow: grey below this fraction of the static road's median
+SHADOW_MARGIN_PX = 12.0       # exclusion radius around a shadow, pixels at full resolution
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -344,6 +360,47 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
     return cv2.dilate(mask, kernel, anchor=(side, side + down)) > 0
 
 
+def sunlit_mask(clean_t: np.ndarray, clean_k: np.ndarray, region: np.ndarray, scale: float,
+                *, ratio: float = SHADOW_RATIO, margin_px: float = SHADOW_MARGIN_PX
+                ) -> np.ndarray:
+    """Pixels of ``region`` that are sunlit in both frame t and frame k (no moving shadow).
+
+    A pixel is in shadow in a frame when its grey level (mean of R, G, B) is below
+    ``ratio`` times the median grey of ``region`` in frame t (one threshold for both frames,
+    so a shadow that moves is dark in one frame and lit in the other). The shadow pixels of
+    both frames, anywhere in the image, are united and dilated by a square of radius
+    ``round(margin_px * scale)`` (at least 1) pixels; the mask is ``region`` minus that.
+
+    Args:
+        clean_t: (H, W, 3) uint8 RGB clean frame t, working resolution.
+        clean_k: (H, W, 3) uint8 RGB clean temporal frame k, same shape.
+        region: (H, W) bool pixels to keep the sunlit part of (the static road).
+        scale: Working / full resolution (1 or 1/4); scales the margin.
+        ratio: Shadow threshold as a fraction of the region's median grey in frame t.
+        margin_px: Exclusion radius around a shadow pixel, pixels at full resolution.
+
+    Returns:
+        (H, W) bool mask, a subset of ``region`` (all False when ``region`` is empty).
+
+    Raises:
+        ValueError: On frames of different shapes or a region of another size.
+    """
+    import cv2
+    if clean_t.shape != clean_k.shape or region.shape != clean_t.shape[:2]:
+        raise ValueError(f'shapes differ: frame t {clean_t.shape}, frame k {clean_k.shape}, '
+                         f'region {region.shape}')
+    if not region.any():
+        return np.zeros(region.shape, bool)
+    gray_t = clean_t.astype(np.float32).mean(axis=-1)
+    gray_k = clean_k.astype(np.float32).mean(axis=-1)
+    threshold = ratio * float(np.median(gray_t[region]))
+    shadow = (gray_t < threshold) | (gray_k < threshold)
+    radius = max(1, int(round(margin_px * scale)))
+    kernel = np.ones((2 * radius + 1, 2 * radius + 1), np.uint8)
+    near_shadow = cv2.dilate(shadow.astype(np.uint8), kernel) > 0
+    return region & ~near_shadow
+
+
 def gt_flow(depth_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, scale: float
             ) -> tuple[np.ndarray, np.ndarray]:
     """Ground-truth flow of every pixel with depth (static scene), at the working resolution.
@@ -495,7 +552,9 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             gray = drive.clean[t].astype(np.float32).mean(axis=-1)
             static = masks[(t, k)]['static']
             level = float(np.median(gray[static])) if static.any() else 0.0
-            masks[(t, k)]['static_lit'] = static & (gray > 0.75 * level)
+            masks[(t, k)]['static_lit'] = static & (gray > SHADOW_RATIO * level)
+            masks[(t, k)]['static_sunlit'] = sunlit_mask(drive.clean[t], drive.clean[k],
+                                                         static, drive.scale)
         if drive.gt is not None:
             flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
                                 drive.scale)
@@ -517,7 +576,7 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
         m = masks[(t, k)]
         acc.add_psnr('valid', error, m['valid'])
         acc.add_psnr('static', error, m['static'])
-        for extra in ('road', 'static_lit'):
+        for extra in ('road', 'static_lit', 'static_sunlit'):
             if extra in m:
                 acc.add_psnr(extra, error, m[extra])
         if confidence is not None:
@@ -578,7 +637,8 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             summary['confident_fraction_of_valid'] = float(np.mean(kept))
         table[name] = summary
     mask_stats = {name: float(np.mean([masks[p][name].mean() for p in pairs]))
-                  for name in ('valid', 'static', 'road', 'static_lit', 'points')
+                  for name in ('valid', 'static', 'road', 'static_lit', 'static_sunlit',
+                               'points')
                   if name in masks[pairs[0]]}
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
             'egomotion_reference': egomotion, 'size': list(drive.size),
@@ -647,13 +707,25 @@ def write_figure(path: Path, drive_path: Path, degrade: str, egomotion: str) -> 
     cv2.imwrite(str(path), grid)
 
 
+_LEGEND_REAL = (
+    'masks (the same pixels for every row): valid = where ours (5 sweeps, b 3) has a flow;',
+    '  road = valid on the LiDAR road plane; static = road minus the surroundings of',
+    '  LiDAR-detected moving vehicles; lit = static minus the shadowed pixels of frame t;',
+    f'  sunlit = static minus every pixel within {SHADOW_MARGIN_PX:.0f} px (full resolution) '
+    'of a shadow in frame t or k',
+    f'  (shadow: grey < {SHADOW_RATIO:.2f} x the median grey of static in t). Why: the '
+    "traffic's shadows move over",
+    '  the road and no static-scene warp can follow them; sunlit keeps the road pixels whose',
+    '  appearance only the camera motion changes.')
+
+
 def format_table(result: dict) -> str:
     """Render the rows as a text table."""
     synthetic = result['synthetic']
     road = any('psnr_road' in row for row in result['rows'].values())
     head = f'{"row":24s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
     if road:
-        head += f' {"road":>8s} {"lit":>8s}'
+        head += f' {"road":>8s} {"lit":>8s} {"sunlit":>8s}'
     if synthetic:
         head += f' {"EPE pts":>8s} {"EPE stat":>8s}'
     lines = [head]
@@ -667,7 +739,8 @@ def format_table(result: dict) -> str:
                 f'{fmt(row.get("time_ms_median"), "9.2f")}')
         if road:
             line += (f' {fmt(row.get("psnr_road"), "8.2f")}'
-                     f' {fmt(row.get("psnr_static_lit"), "8.2f")}')
+                     f' {fmt(row.get("psnr_static_lit"), "8.2f")}'
+                     f' {fmt(row.get("psnr_static_sunlit"), "8.2f")}')
         if synthetic:
             line += (f' {fmt(row.get("epe_points_median"), "8.3f")}'
                      f' {fmt(row.get("epe_static_median"), "8.3f")}')
@@ -676,6 +749,8 @@ def format_table(result: dict) -> str:
                      f'{row["psnr_valid_confident_without"]:.2f} without blend, keeps '
                      f'{row["confident_fraction_of_valid"]:.2f}')
         lines.append(line)
+    if road:
+        lines.extend(_LEGEND_REAL)
     lines.append('ego-motion error vs ' + ('ground truth' if synthetic else 'OXTS pose')
                  + f' (IMU at {result["imu_rate_hz"]:.0f} Hz), per frame pair span:')
     for mode, spans in result['egomotion_errors'].items():
