@@ -352,60 +352,74 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
             seconds = time.perf_counter() - start
         return _to_u8(out), seconds
 
+    def process(used: Tuple[int, int], sample: Dict[str, np.ndarray], front_s: float) -> None:
+        """Score every method of one front-end setting on one frame's sample."""
+        nonlocal box
+        t = int(sample['frame'])
+        methods = [m for m, (_, s) in plan.items() if s == used]
+        target = sample['target']
+        if box is None:
+            box = _figure_box(target.shape[:2], task)
+        if t == fig_frame and 'Ground truth' not in fig:
+            fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
+        inputs, _ = _to_tensors([sample], 'cpu')
+        if used == main_setting:
+            start = time.perf_counter()
+            if task == 'sr':
+                base = _to_u8(shuffle(phases(inputs['current'])))
+                base_s = time.perf_counter() - start
+                per_frame['input'][t] = score('input', t, base, target, base_s)
+                start = time.perf_counter()
+                pil = deg.upscale_bicubic(sample['current'])
+                per_frame['input_pil'][t] = score(
+                    'input_pil', t, pil, target, time.perf_counter() - start)
+            else:
+                per_frame['input'][t] = score('input', t, sample['current'], target,
+                                              0.0)
+        for method in methods:
+            variant = plan[method][0]
+            key = (variant, used, t)
+            if method == 'dis':
+                start = time.perf_counter()
+                dis_inputs = dict(sample)
+                warped = np.zeros_like(sample['warped'])
+                mask = np.zeros_like(sample['mask'])
+                for k, image_k in enumerate(sample['unwarped']):
+                    flow, valid = dis_flow(sample['current'], image_k)
+                    warped[k], mask[k] = backward_warp(image_k, flow, valid)
+                flow_s = time.perf_counter() - start
+                dis_inputs.update(warped=warped, mask=mask,
+                                  confidence=mask.astype(np.uint8) * 255)
+                output, net_s = run_net(variant, _to_tensors([dis_inputs], 'cpu')[0])
+                per_frame[method][t] = score(method, t, output, target, flow_s + net_s)
+                continue
+            # Main rows come first in plan, so a main row never reuses a Table 5
+            # row's result (which keeps no figure crop).
+            if key in memo:
+                per_frame[method][t] = memo[key]
+                continue
+            output, net_s = run_net(variant, inputs)
+            extra = 0.0 if method == 'single' else front_s
+            memo[key] = per_frame[method][t] = score(method, t, output, target,
+                                                     net_s + extra)
+
+    # The settings' front-ends advance round-robin, frame by frame, so that every method's
+    # time is measured under the same load of this (shared) machine.
+    streams = []
+    for used in settings:
+        spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
+                          seed=seed, evaluation=True)
+        timings: List[float] = []
+        streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():
-        for used in settings:
-            spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
-                              seed=seed, evaluation=True)
-            timings: List[float] = []
-            methods = [m for m, (_, s) in plan.items() if s == used]
-            for sample in build_samples(drive, spec, wanted, timings=timings):
-                t = int(sample['frame'])
-                front_s = timings[-1]
-                target = sample['target']
-                if box is None:
-                    box = _figure_box(target.shape[:2], task)
-                if t == fig_frame and 'Ground truth' not in fig:
-                    fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
-                inputs, _ = _to_tensors([sample], 'cpu')
-                if used == main_setting:
-                    start = time.perf_counter()
-                    if task == 'sr':
-                        base = _to_u8(shuffle(phases(inputs['current'])))
-                        base_s = time.perf_counter() - start
-                        per_frame['input'][t] = score('input', t, base, target, base_s)
-                        start = time.perf_counter()
-                        pil = deg.upscale_bicubic(sample['current'])
-                        per_frame['input_pil'][t] = score(
-                            'input_pil', t, pil, target, time.perf_counter() - start)
-                    else:
-                        per_frame['input'][t] = score('input', t, sample['current'], target,
-                                                      0.0)
-                for method in methods:
-                    variant = plan[method][0]
-                    key = (variant, used, t)
-                    if method == 'dis':
-                        start = time.perf_counter()
-                        dis_inputs = dict(sample)
-                        warped = np.zeros_like(sample['warped'])
-                        mask = np.zeros_like(sample['mask'])
-                        for k, image_k in enumerate(sample['unwarped']):
-                            flow, valid = dis_flow(sample['current'], image_k)
-                            warped[k], mask[k] = backward_warp(image_k, flow, valid)
-                        flow_s = time.perf_counter() - start
-                        dis_inputs.update(warped=warped, mask=mask,
-                                          confidence=mask.astype(np.uint8) * 255)
-                        output, net_s = run_net(variant, _to_tensors([dis_inputs], 'cpu')[0])
-                        per_frame[method][t] = score(method, t, output, target, flow_s + net_s)
-                        continue
-                    # Main rows come first in plan, so a main row never reuses a Table 5
-                    # row's result (which keeps no figure crop).
-                    if key in memo:
-                        per_frame[method][t] = memo[key]
-                        continue
-                    output, net_s = run_net(variant, inputs)
-                    extra = 0.0 if method == 'single' else front_s
-                    memo[key] = per_frame[method][t] = score(method, t, output, target,
-                                                             net_s + extra)
+        while streams:
+            for stream in list(streams):
+                used, samples, timings = stream
+                sample = next(samples, None)
+                if sample is None:
+                    streams.remove(stream)
+                    continue
+                process(used, sample, timings[-1])
                 if bar is not None:
                     bar.update(1)
     if bar is not None:
@@ -499,12 +513,13 @@ def figure_grid(result: EvalResult, columns: int = 4) -> np.ndarray:
     for i, name in enumerate(names):
         y, x = (i // columns) * (tile_h + label_h), (i % columns) * tile_w
         grid[y + label_h:y + label_h + tile_h, x:x + tile_w] = result.figure[name]
-        text = name.replace(' [untrained (no weights)]', ' [untrained]')
+        text = name.replace(' [untrained (no weights)]', ' [untrained]').replace(
+            'Ours-M weights', 'M weights')
         row = next((r for r in result.rows if r.label == name), None)
         if row is not None:
             psnr_frame = row.psnr[result.frames.index(result.figure_frame)]
             text += f' {psnr_frame:.2f}dB'
-        cv2.putText(grid, text[:48], (x + 3, y + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
+        cv2.putText(grid, text[:tile_w // 6], (x + 3, y + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.38,
                     (0, 0, 0), 1, cv2.LINE_AA)
     return grid
 
