@@ -1,10 +1,11 @@
 """Known-answer tests of the Eq. 1 flow and the confidence cues (sparse_enhance.core.flow)."""
 
+import cv2
 import numpy as np
 import pytest
 
-from sparse_enhance.core.flow import (depth_flow, flow_confidence, photometric_confidence,
-                                      sweep_confidence)
+from sparse_enhance.core.flow import (depth_flow, flow_confidence, gray_float,
+                                      photometric_confidence, sweep_confidence)
 from sparse_enhance.core.imu import euler_to_matrix
 
 K = np.array([[700.0, 0.0, 320.0], [0.0, 690.0, 120.0], [0.0, 0.0, 1.0]])
@@ -96,6 +97,38 @@ def test_photometric_confidence_flags_a_wrong_patch():
     conf = photometric_confidence(image, warped, mask, scale=4)
     assert conf[:, 70:].min() > 0.99 and conf[24:40, 40:56].max() < 0.1
     assert not conf[:, :8].any()
+
+
+def test_photometric_confidence_matches_a_plain_computation():
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (40, 70, 3), dtype=np.uint8)
+    warped = rng.integers(0, 255, (40, 70, 3), dtype=np.uint8)
+    packed = np.zeros((40, 70, 4), bool)    # the mask as a strided view, as the front-end has
+    packed[..., 1] = rng.random((40, 70)) < 0.8
+    mask = packed[..., 1]
+    # Reference: three separate area means, the mask applied by boolean indexing.
+    weight = mask.astype(np.float32)
+    gray_t = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gray_k = cv2.cvtColor(warped, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    w, mean_t, mean_k = (cv2.resize(a, (17, 10), interpolation=cv2.INTER_AREA)
+                         for a in (weight, gray_t * weight, gray_k * weight))
+    diff = cv2.blur(np.abs(mean_t - mean_k) / np.maximum(w, 1e-3), (3, 3))
+    expected = cv2.resize(np.exp(-(diff / (0.08 * 255.0)) ** 2), (70, 40),
+                          interpolation=cv2.INTER_LINEAR)
+    expected[~mask] = 0.0
+    for first in (image, gray_float(image)):
+        conf = photometric_confidence(first, warped, mask, scale=4, sigma=0.08)
+        assert conf.dtype == np.float32
+        np.testing.assert_allclose(conf, expected, rtol=1e-6, atol=1e-7)
+
+
+def test_gray_float_converts_colour_and_passes_float_grey_through():
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 255, (5, 6, 3), dtype=np.uint8)
+    gray = gray_float(rgb)
+    np.testing.assert_array_equal(gray, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    assert gray.dtype == np.float32 and gray_float(gray) is gray
+    np.testing.assert_array_equal(gray_float(cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA)), gray)
 
 
 def test_flow_confidence_combines_and_masks():

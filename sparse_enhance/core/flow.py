@@ -111,7 +111,8 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
     smoothed over 3x3 coarse pixels: ``confidence = exp(-(diff / sigma)^2)``.
 
     Args:
-        image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is).
+        image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is), or its
+            :func:`gray_float` (computed once for several temporal frames).
         warped_k: Same shape, frame k warped onto frame t.
         mask: (H, W) bool validity of the warp.
         scale: Averaging size in pixels.
@@ -121,25 +122,39 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
         (H, W) float32 confidence in [0, 1] (0 where ``mask`` is False).
     """
     height, width = mask.shape
-    gray_t = _gray(image_t)
-    gray_k = _gray(warped_k)
-    weight = mask.astype(np.float32)
+    gray_t = gray_float(image_t)
+    gray_k = gray_float(warped_k)
+    # The weight and both weighted grey images as one 3-channel image: one resize (OpenCV
+    # resamples each channel alike, so the means are those of three separate resizes).
+    # bool -> float32 through a contiguous uint8 copy: the mask is often a strided view, and
+    # numpy's strided bool -> float cast is several times slower.
+    weight = np.ascontiguousarray(mask, np.bool_).view(np.uint8).astype(np.float32)
+    planes = cv2.merge([weight, gray_t * weight, gray_k * weight])
     small = (max(width // scale, 1), max(height // scale, 1))
-    w = cv2.resize(weight, small, interpolation=cv2.INTER_AREA)
-    mean_t = cv2.resize(gray_t * weight, small, interpolation=cv2.INTER_AREA)
-    mean_k = cv2.resize(gray_k * weight, small, interpolation=cv2.INTER_AREA)
+    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA)
+    w, mean_t, mean_k = means[..., 0], means[..., 1], means[..., 2]
     diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
     diff = cv2.blur(diff, (3, 3))
     confidence = np.exp(-(diff / (sigma * 255.0)) ** 2)
     confidence = cv2.resize(confidence, (width, height), interpolation=cv2.INTER_LINEAR)
-    confidence[~mask] = 0.0
-    return confidence.astype(np.float32)
+    # Confidences are >= 0, so multiplying by the mask zeroes exactly the invalid pixels.
+    np.multiply(confidence, weight, out=confidence)
+    return confidence.astype(np.float32, copy=False)
 
 
-def _gray(image: np.ndarray) -> np.ndarray:
+def gray_float(image: np.ndarray) -> np.ndarray:
+    """Return the (H, W) float32 grey levels of an RGB(A) or grey image.
+
+    Args:
+        image: (H, W, 3|4) RGB(A) or (H, W) grey image; a float32 grey input is returned as
+            is (no copy), so :func:`photometric_confidence` can reuse one frame t's grey.
+
+    Returns:
+        (H, W) float32 grey levels.
+    """
     if image.ndim == 3:
         return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    return image.astype(np.float32)
+    return image.astype(np.float32, copy=False)
 
 
 def flow_confidence(*, geometric: 'np.ndarray | None' = None,
@@ -163,8 +178,12 @@ def flow_confidence(*, geometric: 'np.ndarray | None' = None,
         if valid is None:
             raise ValueError('flow_confidence needs at least one input')
         return valid.astype(np.float32)
-    confidence = parts[0].astype(np.float32, copy=True)
-    for part in parts[1:]:
+    if len(parts) == 1:
+        confidence = parts[0].astype(np.float32, copy=True)
+    else:
+        # The first product allocates the result: no copy pass of the first cue.
+        confidence = np.multiply(parts[0], parts[1], dtype=np.float32)
+    for part in parts[2:]:
         confidence *= part
     if valid is not None:
         confidence *= valid

@@ -21,7 +21,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.core.flow import flow_confidence, photometric_confidence, sweep_confidence
+from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
+                                      sweep_confidence)
 from sparse_enhance.core.imu import EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import MAX_BLOCK, winners_from_pixels
@@ -349,7 +350,9 @@ class FlowFrontEnd:
                 np.stack([u, v], axis=1), z, sweep_id, merged.reference, self.size,
                 cell=cfg.confidence_cell, rel_tol=cfg.confidence_rel_tol,
                 abs_tol_m=cfg.confidence_abs_tol_m)
-        source_t = None if image_t is None else self._source(stamp_t_ns, image_t)
+        gray_t = None
+        if image_t is not None and cfg.confidence in ('photometric', 'both'):
+            gray_t = gray_float(self._source(stamp_t_ns, image_t))   # once for every k
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
             flow, warped_source = flows[k], warps[k]
@@ -361,16 +364,16 @@ class FlowFrontEnd:
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
                 warped = warped_source[..., :3]
             photometric = None
-            if cfg.confidence in ('photometric', 'both') and warped_source is not None \
-                    and source_t is not None:
-                photometric = photometric_confidence(source_t, warped_source, valid,
+            if warped_source is not None and gray_t is not None:
+                photometric = photometric_confidence(gray_t, warped_source, valid,
                                                      scale=cfg.photometric_scale,
                                                      sigma=cfg.photometric_sigma)
             if geometric is None and photometric is None:
                 confidence = plain      # valid as float32, gathered with it
             else:
+                # The photometric cue is already 0 where invalid: no second mask pass.
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,
-                                             valid=valid)
+                                             valid=valid if photometric is None else None)
             results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
         sparse = single.gather(z) if single is not None else None
         self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
