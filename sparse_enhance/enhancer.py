@@ -481,6 +481,30 @@ class Enhancer:
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
                          'resets': 0}
 
+    def warm_up(self, size: 'tuple[int, int] | None' = None) -> float:
+        """Run the network once on a black frame so the first real frame is not slow.
+
+        Args:
+            size: (width, height) of the input frames; default the calibrated size, divided
+                by the upscale factor for SR (the degradation convention: 1242x375 -> 310x93).
+
+        Returns:
+            Wall time of the warm-up in seconds.
+        """
+        torch = self._torch
+        if size is None:
+            w, h = self._calibrated.size
+            size = (w // UPSCALE[self.config.task], h // UPSCALE[self.config.task])
+        w, h = size
+        t0 = self._clock()
+        with torch.inference_mode():
+            current = torch.zeros((1, 3, h, w), device=self.device)
+            frames = torch.zeros((1, self.num_temporal, 3, h, w), device=self.device)
+            masks = torch.zeros((1, self.num_temporal, 1, h, w), device=self.device)
+            self.net(current, warped=frames, unwarped=frames, mask=masks, confidence=masks,
+                     depth=torch.zeros((1, 1, h, w), device=self.device))
+        return self._clock() - t0
+
     # ------------------------------------------------------------------ configuration
     def update(self, **changes: Any) -> EnhancerConfig:
         """Change live options (block_size, num_sweeps); they apply from the next frame.

@@ -166,6 +166,8 @@ class EnhanceNode(Node):
                                  front_end_factory=front_end_factory, max_pending=queue,
                                  warn=self.get_logger().warning)
         self._throttle = Throttle(5.0, log=self.get_logger().warning)
+        # Before any publisher exists: whoever waits for image_enhanced gets a warm node.
+        warm_s = self.enhancer.warm_up()
 
         self._lock = threading.Condition()
         # Everything in arrival order: at a loop of the bag, the order of the streams' jumps
@@ -213,7 +215,8 @@ class EnhanceNode(Node):
             f'{task}: block_size {self.config.block_size}, num_sweeps {self.config.num_sweeps},'
             f' {self.config.mode}, egomotion {self.config.egomotion}, device '
             f'{self.enhancer.device}, weights '
-            f'{"untrained" if self.enhancer.weights_metadata.get("untrained") else "loaded"}')
+            f'{"untrained" if self.enhancer.weights_metadata.get("untrained") else "loaded"}'
+            f', warm-up {warm_s:.2f} s')
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, f: 'dataclasses.Field', default: Any) -> Any:

@@ -397,3 +397,14 @@ def test_flow_to_rgb_codes_direction_and_magnitude():
     np.testing.assert_array_equal(rgb[0, 0], [0, 0, 0])
     np.testing.assert_array_equal(rgb[0, 1], [255, 0, 0])
     assert rgb[1, 2].max() < 255 and rgb[1, 2][2] > rgb[1, 2][1]
+
+
+def test_warm_up_runs_the_net_at_the_expected_input_size():
+    net = RecordingNet(upscale=4)
+    cal = CameraModel(K=np.eye(3), size=(1242, 375), T_cam_lidar=np.eye(4),
+                      T_cam_imu=np.eye(4))
+    enh = Enhancer(EnhancerConfig.for_task('sr'), cal, net=net,
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
+    assert enh.warm_up() >= 0.0
+    assert net.last['current'].shape == (1, 3, 93, 310)
+    assert net.last['warped'].shape == (1, 2, 3, 93, 310)
