@@ -144,11 +144,10 @@ def _camera_from_bag(bag, topics: dict):
                               msgconv.transform_to_matrix(tf)))
         elif topic == info_topic and K is None:
             K, size = msgconv.camera_info_to_K(store.deserialize_cdr(raw, msgtype))
-        elif topic not in frames.values() or topic not in frames:
-            kind = [k for k, t in topics.items() if t == topic]
-            if kind and kind[0] not in frames:
-                # Frame ids only: a CDR Header is stamp (8 bytes), then frame_id.
-                frames[kind[0]] = store.deserialize_cdr(raw, msgtype).header.frame_id
+        else:
+            kind = next((k for k, t in topics.items() if t == topic), None)
+            if kind is not None and kind not in frames:
+                frames[kind] = store.deserialize_cdr(raw, msgtype).header.frame_id
         if K is not None and edges and len(frames) >= 3:
             break
     if K is None or not edges:
