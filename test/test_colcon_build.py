@@ -29,6 +29,8 @@ def test_colcon_installs_package_index_and_manifest(colcon_install):
     share = colcon_install / 'share'
     assert (share / 'ament_index' / 'resource_index' / 'packages' / 'sparse_enhance').is_file()
     assert (share / 'sparse_enhance' / 'package.xml').is_file()
+    for name in ('sr.yaml', 'deblur.yaml', 'denoise.yaml', 'fastdds_transport.xml'):
+        assert (share / 'sparse_enhance' / 'config' / name).is_file(), name
 
 
 def test_colcon_installs_scripts_where_ros2_run_finds_them(colcon_install):
