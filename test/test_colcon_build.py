@@ -36,6 +36,7 @@ def test_colcon_installs_package_index_and_manifest(colcon_install):
 def test_colcon_installs_scripts_where_ros2_run_finds_them(colcon_install):
     scripts = colcon_install / 'lib' / 'sparse_enhance'
     assert (scripts / 'sparse-enhance').is_file()
+    assert (scripts / 'enhance_node').is_file()
     site = next((colcon_install / 'lib').glob('python3*/site-packages'))
     env = dict(os.environ, PYTHONPATH=str(site))
     code = 'import sparse_enhance, sys; print(sparse_enhance.__file__)'
