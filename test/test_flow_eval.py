@@ -113,3 +113,5 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     result = json.loads(out.read_text())
     assert result['frontend']['frames'] == 2 and result['size'] == [1242, 375]
     assert result['ratio_dis_medium_over_frontend'] > 0.0
+    assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
+    assert result['frontend']['cpu_median_ms'] > 0.0

@@ -60,9 +60,13 @@ def add_flow_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--json', type=Path, help='write the timings to this JSON file')
 
 
-def _stats(times_ms: list) -> dict:
-    return {'median_ms': float(np.median(times_ms)), 'p90_ms': float(np.percentile(times_ms, 90)),
-            'frames': len(times_ms)}
+def _stats(times_ms: list, cpu_ms: 'list | None' = None) -> dict:
+    stats = {'median_ms': float(np.median(times_ms)),
+             'p90_ms': float(np.percentile(times_ms, 90)), 'frames': len(times_ms)}
+    if cpu_ms:
+        # CPU time of the process (all its threads): what the work costs, whatever the load.
+        stats['cpu_median_ms'] = float(np.median(cpu_ms))
+    return stats
 
 
 def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict:
@@ -103,6 +107,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
     times: dict[str, list] = {name: [] for name in list(configs) + list(dis)}
+    cpu: dict[str, list] = {name: [] for name in times}
     points = []
     for _ in range(repeat):
         fronts = {}
@@ -119,26 +124,30 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
             stamps = [int(drive.camera_ns[j]) for j in (t - 1, t, t + 1)]
             images = [drive.inputs[j] for j in (t - 1, t, t + 1)]
             for name, fe in fronts.items():
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 out = fe.process(stamps[1], images[1], [(stamps[0], images[0]),
                                                         (stamps[2], images[2])])
                 times[name].append((time.perf_counter() - start) * 1e3)
+                cpu[name].append((time.process_time() - start_cpu) * 1e3)
             points.append(out.num_points)
             for name, flow_engine in dis.items():
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 gray = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
                 for k in (0, 2):
                     flow = flow_engine.calc(gray[1], gray[k], None)
                     backward_warp(images[k], flow, np.ones(flow.shape[:2], bool))
                 times[name].append((time.perf_counter() - start) * 1e3)
+                cpu[name].append((time.process_time() - start_cpu) * 1e3)
     result: dict[str, Any] = {'data': str(data), 'size': list(drive.size),
                               'points_in_image_median': float(np.median(points)),
                               'cv2_threads': cv2.getNumThreads(), 'cpus': os.cpu_count()}
     for name, values in times.items():
-        result[name] = _stats(values)
+        result[name] = _stats(values, cpu[name])
     for name in dis:
         result[f'ratio_{name}_over_frontend'] = (result[name]['median_ms']
                                                  / result['frontend']['median_ms'])
+        result[f'cpu_ratio_{name}_over_frontend'] = (result[name]['cpu_median_ms']
+                                                     / result['frontend']['cpu_median_ms'])
     return result
 
 
@@ -153,9 +162,11 @@ def run_flow_bench(args: argparse.Namespace) -> int:
                  'dis_medium'):
         r = result[name]
         print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
-              f'({r["frames"]} frames)')
+              f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')
     print(f'  DIS medium / front-end: {result["ratio_dis_medium_over_frontend"]:.1f}x, '
-          f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x')
+          f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x '
+          f'(CPU time: {result["cpu_ratio_dis_medium_over_frontend"]:.1f}x, '
+          f'{result["cpu_ratio_dis_ultrafast_over_frontend"]:.1f}x)')
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + '\n')
