@@ -50,18 +50,32 @@ class BlockWinners:
         Returns:
             (H, W) or (H, W, C) array of ``values.dtype``.
         """
-        return self.expand(self.gather_band(values, empty), empty)
+        values = np.asarray(values)
+        width, height = self.size
+        out = np.empty((height, width) + values.shape[1:], values.dtype)
+        row1 = self.row0 + self.index.shape[0]
+        out[:self.row0] = empty
+        out[row1:] = empty
+        # The gather writes the band in place: no band-sized temporary, no second copy.
+        self._take(values, empty, out[self.row0:row1])
+        return out
 
     def gather_band(self, values: np.ndarray, empty: float = 0.0) -> np.ndarray:
         """As :meth:`gather`, on the band only: (rows, W) or (rows, W, C)."""
         values = np.asarray(values)
+        out = np.empty(self.index.shape + values.shape[1:], values.dtype)
+        self._take(values, empty, out)
+        return out
+
+    def _take(self, values: np.ndarray, empty: float, out: np.ndarray) -> None:
         tail = np.full((1,) + values.shape[1:], empty, dtype=values.dtype)
         table = np.concatenate([values, tail])
         if table.ndim == 2 and table.shape[1] == 2 and table.dtype == np.float32:
             # One 8-byte gather per pixel instead of two: view the (x, y) pairs as complex64.
-            flat = np.take(table.view(np.complex64)[:, 0], self.index, mode='clip')
-            return flat.view(np.float32).reshape(self.index.shape + (2,))
-        return np.take(table, self.index, axis=0, mode='clip')
+            np.take(table.view(np.complex64)[:, 0], self.index, mode='clip',
+                    out=out.view(np.complex64)[..., 0])
+        else:
+            np.take(table, self.index, axis=0, mode='clip', out=out)
 
     def expand(self, band: np.ndarray, fill: 'float | bool') -> np.ndarray:
         """Place a band-shaped array into a full (H, W, ...) array filled with ``fill``."""
