@@ -14,7 +14,7 @@ def test_bench_nets_reports_each_runtime(tmp_path, capsys):
     assert [(r['variant'], r['runtime']) for r in rows] == [
         ('single', 'eager'), ('single', 'jit'), ('ours_m', 'eager'), ('ours_m', 'jit')]
     for row in rows:
-        assert row['min_ms'] <= row['median_ms'] <= row['p90_ms']
+        assert row['min_ms'] <= row['median_ms'] <= row['p90_ms'] and row['cpu_ms'] > 0
         assert row['params'] > 10_000 and row['size_mb'] < 5
     text = capsys.readouterr().out
     assert 'sr       ours_m' in text and 'jit' in text

@@ -4,7 +4,8 @@ Meant as the 'nets' target of ``sparse-enhance bench`` (``run_nets_bench(args)``
 ``add_nets_arguments(parser)``); also runs alone as ``python -m sparse_enhance.tools.bench_nets``.
 For each task and method it prints the parameter count, the weights size and the median, p90
 and minimum latency per frame (the minimum is the least disturbed by other processes on a
-shared machine) of each CPU runtime: eager, channels_last, and torch.jit.trace + freeze
+shared machine) and the median process CPU time per frame (all threads: about threads x the
+latency on idle cores) of each CPU runtime: eager, channels_last, and torch.jit.trace + freeze
 (on channels_last). torch stays the source of truth; the fastest runtime is reported.
 """
 
@@ -61,7 +62,7 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> Dict[str, 'obje
 
 
 def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int,
-             warmup: int) -> List[float]:
+             warmup: int, cpu_times: 'List[float] | None' = None) -> List[float]:
     """Time one network under one runtime.
 
     Args:
@@ -71,6 +72,8 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
             (torch.jit.trace + freeze on channels_last).
         runs: Timed runs.
         warmup: Untimed runs before.
+        cpu_times: If given, the process CPU time (all threads) of each run in ms is appended;
+            unlike wall time it hardly grows when other processes share the cores.
 
     Returns:
         The ``runs`` latencies in milliseconds.
@@ -97,9 +100,11 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
             model(*args)
         times = []
         for _ in range(runs):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             model(*args)
             times.append((time.perf_counter() - start) * 1e3)
+            if cpu_times is not None:
+                cpu_times.append((time.process_time() - cpu_start) * 1e3)
     return times
 
 
@@ -123,7 +128,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
           f'after {args.warmup} warm-up; KITTI frame {KITTI_HW[1]}x{KITTI_HW[0]} '
           f'(SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x{4 * SR_LR_HW[0]})')
     print(f'{"task":8s} {"method":9s} {"params":>8s} {"MB":>5s} {"runtime":14s} '
-          f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s}')
+          f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s}')
     for task in args.tasks:
         inputs = _inputs(task)
         for variant in args.variants:
@@ -131,15 +136,18 @@ def run_nets_bench(args: argparse.Namespace) -> int:
             params = count_parameters(net)
             size_mb = sum(t.numel() * t.element_size() for t in net.state_dict().values()) / 1e6
             for runtime in args.runtimes:
-                times = np.array(time_net(net, inputs, runtime, args.runs, args.warmup))
+                cpu: List[float] = []
+                times = np.array(time_net(net, inputs, runtime, args.runs, args.warmup, cpu))
+                cpu_ms = float(np.median(cpu))
                 median, p90 = float(np.median(times)), float(np.percentile(times, 90))
                 fastest = float(times.min())
                 flag = '' if median <= args.budget_ms else f'  > {args.budget_ms:g} ms budget'
                 print(f'{task:8s} {variant:9s} {params:8d} {size_mb:5.2f} {runtime:14s} '
-                      f'{median:9.1f} {p90:7.1f} {fastest:7.1f}{flag}', flush=True)
+                      f'{median:9.1f} {p90:7.1f} {fastest:7.1f} {cpu_ms:7.1f}{flag}', flush=True)
                 results.append({'task': task, 'variant': variant, 'params': params,
                                 'size_mb': size_mb, 'runtime': runtime, 'median_ms': median,
-                                'p90_ms': p90, 'min_ms': fastest, 'runs': args.runs,
+                                'p90_ms': p90, 'min_ms': fastest, 'cpu_ms': cpu_ms,
+                                'runs': args.runs,
                                 'threads': args.threads})
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
