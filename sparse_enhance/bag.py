@@ -41,8 +41,10 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 from sparse_enhance import msgconv
+from sparse_enhance.core.imu import euler_to_matrix
 from sparse_enhance.data import degrade as degrade_mod
 from sparse_enhance.data import kitti
+from sparse_enhance.data.kitti import oxts_body_velocity  # noqa: F401 - re-exported
 from sparse_enhance.errors import DataError, SparseEnhanceError
 
 TOPIC_IMAGE = '/kitti/camera_color_left/image_raw'
@@ -184,13 +186,7 @@ def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
         3x3 float64 rotation of the IMU frame (x forward, y left, z up) in the local
         east-north-up frame, as REP-145 wants for ``Imu.orientation``.
     """
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
+    return euler_to_matrix(roll, pitch, yaw)
 
 
 def oxts_to_imu_sample(record: kitti.OxtsRecord, stamp_ns: int) -> msgconv.ImuSample:
@@ -218,23 +214,6 @@ def oxts_to_imu_sample(record: kitti.OxtsRecord, stamp_ns: int) -> msgconv.ImuSa
         int(stamp_ns), np.array([record.wx, record.wy, record.wz]),
         np.array([record.ax, record.ay, record.az]),
         msgconv.matrix_to_quaternion_xyzw(rotation))
-
-
-def oxts_body_velocity(record: kitti.OxtsRecord) -> 'tuple[np.ndarray, np.ndarray]':
-    """Return the velocity and angular velocity of the OXTS unit in ``imu_link``.
-
-    ``vf, vl, vu`` are in the level, heading-aligned frame (see :func:`oxts_to_imu_sample`);
-    rotating them by ``(Ry(pitch) Rx(roll))^T`` gives the body-frame velocity.
-
-    Args:
-        record: One OXTS record.
-
-    Returns:
-        ``(linear (3,) m/s, angular (3,) rad/s)`` in imu_link (x forward, y left, z up).
-    """
-    level_R_body = rpy_to_matrix(record.roll, record.pitch, 0.0)
-    linear = level_R_body.T @ np.array([record.vf, record.vl, record.vu])
-    return linear, np.array([record.wx, record.wy, record.wz])
 
 
 # --------------------------------------------------------------------------- conversion

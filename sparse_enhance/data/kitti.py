@@ -30,6 +30,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from sparse_enhance.core.imu import euler_to_matrix
 from sparse_enhance.errors import ConfigError, DataError
 
 _LOG = logging.getLogger(__name__)
@@ -646,14 +647,7 @@ def oxts_poses(records: Sequence[OxtsRecord]) -> np.ndarray:
     t = np.stack([scale * EARTH_RADIUS_M * lon * np.pi / 180.0,
                   scale * EARTH_RADIUS_M * np.log(np.tan((90.0 + lat) * np.pi / 360.0)),
                   alt], axis=1)
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    # Rz(yaw) @ Ry(pitch) @ Rx(roll), written out per element for all records at once.
-    R = np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=1),
-        np.stack([-sp, cp * sr, cp * cr], axis=1)], axis=1)
+    R = euler_to_matrix(roll, pitch, yaw)
     # inv(T_0) @ T_i in closed form: subtracting t_0 first keeps the Mercator metres (~1e6)
     # from eating the precision, and makes the first pose exactly the identity.
     R0_T = R[0].T
@@ -662,6 +656,25 @@ def oxts_poses(records: Sequence[OxtsRecord]) -> np.ndarray:
     poses[:, :3, 3] = (t - t[0]) @ R0_T.T
     poses[0, :3, :3] = np.eye(3)
     return poses
+
+
+def oxts_body_velocity(record: OxtsRecord) -> 'tuple[np.ndarray, np.ndarray]':
+    """Return the velocity and angular velocity of the OXTS unit in its own (IMU) frame.
+
+    ``vf, vl, vu`` are in the level, heading-aligned frame ("parallel to earth-surface" in
+    KITTI's dataformat); rotating them by ``(Ry(pitch) Rx(roll))^T`` gives the body frame,
+    which tilts with the car. ``wx, wy, wz`` are already body-frame rates.
+
+    Args:
+        record: One OXTS record.
+
+    Returns:
+        ``(linear (3,) m/s, angular (3,) rad/s)`` float64 in the IMU frame (x forward, y left,
+        z up).
+    """
+    level_R_body = euler_to_matrix(record.roll, record.pitch, 0.0)
+    linear = level_R_body.T @ np.array([record.vf, record.vl, record.vu])
+    return linear, np.array([record.wx, record.wy, record.wz])
 
 
 class KittiDrive:

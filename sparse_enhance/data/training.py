@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import hashlib
 import json
 import logging
-import math
 import os
 from pathlib import Path
 import tempfile
@@ -36,7 +35,7 @@ import cv2
 import numpy as np
 
 from sparse_enhance.data import degrade as deg
-from sparse_enhance.data.kitti import KittiDrive, OxtsRecord
+from sparse_enhance.data.kitti import KittiDrive, oxts_body_velocity
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
 
 _LOG = logging.getLogger(__name__)
@@ -97,22 +96,6 @@ class SampleSpec:
         return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def _rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-    ry = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])
-    return rz @ ry @ rx
-
-
-def _body_velocity(record: OxtsRecord) -> np.ndarray:
-    # vf, vl, vu are in the level heading frame; the IMU frame tilts by roll and pitch.
-    level_R_body = _rpy_matrix(record.roll, record.pitch, 0.0)
-    return level_R_body.T @ np.array([record.vf, record.vl, record.vu])
-
-
 def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
                    size: Tuple[int, int]) -> 'object':
     """Build the depth front-end of a drive and feed it every IMU / velocity / pose record.
@@ -138,7 +121,7 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
     for i, (stamp, record) in enumerate(zip(drive.oxts_stamps_ns, records)):
         front.add_imu(int(stamp), np.array([record.wx, record.wy, record.wz]),
                       np.array([record.ax, record.ay, record.az]))
-        front.add_velocity(int(stamp), _body_velocity(record))
+        front.add_velocity(int(stamp), oxts_body_velocity(record)[0])
         if poses is not None:
             front.add_pose(int(stamp), poses[i])
     return front

@@ -115,21 +115,6 @@ class _Accumulator:
         return out
 
 
-def _quaternion_xyzw(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
-
-
-def _body_velocity(record: Any) -> np.ndarray:
-    from sparse_enhance.core.imu import euler_to_matrix
-    # vf, vl, vu are in the levelled heading frame; the IMU (body) frame tilts by roll, pitch.
-    level_R_body = euler_to_matrix(record.roll, record.pitch, 0.0)
-    return level_R_body.T @ np.array([record.vf, record.vl, record.vu])
-
-
 @dataclass
 class _Drive:
     """Everything evaluated, loaded once."""
@@ -208,11 +193,14 @@ def load_drive(path: Path, degrade: str) -> _Drive:
 
 def feed_egomotion(target: Any, drive: _Drive) -> None:
     """Feed IMU samples (body gyro/accel, OXTS orientation), velocities and poses."""
+    from sparse_enhance.core.imu import euler_to_matrix
+    from sparse_enhance.data.kitti import oxts_body_velocity
+    from sparse_enhance.msgconv import matrix_to_quaternion_xyzw
     for stamp, rec in zip(drive.imu_ns, drive.imu_records):
         target.add_imu(int(stamp), np.array([rec.wx, rec.wy, rec.wz]),
                        np.array([rec.ax, rec.ay, rec.az]),
-                       _quaternion_xyzw(rec.roll, rec.pitch, rec.yaw))
-        target.add_velocity(int(stamp), _body_velocity(rec))
+                       matrix_to_quaternion_xyzw(euler_to_matrix(rec.roll, rec.pitch, rec.yaw)))
+        target.add_velocity(int(stamp), oxts_body_velocity(rec)[0])
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
         target.add_pose(int(stamp), T)
 
