@@ -13,7 +13,7 @@ drive_frames: [0, 10]
 val_fraction: 0.15
 egomotion: paper
 mode: centered
-steps: 3000
+steps: 800
 batch_size: 8
 crop: [96, 96]
 lr: 0.001
