@@ -286,9 +286,10 @@ def test_sr_input_size_scales_camera_and_output_k():
 
 def test_untrained_real_net_returns_its_baseline():
     config = EnhancerConfig.for_task('denoise', mode='causal', weights='')
-    enh = Enhancer(config, camera(), front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
-    if not enh.weights_metadata.get('untrained'):
-        pytest.skip('shipped weights present: the identity check is for the untrained net')
+    from sparse_enhance.nets import build_net
+    # Built here, not loaded: the shipped weights are trained, the zero-init net is the baseline.
+    enh = Enhancer(config, camera(), net=build_net('denoise').eval(),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
     rng = np.random.default_rng(0)
     frames = [rng.integers(0, 256, (H, W, 3), dtype=np.uint8) for _ in range(3)]
     outs = []

@@ -177,12 +177,9 @@ def test_every_frame_is_enhanced_with_its_stamp_size_and_camera_info(sr_bag_full
     assert entry['input_topic'] == INPUT and entry['ratio'] == 1.0
     assert len(entry['frames']) == len(sent) and all(
         f['latency_ms'] > 0 for f in entry['frames'])
-    if g.node.enhancer.weights_metadata.get('untrained'):
-        # No trained weights ship yet: the untrained net returns its bicubic baseline (torch
-        # bicubic vs PIL's for the input score), so PSNR can only match the input's.
-        assert abs(entry['psnr'] - entry['input_psnr']) < 1.0
-    else:
-        assert entry['psnr'] > entry['input_psnr'] + 0.1
+    # The shipped SR weights are loaded, and they beat the (PIL bicubic) input.
+    assert not g.node.enhancer.weights_metadata.get('untrained')
+    assert entry['psnr'] > entry['input_psnr'] + 0.1
     assert g.recorder.wait_for(lambda: any(
         d['frames_out'] == str(len(sent)) for d in _diagnostics(g)), DEADLINE_S)
     diag = [d for d in _diagnostics(g) if d['frames_out'] == str(len(sent))][-1]
