@@ -46,6 +46,24 @@ class ResBlock(nn.Module):
         return x + self.conv2(F.relu(self.conv1(x)))
 
 
+class RecurrentBackend(nn.Module):
+    """Recurrent back-end shared by SR (RBPN-like) and deblurring (ESTRNN-like).
+
+    ``hidden = cell(hidden, feat)`` over the temporal frames, then
+    ``reconstruct(hidden + current)``; subclasses set ``cell`` and ``reconstruct``.
+    """
+
+    cell: nn.Module
+    reconstruct: nn.Module
+
+    def forward(self, current: torch.Tensor, temporal: List[torch.Tensor]) -> torch.Tensor:
+        """Fold T temporal (B, F, h, w) features into the current ones; returns (B, F, h, w)."""
+        hidden = current
+        for feat in temporal:
+            hidden = self.cell(hidden, feat)
+        return self.reconstruct(hidden + current)
+
+
 class ResidualDenseBlock(nn.Module):
     """Residual dense block as in ESTRNN's RDB cell (Zhong et al., ECCV 2020).
 

@@ -7,9 +7,7 @@ global spatio-temporal attention is left out, as the paper does). Everything run
 resolution after a pixel-unshuffle, which keeps all input pixels (as channels) at 1/16 the cost.
 """
 
-from typing import List
-
-from sparse_enhance.nets.blocks import EnhancementNet, ResidualDenseBlock
+from sparse_enhance.nets.blocks import EnhancementNet, RecurrentBackend, ResidualDenseBlock
 import torch
 from torch import nn
 
@@ -33,7 +31,7 @@ class RDBCell(nn.Module):
         return self.rdb(torch.relu(self.fuse(torch.cat([temporal, hidden], dim=1))))
 
 
-class DeblurBackend(nn.Module):
+class DeblurBackend(RecurrentBackend):
     """Recurrent deblur back-end: a shared RDBCell per temporal frame, then an RDB.
 
     Args:
@@ -46,13 +44,6 @@ class DeblurBackend(nn.Module):
         super().__init__()
         self.cell = RDBCell(features, growth, num_layers)
         self.reconstruct = ResidualDenseBlock(features, growth, num_layers)
-
-    def forward(self, current: torch.Tensor, temporal: List[torch.Tensor]) -> torch.Tensor:
-        """Fold T temporal (B, F, h, w) features into the current ones; returns (B, F, h, w)."""
-        hidden = current
-        for feat in temporal:
-            hidden = self.cell(hidden, feat)
-        return self.reconstruct(hidden + current)
 
 
 class DeblurNet(EnhancementNet):

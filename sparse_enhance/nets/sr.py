@@ -7,9 +7,7 @@ error). Here the whole recursion runs at the low-resolution input size, and the 
 output is the bicubic upscale of the current frame plus a residual pixel-shuffled by 4.
 """
 
-from typing import List
-
-from sparse_enhance.nets.blocks import conv3x3, EnhancementNet, ResBlock
+from sparse_enhance.nets.blocks import conv3x3, EnhancementNet, RecurrentBackend, ResBlock
 import torch
 from torch import nn
 import torch.nn.functional as F
@@ -36,7 +34,7 @@ class ProjectionCell(nn.Module):
         return single + self.res(multi - single)
 
 
-class SRBackend(nn.Module):
+class SRBackend(RecurrentBackend):
     """Recurrent SR back-end: one shared ProjectionCell per temporal frame, then a ResBlock.
 
     Args:
@@ -47,13 +45,6 @@ class SRBackend(nn.Module):
         super().__init__()
         self.cell = ProjectionCell(features)
         self.reconstruct = ResBlock(features)
-
-    def forward(self, current: torch.Tensor, temporal: List[torch.Tensor]) -> torch.Tensor:
-        """Fold T temporal (B, F, h, w) features into the current ones; returns (B, F, h, w)."""
-        hidden = current
-        for feat in temporal:
-            hidden = self.cell(hidden, feat)
-        return self.reconstruct(hidden + current)
 
 
 class SRNet(EnhancementNet):
