@@ -210,8 +210,10 @@ def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace) -> 
 
 def _played_topics(task: str) -> list:
     image_in = f'{_NS}/image_{task}_input'
+    # No /tf_static: the node takes its extrinsics from the calibration parameter (there is
+    # no tf2_msgs wheel for rclpy), so playing it would only print a skip warning.
     return [image_in, f'{image_in}/camera_info', f'{_NS}/image_raw', '/kitti/velo/pointcloud',
-            '/kitti/oxts/imu', '/kitti/oxts/gps/vel', '/tf_static']
+            '/kitti/oxts/imu', '/kitti/oxts/gps/vel']
 
 
 def run(args: argparse.Namespace) -> int:
