@@ -54,14 +54,14 @@ class DeblurNet(EnhancementNet):
         features: Feature channels (default 32).
         scale: Pixel-unshuffle factor (default 4).
         growth: RDB growth (default 16).
-        num_layers: RDB dense layers (default 3).
+        num_layers: RDB dense layers (default 2: 3 costs ~40 % more and missed the 60 ms budget).
         num_temporal: Temporal frames (default 2).
         temporal_blend: Add the per-pixel blend of the warped frames (default True; used by
             'flow' inputs only, see EnhancementNet).
     """
 
     def __init__(self, inputs: str = 'flow', features: int = 32, scale: int = 4,
-                 growth: int = 16, num_layers: int = 3, num_temporal: int = 2,
+                 growth: int = 16, num_layers: int = 2, num_temporal: int = 2,
                  temporal_blend: bool = True) -> None:
         super().__init__(inputs=inputs, features=features, scale=scale, upscale=1,
                          num_temporal=num_temporal, temporal_blend=temporal_blend)
