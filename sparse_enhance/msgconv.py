@@ -159,6 +159,15 @@ class RosbagsFactory:
 
 # --------------------------------------------------------------------------- helpers
 
+def _rows_buffer(data: Any, what: str, step_name: str, step: int, height: int) -> np.ndarray:
+    """Return the uint8 buffer of a message whose data must hold ``height`` rows of ``step``."""
+    buf = _buffer(data, what)
+    if buf.size < step * height:
+        raise MessageError(f'{what} data has {buf.size} bytes, expected {step_name} * height = '
+                           f'{step} * {height} = {step * height}')
+    return buf
+
+
 def _buffer(data: Any, what: str) -> np.ndarray:
     """Return a flat uint8 view of a message's byte field (bytes, array.array, ndarray, list)."""
     if isinstance(data, np.ndarray):
@@ -253,10 +262,7 @@ def image_to_numpy(msg: Any) -> np.ndarray:
     if step < row_bytes:
         raise MessageError(f'image step {step} is smaller than a row of {width} {encoding} '
                            f'pixels ({row_bytes} bytes)')
-    buf = _buffer(msg.data, 'image')
-    if buf.size < step * height:
-        raise MessageError(f'image data has {buf.size} bytes, expected step * height = '
-                           f'{step} * {height} = {step * height}')
+    buf = _rows_buffer(msg.data, 'image', 'step', step, height)
     if msg.is_bigendian:
         dtype = dtype.newbyteorder('>')
     rows = buf[:step * height].reshape(height, step)[:, :row_bytes]
@@ -376,10 +382,7 @@ def pointcloud2_to_numpy(msg: Any, fields: Sequence[str] = ('x', 'y', 'z')) -> n
     if row_step < width * point_step:
         raise MessageError(f'PointCloud2 row_step {row_step} is smaller than width * '
                            f'point_step = {width} * {point_step}')
-    buf = _buffer(msg.data, 'PointCloud2')
-    if buf.size < row_step * height:
-        raise MessageError(f'PointCloud2 data has {buf.size} bytes, expected row_step * '
-                           f'height = {row_step} * {height} = {row_step * height}')
+    buf = _rows_buffer(msg.data, 'PointCloud2', 'row_step', row_step, height)
     record = np.dtype({'names': wanted, 'formats': formats, 'offsets': offsets,
                        'itemsize': point_step})
     if width * height == 0:
