@@ -310,40 +310,44 @@ class FlowFrontEnd:
         winners, single = winners_from_pixels(col, row, z, self._block, self.size,
                                               single=cfg.sparse_depth)
         row0, row1 = winners.row0, winners.row0 + winners.index.shape[0]
-        # One table row per point (one extra row for the empty pixels), gathered once per
-        # pixel as one wide item: every per-pixel output is a view of that one gather.
         n_k = len(neighbours)
+        # Per point: the flow to each k (one complex64 (dx, dy) each, gathered contiguously:
+        # remap wants a contiguous map) and a packed item (depth, valid_k as float32 = the
+        # cue-free confidence, valid_k as bytes). One extra row for the empty pixels.
+        flow_tables = np.zeros((n_k, count + 1, 2), np.float32)
         layout = _PackedLayout(n_k)
         table = np.zeros((count + 1, layout.row_bytes), np.uint8)
         floats = table[:, :layout.float_bytes].view(np.float32)
-        floats[:count, 2 * n_k] = z
+        floats[:count, 0] = z
         for k, T in enumerate(poses):
             valid_k = _point_flow(x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m,
-                                  floats[:count, 2 * k:2 * k + 2])
-            floats[:count, 2 * n_k + 1 + k] = valid_k
+                                  flow_tables[k, :count])
+            floats[:count, 1 + k] = valid_k
             table[:count, layout.valid_at + k] = valid_k
-        if count:
-            # Only the rows outside the band need zeros (the band is written by the gather).
-            packed = np.empty((height, width, layout.row_bytes), np.uint8)
-            packed[:row0] = 0
-            packed[row1:] = 0
+        packed = np.empty((height, width, layout.row_bytes), np.uint8)
+        flows = [np.empty((height, width, 2), np.float32) for _ in range(n_k)]
+        # Only the rows outside the band need zeros (the band is written by the gathers).
+        for array in [packed] + flows:
+            array[:row0] = 0
+            array[row1:] = 0
+        if row1 > row0:
             np.take(table, winners.index, axis=0, mode='clip', out=packed[row0:row1])
-        else:
-            packed = np.zeros((height, width, layout.row_bytes), np.uint8)
-        flows = [packed[..., 8 * k:8 * k + 8].view(np.float32) for k in range(n_k)]
 
-        def warp(k: int) -> 'np.ndarray | None':
+        def gather_and_warp(k: int) -> 'np.ndarray | None':
+            if row1 > row0:
+                np.take(flow_tables[k].view(np.complex64)[:, 0], winners.index, mode='clip',
+                        out=flows[k][row0:row1].view(np.complex64)[..., 0])
             stamp_k, image_k = neighbours[k]
             if image_k is None:
                 return None
             return self._warp(self._source(stamp_k, image_k), flows[k], row0, row1)
 
-        # cv2.remap releases the GIL: the temporal frames overlap.
+        # np.take and cv2.remap release the GIL: the temporal frames overlap.
         if self._pool is not None and n_k > 1:
-            warps = list(self._pool.map(warp, range(n_k)))
+            warps = list(self._pool.map(gather_and_warp, range(n_k)))
         else:
-            warps = [warp(k) for k in range(n_k)]
-        depth = packed[..., 8 * n_k:8 * n_k + 4].view(np.float32)[..., 0]
+            warps = [gather_and_warp(k) for k in range(n_k)]
+        depth = packed[..., 0:4].view(np.float32)[..., 0]
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
             geometric = sweep_confidence(
@@ -357,7 +361,7 @@ class FlowFrontEnd:
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
             flow, warped_source = flows[k], warps[k]
             valid = packed[..., layout.valid_at + k].view(np.bool_)
-            at = 4 * (2 * n_k + 1 + k)
+            at = 4 * (1 + k)
             plain = packed[..., at:at + 4].view(np.float32)[..., 0]
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
@@ -384,8 +388,10 @@ class FlowFrontEnd:
         x, y, z = merged.points_cam
         fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
         width, height = self.size
-        uv = np.empty((2, len(z)), np.float32)
-        u, v = uv
+        # x, y, z, u, v and the sweep id as rows of one array: one compaction for all six.
+        rows = np.empty((6, len(z)), np.float32)
+        rows[:3] = merged.points_cam
+        u, v = rows[3], rows[4]
         with np.errstate(divide='ignore', invalid='ignore'):
             inv_z = np.float32(1.0) / z
             np.multiply(x, inv_z, out=u)
@@ -399,9 +405,9 @@ class FlowFrontEnd:
             keep &= u < width - 0.5
             keep &= v >= -0.5
             keep &= v < height - 0.5
-        x, y, z = np.compress(keep, merged.points_cam, axis=1)
-        u, v = np.compress(keep, uv, axis=1)
-        return (x, y, z, u, v, np.compress(keep, merged.sweep_id))
+        rows[5] = merged.sweep_id      # small ints: exact in float32
+        x, y, z, u, v, sweep_id = np.compress(keep, rows, axis=1)
+        return (x, y, z, u, v, sweep_id.astype(np.int16))
 
     def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
         """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""
@@ -434,11 +440,7 @@ class FlowFrontEnd:
                 buffer = self._map_buffers.setdefault(threading.get_ident(),
                                                       np.empty_like(self._grid))
             sample = buffer[:row1 - row0]
-            # (dx, dy) pairs as complex64: one strided item per pixel for numpy's inner loop
-            # (the flow is a view of a wide packed item); complex addition is the same
-            # float32 addition per component.
-            np.add(grid.view(np.complex64)[..., 0], flow[row0:row1].view(np.complex64)[..., 0],
-                   out=sample.view(np.complex64)[..., 0])
+            np.add(grid, flow[row0:row1], out=sample)
             cv2.remap(source, sample, None, cv2.INTER_LINEAR, dst=out[row0:row1],
                       borderMode=cv2.BORDER_REPLICATE)
         return out
@@ -447,12 +449,12 @@ class FlowFrontEnd:
 class _PackedLayout:
     """Byte layout of the per-point (and per-pixel) packed item for n temporal frames.
 
-    float32 words: flow_k (dx, dy) at 2k, 2k+1; depth at 2n; valid_k as float32 (the cue-free
-    confidence) at 2n + 1 + k; then valid_k as bytes; padded to a multiple of 8 bytes.
+    float32 words: depth at 0; valid_k as float32 (the cue-free confidence) at 1 + k; then
+    valid_k as bytes; padded to a multiple of 8 bytes.
     """
 
     def __init__(self, n: int) -> None:
-        self.float_bytes = 4 * (3 * n + 1)
+        self.float_bytes = 4 * (n + 1)
         self.valid_at = self.float_bytes
         self.row_bytes = -(-(self.float_bytes + n) // 8) * 8
 

@@ -211,6 +211,10 @@ class ImuIntegrator:
         self._pose: dict[int, np.ndarray] = {}     # stamp -> T_world_imu (4, 4)
         self._anchor: 'tuple[int, np.ndarray, np.ndarray, np.ndarray] | None' = None
         self._segments: 'list[_Segment] | None' = None
+        # (id(segment), stamp) -> (T_world_imu, its inverse); valid for the current segments
+        # only (cleared when they are integrated anew). Frame t's sweeps and temporal frames
+        # query the same stamps frame after frame.
+        self._pose_memo: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ input
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
@@ -310,9 +314,9 @@ class ImuIntegrator:
         if self.mode == 'pose':
             return invert_transform(self._pose_at(b)) @ self._pose_at(a)
         segment = self._segment_for(min(a, b), max(a, b))
-        T_world_a = self._segment_pose(segment, a)
-        T_world_b = self._segment_pose(segment, b)
-        return invert_transform(T_world_b) @ T_world_a
+        T_world_a = self._memo_pose(segment, a)[0]
+        T_imub_world = self._memo_pose(segment, b)[1]
+        return T_imub_world @ T_world_a
 
     def relative_camera_pose(self, stamp_a_ns: int, stamp_b_ns: int) -> np.ndarray:
         """Return ``T_camB_camA = T_cam_imu @ T_imuB_imuA @ T_imu_cam`` (4, 4) float64.
@@ -355,6 +359,7 @@ class ImuIntegrator:
     # ------------------------------------------------------------------ integration
     def _segment_for(self, lo: int, hi: int) -> _Segment:
         if self._segments is None:
+            self._pose_memo.clear()
             self._segments = self._integrate()
         if not self._segments:
             raise EgoMotionError(f'{self.mode} mode: no usable IMU data '
@@ -394,6 +399,16 @@ class ImuIntegrator:
             velocity = seg.velocity[i] + slope * tau
             position = seg.position[i] + seg.velocity[i] * tau + 0.5 * slope * tau ** 2
         return angles, position, velocity
+
+    def _memo_pose(self, seg: _Segment, stamp: int) -> tuple[np.ndarray, np.ndarray]:
+        key = (id(seg), stamp)
+        pair = self._pose_memo.get(key)
+        if pair is None:
+            if len(self._pose_memo) >= 256:
+                self._pose_memo.clear()
+            T = self._segment_pose(seg, stamp)
+            pair = self._pose_memo[key] = (T, invert_transform(T))
+        return pair
 
     def _segment_pose(self, seg: _Segment, stamp: int) -> np.ndarray:
         i, tau = self._locate(seg, stamp)
