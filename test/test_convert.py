@@ -76,8 +76,11 @@ def test_real_drive_topics_and_stamps(real_bag, kitti_drive_dir):
     assert summary.size_bytes == sum(p.stat().st_size for p in out.iterdir())
     assert {name: t.count for name, t in summary.topics.items()} == {
         **dict.fromkeys(FRAME_TOPICS, 20), bag.TOPIC_TF_STATIC: 1}
-    assert summary.start_ns == drive.oxts_stamps_ns[0]
-    assert summary.duration_ns == drive.oxts_stamps_ns[-1] - drive.oxts_stamps_ns[0]
+    # The camera's regular stamps start up to 6 ms before or after the OXTS ones.
+    first = min(drive.oxts_stamps_ns[0], drive.camera_stamps_ns[0])
+    last = max(drive.oxts_stamps_ns[-1], drive.camera_stamps_ns[-1])
+    assert summary.start_ns == first
+    assert summary.duration_ns == last - first
     expected = {bag.TOPIC_IMAGE: drive.camera_stamps_ns,
                 bag.TOPIC_POINTS: drive.velodyne_stamps_ns, bag.TOPIC_IMU: drive.oxts_stamps_ns,
                 bag.TOPIC_TF: drive.oxts_stamps_ns}

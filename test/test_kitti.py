@@ -120,9 +120,29 @@ def test_real_drive_timestamp_fallback_warns(kitti_drive_dir: Path,
     assert [r.getMessage() for r in caplog.records] == drive.warnings
     assert drive.oxts_stamps_ns.dtype == np.int64
     assert drive.oxts_stamps_ns[0] == _ns(FIRST_OXTS_STAMP)
-    np.testing.assert_array_equal(drive.camera_stamps_ns, drive.oxts_stamps_ns)
-    np.testing.assert_array_equal(drive.velodyne_stamps_ns, drive.oxts_stamps_ns)
-    assert np.all(np.diff(drive.oxts_stamps_ns) > 90_000_000)
+    # The OXTS stamps step 100 / 110 ms (nearest 100 Hz sample); the camera gets the steady
+    # grid through them, within 6 ms of each, and the Velodyne the camera's stamps.
+    assert set(np.round(np.diff(drive.oxts_stamps_ns) / 1e7).astype(int)) == {10, 11}
+    spacing = np.diff(drive.camera_stamps_ns)
+    assert spacing.max() - spacing.min() <= 1
+    assert 103.2e6 < spacing.mean() < 103.6e6
+    assert np.abs(drive.camera_stamps_ns - drive.oxts_stamps_ns).max() <= 6_000_000
+    np.testing.assert_array_equal(drive.velodyne_stamps_ns, drive.camera_stamps_ns)
+
+
+def test_regular_stamps_recover_a_steady_clock_from_10_ms_samples() -> None:
+    true = 1_317_000_000_000_000_000 + np.arange(20, dtype=np.int64) * 103_300_000
+    nearest_sample = (true + 5_000_000) // 10_000_000 * 10_000_000
+    fitted = kitti.regular_stamps(nearest_sample)
+    assert np.abs(fitted - true).max() < 3_000_000
+    assert np.abs(fitted - nearest_sample).max() <= 5_000_000
+    assert np.ptp(np.diff(fitted)) <= 1
+
+
+def test_regular_stamps_keep_uneven_stamps() -> None:
+    stamps = np.array([0, 100, 200, 400, 500], np.int64) * 1_000_000   # a dropped frame
+    np.testing.assert_array_equal(kitti.regular_stamps(stamps), stamps)
+    np.testing.assert_array_equal(kitti.regular_stamps(stamps[:2]), stamps[:2])
 
 
 def test_real_calibration_matches_constants_and_rewrites_byte_for_byte(

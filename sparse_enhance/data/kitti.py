@@ -12,8 +12,17 @@ Timestamps: the camera uses ``image_02/timestamps.txt``; the Velodyne uses
 (the instant that triggers the cameras). Where only ``timestamps_start.txt`` and
 ``timestamps_end.txt`` exist, their midpoint is used (on drive 2011_09_26_0001 it matches
 ``timestamps.txt`` to the microsecond). Many public copies of KITTI lack these files; a missing
-stream falls back to the OXTS stamps (KITTI sync frames line up with them to a few ms) and the
-fallback is reported in ``KittiDrive.warnings`` and logged.
+stream falls back to the OXTS stamps and the fallback is reported in ``KittiDrive.warnings`` and
+logged. The OXTS stamps of a sync drive are those of the 100 Hz OXTS sample nearest to each
+frame, so they step by 100 or 110 ms while the Velodyne-triggered camera runs at a steady
+~9.7 Hz (drive 0052: 100, 100, 110, 100, 100, 110, ... ms; 103.4 ms on average). A camera
+stream without stamps therefore gets :func:`regular_stamps` of the OXTS stamps (the
+least-squares line through them: within 5.3 ms of each on drive 0052), not the OXTS stamps
+themselves: taking the 10 ms steps as camera time made the depth flow of every third frame
+pair too long (on drive 0052's road, against DIS on the clean frames: 1.0-1.3 px off on the
+110 ms pairs vs 0.4-0.7 px on the others; 0.5-0.9 px on all pairs with the regular stamps).
+The OXTS samples keep their own stamps (the instants they were measured at). A missing
+Velodyne stream takes the camera stamps (the sensor facing forward triggers the camera).
 
 Poses follow the KITTI devkit's ``convertOxtsToPose``: a Mercator projection scaled by the
 latitude of the first record, ``R = Rz(yaw) Ry(pitch) Rx(roll)``, relative to the first pose.
@@ -499,6 +508,35 @@ def write_calibration(calib_dir: Path, calib: KittiCalibration) -> None:
     _write_entries(calib_dir / IMU_TO_VELO, imu)
 
 
+def regular_stamps(stamps_ns: np.ndarray, *, tolerance_ns: int = 6_000_000) -> np.ndarray:
+    """Return the least-squares evenly spaced stamps through ``stamps_ns``, if they fit.
+
+    The sync OXTS stamps of a KITTI drive are the nearest 100 Hz sample to each frame (see the
+    module docstring): the frames' own, steady instants lie within half a sample (5 ms) of
+    them (drive 0052: 5.3 ms at most, the OXTS clock jitters too). Where some stamp lies further
+    than ``tolerance_ns`` from the fitted line (a dropped
+    frame, a pause), the stamps are returned unchanged.
+
+    Args:
+        stamps_ns: (N,) int64 increasing stamps, ns.
+        tolerance_ns: Largest accepted distance of a stamp from the line, ns.
+
+    Returns:
+        (N,) int64 stamps: the fitted line rounded to ns, or ``stamps_ns`` itself.
+    """
+    stamps = np.asarray(stamps_ns, np.int64)
+    if len(stamps) < 3:
+        return stamps
+    index = np.arange(len(stamps), dtype=np.float64)
+    # Relative to the first stamp: ns since the epoch do not fit a float64 fit exactly.
+    offsets = (stamps - stamps[0]).astype(np.float64)
+    slope, intercept = np.polyfit(index, offsets, 1)
+    fitted = np.rint(intercept + slope * index).astype(np.int64) + stamps[0]
+    if np.max(np.abs(fitted - stamps)) > tolerance_ns or np.any(np.diff(fitted) <= 0):
+        return stamps
+    return fitted
+
+
 def read_timestamps(path: Path) -> np.ndarray:
     """Read a KITTI ``timestamps.txt`` (``2011-09-26 13:02:44.334218817``, UTC, one a line).
 
@@ -738,12 +776,16 @@ class KittiDrive:
             raise DataError(oxts_file, 'timestamps file not found (and no '
                             f'{camera_file.relative_to(self.drive_dir)} to fall back to)')
         if camera is None:
-            camera = oxts
-            self._warn(f'{camera_file} missing: using the OXTS timestamps for the camera')
+            camera = regular_stamps(oxts)
+            if np.array_equal(camera, oxts):
+                self._warn(f'{camera_file} missing: using the OXTS timestamps for the camera '
+                           '(not evenly spaced to within 6 ms: kept as they are)')
+            else:
+                self._warn(f'{camera_file} missing: using the least-squares regular grid '
+                           'through the OXTS timestamps for the camera')
         if velodyne is None:
-            velodyne = oxts if oxts is not None else camera
-            source = 'OXTS' if oxts is not None else 'camera'
-            self._warn(f'{velo_dir / "timestamps.txt"} missing: using the {source} timestamps '
+            velodyne = camera
+            self._warn(f'{velo_dir / "timestamps.txt"} missing: using the camera timestamps '
                        'for the Velodyne')
         if oxts is None:
             oxts = camera

@@ -17,11 +17,12 @@ pairs, on the same pixel masks for every row:
   LiDAR sees moving (sweeps t-2 / t+2 registered with the OXTS pose). Both masks come from
   the LiDAR and the pose source only, independently of every flow evaluated; they cover
   the road, not all of the static scene. ``static_lit`` (diagnostic) further drops the
-  shadowed pixels of ``static`` (grey below 3/4 of its median): the shadows of the moving
-  traffic move over the static road;
+  shadowed pixels of ``static`` (grey below 3/4 of the static road's median): the shadows
+  of the moving traffic move over the static road;
 * ``static_sunlit`` (real drives; :func:`sunlit_mask`): the pixels of ``static`` that are
   sunlit in *both* frame t and frame k. A shadow pixel is one whose grey level (mean of
-  R, G, B of the clean frame) is below 3/4 of the median grey of ``static`` in frame t; the
+  R, G, B of the clean frame) is below 3/4 of the median grey of the static road in frame t
+  (``road`` minus the moving surroundings, *before* the reference's ``valid`` cuts it); the
   shadow pixels of frame t and of frame k are united and dilated by 12 px at full
   resolution (3 px at the SR resolution), and ``static_sunlit`` is ``static`` minus that.
   Why: on drive 0052 the low sun makes the dense, slow traffic cast long shadows onto the
@@ -31,8 +32,11 @@ pairs, on the same pixel masks for every row:
   warp is penalised for the shadows' motion, not for its own errors. Excluding the
   surroundings of a shadow in either frame (t: where it is now; k: where it was or will
   be; the margin: penumbra and the shadow's motion) leaves the road pixels whose
-  appearance only the camera's motion changes. The mask comes from the clean frames t and
-  k and the LiDAR/pose masks only, never from a flow, so it is the same for every row;
+  appearance only the camera's motion changes. The shadows come from the clean frames t
+  and k and the LiDAR/pose masks only, never from a flow (an earlier version took the
+  threshold's median over ``static``, i.e. after the reference's ``valid``: on drive 0052 at
+  the SR resolution that let ~700 pixels of moving shadow into three pairs and moved ours
+  by 2.5 dB), and the mask is the same for every row;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
   ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
 
@@ -535,14 +539,17 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
                 ground[('moving', t)] = moving_mask(drive, t)
             masks[(t, k)]['road'] = masks[(t, k)]['static']
             masks[(t, k)]['static'] = masks[(t, k)]['static'] & ~ground[('moving', t)]
+            # The shadow threshold comes from the static road as the LiDAR and the pose see
+            # it, before the reference flow's validity cuts it: no flow changes a threshold.
+            road = ground[t] & ~ground[('moving', t)]
             # Diagnostic: the static road outside shadows (moving vehicles cast moving ones):
             # grey level above 3/4 of the static road's median in the clean frame t.
             gray = drive.clean[t].astype(np.float32).mean(axis=-1)
+            level = float(np.median(gray[road])) if road.any() else 0.0
             static = masks[(t, k)]['static']
-            level = float(np.median(gray[static])) if static.any() else 0.0
             masks[(t, k)]['static_lit'] = static & (gray > SHADOW_RATIO * level)
-            masks[(t, k)]['static_sunlit'] = sunlit_mask(drive.clean[t], drive.clean[k],
-                                                         static, drive.scale)
+            masks[(t, k)]['static_sunlit'] = valid & sunlit_mask(
+                drive.clean[t], drive.clean[k], road, drive.scale)
         if drive.gt is not None:
             flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
                                 drive.scale)
