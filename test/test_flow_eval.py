@@ -115,3 +115,20 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     assert result['ratio_dis_medium_over_frontend'] > 0.0
     assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
     assert result['frontend']['cpu_median_ms'] > 0.0
+
+
+def test_flow_eval_on_a_synthetic_drive_has_the_ground_truth_ceiling(tmp_path):
+    drive = tmp_path / 'drive'
+    assert cli.main(['synth', str(drive), '--frames', '7', '--seed', '5', '--no-progress']) == 0
+    out = tmp_path / 'flow.json'
+    assert cli.main(['flow-eval', str(drive), '--quick', '--frames', '1', '--json',
+                     str(out)]) == 0
+    rows = json.loads(out.read_text())['rows']
+    truth, ours, none = rows['ground-truth flow'], rows['ours'], rows['no warp']
+    # The true flow has no end-point error and bounds every flow's warp PSNR from above
+    # (up to interpolation); no warp is far below both.
+    assert truth['epe_static_median'] == pytest.approx(0.0, abs=1e-4)
+    assert ours['epe_static_median'] < 0.5
+    assert truth['psnr_static'] > none['psnr_static'] + 5.0
+    assert ours['psnr_static'] > none['psnr_static'] + 5.0
+    assert truth['psnr_static'] > ours['psnr_static'] - 0.5

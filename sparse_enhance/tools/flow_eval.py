@@ -555,6 +555,7 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
                                 drive.scale)
             masks[(t, k)]['points'] = (sparse > 0) & static & has
             masks[(t, k)]['gt_flow'] = flow
+            masks[(t, k)]['gt_valid'] = has
             masks[(t, k)]['static'] &= has
 
     def score(name: str, flow: np.ndarray, valid: np.ndarray, t: int, k: int,
@@ -623,6 +624,12 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
     for t, k in pairs:
         zero = np.zeros(drive.clean[t].shape[:2] + (2,), np.float32)
         score('no warp', zero, np.ones(zero.shape[:2], bool), t, k)
+    if drive.gt is not None:
+        # The ceiling of this protocol: even the true flow leaves occlusions, disocclusions
+        # and bilinear resampling in the warp error.
+        for t, k in pairs:
+            score('ground-truth flow', masks[(t, k)]['gt_flow'], masks[(t, k)]['gt_valid'],
+                  t, k)
 
     table = {}
     for name, acc in accs.items():
