@@ -97,7 +97,7 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     assert all('psnr_static_sunlit' in row for row in result['rows'].values())
     assert result['rows']['ours']['time_ms_median'] > 0.0
     errors = result['egomotion_errors']
-    assert set(errors) == {'paper', 'paper_zero_v0', 'velocity'}
+    assert set(errors) == {'paper', 'paper_zero_v0', 'velocity', 'velocity_measured'}
     # OXTS velocities make the velocity mode good to a few centimetres per frame.
     assert errors['velocity']['1']['trans_m_median'] < 0.05
     assert figure.stat().st_size > 10000

@@ -186,3 +186,30 @@ def test_paper_mode_levels_from_accelerometer_less_measured_acceleration():
         imu.add_velocity(stamp, [3.0 - 0.01 * i, 0.0, 0.0])
     T = imu.relative_pose(0, 1_000 * MS)
     np.testing.assert_allclose(T[:3, 3], [-2.5, 0.0, 0.0], atol=1e-6)
+
+
+@pytest.mark.parametrize('model, lateral_m', [('nonholonomic', 0.0), ('measured', 0.05)])
+def test_velocity_model_drops_the_sideslip_of_a_wheeled_vehicle(model, lateral_m):
+    # 1 s straight ahead at 2.5 m/s, the velocity sensor reporting 2 % sideways slip
+    # (KITTI's OXTS on drive 0052: 1.1 deg) and a little vertical motion.
+    imu = ImuIntegrator('velocity', velocity_model=model)
+    for i in range(11):
+        stamp = i * 100 * MS
+        imu.add_imu(stamp, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        imu.add_velocity(stamp, np.array([2.5, 0.05, 0.01]))
+    T = imu.relative_pose(0, 1000 * MS)    # T_imu1_imu0: the start as seen from the end
+    speed = float(np.linalg.norm([2.5, 0.05, 0.01]))
+    expected = [-speed, 0.0, 0.0] if model == 'nonholonomic' else [-2.5, -0.05, -0.01]
+    np.testing.assert_allclose(T[:3, 3], expected, atol=1e-9)
+    assert abs(T[1, 3]) == pytest.approx(lateral_m, abs=1e-9)
+
+
+def test_velocity_model_keeps_reversing_and_rejects_unknown_models():
+    imu = ImuIntegrator('velocity')
+    for i in range(3):
+        imu.add_imu(i * 100 * MS, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+        imu.add_velocity(i * 100 * MS, np.array([-1.0, 0.2, 0.0]))
+    T = imu.relative_pose(0, 200 * MS)
+    assert T[0, 3] == pytest.approx(0.2 * float(np.hypot(1.0, 0.2)))
+    with pytest.raises(ConfigError, match='velocity_model'):
+        ImuIntegrator('velocity', velocity_model='sideways')

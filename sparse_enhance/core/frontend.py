@@ -23,7 +23,8 @@ import numpy as np
 
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       sweep_confidence)
-from sparse_enhance.core.imu import EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES
+from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
+                                     VELOCITY_MODELS)
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import MAX_BLOCK, winners_from_pixels
 from sparse_enhance.errors import ConfigError, EgoMotionError
@@ -49,6 +50,8 @@ class FrontEndConfig:
         mode: ``'centered'`` (t-1, t+1) or ``'causal'`` (t-1, t-2).
         egomotion: ``'paper'``, ``'velocity'`` or ``'pose'`` (see core/imu.py).
         initial_velocity: Paper mode's initial velocity: ``'measured'`` or ``'zero'``.
+        velocity_model: ``'nonholonomic'`` (velocities reduced to the forward speed: wheeled
+            vehicles) or ``'measured'``; see :class:`~sparse_enhance.core.imu.ImuIntegrator`.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -75,6 +78,9 @@ class FrontEndConfig:
         'ego-motion source', choices=EGOMOTION_MODES))
     initial_velocity: str = field(default='measured', metadata=_meta(
         'paper mode initial velocity', choices=INITIAL_VELOCITIES))
+    velocity_model: str = field(default='nonholonomic', metadata=_meta(
+        'velocity measurements: nonholonomic (forward speed only: wheeled vehicles) or '
+        'measured', choices=VELOCITY_MODELS))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
@@ -193,7 +199,7 @@ class FlowFrontEnd:
         self.integrator = ImuIntegrator(
             config.egomotion, T_cam_imu=T_cam_imu, max_gap_ns=config.max_imu_gap_ns,
             max_extrapolation_ns=config.max_extrapolation_ns,
-            initial_velocity=config.initial_velocity)
+            initial_velocity=config.initial_velocity, velocity_model=config.velocity_model)
         # The buffer keeps the sweeps of the temporal frames too (centered: one ahead).
         self.sweeps = SweepBuffer(self._buffer_capacity(config.num_sweeps), self.K, self.size,
                                   self.T_cam_lidar,

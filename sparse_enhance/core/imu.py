@@ -39,6 +39,7 @@ _LOG = logging.getLogger(__name__)
 GRAVITY_M_S2 = 9.80665
 EGOMOTION_MODES = ('paper', 'velocity', 'pose')
 INITIAL_VELOCITIES = ('measured', 'zero')
+VELOCITY_MODELS = ('nonholonomic', 'measured')
 
 
 def euler_to_matrix(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -183,6 +184,14 @@ class ImuIntegrator:
             segment; samples before it are unusable) or ``'zero'``.
         history_ns: Samples older than this behind the newest one are dropped (the paper-mode
             state at the new oldest sample is kept, so integration continues).
+        velocity_model: ``'nonholonomic'`` (default): a wheeled vehicle does not slide
+            sideways or jump, so each velocity measurement is replaced by its speed along
+            the IMU's x axis (forward), ``(sign(v_x) |v|, 0, 0)``; ``'measured'``: used as
+            given (holonomic platforms, or an IMU whose x axis is not the direction of
+            travel). Why: drive 0052's OXTS reports a steady 1.1 deg rightward slip
+            (vl = -0.044 m/s at vf = 2.3 m/s) while the camera moves straight (solvePnP of
+            the LiDAR points on DIS matches: 0.1 deg); the slip made every depth flow
+            ~0.6 px off sideways (``sparse-enhance flow-eval``: +0.8 dB on the static road).
 
     Raises:
         ConfigError: On an unknown mode or initial velocity, or a non-positive limit.
@@ -190,9 +199,14 @@ class ImuIntegrator:
 
     def __init__(self, mode: str = 'paper', *, T_cam_imu: 'np.ndarray | None' = None,
                  max_gap_ns: int = 250_000_000, max_extrapolation_ns: int = 60_000_000,
-                 initial_velocity: str = 'measured', history_ns: int = 30_000_000_000) -> None:
+                 initial_velocity: str = 'measured', history_ns: int = 30_000_000_000,
+                 velocity_model: str = 'nonholonomic') -> None:
         if mode not in EGOMOTION_MODES:
             raise ConfigError(f'egomotion mode must be one of {EGOMOTION_MODES}, got {mode!r}')
+        if velocity_model not in VELOCITY_MODELS:
+            raise ConfigError(f'velocity_model must be one of {VELOCITY_MODELS}, '
+                              f'got {velocity_model!r}')
+        self.velocity_model = velocity_model
         if initial_velocity not in INITIAL_VELOCITIES:
             raise ConfigError(f'initial_velocity must be one of {INITIAL_VELOCITIES}, '
                               f'got {initial_velocity!r}')
@@ -245,12 +259,15 @@ class ImuIntegrator:
 
         Args:
             stamp_ns: Measurement time, int nanoseconds.
-            linear_m_s: (3,) linear velocity of the IMU in its own frame, m/s.
+            linear_m_s: (3,) linear velocity of the IMU in its own frame, m/s (reduced to
+                its forward speed under the ``'nonholonomic'`` velocity model).
         """
         value = np.asarray(linear_m_s, np.float64).reshape(3)
         if not np.all(np.isfinite(value)):
             _LOG.warning('velocity at %d ns has non-finite values; dropped', stamp_ns)
             return
+        if self.velocity_model == 'nonholonomic':
+            value = np.array([math.copysign(float(np.linalg.norm(value)), value[0]), 0.0, 0.0])
         self._add(self._vel, int(stamp_ns), value)
 
     def add_pose(self, stamp_ns: int, T_world_imu: np.ndarray) -> None:

@@ -224,7 +224,8 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     from sparse_enhance.errors import EgoMotionError
     modes = {'paper': {'mode': 'paper'},
              'paper_zero_v0': {'mode': 'paper', 'initial_velocity': 'zero'},
-             'velocity': {'mode': 'velocity'}}
+             'velocity': {'mode': 'velocity'},
+             'velocity_measured': {'mode': 'velocity', 'velocity_model': 'measured'}}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
@@ -455,6 +456,9 @@ def _ours_rows(ego: str, quick: bool) -> dict:
             rows[f'ours ego={mode}'] = {'egomotion': mode, **REFERENCE}
     rows['ours ego=paper v0=0'] = {'egomotion': 'paper', 'initial_velocity': 'zero',
                                    **REFERENCE}
+    # The velocity measurements as given, sideslip included (the default keeps only the
+    # forward speed: see core/imu.py's velocity_model).
+    rows['ours v measured'] = {'egomotion': ego, 'velocity_model': 'measured', **REFERENCE}
     return rows
 
 
