@@ -86,6 +86,7 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     assert rc == 0
     result = json.loads(out.read_text())
     assert result['pairs'] == 2 and result['frames_t'] == [5]
+    assert result['velocity_model'] == 'nonholonomic'
     assert set(result['rows']) == {'ours', 'ours +conf=sweeps', 'ours +conf=photometric',
                                    'ours +conf=both', 'dis_ultrafast', 'no warp'}
     for row in result['rows'].values():
@@ -97,6 +98,7 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     assert all('psnr_static_sunlit' in row for row in result['rows'].values())
     assert result['rows']['ours']['time_ms_median'] > 0.0
     errors = result['egomotion_errors']
+    # Real KITTI: the nonholonomic velocity model by default, the measured one for comparison.
     assert set(errors) == {'paper', 'paper_zero_v0', 'velocity', 'velocity_measured'}
     # OXTS velocities make the velocity mode good to a few centimetres per frame.
     assert errors['velocity']['1']['trans_m_median'] < 0.05
@@ -123,7 +125,10 @@ def test_flow_eval_on_a_synthetic_drive_has_the_ground_truth_ceiling(tmp_path):
     out = tmp_path / 'flow.json'
     assert cli.main(['flow-eval', str(drive), '--quick', '--frames', '1', '--json',
                      str(out)]) == 0
-    rows = json.loads(out.read_text())['rows']
+    result = json.loads(out.read_text())
+    rows = result['rows']
+    # Synthetic velocities are exact: used as measured.
+    assert result['velocity_model'] == 'measured'
     truth, ours, none = rows['ground-truth flow'], rows['ours'], rows['no warp']
     # The true flow has no end-point error and bounds every flow's warp PSNR from above
     # (up to interpolation); no warp is far below both.

@@ -205,7 +205,7 @@ def test_velocity_model_drops_the_sideslip_of_a_wheeled_vehicle(model, lateral_m
 
 
 def test_velocity_model_keeps_reversing_and_rejects_unknown_models():
-    imu = ImuIntegrator('velocity')
+    imu = ImuIntegrator('velocity', velocity_model='nonholonomic')
     for i in range(3):
         imu.add_imu(i * 100 * MS, np.zeros(3), np.array([0.0, 0.0, 9.81]))
         imu.add_velocity(i * 100 * MS, np.array([-1.0, 0.2, 0.0]))

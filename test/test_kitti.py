@@ -4,6 +4,7 @@ import calendar
 import dataclasses
 import filecmp
 import logging
+import math
 from pathlib import Path
 import shutil
 
@@ -128,6 +129,14 @@ def test_real_drive_timestamp_fallback_warns(kitti_drive_dir: Path,
     assert 103.2e6 < spacing.mean() < 103.6e6
     assert np.abs(drive.camera_stamps_ns - drive.oxts_stamps_ns).max() <= 6_000_000
     np.testing.assert_array_equal(drive.velodyne_stamps_ns, drive.camera_stamps_ns)
+
+
+def test_real_drive_uses_the_nonholonomic_velocity_model(kitti_drive_dir: Path) -> None:
+    drive = KittiDrive(kitti_drive_dir)
+    assert drive.velocity_model == 'nonholonomic'
+    # Why: a steady ~1.1 deg sideslip in the OXTS velocity while driving straight.
+    slips = [math.degrees(math.atan2(r.vl, r.vf)) for r in drive.oxts_records]
+    assert -1.3 < float(np.median(slips)) < -0.8
 
 
 def test_regular_stamps_recover_a_steady_clock_from_10_ms_samples() -> None:

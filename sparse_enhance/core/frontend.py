@@ -50,8 +50,8 @@ class FrontEndConfig:
         mode: ``'centered'`` (t-1, t+1) or ``'causal'`` (t-1, t-2).
         egomotion: ``'paper'``, ``'velocity'`` or ``'pose'`` (see core/imu.py).
         initial_velocity: Paper mode's initial velocity: ``'measured'`` or ``'zero'``.
-        velocity_model: ``'nonholonomic'`` (velocities reduced to the forward speed: wheeled
-            vehicles) or ``'measured'``; see :class:`~sparse_enhance.core.imu.ImuIntegrator`.
+        velocity_model: ``'measured'`` or ``'nonholonomic'`` (velocities reduced to the forward
+            speed; real KITTI); see :class:`~sparse_enhance.core.imu.ImuIntegrator`.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -78,9 +78,9 @@ class FrontEndConfig:
         'ego-motion source', choices=EGOMOTION_MODES))
     initial_velocity: str = field(default='measured', metadata=_meta(
         'paper mode initial velocity', choices=INITIAL_VELOCITIES))
-    velocity_model: str = field(default='nonholonomic', metadata=_meta(
-        'velocity measurements: nonholonomic (forward speed only: wheeled vehicles) or '
-        'measured', choices=VELOCITY_MODELS))
+    velocity_model: str = field(default='measured', metadata=_meta(
+        'velocity measurements: measured (as given) or nonholonomic (forward speed only; '
+        'real KITTI)', choices=VELOCITY_MODELS))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(

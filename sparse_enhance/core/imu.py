@@ -39,7 +39,7 @@ _LOG = logging.getLogger(__name__)
 GRAVITY_M_S2 = 9.80665
 EGOMOTION_MODES = ('paper', 'velocity', 'pose')
 INITIAL_VELOCITIES = ('measured', 'zero')
-VELOCITY_MODELS = ('nonholonomic', 'measured')
+VELOCITY_MODELS = ('measured', 'nonholonomic')
 
 
 def euler_to_matrix(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -184,14 +184,17 @@ class ImuIntegrator:
             segment; samples before it are unusable) or ``'zero'``.
         history_ns: Samples older than this behind the newest one are dropped (the paper-mode
             state at the new oldest sample is kept, so integration continues).
-        velocity_model: ``'nonholonomic'`` (default): a wheeled vehicle does not slide
-            sideways or jump, so each velocity measurement is replaced by its speed along
-            the IMU's x axis (forward), ``(sign(v_x) |v|, 0, 0)``; ``'measured'``: used as
-            given (holonomic platforms, or an IMU whose x axis is not the direction of
-            travel). Why: drive 0052's OXTS reports a steady 1.1 deg rightward slip
-            (vl = -0.044 m/s at vf = 2.3 m/s) while the camera moves straight (solvePnP of
-            the LiDAR points on DIS matches: 0.1 deg); the slip made every depth flow
-            ~0.6 px off sideways (``sparse-enhance flow-eval``: +0.8 dB on the static road).
+        velocity_model: ``'measured'`` (default): velocity measurements are used as given;
+            ``'nonholonomic'``: a wheeled vehicle does not slide sideways, so each one is
+            replaced by its speed along the IMU's x axis (forward), ``(sign(v_x) |v|, 0, 0)``
+            (for a speed-only source such as wheel odometry, or a velocity whose direction
+            is less trustworthy than its magnitude). Real KITTI: drive 0052's OXTS reports a
+            steady 1.1 deg rightward slip (vl = -0.044 m/s at vf = 2.3 m/s) that the camera
+            does not make (solvePnP of the LiDAR points on DIS: 0.1 deg); the slip moves
+            every depth flow ~0.6 px sideways, and ``'nonholonomic'`` gains 0.6-0.8 dB of
+            warp PSNR on the static road (``sparse-enhance flow-eval``). Synthetic drives
+            have exact velocities, and there ``'measured'`` is exact (lever-arm and grade
+            components make ``'nonholonomic'`` 0.5 % off).
 
     Raises:
         ConfigError: On an unknown mode or initial velocity, or a non-positive limit.
@@ -200,7 +203,7 @@ class ImuIntegrator:
     def __init__(self, mode: str = 'paper', *, T_cam_imu: 'np.ndarray | None' = None,
                  max_gap_ns: int = 250_000_000, max_extrapolation_ns: int = 60_000_000,
                  initial_velocity: str = 'measured', history_ns: int = 30_000_000_000,
-                 velocity_model: str = 'nonholonomic') -> None:
+                 velocity_model: str = 'measured') -> None:
         if mode not in EGOMOTION_MODES:
             raise ConfigError(f'egomotion mode must be one of {EGOMOTION_MODES}, got {mode!r}')
         if velocity_model not in VELOCITY_MODELS:

@@ -818,6 +818,17 @@ class KittiDrive:
     def __len__(self) -> int:
         return self.num_frames
 
+    @property
+    def velocity_model(self) -> str:
+        """The ego-motion velocity model that suits this drive's OXTS velocities.
+
+        ``'measured'`` for a synthetic drive (it has a ``ground_truth/`` folder; its OXTS
+        velocities are exact), ``'nonholonomic'`` for a real KITTI drive: the OXTS velocity
+        carries a steady sideslip the camera does not make (drive 0052: 1.1 deg; see
+        ``velocity_model`` in :class:`sparse_enhance.core.imu.ImuIntegrator`).
+        """
+        return 'measured' if (self.drive_dir / 'ground_truth').is_dir() else 'nonholonomic'
+
     def _check_index(self, index: int) -> int:
         if not 0 <= index < self.num_frames:
             raise IndexError(f'frame {index} out of range [0, {self.num_frames})')

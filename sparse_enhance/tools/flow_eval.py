@@ -141,6 +141,7 @@ class _Drive:
     scale: float
     gt: Any = None
     warnings: list = field(default_factory=list)
+    velocity_model: str = 'measured'    # the drive's (KittiDrive.velocity_model)
 
 
 def load_drive(path: Path, degrade: str) -> _Drive:
@@ -192,7 +193,7 @@ def load_drive(path: Path, degrade: str) -> _Drive:
                   T_cam_velo=calib.T_cam2_velo, T_cam_imu=calib.T_cam2_imu,
                   scans=[drive.scan(i) for i in range(drive.num_frames)], inputs=inputs,
                   clean=clean, scale=width / images[0].shape[1], gt=gt,
-                  warnings=list(drive.warnings))
+                  warnings=list(drive.warnings), velocity_model=drive.velocity_model)
 
 
 def feed_egomotion(target: Any, drive: _Drive) -> None:
@@ -225,7 +226,8 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     modes = {'paper': {'mode': 'paper'},
              'paper_zero_v0': {'mode': 'paper', 'initial_velocity': 'zero'},
              'velocity': {'mode': 'velocity'},
-             'velocity_measured': {'mode': 'velocity', 'velocity_model': 'measured'}}
+             f'velocity_{_other_model(drive)}': {'mode': 'velocity',
+                                                 'velocity_model': _other_model(drive)}}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
@@ -233,7 +235,7 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     out: dict[str, Any] = {}
     for name, kwargs in modes.items():
         mode = kwargs.pop('mode')
-        integrator = ImuIntegrator(mode, **kwargs)
+        integrator = ImuIntegrator(mode, **{'velocity_model': drive.velocity_model, **kwargs})
         feed_egomotion(integrator, replace(drive, pose_ns=np.zeros(0), T_world_imu=[]))
         out[name] = {}
         for span in spans:
@@ -442,7 +444,11 @@ def _in_bounds(flow: np.ndarray) -> np.ndarray:
     return (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
 
 
-def _ours_rows(ego: str, quick: bool) -> dict:
+def _other_model(drive: _Drive) -> str:
+    return 'measured' if drive.velocity_model == 'nonholonomic' else 'nonholonomic'
+
+
+def _ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
     """Row name -> FrontEndConfig keyword arguments (confidence rows are separate)."""
     rows = {'ours': {'egomotion': ego, **REFERENCE}}
     if quick:
@@ -456,9 +462,9 @@ def _ours_rows(ego: str, quick: bool) -> dict:
             rows[f'ours ego={mode}'] = {'egomotion': mode, **REFERENCE}
     rows['ours ego=paper v0=0'] = {'egomotion': 'paper', 'initial_velocity': 'zero',
                                    **REFERENCE}
-    # The velocity measurements as given, sideslip included (the default keeps only the
-    # forward speed: see core/imu.py's velocity_model).
-    rows['ours v measured'] = {'egomotion': ego, 'velocity_model': 'measured', **REFERENCE}
+    # The other velocity model than the drive's (see KittiDrive.velocity_model).
+    rows[f'ours v {other_model}'] = {'egomotion': ego, 'velocity_model': other_model,
+                                     **REFERENCE}
     return rows
 
 
@@ -467,7 +473,8 @@ def _run_front_end(drive: _Drive, kwargs: dict, frames: list[int], confidence: s
     """Run one front-end configuration; return {(t, k): FlowResult} and per-frame times."""
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     from sparse_enhance.errors import EgoMotionError
-    config = FrontEndConfig(confidence=confidence, **kwargs)
+    config = FrontEndConfig(confidence=confidence,
+                            **{'velocity_model': drive.velocity_model, **kwargs})
     fe = FlowFrontEnd(config, drive.K, drive.size, drive.T_cam_velo, drive.T_cam_imu)
     feed_egomotion(fe, drive)
     results, times, fed = {}, [], 0
@@ -593,7 +600,7 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             for mask_name in ('points', 'static'):
                 acc.epe.setdefault(mask_name, []).append(epe[m[mask_name] & ok])
 
-    rows = _ours_rows(egomotion, quick)
+    rows = _ours_rows(egomotion, quick, _other_model(drive))
     cached = {'ours': (reference, ref_times)}
     for name, kwargs in progress(list(rows.items())):
         results, times = cached.get(name) or _run_front_end(drive, kwargs, usable, 'none')
@@ -647,7 +654,8 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
                                'points')
                   if name in masks[pairs[0]]}
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
-            'egomotion_reference': egomotion, 'size': list(drive.size),
+            'egomotion_reference': egomotion, 'velocity_model': drive.velocity_model,
+            'size': list(drive.size),
             'frames_t': usable, 'pairs': len(pairs), 'imu_rate_hz': _rate(drive.imu_ns),
             'mask_fraction_of_image': mask_stats, 'rows': table,
             'egomotion_errors': egomotion_errors(drive), 'warnings': drive.warnings}
@@ -757,6 +765,8 @@ def format_table(result: dict) -> str:
         lines.append(line)
     if road:
         lines.extend(_LEGEND_REAL)
+    lines.append(f'velocity model of the ours rows: {result["velocity_model"]} '
+                 '(KittiDrive.velocity_model)')
     lines.append('ego-motion error vs ' + ('ground truth' if synthetic else 'OXTS pose')
                  + f' (IMU at {result["imu_rate_hz"]:.0f} Hz), per frame pair span:')
     for mode, spans in result['egomotion_errors'].items():
