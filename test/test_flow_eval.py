@@ -110,13 +110,17 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
 def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     out = tmp_path / 'bench.json'
     rc = cli.main(['bench', 'flow', '--data', str(kitti_drive_dir), '--repeat', '1',
-                   '--frames', '2', '--json', str(out)])
+                   '--frames', '2', '--json', str(out), '--profile'])
     assert rc == 0
     result = json.loads(out.read_text())
     assert result['frontend']['frames'] == 2 and result['size'] == [1242, 375]
     assert result['ratio_dis_medium_over_frontend'] > 0.0
     assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
     assert result['frontend']['cpu_median_ms'] > 0.0
+    # The profile names where the time goes: OpenCV's remap is among the costliest calls.
+    names = [name for name, ms in result['profile']]
+    assert len(names) == 12 and all(ms >= 0.0 for _, ms in result['profile'])
+    assert any('remap' in name for name in names)
 
 
 def test_flow_eval_on_a_synthetic_drive_has_the_ground_truth_ceiling(tmp_path):

@@ -58,6 +58,10 @@ def add_flow_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--frames', type=int, default=None,
                         help='time at most this many frames t per pass (default all)')
     parser.add_argument('--json', type=Path, help='write the timings to this JSON file')
+    parser.add_argument('--profile', action='store_true',
+                        help='also profile the front-end (cProfile) and print where its time '
+                             'goes, per frame (the profiler slows it down: timings above are '
+                             'from the unprofiled calls)')
 
 
 def _stats(times_ms: list, cpu_ms: 'list | None' = None) -> dict:
@@ -69,7 +73,8 @@ def _stats(times_ms: list, cpu_ms: 'list | None' = None) -> dict:
     return stats
 
 
-def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict:
+def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
+               profile: bool = False) -> dict:
     """Time the whole front-end and OpenCV DIS on the same frames, interleaved.
 
     Per frame t the front-end registers 5 sweeps, projects them, z-buffers, fills 3 x 3 blocks
@@ -82,6 +87,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
         data: KITTI drive folder.
         repeat: Passes over the drive.
         frames: Time at most this many frames per pass.
+        profile: Also run the front-end once more per frame under cProfile and report the
+            functions with the most own time (``profile``: [name, ms per frame]).
 
     Returns:
         JSON-ready timings.
@@ -109,6 +116,14 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
     times: dict[str, list] = {name: [] for name in list(configs) + list(dis)}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
+    profiler = None
+    if profile:
+        import cProfile
+        profiler = cProfile.Profile()
+        profiled = FlowFrontEnd(configs['frontend'], drive.K, drive.size, drive.T_cam_velo,
+                                drive.T_cam_imu)
+        feed_egomotion(profiled, drive)
+    profiled_frames = 0
     for _ in range(repeat):
         fronts = {}
         for name, config in configs.items():
@@ -116,7 +131,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
                                         drive.T_cam_imu)
             feed_egomotion(fronts[name], drive)
         for i in range(n):
-            for fe in fronts.values():
+            for fe in list(fronts.values()) + ([profiled] if profiler and _ == 0 else []):
                 fe.add_sweep(int(drive.velo_ns[i]), drive.scans[i])
             t = i - 1
             if t < 1:
@@ -130,6 +145,12 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
                 times[name].append((time.perf_counter() - start) * 1e3)
                 cpu[name].append((time.process_time() - start_cpu) * 1e3)
             points.append(out.num_points)
+            if profiler is not None and _ == 0:
+                profiler.enable()
+                profiled.process(stamps[1], images[1], [(stamps[0], images[0]),
+                                                        (stamps[2], images[2])])
+                profiler.disable()
+                profiled_frames += 1
             for name, flow_engine in dis.items():
                 start, start_cpu = time.perf_counter(), time.process_time()
                 gray = [cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]
@@ -143,6 +164,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
                               'cv2_threads': cv2.getNumThreads(), 'cpus': os.cpu_count()}
     for name, values in times.items():
         result[name] = _stats(values, cpu[name])
+    if profiler is not None and profiled_frames:
+        result['profile'] = _top_functions(profiler, profiled_frames)
     for name in dis:
         result[f'ratio_{name}_over_frontend'] = (result[name]['median_ms']
                                                  / result['frontend']['median_ms'])
@@ -151,10 +174,19 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None) -> dict
     return result
 
 
+def _top_functions(profiler: Any, frames: int, count: int = 12) -> list:
+    """Return [[function, own ms per frame], ...] of the ``count`` costliest functions."""
+    import pstats
+    stats = pstats.Stats(profiler).stats    # {(file, line, name): (cc, nc, tt, ct, callers)}
+    rows = sorted(((tt, f'{Path(file).name}:{line}({name})' if line else name)
+                   for (file, line, name), (_, _, tt, _, _) in stats.items()), reverse=True)
+    return [[name, 1e3 * tt / frames] for tt, name in rows[:count]]
+
+
 def run_flow_bench(args: argparse.Namespace) -> int:
     """Run ``bench flow`` and print the table."""
     data = args.data if args.data is not None else default_drive()
-    result = flow_bench(data, args.repeat, args.frames)
+    result = flow_bench(data, args.repeat, args.frames, profile=args.profile)
     width, height = result['size']
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
@@ -167,6 +199,10 @@ def run_flow_bench(args: argparse.Namespace) -> int:
           f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x '
           f'(CPU time: {result["cpu_ratio_dis_medium_over_frontend"]:.1f}x, '
           f'{result["cpu_ratio_dis_ultrafast_over_frontend"]:.1f}x)')
+    if 'profile' in result:
+        print('  where the front-end\'s time goes (cProfile, own time per frame, profiled run):')
+        for name, ms in result['profile']:
+            print(f'    {ms:7.2f} ms  {name}')
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + '\n')
