@@ -200,7 +200,7 @@ def run_flow_bench(args: argparse.Namespace) -> int:
           f'(CPU time: {result["cpu_ratio_dis_medium_over_frontend"]:.1f}x, '
           f'{result["cpu_ratio_dis_ultrafast_over_frontend"]:.1f}x)')
     if 'profile' in result:
-        print('  where the front-end\'s time goes (cProfile, own time per frame, profiled run):')
+        print("  where the front-end's time goes (cProfile, own time per frame, profiled run):")
         for name, ms in result['profile']:
             print(f'    {ms:7.2f} ms  {name}')
     if args.json:
