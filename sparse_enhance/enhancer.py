@@ -459,6 +459,9 @@ class Enhancer:
         self.net = net.to(self.device).eval()
         self.input_mode = getattr(self.net, 'inputs', 'flow')
         self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
+        from sparse_enhance.data.training import fill_settings
+        # The depth-flow fill the weights were trained with (core.fill; none for older ones).
+        self.fill = fill_settings(self.weights_metadata.get('config') or {})
         self._factory = front_end_factory or default_front_end
         if warp is None:
             from sparse_enhance.core.warp import backward_warp
@@ -751,6 +754,7 @@ class Enhancer:
         confidence = np.zeros((slots, h, w), np.float32)
         depth = None if fallback else sparse_depth
         first_flow = None
+        from sparse_enhance.core.fill import densify
         if not fallback and self.input_mode != 'none':
             # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
             it = iter(zip(temporal, results))
@@ -765,8 +769,14 @@ class Enhancer:
                         warped[slot], m = done, valid
                     else:
                         warped[slot], m = self._warp(n_frame.image, flow, valid)
-                    mask[slot] = m
                     confidence[slot] = np.where(m, conf, 0.0)
+                    if self.fill['fill'] != 'none' and hasattr(result, 'T_camk_camt'):
+                        m = np.array(m, bool)
+                        densify(current, n_frame.image, warped[slot], m, confidence[slot],
+                                result.depth, result.T_camk_camt, self.camera.K,
+                                mode=self.fill['fill'],
+                                fill_confidence=self.fill['fill_confidence'])
+                    mask[slot] = m
                     if first_flow is None:
                         first_flow = flow
         coverage = float(mask.mean()) if not fallback else 0.0

@@ -409,3 +409,37 @@ def test_warm_up_runs_the_net_at_the_expected_input_size():
     assert enh.warm_up() >= 0.0
     assert net.last['current'].shape == (1, 3, 93, 310)
     assert net.last['warped'].shape == (1, 2, 3, 93, 310)
+
+
+@pytest.mark.parametrize('fill', ['none', 'rotation'])
+def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill):
+    from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
+    from sparse_enhance.data import degrade
+    from sparse_enhance.data.kitti import KittiDrive
+    drive = KittiDrive(kitti_drive_dir)
+    cal = drive.calib
+    cam = CameraModel(K=cal.K, size=cal.image_size, T_cam_lidar=cal.T_cam2_velo,
+                      T_cam_imu=cal.T_cam2_imu)
+    net = RecordingNet()
+    enh = Enhancer(EnhancerConfig.for_task('denoise', mode='centered'), cam, net=net)
+    enh.fill = {'fill': fill, 'fill_confidence': 0.5}
+    outs = []
+    for i in range(3):
+        sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
+        enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
+                    sample.orientation_xyzw)
+        enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
+        enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
+        enh.add_frame(int(drive.camera_stamps_ns[i]), degrade.degrade(drive.image(i), 'denoise'))
+        outs += enh.poll()
+    middle = outs[1]
+    assert middle.fallback == ''
+    mask = net.last['mask'][0, :, 0].numpy()
+    confidence = net.last['confidence'][0, :, 0].numpy()
+    top = mask[:, :60]   # rows above the LiDAR's field of view
+    if fill == 'none':
+        assert middle.flow_coverage < 0.8 and top.max() == 0
+    else:
+        # Filled pixels: a flow and a confidence of at most fill_confidence.
+        assert middle.flow_coverage > 0.9 and top.mean() > 0.9
+        assert confidence[:, :60][top > 0].max() <= 0.5 + 1e-6

@@ -167,3 +167,19 @@ def test_temporal_blend_adds_masked_warped_frames():
     expected = cur + 0.25 * mask[:, 0] * (warped[:, 0] - cur) + 0.5 * mask[:, 1] * (
         warped[:, 1] - cur)
     np.testing.assert_allclose(out.numpy(), expected.clamp(0, 1).numpy(), atol=1e-5, rtol=0)
+
+
+def test_confidence_gate_blends_by_confidence():
+    torch.manual_seed(0)
+    net = build_net('deblur', 'ours_m', blend_gate='confidence', **TINY).eval()
+    with torch.no_grad():
+        net.tail.bias[-2:] = torch.tensor([0.25, 0.5])
+    inputs = _inputs(height=16, width=20)
+    with torch.no_grad():
+        out = net(**inputs)
+    cur, warped, conf = inputs['current'], inputs['warped'], inputs['confidence']
+    expected = cur + 0.25 * conf[:, 0] * (warped[:, 0] - cur) + 0.5 * conf[:, 1] * (
+        warped[:, 1] - cur)
+    np.testing.assert_allclose(out.numpy(), expected.clamp(0, 1).numpy(), atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match='blend_gate'):
+        build_net('denoise', 'ours_m', blend_gate='depth', **TINY)

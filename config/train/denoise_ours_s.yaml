@@ -13,6 +13,11 @@ drive_frames: [0, 10]
 val_fraction: 0.15
 egomotion: paper
 mode: centered
+# Pixels without a LiDAR block get a flow from the propagated depth (core/fill.py; 'rotation':
+# infinitely far above the LiDAR band), confidence <= 0.5; the blend follows the confidence.
+fill: rotation
+fill_confidence: 0.5
+arch_kwargs: {blend_gate: confidence}
 steps: 800
 batch_size: 8
 crop: [96, 96]

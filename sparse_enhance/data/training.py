@@ -9,8 +9,9 @@ network input contract (sparse_enhance/nets/__init__.py) are stored with the cle
 one ``.npz`` per sample under a cache folder, so that epochs only read and crop.
 
 Flow sources: ``'depth'`` (the paper's depth flow, Ours-S / Ours-M, with ``num_sweeps`` and
-``block_size``), ``'dis'`` (OpenCV DIS optical flow between the degraded frames, confidence 1
-where the flow lands inside frame k), ``'none'`` (single-frame and VEFusion, which need no
+``block_size``; optionally completed by ``core.fill`` where no LiDAR block covers a pixel),
+``'dis'`` (OpenCV DIS optical flow between the degraded frames, confidence 1 where the flow
+lands inside frame k), ``'none'`` (single-frame and VEFusion, which need no
 warp; the sparse depth of the merged sweeps is stored for VEFusion all the same).
 
 Arrays of a sample (h x w: the degraded input size; H x W: the target size)::
@@ -44,6 +45,10 @@ FLOW_SOURCES = ('depth', 'dis', 'none')
 #: Depth normalisation of the network input contract.
 DEPTH_SCALE_M = 80.0
 SAMPLE_VERSION = 1
+#: Version of core.fill's output, part of the cache key of filled samples.
+FILL_VERSION = 1
+#: Methods whose samples use the depth flow (and so its fill).
+DEPTH_FLOW_VARIANTS = ('ours_s', 'ours_m')
 _KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
 
 
@@ -61,6 +66,9 @@ class SampleSpec:
         seed: Seed of the degradations (one stream per sample, from (seed, frame)).
         evaluation: Use the evaluation degradations (fixed blur / noise sigma, see
             data/degrade.py) instead of the training ranges, for ``eval`` and validation.
+        fill: Depth flow only: how pixels without a LiDAR block get a flow
+            (``core.fill``): ``'none'`` (they stay invalid), ``'rotation'`` or ``'column'``.
+        fill_confidence: Largest confidence of a filled pixel (``core.fill.densify``).
     """
 
     task: str
@@ -71,8 +79,15 @@ class SampleSpec:
     mode: str = 'centered'
     seed: int = 0
     evaluation: bool = False
+    fill: str = 'none'
+    fill_confidence: float = 0.5
 
     def __post_init__(self) -> None:
+        from sparse_enhance.core.fill import FILL_MODES
+        if self.fill not in FILL_MODES:
+            raise ConfigError(f'fill must be one of {FILL_MODES}, got {self.fill!r}')
+        if not 0.0 <= self.fill_confidence <= 1.0:
+            raise ConfigError(f'fill_confidence must be in [0, 1], got {self.fill_confidence}')
         if self.task not in deg.TASKS:
             raise ConfigError(f'task must be one of {deg.TASKS}, got {self.task!r}')
         if self.flow not in FLOW_SOURCES:
@@ -91,9 +106,37 @@ class SampleSpec:
 
     def key(self, drive_dir: Path) -> str:
         """Return a short stable hash of this spec and a drive folder (the cache folder name)."""
+        fields = dataclasses.asdict(self)
+        if self.fill == 'none':
+            # Samples without a fill keep the keys they had before the fill existed.
+            del fields['fill'], fields['fill_confidence']
+        else:
+            fields['fill_version'] = FILL_VERSION
         text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
-                           **dataclasses.asdict(self)}, sort_keys=True)
+                           **fields}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def fill_settings(config: Dict) -> Dict:
+    """Return the :class:`SampleSpec` fill arguments of a training config.
+
+    Only the depth-flow variants (``ours_s``, ``ours_m``) fill; other variants, and configs
+    written before the fill existed, give ``fill='none'``.
+
+    Args:
+        config: A training config as a dict (``tools.train.TrainConfig`` fields; also the
+            ``config`` entry of a weights file's metadata).
+
+    Returns:
+        ``{'fill': ..., 'fill_confidence': ...}``.
+    """
+    fill = config.get('fill') or 'none'
+    confidence = config.get('fill_confidence')
+    if config.get('variant') not in DEPTH_FLOW_VARIANTS:
+        fill = 'none'
+    if fill == 'none' or confidence is None:
+        confidence = SampleSpec.fill_confidence
+    return {'fill': fill, 'fill_confidence': float(confidence)}
 
 
 def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
@@ -175,11 +218,13 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         frames: Indices of the frames t to use (default: every frame whose temporal frames
             exist). Frames without ego-motion are skipped with a warning.
         timings: If given, the seconds of the depth front-end's ``process`` call (flows,
-            warps, sparse depth) of each yielded sample are appended to it (for ``eval``).
+            warps, sparse depth) and of the fill of each yielded sample are appended to it
+            (for ``eval``).
 
     Yields:
         One dict of arrays per sample (see the module docstring).
     """
+    from sparse_enhance.core.fill import densify
     from sparse_enhance.core.warp import backward_warp
     offsets = spec.offsets
     lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
@@ -220,6 +265,13 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
             if spec.flow == 'depth':
                 warped[k], mask[k] = result.warped, result.valid
                 confidence[k] = np.where(result.valid, result.confidence, 0.0)
+                if spec.fill != 'none':
+                    start = time.perf_counter()
+                    densify(current, image_k, warped[k], mask[k], confidence[k], result.depth,
+                            result.T_camk_camt, K, mode=spec.fill,
+                            fill_confidence=spec.fill_confidence)
+                    if timings is not None:
+                        timings[-1] += time.perf_counter() - start
             elif spec.flow == 'dis':
                 flow, valid = dis_flow(current, image_k)
                 warped[k], mask[k] = backward_warp(image_k, flow, valid)

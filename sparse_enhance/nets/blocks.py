@@ -16,6 +16,10 @@ from torch import nn
 import torch.nn.functional as F
 
 
+#: What can switch the temporal blend per pixel (EnhancementNet's ``blend_gate``).
+BLEND_GATES = ('mask', 'confidence')
+
+
 def conv3x3(in_channels: int, out_channels: int) -> nn.Conv2d:
     """Return a 3x3 convolution with 'same' zero padding and a bias.
 
@@ -246,15 +250,23 @@ class EnhancementNet(nn.Module):
             sum_k a_k * mask_k * (WF_k - F_t), a per-pixel blend of the aligned frames (zero at
             initialisation), which a small net at 1/4 resolution cannot easily learn through
             its patch embedding.
+        blend_gate: What switches the blend per pixel: ``'mask'`` (the warp validity; the
+            default, as the first shipped weights were trained) or ``'confidence'`` (the
+            flow confidence, 0 where invalid, so that pixels the confidence cues reject, such
+            as moving objects, and low-confidence filled pixels blend less).
     """
 
     def __init__(self, *, inputs: str, features: int, scale: int, upscale: int,
-                 num_temporal: int = 2, temporal_blend: bool = False) -> None:
+                 num_temporal: int = 2, temporal_blend: bool = False,
+                 blend_gate: str = 'mask') -> None:
         super().__init__()
         if inputs not in INPUT_MODES:
             raise ValueError(f'inputs must be one of {INPUT_MODES}, got {inputs!r}')
         if num_temporal < 1:
             raise ValueError(f'num_temporal must be >= 1, got {num_temporal}')
+        if blend_gate not in BLEND_GATES:
+            raise ValueError(f'blend_gate must be one of {BLEND_GATES}, got {blend_gate!r}')
+        self.blend_gate = blend_gate
         self.inputs = inputs
         self.features = features
         self.scale = scale
@@ -317,7 +329,8 @@ class EnhancementNet(nn.Module):
                 weights = F.interpolate(residual[:, 3 * self.scale ** 2:],
                                         scale_factor=self.scale, mode='bilinear',
                                         align_corners=False)[..., :height, :width]
-                gate = weights[:, :, None] * mask.to(current.dtype)  # (B, T, 1, h, w)
+                switch = confidence if self.blend_gate == 'confidence' else mask
+                gate = weights[:, :, None] * switch.to(current.dtype)  # (B, T, 1, h, w)
                 out = out + (gate * (warped - current[:, None])).sum(dim=1)
         if not self.training:
             out = out.clamp(0.0, 1.0)

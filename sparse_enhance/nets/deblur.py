@@ -58,11 +58,14 @@ class DeblurNet(EnhancementNet):
         num_temporal: Temporal frames (default 2).
         temporal_blend: Add the per-pixel blend of the warped frames (default True; used by
             'flow' inputs only, see EnhancementNet).
+        blend_gate: 'mask' (default) or 'confidence' switches the blend per pixel (see
+            EnhancementNet).
     """
 
     def __init__(self, inputs: str = 'flow', features: int = 32, scale: int = 4,
                  growth: int = 16, num_layers: int = 2, num_temporal: int = 2,
-                 temporal_blend: bool = True) -> None:
+                 temporal_blend: bool = True, blend_gate: str = 'mask') -> None:
         super().__init__(inputs=inputs, features=features, scale=scale, upscale=1,
-                         num_temporal=num_temporal, temporal_blend=temporal_blend)
+                         num_temporal=num_temporal, temporal_blend=temporal_blend,
+                         blend_gate=blend_gate)
         self.backend = DeblurBackend(features, growth, num_layers)

@@ -221,7 +221,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     from sparse_enhance.core.warp import backward_warp
     from sparse_enhance.data import degrade as deg
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.data.training import build_samples, dis_flow, SampleSpec
+    from sparse_enhance.data.training import build_samples, dis_flow, fill_settings, SampleSpec
     from sparse_enhance.errors import ConfigError, DataError
     from sparse_enhance.nets import (build_net, DEFAULT_BLOCK_SIZE, DEFAULT_NUM_SWEEPS,
                                      load_weights, TASKS, weights_path)
@@ -261,6 +261,9 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
                 int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
 
     sweeps_m, block_m = setting('ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
+    # The depth-flow fill Ours-M was trained with (none for older weights); it changes only
+    # the warp inputs, which single-frame, VEFusion and DIS-flow do not read from the samples.
+    fill = fill_settings({'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})})
     vef_setting = (setting('vefusion', DEFAULT_NUM_SWEEPS['vefusion'])[0], block_m)
     main_setting = (sweeps_m, block_m)
 
@@ -408,7 +411,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     streams = []
     for used in settings:
         spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
-                          seed=seed, evaluation=True)
+                          seed=seed, evaluation=True, **fill)
         timings: List[float] = []
         streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():

@@ -74,6 +74,10 @@ class TrainConfig:
         block_size: Blocked-warp block (default: 3 for SR, 7 otherwise).
         egomotion: Ego-motion source of the front-end ('paper', 'velocity', 'pose').
         mode: 'centered' or 'causal' temporal frames.
+        fill: Depth-flow variants only: fill of the pixels without a LiDAR block
+            (``core.fill``: 'none', 'rotation' or 'column'); eval and the node read it from
+            the weights' metadata.
+        fill_confidence: Largest confidence of a filled pixel.
         arch_kwargs: Extra network arguments (e.g. ``{features: 24}``).
         steps: Optimisation steps.
         batch_size: Crops per step (per process).
@@ -102,6 +106,8 @@ class TrainConfig:
     block_size: Optional[int] = None
     egomotion: str = 'paper'
     mode: str = 'centered'
+    fill: str = 'none'
+    fill_confidence: float = 0.5
     arch_kwargs: Dict[str, Any] = field(default_factory=dict)
     steps: int = 2000
     batch_size: int = 8
@@ -133,6 +139,9 @@ class TrainConfig:
         need(self.egomotion in ('paper', 'velocity', 'pose'),
              f"egomotion must be 'paper', 'velocity' or 'pose', got {self.egomotion!r}")
         need(self.mode in ('centered', 'causal'), f'bad mode {self.mode!r}')
+        need(self.fill in ('none', 'rotation', 'column'),
+             f"fill must be 'none', 'rotation' or 'column', got {self.fill!r}")
+        need(0.0 <= self.fill_confidence <= 1.0, 'fill_confidence must be in [0, 1]')
         need(self.steps >= 1 and self.batch_size >= 1, 'steps and batch_size must be >= 1')
         need(len(self.crop) == 2 and min(self.crop) >= 8, 'crop must be [height, width] >= 8')
         need(self.lr > 0 and 0 <= self.lr_min <= self.lr, 'need lr > 0 and 0 <= lr_min <= lr')
@@ -242,7 +251,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
     """
     import numpy as np
 
-    from sparse_enhance.data.training import cache_samples, SampleSpec
+    from sparse_enhance.data.training import cache_samples, fill_settings, SampleSpec
     from sparse_enhance.errors import ConfigError
     cache = Path(os.path.expanduser(config.cache_dir))
     drives = [Path(d) for d in config.drives]
@@ -256,7 +265,8 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
         drives.append(drive)
     spec = SampleSpec(config.task, flow=_FLOW_OF_VARIANT[config.variant],
                       num_sweeps=config.num_sweeps, block_size=config.block_size,
-                      egomotion=config.egomotion, mode=config.mode, seed=config.seed)
+                      egomotion=config.egomotion, mode=config.mode, seed=config.seed,
+                      **fill_settings(dataclasses.asdict(config)))
     train, val = [], []
     for drive in drives:
         frames = None

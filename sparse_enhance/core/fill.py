@@ -1,0 +1,250 @@
+"""Dense fill of the depth flow where no LiDAR block covers a pixel.
+
+The blocked depth of :class:`~sparse_enhance.core.frontend.FlowResult` covers only the LiDAR
+band (on KITTI about half of the image: the HDL-64 sees nothing above ~2 degrees up). This
+module gives the uncovered pixels a flow from a propagated depth, computed at a coarse
+resolution (``1/scale``) and bilinearly upsampled:
+
+1. the blocked depth is averaged per ``scale x scale`` cell and inverted (rho = 1 / z);
+2. empty cells take the inverse depth of the nearest covered cell in their column, searched
+   upwards from below and, above the band, the topmost one (``'column'``), or are set to
+   rho = 0, infinite depth (``'rotation'``, the pure-rotation homography ``K R K^-1``);
+   columns without any point get rho = 0 in both;
+3. Eq. 1 in inverse depth, ``p_k ~ K (R K^-1 p_t + t rho)``, gives the flow of every cell.
+
+Filled pixels are flagged by their own mask, so a caller can give them a lower confidence than
+the LiDAR pixels and a network can tell the two apart. No ROS; numpy and OpenCV only.
+"""
+
+from dataclasses import dataclass
+from typing import Tuple
+
+import cv2
+import numpy as np
+
+FILL_MODES = ('none', 'rotation', 'column')
+
+
+@dataclass(frozen=True)
+class FilledFlow:
+    """The fill of one temporal frame k (all on frame t's pixel grid).
+
+    Attributes:
+        flow: (H, W, 2) float32 (dx, dy) of the filled pixels, 0 elsewhere.
+        mask: (H, W) bool, true on pixels without a LiDAR block whose filled flow lands
+            inside frame k.
+    """
+
+    flow: np.ndarray
+    mask: np.ndarray
+
+
+def coarse_size(size: Tuple[int, int], scale: int) -> Tuple[int, int]:
+    """Return the (width, height) of the coarse grid of an image: ceil(size / scale)."""
+    return -(-int(size[0]) // scale), -(-int(size[1]) // scale)
+
+
+def coarse_inverse_depth(depth: np.ndarray, scale: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Average a blocked depth image over coarse cells as inverse depth.
+
+    The grid has :func:`coarse_size` cells; a cell covers ``H / h`` x ``W / w`` pixels (area
+    averaging, ``cv2.INTER_AREA``), so cell (i, j) is centred on the image point
+    ``((j + 0.5) W / w - 0.5, (i + 0.5) H / h - 0.5)``.
+
+    Args:
+        depth: (H, W) float32 depth in frame t, m, 0 where no point covers the pixel.
+        scale: About how many pixels a cell spans (>= 1).
+
+    Returns:
+        ``(rho, known)``: (h, w) float32 inverse of the mean depth of the covered pixels of
+        each cell (1/m, 0 where none) and bool, true where a cell has a covered pixel.
+    """
+    height, width = depth.shape
+    wc, hc = coarse_size((width, height), scale)
+    depth = np.ascontiguousarray(depth, np.float32)
+    covered = cv2.threshold(depth, 0.0, 1.0, cv2.THRESH_BINARY)[1]
+    # Cell means of depth * covered and of covered: the covered pixels' mean depth, whose
+    # inverse is the cell's inverse depth (no full-resolution division).
+    mean_depth = cv2.resize(depth * covered, (wc, hc), interpolation=cv2.INTER_AREA)
+    share = cv2.resize(covered, (wc, hc), interpolation=cv2.INTER_AREA)
+    known = (share > 0) & (mean_depth > 0)
+    rho = np.divide(share, mean_depth, out=np.zeros_like(share), where=known)
+    return rho, known
+
+
+def propagate_inverse_depth(rho: np.ndarray, known: np.ndarray, mode: str) -> np.ndarray:
+    """Fill the unknown cells of a coarse inverse-depth map.
+
+    Args:
+        rho: (h, w) float32 inverse depth, 1/m (ignored where not ``known``).
+        known: (h, w) bool.
+        mode: ``'column'``: an unknown cell takes the nearest known cell below it in its
+            column, or above the topmost known cell that cell's value (vertical structures
+            and the road continue); ``'rotation'``: unknown cells inside or below a column's
+            known span take the nearest known cell above them (holes of the band), cells
+            above the band get 0 (infinitely far).  Columns with no known cell get 0 in both.
+
+    Returns:
+        (h, w) float32 inverse depth, 1/m, equal to ``rho`` where ``known``.
+
+    Raises:
+        ValueError: Unknown mode.
+    """
+    if mode not in ('rotation', 'column'):
+        raise ValueError(f"mode must be 'rotation' or 'column', got {mode!r}")
+    h, w = rho.shape
+    rows = np.arange(h)[:, None]
+    cols = np.arange(w)[None, :]
+    # Nearest known row at or above each cell (-1: none), and at or below (h: none).
+    above = np.maximum.accumulate(np.where(known, rows, -1), axis=0)
+    below = np.minimum.accumulate(np.where(known, rows, h)[::-1], axis=0)[::-1]
+    if mode == 'column':
+        source = np.where(below < h, below, above)
+    else:
+        source = np.where(above >= 0, above, h)
+    has = (source >= 0) & (source < h)
+    picked = rho[np.clip(source, 0, h - 1), np.broadcast_to(cols, (h, w))]
+    out = np.where(known, rho, np.where(has, picked, np.float32(0.0)))
+    return out.astype(np.float32, copy=False)
+
+
+def inverse_depth_flow(rho: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
+                       cell: Tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """Flow of every pixel of an inverse-depth map (Eq. 1 with rho = 1 / z).
+
+    Pixel (i, j) of the map stands for the image point ``((j + 0.5) * cw - 0.5,
+    (i + 0.5) * ch - 0.5)``, the centre of a ``cw x ch`` cell (cell = (1, 1): the pixel).
+
+    Args:
+        rho: (h, w) float32 inverse depth in frame t, 1/m (0: infinitely far).
+        T_camk_camt: (4, 4) float64 pose, maps frame t points into frame k.
+        K: (3, 3) float64 intrinsics of the full-resolution image.
+        cell: (cw, ch) cell size of the map in image pixels.
+
+    Returns:
+        (h, w, 2) float32 flow (dx, dy) in image pixels; points behind camera k get a flow
+        that sends them outside any image (1e6 px).
+    """
+    h, w = rho.shape
+    u = ((np.arange(w, dtype=np.float64) + 0.5) * cell[0] - 0.5)[None, :]
+    v = ((np.arange(h, dtype=np.float64) + 0.5) * cell[1] - 0.5)[:, None]
+    T = np.asarray(T_camk_camt, np.float64)
+    K = np.asarray(K, np.float64)
+    H = K @ T[:3, :3] @ np.linalg.inv(K)
+    e = K @ T[:3, 3]
+    r = rho.astype(np.float64)
+    x = H[0, 0] * u + H[0, 1] * v + H[0, 2] + e[0] * r
+    y = H[1, 0] * u + H[1, 1] * v + H[1, 2] + e[1] * r
+    z = H[2, 0] * u + H[2, 1] * v + H[2, 2] + e[2] * r
+    ahead = z > 1e-6
+    z = np.where(ahead, z, 1.0)
+    flow = np.empty((h, w, 2), np.float32)
+    flow[..., 0] = np.where(ahead, x / z - u, 1e6)
+    flow[..., 1] = np.where(ahead, y / z - v, 1e6)
+    return flow
+
+
+def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
+              mode: str = 'rotation', scale: int = 4) -> FilledFlow:
+    """Flow of the pixels without a LiDAR block, from the propagated coarse inverse depth.
+
+    Args:
+        depth: (H, W) float32 blocked depth of frame t, m, 0 where no point's block covers
+            the pixel (``FlowResult.depth``).
+        T_camk_camt: (4, 4) float64 ego-motion of the temporal frame k.
+        K: (3, 3) float64 intrinsics of the (H, W) images.
+        mode: ``'rotation'`` or ``'column'`` (see :func:`propagate_inverse_depth`).
+        scale: Coarse cell size in pixels (the flow is computed per cell and bilinearly
+            upsampled).
+
+    Returns:
+        The :class:`FilledFlow`: the flow of every pixel (read it where ``mask`` is true)
+        and the mask of the empty pixels whose cell's flow lands inside frame k.
+
+    Raises:
+        ValueError: Unknown mode or scale < 1.
+    """
+    if scale < 1:
+        raise ValueError(f'scale must be >= 1, got {scale}')
+    height, width = depth.shape
+    rho, known = coarse_inverse_depth(depth, scale)
+    dense = propagate_inverse_depth(rho, known, mode)
+    hc, wc = dense.shape
+    cell = (width / wc, height / hc)
+    coarse = inverse_depth_flow(dense, T_camk_camt, K, cell)
+    centre_u = (np.arange(wc, dtype=np.float32) + 0.5) * cell[0] - 0.5
+    centre_v = (np.arange(hc, dtype=np.float32) + 0.5) * cell[1] - 0.5
+    target_u = centre_u[None, :] + coarse[..., 0]
+    target_v = centre_v[:, None] + coarse[..., 1]
+    inside = ((target_u >= -0.5) & (target_u < width - 0.5) & (target_v >= -0.5)
+              & (target_v < height - 0.5)).view(np.uint8)
+    if (hc, wc) != (height, width):
+        # cv2.resize maps pixel centres to cell centres, the convention of the coarse grid.
+        flow = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_LINEAR)
+        inside = cv2.resize(inside, (width, height), interpolation=cv2.INTER_NEAREST)
+    else:
+        flow = coarse
+    mask = np.logical_and(depth <= 0, inside.view(np.bool_))
+    return FilledFlow(flow, mask)
+
+
+def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: np.ndarray,
+            confidence: np.ndarray, depth: np.ndarray, T_camk_camt: np.ndarray,
+            K: np.ndarray, *, mode: str = 'rotation', scale: int = 4,
+            fill_confidence: float = 0.5, photometric_scale: int = 4,
+            photometric_sigma: float = 0.08) -> np.ndarray:
+    """Complete one temporal frame's warp, mask and confidence with the filled flow, in place.
+
+    Filled pixels get frame k warped with :func:`fill_flow`'s flow, mask 1 and the
+    confidence ``fill_confidence`` times the photometric agreement of frame t and the filled
+    warp (:func:`~sparse_enhance.core.flow.photometric_confidence`), so that a wrong fill (a
+    moving object, a wrong propagated depth) is down-weighted and a filled pixel never looks
+    more trustworthy than ``fill_confidence``. The LiDAR pixels (``mask`` true on entry) are
+    left as they are.
+
+    Args:
+        image_t: (H, W, 3) uint8 frame t (as degraded as the network input).
+        image_k: (H, W, 3) uint8 temporal frame k.
+        warped: (H, W, 3) uint8 frame k warped with the LiDAR flow; updated on filled pixels.
+        mask: (H, W) bool LiDAR warp validity; set on filled pixels.
+        confidence: (H, W) float32 LiDAR flow confidence; set on filled pixels.
+        depth: (H, W) float32 blocked depth of frame t, m, 0 where no block covers the pixel.
+        T_camk_camt: (4, 4) float64 ego-motion.
+        K: (3, 3) float64 intrinsics of the images.
+        mode: ``'rotation'`` or ``'column'`` (see :func:`propagate_inverse_depth`).
+        scale: Coarse cell size of the fill, pixels.
+        fill_confidence: Largest confidence of a filled pixel, in [0, 1].
+        photometric_scale: Averaging size of the photometric cue, pixels.
+        photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
+
+    Returns:
+        (H, W) bool mask of the filled pixels.
+    """
+    from sparse_enhance.core.flow import photometric_confidence
+    filled = fill_flow(np.ascontiguousarray(depth, np.float32), T_camk_camt, K, mode=mode,
+                       scale=scale)
+    fill_mask = filled.mask
+    fill_mask &= ~mask
+    rows = np.flatnonzero(fill_mask.any(axis=1))
+    if rows.size == 0:
+        return fill_mask
+    row0, row1 = int(rows[0]), int(rows[-1]) + 1
+    width = fill_mask.shape[1]
+    sample = filled.flow[row0:row1].copy()
+    sample[..., 0] += np.arange(width, dtype=np.float32)[None, :]
+    sample[..., 1] += np.arange(row0, row1, dtype=np.float32)[:, None]
+    band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    where = fill_mask[row0:row1]
+    where_u8 = where.view(np.uint8)
+    # cv2.copyTo writes into the (row-contiguous) views in place.
+    cv2.copyTo(band, where_u8, warped[row0:row1])
+    photometric = photometric_confidence(image_t[row0:row1], warped[row0:row1], where,
+                                         scale=photometric_scale, sigma=photometric_sigma)
+    photometric *= np.float32(fill_confidence)
+    cv2.copyTo(photometric, where_u8, confidence[row0:row1])
+    mask |= fill_mask
+    return fill_mask
+
+
+__all__ = ['FILL_MODES', 'FilledFlow', 'coarse_inverse_depth', 'densify', 'fill_flow',
+           'inverse_depth_flow', 'propagate_inverse_depth']

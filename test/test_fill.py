@@ -1,0 +1,149 @@
+"""Tests of sparse_enhance.core.fill: known answers of the dense fill of the depth flow."""
+
+import numpy as np
+import pytest
+from sparse_enhance.core.fill import (coarse_inverse_depth, densify, fill_flow,
+                                      inverse_depth_flow, propagate_inverse_depth)
+from sparse_enhance.core.imu import euler_to_matrix
+
+K = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 29.5], [0.0, 0.0, 1.0]])
+SIZE = (160, 60)  # (width, height)
+
+
+def _pose(rotation_deg=(0.0, 0.0, 0.0), translation=(0.0, 0.0, 0.0)):
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(*np.radians(rotation_deg))
+    T[:3, 3] = translation
+    return T
+
+
+def _homography_flow(T, size=SIZE):
+    width, height = size
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    H = K @ T[:3, :3] @ np.linalg.inv(K)
+    p = H @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    return np.stack([p[0] / p[2] - u.ravel(), p[1] / p[2] - v.ravel()], 1).reshape(
+        height, width, 2)
+
+
+def test_identity_pose_gives_zero_flow():
+    rho = np.random.default_rng(0).uniform(0.0, 1.0, (5, 7)).astype(np.float32)
+    np.testing.assert_array_equal(inverse_depth_flow(rho, np.eye(4), K), 0.0)
+
+
+def test_rotation_only_fill_is_the_homography():
+    T = _pose((0.4, -0.6, 0.3), (0.0, 0.0, 0.0))
+    depth = np.zeros(SIZE[::-1], np.float32)
+    filled = fill_flow(depth, T, K, mode='rotation', scale=4)
+    expected = _homography_flow(T)
+    inside = filled.mask
+    assert inside.mean() > 0.8
+    # The flow is computed per 4x4 cell and bilinearly upsampled: a projective map is
+    # almost linear over a few pixels; the outer half cell is held constant (0.03 px here).
+    np.testing.assert_allclose(filled.flow[inside], expected[inside], atol=0.03, rtol=0)
+    inner = np.zeros_like(inside)
+    inner[2:-2, 2:-2] = True
+    inner &= inside
+    np.testing.assert_allclose(filled.flow[inner], expected[inner], atol=2e-3, rtol=0)
+
+
+def test_plane_flow_is_analytic():
+    # A fronto-parallel plane at z = 10 m: flow = K t / z for a pure translation t.
+    T = _pose(translation=(0.3, -0.1, 0.0))
+    rho = np.full((SIZE[1], SIZE[0]), 0.1, np.float32)
+    flow = inverse_depth_flow(rho, T, K)
+    np.testing.assert_allclose(flow[..., 0], 200.0 * 0.3 / 10.0, atol=1e-5)
+    np.testing.assert_allclose(flow[..., 1], 200.0 * -0.1 / 10.0, atol=1e-5)
+
+
+def test_column_fill_continues_the_plane_upwards():
+    # Lower half covered by the plane at 10 m, upper half empty: the column fill gives the
+    # upper half the plane's depth, so its flow is the plane's.
+    T = _pose((0.2, 0.1, -0.1), (0.2, 0.05, 0.5))
+    height, width = SIZE[1], SIZE[0]
+    depth = np.zeros((height, width), np.float32)
+    depth[32:] = 10.0
+    filled = fill_flow(depth, T, K, mode='column', scale=4)
+    full = inverse_depth_flow(np.full((height, width), 0.1, np.float32), T, K)
+    assert filled.mask[:32].mean() > 0.8 and not filled.mask[32:].any()
+    sel = filled.mask.copy()
+    np.testing.assert_allclose(filled.flow[sel], full[sel], atol=0.1, rtol=0)
+    sel[:2] = sel[:, :2] = sel[:, -2:] = False
+    np.testing.assert_allclose(filled.flow[sel], full[sel], atol=5e-3, rtol=0)
+
+
+def test_coarse_inverse_depth_averages_covered_pixels():
+    depth = np.zeros((4, 8), np.float32)
+    depth[0, 0], depth[1, 1] = 2.0, 6.0    # cell (0, 0): 1 / mean(2, 6)
+    depth[2:, 4:] = 5.0                    # cell (1, 1): all 1/5
+    rho, known = coarse_inverse_depth(depth, 2)
+    assert rho.shape == (2, 4)
+    np.testing.assert_array_equal(known, [[True, False, False, False],
+                                          [False, False, True, True]])
+    np.testing.assert_allclose(rho[0, 0], 0.25, rtol=1e-6)
+    np.testing.assert_allclose(rho[1, 2:], 0.2, rtol=1e-6)
+    assert rho[~known].max() == 0.0
+
+
+@pytest.mark.parametrize('mode,expected', [
+    ('column', [[0.5, 0.0], [0.5, 0.0], [0.2, 0.0], [0.2, 0.0]]),
+    ('rotation', [[0.0, 0.0], [0.5, 0.0], [0.5, 0.0], [0.2, 0.0]]),
+])
+def test_propagate_inverse_depth(mode, expected):
+    rho = np.array([[9, 9], [0.5, 9], [9, 9], [0.2, 9]], np.float32)
+    known = np.array([[0, 0], [1, 0], [0, 0], [1, 0]], bool)
+    np.testing.assert_allclose(propagate_inverse_depth(rho, known, mode), expected)
+    with pytest.raises(ValueError, match='mode'):
+        propagate_inverse_depth(rho, known, 'nearest')
+
+
+def test_densify_fills_only_empty_pixels_in_place():
+    rng = np.random.default_rng(0)
+    height, width = SIZE[1], SIZE[0]
+    T = _pose((0.0, 1.0, 0.0))
+    # Frame k: a smooth random image; frame t: frame k seen through the rotation.
+    base = rng.uniform(0, 255, (height // 6, width // 6, 3)).astype(np.float32)
+    import cv2
+    image_k = cv2.resize(base, (width, height), interpolation=cv2.INTER_CUBIC).clip(
+        0, 255).astype(np.uint8)
+    flow = _homography_flow(T).astype(np.float32)
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)
+    image_t = cv2.remap(image_k, grid + flow, None, cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE)
+    depth = np.zeros((height, width), np.float32)
+    depth[40:] = 20.0
+    mask = depth > 0
+    warped = np.full((height, width, 3), 7, np.uint8)
+    confidence = mask.astype(np.float32)
+    before = warped.copy()
+    filled = densify(image_t, image_k, warped, mask, confidence, depth, T, K,
+                     fill_confidence=0.4)
+    assert not (filled & (depth > 0)).any() and filled[:40].mean() > 0.7
+    np.testing.assert_array_equal(warped[40:], before[40:])
+    np.testing.assert_array_equal(confidence[40:], 1.0)
+    assert mask[filled].all() and confidence[filled].max() <= 0.4 + 1e-6
+    # Where the filled flow is the true one, the filled warp matches frame t.
+    inner = filled.copy()
+    inner[:, :8] = inner[:, -8:] = False
+    inner[:2] = False
+    diff = np.abs(warped[inner].astype(float) - image_t[inner].astype(float))
+    assert diff.mean() < 2.0
+    assert np.median(confidence[inner]) > 0.35
+
+
+def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_path):
+    import dataclasses
+    import hashlib
+    import json
+    from sparse_enhance.data.training import fill_settings, SAMPLE_VERSION, SampleSpec
+    spec = SampleSpec('denoise')
+    legacy = {k: v for k, v in dataclasses.asdict(spec).items()
+              if k not in ('fill', 'fill_confidence')}
+    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
+                      sort_keys=True)
+    assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
+    assert SampleSpec('denoise', fill='rotation').key(tmp_path) != spec.key(tmp_path)
+    assert fill_settings({'variant': 'ours_m', 'fill': 'column', 'fill_confidence': 0.3}) == {
+        'fill': 'column', 'fill_confidence': 0.3}
+    assert fill_settings({'variant': 'dis', 'fill': 'column'})['fill'] == 'none'
+    assert fill_settings({})['fill'] == 'none'
