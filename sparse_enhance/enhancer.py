@@ -30,6 +30,7 @@ TASKS = ('sr', 'deblur', 'denoise')
 MODES = ('centered', 'causal')
 DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')
+VELOCITY_MODELS = ('measured', 'nonholonomic')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 #: Depth normalisation of the network input contract (metres / 80).
@@ -92,6 +93,10 @@ class EnhancerConfig:
     egomotion: str = field(default='paper', metadata=_meta(
         'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
         choices=EGOMOTIONS))
+    velocity_model: str = field(default='measured', metadata=_meta(
+        'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
+        'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
+        choices=VELOCITY_MODELS))
     debug: bool = field(default=False, metadata=_meta(
         'Also return (publish) the projected depth and the flow of frame t'))
 
@@ -378,7 +383,8 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
     from sparse_enhance.core import frontend
     fe_config = frontend.FrontEndConfig(num_sweeps=config.num_sweeps,
                                         block_size=config.block_size, mode=config.mode,
-                                        egomotion=config.egomotion)
+                                        egomotion=config.egomotion,
+                                        velocity_model=config.velocity_model)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
 

@@ -443,3 +443,14 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
         # Filled pixels: a flow and a confidence of at most fill_confidence.
         assert middle.flow_coverage > 0.9 and top.mean() > 0.9
         assert confidence[:, :60][top > 0].max() <= 0.5 + 1e-6
+
+
+def test_velocity_model_reaches_the_ego_motion():
+    from sparse_enhance.enhancer import default_front_end, load_camera_model
+    camera = load_camera_model('kitti:2011_09_26')
+    assert default_front_end(EnhancerConfig.for_task('sr'), camera).integrator.velocity_model \
+        == 'measured'
+    kitti = EnhancerConfig.for_task('denoise', velocity_model='nonholonomic')
+    assert default_front_end(kitti, camera).integrator.velocity_model == 'nonholonomic'
+    with pytest.raises(ConfigError, match='velocity_model'):
+        EnhancerConfig.for_task('sr', velocity_model='sideways')

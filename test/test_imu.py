@@ -213,3 +213,13 @@ def test_velocity_model_keeps_reversing_and_rejects_unknown_models():
     assert T[0, 3] == pytest.approx(0.2 * float(np.hypot(1.0, 0.2)))
     with pytest.raises(ConfigError, match='velocity_model'):
         ImuIntegrator('velocity', velocity_model='sideways')
+
+
+def test_euler_quaternion_matches_the_rotation_matrix():
+    from sparse_enhance.core.imu import euler_to_quaternion_xyzw
+    rng = np.random.default_rng(0)
+    for roll, pitch, yaw in rng.uniform([-3.0, -1.5, -3.1], [3.0, 1.5, 3.1], (50, 3)):
+        q = euler_to_quaternion_xyzw(roll, pitch, yaw)
+        assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(quaternion_to_matrix(q), euler_to_matrix(roll, pitch, yaw),
+                                   atol=1e-12)

@@ -531,3 +531,18 @@ def test_corrupt_drive_errors_name_the_file(tiny: dict, case: str, match: str) -
         drive.oxts_records
     assert info.value.path == path
     assert str(path) in str(info.value)
+
+
+def test_real_drive_imu_stream_is_the_sync_oxts_and_feeds_an_integrator(
+        kitti_drive_dir: Path) -> None:
+    from sparse_enhance.core.imu import ImuIntegrator
+    drive = KittiDrive(kitti_drive_dir)
+    stamps, records = drive.imu_stream()       # no oxts_100hz/ on a real sync drive
+    np.testing.assert_array_equal(stamps, drive.oxts_stamps_ns)
+    assert len(records) == drive.num_frames
+    integrator = ImuIntegrator('velocity', velocity_model=drive.velocity_model)
+    kitti.feed_oxts(integrator, stamps, records)
+    T = integrator.relative_pose(int(stamps[0]), int(stamps[5]))
+    # SOURCE.md: 1.23 m along the OXTS track over frames 0-5, forward (IMU x).
+    assert -T[0, 3] == pytest.approx(1.23, abs=0.05)
+    assert abs(T[1, 3]) < 0.01

@@ -78,6 +78,24 @@ def matrix_to_euler(R: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def euler_to_quaternion_xyzw(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Return the unit quaternion (x, y, z, w) of ``Rz(yaw) Ry(pitch) Rx(roll)``.
+
+    Args:
+        roll: rad.
+        pitch: rad.
+        yaw: rad.
+
+    Returns:
+        (4,) float64, the rotation :func:`euler_to_matrix` gives (w >= 0 up to sign).
+    """
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return np.array([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy])
+
+
 def quaternion_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
     """Convert unit quaternions (x, y, z, w), as in sensor_msgs/Imu, to rotation matrices.
 

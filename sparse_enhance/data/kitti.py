@@ -39,7 +39,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.core.imu import euler_to_matrix
+from sparse_enhance.core.imu import euler_to_matrix, euler_to_quaternion_xyzw
 from sparse_enhance.errors import ConfigError, DataError
 
 _LOG = logging.getLogger(__name__)
@@ -715,6 +715,31 @@ def oxts_body_velocity(record: OxtsRecord) -> 'tuple[np.ndarray, np.ndarray]':
     return linear, np.array([record.wx, record.wy, record.wz])
 
 
+def feed_oxts(target: object, stamps_ns: Sequence[int], records: Sequence[OxtsRecord], *,
+              poses: 'np.ndarray | None' = None) -> None:
+    """Feed OXTS records to an ego-motion integrator or front-end as the bag's topics would.
+
+    Each record gives one IMU sample (the body triads ``wx, wy, wz`` and ``ax, ay, az`` with
+    the orientation ``Rz(yaw) Ry(pitch) Rx(roll)``, as the converter's Imu messages carry) and
+    one velocity measurement (:func:`oxts_body_velocity`); ``poses`` (one ``T_world_imu`` per
+    record) are fed too where given.
+
+    Args:
+        target: Anything with ``add_imu``, ``add_velocity`` (and ``add_pose``) like
+            :class:`sparse_enhance.core.imu.ImuIntegrator`.
+        stamps_ns: Stamp of each record, int ns.
+        records: The records.
+        poses: Optional (N, 4, 4) poses.
+    """
+    for i, (stamp, record) in enumerate(zip(stamps_ns, records)):
+        target.add_imu(int(stamp), np.array([record.wx, record.wy, record.wz]),
+                       np.array([record.ax, record.ay, record.az]),
+                       euler_to_quaternion_xyzw(record.roll, record.pitch, record.yaw))
+        target.add_velocity(int(stamp), oxts_body_velocity(record)[0])
+        if poses is not None:
+            target.add_pose(int(stamp), poses[i])
+
+
 class KittiDrive:
     """A KITTI raw drive folder (real or synthetic), loaded lazily frame by frame.
 
@@ -905,3 +930,21 @@ class KittiDrive:
     def oxts_poses(self) -> np.ndarray:
         """Return (num_frames, 4, 4) float64 ``T_world_imu`` (see ``oxts_poses``)."""
         return oxts_poses(self.oxts_records)
+
+    def imu_stream(self) -> tuple[np.ndarray, list[OxtsRecord]]:
+        """Return the densest OXTS stream: ``oxts_100hz/`` where present, else ``oxts/``.
+
+        A synthetic drive writes its IMU at 100 Hz beside the frame-rate ``oxts/`` (and the
+        converter puts that stream on the bag's Imu topic); a real sync drive has ``oxts/``
+        only. Integrating at 10 Hz instead of 100 Hz costs the paper mode ~0.1 deg a frame.
+
+        Returns:
+            ``(stamps_ns, records)``.
+
+        Raises:
+            DataError: If a file of the stream is missing or malformed.
+        """
+        fast = self.drive_dir / 'oxts_100hz'
+        if fast.is_dir():
+            return read_oxts_dir(fast)
+        return self.oxts_stamps_ns, self.oxts_records

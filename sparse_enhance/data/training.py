@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from sparse_enhance.data import degrade as deg
-from sparse_enhance.data.kitti import KittiDrive, oxts_body_velocity
+from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
 
 _LOG = logging.getLogger(__name__)
@@ -44,7 +44,7 @@ _LOG = logging.getLogger(__name__)
 FLOW_SOURCES = ('depth', 'dis', 'none')
 #: Depth normalisation of the network input contract.
 DEPTH_SCALE_M = 80.0
-SAMPLE_VERSION = 1
+SAMPLE_VERSION = 2
 #: Version of core.fill's output, part of the cache key of filled samples.
 FILL_VERSION = 1
 #: Methods whose samples use the depth flow (and so its fill).
@@ -143,8 +143,10 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
                    size: Tuple[int, int]) -> 'object':
     """Build the depth front-end of a drive and feed it every IMU / velocity / pose record.
 
-    IMU samples use OXTS's body triads (wx, wy, wz; ax, ay, az), as the bag converter does;
-    sweeps are fed later, frame by frame, as at inference.
+    The drive's densest OXTS stream (100 Hz on synthetic drives) feeds it as the bag's Imu and
+    velocity topics would (:func:`sparse_enhance.data.kitti.feed_oxts`), with the drive's
+    velocity model (nonholonomic on real KITTI); sweeps are fed later, frame by frame, as at
+    inference.
 
     Args:
         drive: The drive.
@@ -157,16 +159,14 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
     """
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     config = FrontEndConfig(num_sweeps=spec.num_sweeps, block_size=spec.block_size,
-                            mode=spec.mode, egomotion=spec.egomotion)
+                            mode=spec.mode, egomotion=spec.egomotion,
+                            velocity_model=drive.velocity_model)
     front = FlowFrontEnd(config, K, size, drive.calib.T_cam2_velo, drive.calib.T_cam2_imu)
-    records = drive.oxts_records
-    poses = drive.oxts_poses() if spec.egomotion == 'pose' else None
-    for i, (stamp, record) in enumerate(zip(drive.oxts_stamps_ns, records)):
-        front.add_imu(int(stamp), np.array([record.wx, record.wy, record.wz]),
-                      np.array([record.ax, record.ay, record.az]))
-        front.add_velocity(int(stamp), oxts_body_velocity(record)[0])
-        if poses is not None:
-            front.add_pose(int(stamp), poses[i])
+    stamps, records = drive.imu_stream()
+    feed_oxts(front, stamps, records)
+    if spec.egomotion == 'pose':
+        for stamp, pose in zip(drive.oxts_stamps_ns, drive.oxts_poses()):
+            front.add_pose(int(stamp), pose)
     return front
 
 

@@ -43,12 +43,14 @@ def _tasks(choice: str) -> tuple:
     return _TASKS if choice == 'all' else (choice,)
 
 
-def node_command(task: str, python: str) -> list:
+def node_command(task: str, python: str, velocity_model: 'str | None' = None) -> list:
     """Return the command line that starts ``enhance_node`` for a task on the converted bag.
 
     Args:
         task: sr, deblur or denoise.
         python: The Python interpreter to run it with.
+        velocity_model: Overrides the params file's (the drive's
+            ``KittiDrive.velocity_model``: synthetic velocities are exact).
 
     Returns:
         argv, with the ``--params-file`` of ``config/<task>.yaml`` and the topic remaps.
@@ -59,6 +61,8 @@ def node_command(task: str, python: str) -> list:
     if params.is_file():
         args += ['--params-file', str(params)]
     args += ['-p', f'task:={task}']
+    if velocity_model is not None:
+        args += ['-p', f'velocity_model:={velocity_model}']
     image_in = f'{_NS}/image_{task}_input'
     out = enhanced_topic(image_in, task)
     remaps = {
@@ -157,7 +161,8 @@ def _side_by_side(bag: Path, recorded: Path, task: str, out_png: Path) -> 'int |
     return stamp
 
 
-def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace) -> dict:
+def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace,
+              velocity_model: 'str | None' = None) -> dict:
     """Start the node for one task, replay the bag through it, and collect the report."""
     import json
     import signal
@@ -181,7 +186,7 @@ def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace) -> 
             stale.unlink()
     print(f'\n== {task}: enhance_node + replay (rate {args.rate}) ==', flush=True)
     with open(log_path, 'w') as log:
-        node = subprocess.Popen(node_command(task, sys.executable), stdout=log,
+        node = subprocess.Popen(node_command(task, sys.executable, velocity_model), stdout=log,
                                 stderr=subprocess.STDOUT, env=transport_env())
         try:
             replay_args = argparse.Namespace(
@@ -243,6 +248,8 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     _preview(drive_dir, out_dir / 'preview.png')
     print(f'preview (frame | LiDAR projected, colour = depth): {out_dir / "preview.png"}')
+    from sparse_enhance.data.kitti import KittiDrive
+    velocity_model = KittiDrive(drive_dir).velocity_model
     for task in tasks:
-        _run_task(task, bag, out_dir, args)
+        _run_task(task, bag, out_dir, args, velocity_model)
     return 0

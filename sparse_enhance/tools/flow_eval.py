@@ -158,7 +158,7 @@ def load_drive(path: Path, degrade: str) -> _Drive:
         DataError: On a missing or malformed drive.
     """
     from sparse_enhance.data import degrade as deg
-    from sparse_enhance.data.kitti import KittiDrive, read_oxts_dir
+    from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(path)
     calib = drive.calib
     images = [drive.image(i) for i in range(drive.num_frames)]
@@ -176,11 +176,7 @@ def load_drive(path: Path, degrade: str) -> _Drive:
     if synthetic:
         from sparse_enhance.data.synthetic import load_ground_truth
         gt = load_ground_truth(path)
-    fast = path / 'oxts_100hz'
-    if fast.is_dir():
-        imu_ns, records = read_oxts_dir(fast)
-    else:
-        imu_ns, records = drive.oxts_stamps_ns, drive.oxts_records
+    imu_ns, records = drive.imu_stream()
     if gt is not None:
         pose_ns = drive.camera_stamps_ns
         T_world_imu = gt.poses_cam2 @ calib.T_cam2_imu
@@ -198,14 +194,8 @@ def load_drive(path: Path, degrade: str) -> _Drive:
 
 def feed_egomotion(target: Any, drive: _Drive) -> None:
     """Feed IMU samples (body gyro/accel, OXTS orientation), velocities and poses."""
-    from sparse_enhance.core.imu import euler_to_matrix
-    from sparse_enhance.data.kitti import oxts_body_velocity
-    from sparse_enhance.msgconv import matrix_to_quaternion_xyzw
-    for stamp, rec in zip(drive.imu_ns, drive.imu_records):
-        target.add_imu(int(stamp), np.array([rec.wx, rec.wy, rec.wz]),
-                       np.array([rec.ax, rec.ay, rec.az]),
-                       matrix_to_quaternion_xyzw(euler_to_matrix(rec.roll, rec.pitch, rec.yaw)))
-        target.add_velocity(int(stamp), oxts_body_velocity(rec)[0])
+    from sparse_enhance.data.kitti import feed_oxts
+    feed_oxts(target, drive.imu_ns, drive.imu_records)
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
         target.add_pose(int(stamp), T)
 

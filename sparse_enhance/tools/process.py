@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))
+    parser.add_argument('--velocity-model', default='measured',
+                        choices=('measured', 'nonholonomic'),
+                        help='nonholonomic: forward speed only (real KITTI bags)')
     parser.add_argument('--device', default='cpu', choices=('cpu', 'cuda'))
     parser.add_argument('--storage', default='mcap', choices=('mcap', 'sqlite3'))
     parser.add_argument('--force', action='store_true', help='replace an existing OUT_BAG')
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     """Process the bag and print a report."""
     from sparse_enhance.enhancer import EnhancerConfig
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
-               'device': args.device, 'weights': args.weights}
+               'device': args.device, 'weights': args.weights,
+               'velocity_model': args.velocity_model}
     if args.block_size is not None:
         options['block_size'] = args.block_size
     config = EnhancerConfig.for_task(args.task, **options)
