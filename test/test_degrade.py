@@ -204,7 +204,12 @@ def test_target_is_the_clean_frame(task: str) -> None:
 
 def test_degrade_eval_is_deterministic_with_documented_sigmas() -> None:
     image = _random_image((40, 60, 3))
-    np.testing.assert_array_equal(degrade.degrade(image, 'deblur'),
+    # Per-frame blur (default): the frame's rng draws sigma from U[1.5, 2.5].
+    sigma = np.random.default_rng(3).uniform(1.5, 2.5)
+    np.testing.assert_array_equal(degrade.degrade(image, 'deblur', rng=np.random.default_rng(3)),
+                                  degrade.gaussian_blur(image, sigma))
+    fixed = degrade.DegradeConfig(blur_per_frame=False)
+    np.testing.assert_array_equal(degrade.degrade(image, 'deblur', config=fixed),
                                   degrade.gaussian_blur(image, 2.0))
     np.testing.assert_array_equal(
         degrade.degrade(image, 'denoise'),
@@ -213,6 +218,18 @@ def test_degrade_eval_is_deterministic_with_documented_sigmas() -> None:
                                   degrade.degrade(image, 'denoise'))
     other = degrade.degrade(image, 'denoise', rng=np.random.default_rng(1))
     assert not np.array_equal(other, degrade.degrade(image, 'denoise'))
+
+
+def test_per_frame_blur_gives_the_frames_of_a_sample_different_sigmas() -> None:
+    from sparse_enhance.data.training import _degrade_triple
+    image = _random_image((40, 60, 3))
+    frames = [image, image, image]
+    per_frame = _degrade_triple(frames, 'deblur', np.random.default_rng(0))
+    fixed = _degrade_triple(frames, 'deblur', np.random.default_rng(0), blur='fixed')
+    assert not np.array_equal(per_frame[0], per_frame[1])
+    assert np.array_equal(fixed[0], fixed[1]) and np.array_equal(fixed[1], fixed[2])
+    evaluation = _degrade_triple(frames, 'deblur', np.random.default_rng(0), evaluation=True)
+    assert not np.array_equal(evaluation[0], evaluation[2])
 
 
 @pytest.mark.parametrize('seed', [0, 1, 2])

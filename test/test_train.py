@@ -186,9 +186,14 @@ out_dir: {tmp_path / 'out'}
 
 def test_evaluation_samples_use_the_fixed_degradation(small_drive, tmp_path):
     from sparse_enhance.data import degrade
-    spec = SampleSpec('deblur', flow='none', num_sweeps=1, evaluation=True)
+    spec = SampleSpec('deblur', flow='none', num_sweeps=1, evaluation=True, blur='fixed')
     sample = load_sample(cache_samples(small_drive, spec, tmp_path, frames=[2])[0])
-    expected = degrade.degrade(sample['target'], 'deblur')  # evaluation sigma 2.0
+    fixed = degrade.DegradeConfig(blur_per_frame=False)
+    expected = degrade.degrade(sample['target'], 'deblur', config=fixed)  # sigma 2.0
     np.testing.assert_array_equal(sample['current'], expected)
     train_spec = SampleSpec('deblur', flow='none', num_sweeps=1)
     assert train_spec.key(small_drive) != spec.key(small_drive)
+    per_frame = SampleSpec('deblur', flow='none', num_sweeps=1, evaluation=True)
+    assert per_frame.key(small_drive) != spec.key(small_drive)
+    # The protocol is no part of the other tasks' keys.
+    assert SampleSpec('sr', blur='fixed').key(small_drive) == SampleSpec('sr').key(small_drive)

@@ -49,6 +49,8 @@ SAMPLE_VERSION = 2
 FILL_VERSION = 1
 #: Methods whose samples use the depth flow (and so its fill).
 DEPTH_FLOW_VARIANTS = ('ours_s', 'ours_m')
+#: Deblurring protocols (data/degrade.py): each frame its own blur, or one for all.
+BLUR_PROTOCOLS = ('per-frame', 'fixed')
 _KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
 
 
@@ -64,11 +66,13 @@ class SampleSpec:
         egomotion: Ego-motion source of the front-end ('paper', 'velocity' or 'pose').
         mode: 'centered' (t-1, t+1) or 'causal' (t-1, t-2).
         seed: Seed of the degradations (one stream per sample, from (seed, frame)).
-        evaluation: Use the evaluation degradations (fixed blur / noise sigma, see
-            data/degrade.py) instead of the training ranges, for ``eval`` and validation.
+        evaluation: Use the evaluation degradations (see data/degrade.py) instead of the
+            training ranges, for ``eval`` and validation.
         fill: Depth flow only: how pixels without a LiDAR block get a flow
             (``core.fill``): ``'none'`` (they stay invalid), ``'rotation'`` or ``'column'``.
         fill_confidence: Largest confidence of a filled pixel (``core.fill.densify``).
+        blur: Deblurring only: ``'per-frame'`` (each frame its own blur sigma, the default)
+            or ``'fixed'`` (one sigma for all frames; see data/degrade.py).
     """
 
     task: str
@@ -81,6 +85,7 @@ class SampleSpec:
     evaluation: bool = False
     fill: str = 'none'
     fill_confidence: float = 0.5
+    blur: str = 'per-frame'
 
     def __post_init__(self) -> None:
         from sparse_enhance.core.fill import FILL_MODES
@@ -90,6 +95,8 @@ class SampleSpec:
             raise ConfigError(f'fill_confidence must be in [0, 1], got {self.fill_confidence}')
         if self.task not in deg.TASKS:
             raise ConfigError(f'task must be one of {deg.TASKS}, got {self.task!r}')
+        if self.blur not in BLUR_PROTOCOLS:
+            raise ConfigError(f'blur must be one of {BLUR_PROTOCOLS}, got {self.blur!r}')
         if self.flow not in FLOW_SOURCES:
             raise ConfigError(f'flow must be one of {FLOW_SOURCES}, got {self.flow!r}')
         if self.mode not in ('centered', 'causal'):
@@ -107,6 +114,8 @@ class SampleSpec:
     def key(self, drive_dir: Path) -> str:
         """Return a short stable hash of this spec and a drive folder (the cache folder name)."""
         fields = dataclasses.asdict(self)
+        if self.task != 'deblur':
+            del fields['blur']     # it changes nothing there
         if self.fill == 'none':
             # Samples without a fill keep the keys they had before the fill existed.
             del fields['fill'], fields['fill_confidence']
@@ -193,12 +202,16 @@ def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.n
 
 
 def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
-                    evaluation: bool = False) -> List[np.ndarray]:
-    """Degrade the frames of one sample with one drawn strength (noise drawn per frame)."""
+                    evaluation: bool = False, blur: str = 'per-frame') -> List[np.ndarray]:
+    """Degrade the frames of one sample (see data/degrade.py).
+
+    Noise: one drawn strength for the sample, the noise itself per frame. Blur: each frame its
+    own sigma (``blur='per-frame'``), or one for the sample (``'fixed'``).
+    """
+    config = deg.DegradeConfig(blur_per_frame=blur == 'per-frame')
     if evaluation:
-        return [deg.degrade(im, task, rng=rng, train=False) for im in images]
-    config = deg.DegradeConfig()
-    if task == 'deblur':
+        return [deg.degrade(im, task, rng=rng, train=False, config=config) for im in images]
+    if task == 'deblur' and blur == 'fixed':
         sigma = float(rng.uniform(*config.blur_sigma_train))
         config = dataclasses.replace(config, blur_sigma_train=(sigma, sigma))
     elif task == 'denoise':
@@ -245,7 +258,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         rng = np.random.default_rng([spec.seed, t])
         indices = [t] + [t + o for o in offsets]
         clean = [drive.image(i) for i in indices]
-        degraded = _degrade_triple(clean, spec.task, rng, spec.evaluation)
+        degraded = _degrade_triple(clean, spec.task, rng, spec.evaluation, spec.blur)
         current, temporal = degraded[0], degraded[1:]
         stamps = [int(drive.camera_stamps_ns[i]) for i in indices]
         try:

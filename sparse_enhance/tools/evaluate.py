@@ -2,8 +2,9 @@
 
 Every method runs on the same frames t of one KITTI-layout drive (real or synthetic), built by
 the training-sample code (data/training.build_samples with the evaluation degradations: SR 4x
-bicubic, blur sigma 2.0, noise sigma 20/255; degradation seed 0 per (seed, frame)), so inputs,
-targets and pixels are identical for every row:
+bicubic, blur sigma U[1.5, 2.5] per frame (``--blur fixed``: 2.0 for every frame), noise
+sigma 20/255; degradation seed 0 per (seed, frame)), so inputs, targets and pixels are
+identical for every row:
 
 - the degraded input: for SR its bicubic 4x upscale in the networks' own form (PyTorch bicubic,
   a = -0.75, replicated border; what every SR net adds its residual to), plus a
@@ -112,6 +113,7 @@ class EvalResult:
         warnings: Warning lines (missing weights, skipped frames).
         figure: Method label -> (h, w, 3) uint8 crop of one frame, plus 'Ground truth'.
         figure_frame: The frame of ``figure`` (-1: none).
+        blur: The deblurring protocol ('per-frame' or 'fixed'; see data/degrade.py).
     """
 
     drive: str
@@ -123,6 +125,7 @@ class EvalResult:
     warnings: List[str]
     figure: Dict[str, np.ndarray] = field(default_factory=dict)
     figure_frame: int = -1
+    blur: str = 'per-frame'
 
     def row(self, method: str) -> Row:
         """Return the row of a method key (KeyError if absent)."""
@@ -192,7 +195,7 @@ def _figure_box(shape: Tuple[int, int], task: str) -> Tuple[int, int, int, int]:
 def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, int]] = None,
              sensitivity: bool = False, weights_dir: 'Path | str | None' = None,
              crop: Optional[int] = None, seed: int = 0, figure: bool = False,
-             progress: bool = False) -> EvalResult:
+             progress: bool = False, blur: str = 'per-frame') -> EvalResult:
     """Evaluate every method of one task on one drive.
 
     Args:
@@ -204,7 +207,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         sensitivity: Add the Table 5 rows.
         weights_dir: Folder of ``<task>_<variant>.pt`` (default: the shipped weights).
         crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
-        seed: Degradation seed (noise of denoising).
+        seed: Degradation seed (noise of denoising, per-frame blur of deblurring).
+        blur: Deblurring protocol: 'per-frame' (each frame its own sigma) or 'fixed'.
         figure: Keep a labelled crop of each method's output on the middle frame.
         progress: Show a tqdm bar on stderr.
 
@@ -411,7 +415,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     streams = []
     for used in settings:
         spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
-                          seed=seed, evaluation=True, **fill)
+                          seed=seed, evaluation=True, blur=blur, **fill)
         timings: List[float] = []
         streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():
@@ -443,14 +447,15 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     if fig_frame not in common:
         fig, fig_frame = {}, -1
     return EvalResult(str(drive.drive_dir), task, common, skipped, border, rows, warnings,
-                      fig, fig_frame)
+                      fig, fig_frame, blur)
 
 
 def format_table(result: EvalResult) -> str:
     """Return the printed table of a result (main rows, then Table 5 rows)."""
     ours_m = result.row('ours_m').median_time_s
     lines = [f'{result.task}: {Path(result.drive).name}, frames {result.frames[0]}..'
-             f'{result.frames[-1]} ({len(result.frames)}), crop {result.crop} px']
+             f'{result.frames[-1]} ({len(result.frames)}), crop {result.crop} px'
+             + (f', blur {result.blur}' if result.task == 'deblur' else '')]
     header = f'{"method":<58} {"PSNR dB":>8} {"SSIM":>7} {"ms/frame":>9} {"rel":>6}'
     lines += [header, '-' * len(header)]
     for i, r in enumerate(result.rows):
@@ -472,7 +477,7 @@ def to_json(result: EvalResult) -> Dict[str, Any]:
 
     return {
         'drive': result.drive, 'task': result.task, 'frames': result.frames,
-        'skipped_frames': result.skipped, 'crop_px': result.crop,
+        'skipped_frames': result.skipped, 'crop_px': result.crop, 'blur': result.blur,
         'metrics': {'psnr': 'dB, 8-bit RGB, peak 255, mean over frames',
                     'ssim': {'function': 'skimage.metrics.structural_similarity',
                              **SSIM_KWARGS},
@@ -545,6 +550,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='border crop of the metrics in target pixels (default 8 for sr, '
                         '0 otherwise)')
     parser.add_argument('--seed', type=int, default=0, help='degradation seed (default 0)')
+    parser.add_argument('--blur', choices=('per-frame', 'fixed'), default='per-frame',
+                        help='deblur: each frame its own blur sigma U[1.5, 2.5] (default) or '
+                             'one 2.0 px blur for every frame (see data/degrade.py)')
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
 
 
@@ -556,7 +564,8 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     result = evaluate(args.data, args.task, frames=frames, sensitivity=args.sensitivity,
                       weights_dir=args.weights_dir, crop=args.crop, seed=args.seed,
-                      figure=bool(args.figure), progress=not args.no_progress)
+                      figure=bool(args.figure), progress=not args.no_progress,
+                      blur=args.blur)
     for line in result.warnings:
         print(f'warning: {line}')
     print(format_table(result))

@@ -78,6 +78,7 @@ class TrainConfig:
             (``core.fill``: 'none', 'rotation' or 'column'); eval and the node read it from
             the weights' metadata.
         fill_confidence: Largest confidence of a filled pixel.
+        blur: Deblurring: ``'per-frame'`` (each frame its own blur, default) or ``'fixed'``.
         arch_kwargs: Extra network arguments (e.g. ``{features: 24}``).
         steps: Optimisation steps.
         batch_size: Crops per step (per process).
@@ -108,6 +109,7 @@ class TrainConfig:
     mode: str = 'centered'
     fill: str = 'none'
     fill_confidence: float = 0.5
+    blur: str = 'per-frame'
     arch_kwargs: Dict[str, Any] = field(default_factory=dict)
     steps: int = 2000
     batch_size: int = 8
@@ -266,7 +268,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
     spec = SampleSpec(config.task, flow=_FLOW_OF_VARIANT[config.variant],
                       num_sweeps=config.num_sweeps, block_size=config.block_size,
                       egomotion=config.egomotion, mode=config.mode, seed=config.seed,
-                      **fill_settings(dataclasses.asdict(config)))
+                      blur=config.blur, **fill_settings(dataclasses.asdict(config)))
     train, val = [], []
     for drive in drives:
         frames = None
