@@ -137,8 +137,9 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     import json
     from sparse_enhance.data.training import fill_settings, SAMPLE_VERSION, SampleSpec
     spec = SampleSpec('denoise')
+    # 'blur' only enters deblur keys (SampleSpec.key drops it for the other tasks).
     legacy = {k: v for k, v in dataclasses.asdict(spec).items()
-              if k not in ('fill', 'fill_confidence')}
+              if k not in ('fill', 'fill_confidence', 'blur')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
                       sort_keys=True)
     assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -147,3 +148,37 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
         'fill': 'column', 'fill_confidence': 0.3}
     assert fill_settings({'variant': 'dis', 'fill': 'column'})['fill'] == 'none'
     assert fill_settings({})['fill'] == 'none'
+
+
+def test_densify_equals_the_direct_definition_bit_for_bit():
+    # densify remaps mostly filled rows whole and the holes of the band as a list, and
+    # builds the photometric cue in uint8: the results must be exactly those of one remap of
+    # frame k at p + flow and of flow.photometric_confidence (what the weights trained on).
+    import cv2
+    from sparse_enhance.core.flow import photometric_confidence
+    rng = np.random.default_rng(3)
+    height, width = SIZE[1], SIZE[0]
+    T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
+    image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    depth = np.zeros((height, width), np.float32)
+    depth[24:] = rng.uniform(5.0, 30.0, (height - 24, width))
+    depth[24:][rng.random((height - 24, width)) < 0.1] = 0.0    # holes inside the band
+    mask = depth > 0
+    warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
+    ref_warped, ref_confidence = warped.copy(), confidence.copy()
+    filled = densify(image_t, image_k, warped, mask.copy(), confidence, depth, T, K,
+                     fill_confidence=0.5)
+    assert filled[:24].mean() > 0.5 and filled[24:].any()
+    flow = fill_flow(depth, T, K).flow
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)
+    full = cv2.remap(image_k, flow + grid, None, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+    ref_warped[filled] = full[filled]
+    np.testing.assert_array_equal(warped, ref_warped)
+    rows = np.flatnonzero(filled.any(axis=1))
+    band = slice(rows[0], rows[-1] + 1)
+    cue = photometric_confidence(image_t[band], ref_warped[band], filled[band]) * np.float32(0.5)
+    ref_confidence[band][filled[band]] = cue[filled[band]]
+    np.testing.assert_array_equal(confidence, ref_confidence)

@@ -92,18 +92,18 @@ def propagate_inverse_depth(rho: np.ndarray, known: np.ndarray, mode: str) -> np
     """
     if mode not in ('rotation', 'column'):
         raise ValueError(f"mode must be 'rotation' or 'column', got {mode!r}")
-    h, w = rho.shape
-    rows = np.arange(h)[:, None]
-    cols = np.arange(w)[None, :]
+    h = rho.shape[0]
+    rows = np.arange(h, dtype=np.int32)[:, None]
     # Nearest known row at or above each cell (-1: none), and at or below (h: none).
-    above = np.maximum.accumulate(np.where(known, rows, -1), axis=0)
-    below = np.minimum.accumulate(np.where(known, rows, h)[::-1], axis=0)[::-1]
+    above = np.maximum.accumulate(np.where(known, rows, np.int32(-1)), axis=0)
     if mode == 'column':
+        below = np.minimum.accumulate(np.where(known, rows, np.int32(h))[::-1], axis=0)[::-1]
         source = np.where(below < h, below, above)
+        has = source >= 0
     else:
-        source = np.where(above >= 0, above, h)
-    has = (source >= 0) & (source < h)
-    picked = rho[np.clip(source, 0, h - 1), np.broadcast_to(cols, (h, w))]
+        source = above
+        has = source >= 0
+    picked = np.take_along_axis(rho, np.maximum(source, 0), axis=0)
     out = np.where(known, rho, np.where(has, picked, np.float32(0.0)))
     return out.astype(np.float32, copy=False)
 
@@ -220,7 +220,6 @@ def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: 
     Returns:
         (H, W) bool mask of the filled pixels.
     """
-    from sparse_enhance.core.flow import photometric_confidence
     filled = fill_flow(np.ascontiguousarray(depth, np.float32), T_camk_camt, K, mode=mode,
                        scale=scale)
     fill_mask = filled.mask
@@ -229,21 +228,103 @@ def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: 
     if rows.size == 0:
         return fill_mask
     row0, row1 = int(rows[0]), int(rows[-1]) + 1
-    width = fill_mask.shape[1]
-    sample = filled.flow[row0:row1].copy()
-    sample[..., 0] += np.arange(width, dtype=np.float32)[None, :]
-    sample[..., 1] += np.arange(row0, row1, dtype=np.float32)[:, None]
-    band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    where = fill_mask[row0:row1]
-    where_u8 = where.view(np.uint8)
-    # cv2.copyTo writes into the (row-contiguous) views in place.
-    cv2.copyTo(band, where_u8, warped[row0:row1])
-    photometric = photometric_confidence(image_t[row0:row1], warped[row0:row1], where,
-                                         scale=photometric_scale, sigma=photometric_sigma)
+    height, width = fill_mask.shape
+    grid = _pixel_grid(width, height)
+    # Rows mostly filled (above the LiDAR band) are remapped whole; below the last of them
+    # only the filled pixels (holes of the band) are, as one list. cv2.remap samples each
+    # pixel from its own map entry alone, so both give the values of one remap of the band.
+    dense = np.flatnonzero(np.count_nonzero(fill_mask[row0:row1], axis=1) * 2 >= width)
+    split = row0 + int(dense[-1]) + 1 if dense.size else row0
+    if split > row0:
+        # Sample points p + flow: one add of a cached pixel grid (float32, as p + flow was).
+        sample = cv2.add(filled.flow[row0:split], grid[row0:split])
+        band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+        # cv2.copyTo writes into the (row-contiguous) view in place.
+        cv2.copyTo(band, fill_mask[row0:split].view(np.uint8), warped[row0:split])
+    if split < row1:
+        index = np.flatnonzero(fill_mask[split:row1])
+        count = index.size
+        # The list as rows of 1024 points (cv2.remap wants maps under 32767 x 32767).
+        points = np.zeros((-(-count // 1024) * 1024, 2), np.float32)
+        np.take(filled.flow[split:row1].reshape(-1, 2), index, axis=0, out=points[:count])
+        points[:count, 0] += (index % width).astype(np.float32)
+        points[:count, 1] += (index // width + split).astype(np.float32)
+        values = cv2.remap(image_k, points.reshape(-1, 1024, 2), None, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE)
+        values = values.reshape((points.shape[0],) + warped.shape[2:])[:count]
+        target = warped[split:row1]
+        if target.flags.c_contiguous:
+            target.reshape((-1,) + warped.shape[2:])[index] = values
+        else:
+            target[fill_mask[split:row1]] = values
+    where_u8 = fill_mask[row0:row1].view(np.uint8)
+    photometric = _photometric(image_t[row0:row1], warped[row0:row1], where_u8,
+                               photometric_scale, photometric_sigma)
     photometric *= np.float32(fill_confidence)
     cv2.copyTo(photometric, where_u8, confidence[row0:row1])
     mask |= fill_mask
     return fill_mask
+
+
+_GRIDS = {}
+
+
+def _pixel_grid(width: int, height: int) -> np.ndarray:
+    """Return the cached (height, width, 2) float32 pixel coordinates (x, y); read only."""
+    grid = _GRIDS.get((width, height))
+    if grid is None:
+        grid = np.empty((height, width, 2), np.float32)
+        grid[..., 0] = np.arange(width, dtype=np.float32)[None, :]
+        grid[..., 1] = np.arange(height, dtype=np.float32)[:, None]
+        grid.flags.writeable = False
+        if len(_GRIDS) > 8:
+            _GRIDS.clear()
+        _GRIDS[(width, height)] = grid
+    return grid
+
+
+def _photometric(image_t: np.ndarray, warped_k: np.ndarray, where_u8: np.ndarray,
+                 scale: int, sigma: float) -> np.ndarray:
+    """Return :func:`~sparse_enhance.core.flow.photometric_confidence` where ``where_u8``.
+
+    The same values on the pixels of ``where_u8`` (bit for bit), computed with fewer
+    full-resolution passes: the weighted grey planes are built in uint8 (grey levels and the
+    0/1 weight are small integers, exact in float32) and cast once, and the final product
+    with the 0/1 weight is left out (the caller copies only the pixels where it is 1).
+
+    Args:
+        image_t: (h, W, 3) uint8 frame t (any other input goes through
+            ``photometric_confidence`` itself).
+        warped_k: (h, W, 3) uint8 warped frame k.
+        where_u8: (h, W) uint8 0/1 weight (the filled pixels).
+        scale: Averaging size in pixels.
+        sigma: Tolerated difference in grey level, as a fraction of 255.
+
+    Returns:
+        (h, W) float32 confidence, equal to ``photometric_confidence``'s where ``where_u8``
+        is 1 (arbitrary elsewhere).
+    """
+    if not (image_t.dtype == warped_k.dtype == np.uint8 and image_t.ndim == warped_k.ndim == 3
+            and image_t.shape[2] == warped_k.shape[2] == 3):
+        from sparse_enhance.core.flow import photometric_confidence
+        return photometric_confidence(image_t, warped_k, where_u8.view(np.bool_),
+                                      scale=scale, sigma=sigma)
+    height, width = where_u8.shape
+    gray_t = cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
+    gray_k = cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY)
+    np.multiply(gray_t, where_u8, out=gray_t)
+    np.multiply(gray_k, where_u8, out=gray_k)
+    planes = cv2.merge([where_u8, gray_t, gray_k]).astype(np.float32)
+    small = (max(width // scale, 1), max(height // scale, 1))
+    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA).reshape(
+        small[1], small[0], 3)
+    w, mean_t, mean_k = means[..., 0], means[..., 1], means[..., 2]
+    diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
+    diff = cv2.blur(diff, (3, 3))
+    confidence = np.exp(-(diff / (sigma * 255.0)) ** 2)
+    confidence = cv2.resize(confidence, (width, height), interpolation=cv2.INTER_LINEAR)
+    return confidence.astype(np.float32, copy=False)
 
 
 __all__ = ['FILL_MODES', 'FilledFlow', 'coarse_inverse_depth', 'densify', 'fill_flow',
