@@ -117,6 +117,7 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     assert result['ratio_dis_medium_over_frontend'] > 0.0
     assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
     assert result['frontend']['cpu_median_ms'] > 0.0
+    assert result['fill (denoise)']['frames'] == 2 and result['fill (denoise)']['median_ms'] > 0
     # The profile names where the time goes: OpenCV's remap is among the costliest calls.
     names = [name for name, ms in result['profile']]
     assert len(names) == 12 and all(ms >= 0.0 for _, ms in result['profile'])

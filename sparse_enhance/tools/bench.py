@@ -79,7 +79,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
 
     Per frame t the front-end registers 5 sweeps, projects them, z-buffers, fills 3 x 3 blocks
     and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end); a
-    second configuration adds both confidence cues and the sparse depth. DIS computes the two
+    second configuration adds both confidence cues and the sparse depth; ``fill (denoise)`` is
+    core.fill.densify of both temporal frames on that configuration's outputs (what denoise
+    Ours-M adds, outside the front-end's own time). DIS computes the two
     flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
     same two frames.
 
@@ -113,7 +115,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
-    times: dict[str, list] = {name: [] for name in list(configs) + list(dis)}
+    times: dict[str, list] = {name: [] for name in list(configs) + ['fill (denoise)']
+                              + list(dis)}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
     profiler = None
@@ -144,6 +147,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                                         (stamps[2], images[2])])
                 times[name].append((time.perf_counter() - start) * 1e3)
                 cpu[name].append((time.process_time() - start_cpu) * 1e3)
+                if name == 'frontend+confidence+depth':
+                    _time_fill(out, images, drive.K, times['fill (denoise)'],
+                               cpu['fill (denoise)'])
             points.append(out.num_points)
             if profiler is not None and _ == 0:
                 profiler.enable()
@@ -174,6 +180,18 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     return result
 
 
+def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list) -> None:
+    """Time core.fill.densify of both temporal frames (what denoise Ours-M adds per frame)."""
+    from sparse_enhance.core.fill import densify
+    start, start_cpu = time.perf_counter(), time.process_time()
+    for result, image_k in zip(out.results, (images[0], images[2])):
+        warped = np.ascontiguousarray(result.warped)
+        densify(images[1], image_k, warped, np.array(result.valid), np.array(result.confidence),
+                np.asarray(result.depth), result.T_camk_camt, K)
+    times.append((time.perf_counter() - start) * 1e3)
+    cpu.append((time.process_time() - start_cpu) * 1e3)
+
+
 def _top_functions(profiler: Any, frames: int, count: int = 12) -> list:
     """Return [[function, own ms per frame], ...] of the ``count`` costliest functions."""
     import pstats
@@ -190,8 +208,8 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     width, height = result['size']
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
-    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'dis_ultrafast',
-                 'dis_medium'):
+    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'fill (denoise)',
+                 'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
               f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')
