@@ -322,7 +322,6 @@ def test_cuda_request_falls_back_to_cpu(caplog):
 
 
 def test_real_front_end_and_net_on_the_kitti_drive(kitti_drive_dir):
-    from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
     from sparse_enhance.data import degrade
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
@@ -332,14 +331,9 @@ def test_real_front_end_and_net_on_the_kitti_drive(kitti_drive_dir):
     enh = Enhancer(EnhancerConfig.for_task('sr', mode='centered'), cam)
     inputs, outs = {}, []
     for i in range(4):
-        sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
-        enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
-                    sample.orientation_xyzw)
-        enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
-        enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
         stamp = int(drive.camera_stamps_ns[i])
         inputs[stamp] = degrade.degrade(drive.image(i), 'sr')
-        enh.add_frame(stamp, inputs[stamp])
+        _feed_real_frame(enh, drive, i, inputs[stamp])
         outs += enh.poll()
     assert len(outs) == 3  # centered: the last frame waits for its t+1
     outs += enh.flush()
@@ -413,7 +407,6 @@ def test_warm_up_runs_the_net_at_the_expected_input_size():
 
 @pytest.mark.parametrize('fill', ['none', 'rotation'])
 def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill):
-    from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
     from sparse_enhance.data import degrade
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
@@ -425,12 +418,7 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
     enh.fill = {'fill': fill, 'fill_confidence': 0.5}
     outs = []
     for i in range(3):
-        sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
-        enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
-                    sample.orientation_xyzw)
-        enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
-        enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
-        enh.add_frame(int(drive.camera_stamps_ns[i]), degrade.degrade(drive.image(i), 'denoise'))
+        _feed_real_frame(enh, drive, i, degrade.degrade(drive.image(i), 'denoise'))
         outs += enh.poll()
     middle = outs[1]
     assert middle.fallback == ''
@@ -454,3 +442,14 @@ def test_velocity_model_reaches_the_ego_motion():
     assert default_front_end(kitti, camera).integrator.velocity_model == 'nonholonomic'
     with pytest.raises(ConfigError, match='velocity_model'):
         EnhancerConfig.for_task('sr', velocity_model='sideways')
+
+
+def _feed_real_frame(enh, drive, i, image):
+    """Feed frame i of a KITTI drive: its OXTS record as Imu + velocity, its sweep, the image."""
+    from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
+    sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
+    enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
+                sample.orientation_xyzw)
+    enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
+    enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
+    enh.add_frame(int(drive.camera_stamps_ns[i]), image)

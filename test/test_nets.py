@@ -154,32 +154,28 @@ def test_gradients_reach_every_parameter():
     assert missing == []
 
 
-def test_temporal_blend_adds_masked_warped_frames():
-    torch.manual_seed(0)
-    net = build_net('denoise', 'ours_m', **TINY).eval()
-    assert net.temporal_blend and not build_net('denoise', 'single', **TINY).temporal_blend
-    with torch.no_grad():
-        net.tail.bias[-2:] = torch.tensor([0.25, 0.5])  # constant blend weights a_k
-    inputs = _inputs(height=16, width=20)
-    with torch.no_grad():
-        out = net(**inputs)
-    cur, warped, mask = inputs['current'], inputs['warped'], inputs['mask']
-    expected = cur + 0.25 * mask[:, 0] * (warped[:, 0] - cur) + 0.5 * mask[:, 1] * (
-        warped[:, 1] - cur)
-    np.testing.assert_allclose(out.numpy(), expected.clamp(0, 1).numpy(), atol=1e-5, rtol=0)
-
-
-def test_confidence_gate_blends_by_confidence():
-    torch.manual_seed(0)
-    net = build_net('deblur', 'ours_m', blend_gate='confidence', **TINY).eval()
+def _check_constant_blend(net: torch.nn.Module, gate: str) -> None:
+    """Check out = F_t + sum_k a_k g_k (WF_k - F_t) for constant blend weights a = (0.25, 0.5)."""
     with torch.no_grad():
         net.tail.bias[-2:] = torch.tensor([0.25, 0.5])
     inputs = _inputs(height=16, width=20)
     with torch.no_grad():
         out = net(**inputs)
-    cur, warped, conf = inputs['current'], inputs['warped'], inputs['confidence']
-    expected = cur + 0.25 * conf[:, 0] * (warped[:, 0] - cur) + 0.5 * conf[:, 1] * (
-        warped[:, 1] - cur)
+    cur, warped, g = inputs['current'], inputs['warped'], inputs[gate]
+    expected = cur + 0.25 * g[:, 0] * (warped[:, 0] - cur) + 0.5 * g[:, 1] * (warped[:, 1] - cur)
     np.testing.assert_allclose(out.numpy(), expected.clamp(0, 1).numpy(), atol=1e-5, rtol=0)
+
+
+def test_temporal_blend_adds_masked_warped_frames():
+    torch.manual_seed(0)
+    net = build_net('denoise', 'ours_m', **TINY).eval()
+    assert net.temporal_blend and not build_net('denoise', 'single', **TINY).temporal_blend
+    _check_constant_blend(net, 'mask')
+
+
+def test_confidence_gate_blends_by_confidence():
+    torch.manual_seed(0)
+    _check_constant_blend(build_net('deblur', 'ours_m', blend_gate='confidence', **TINY).eval(),
+                          'confidence')
     with pytest.raises(ValueError, match='blend_gate'):
         build_net('denoise', 'ours_m', blend_gate='depth', **TINY)
