@@ -18,6 +18,7 @@ enhance_node:
     sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
+    runtime: jit           # eager | jit (torch.jit trace per frame size; bench nets: faster here)
     debug: false           # also publish debug/depth and debug/flow
     calibration: kitti:2011_09_26  # or a KITTI calibration folder / YAML (K, size, T_cam_lidar, T_cam_imu)
     image_qos: sensor_data # sensor_data | reliable | best_effort

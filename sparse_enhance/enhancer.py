@@ -31,6 +31,7 @@ MODES = ('centered', 'causal')
 DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')
 VELOCITY_MODELS = ('measured', 'nonholonomic')
+RUNTIMES = ('eager', 'jit')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 #: Depth normalisation of the network input contract (metres / 80).
@@ -90,6 +91,10 @@ class EnhancerConfig:
     device: str = field(default='cpu', metadata=_meta(
         'Inference device; cuda falls back to cpu with a warning when unavailable',
         choices=DEVICES))
+    runtime: str = field(default='eager', metadata=_meta(
+        'Network runtime: eager PyTorch, or jit (a frozen torch.jit trace per frame size, '
+        'made at warm-up or on the first frame; faster on CPU, see bench nets)',
+        choices=RUNTIMES))
     egomotion: str = field(default='paper', metadata=_meta(
         'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
         choices=EGOMOTIONS))
@@ -463,6 +468,10 @@ class Enhancer:
         else:
             self.weights_metadata = {}
         self.net = net.to(self.device).eval()
+        self._run_net = self.net
+        if self.config.runtime == 'jit':
+            from sparse_enhance.nets.runtime import TracedNet
+            self._run_net = TracedNet(self.net)
         self.input_mode = getattr(self.net, 'inputs', 'flow')
         self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
         from sparse_enhance.data.training import fill_settings
@@ -510,8 +519,8 @@ class Enhancer:
             current = torch.zeros((1, 3, h, w), device=self.device)
             frames = torch.zeros((1, self.num_temporal, 3, h, w), device=self.device)
             masks = torch.zeros((1, self.num_temporal, 1, h, w), device=self.device)
-            self.net(current, warped=frames, unwarped=frames, mask=masks, confidence=masks,
-                     depth=torch.zeros((1, 1, h, w), device=self.device))
+            self._run_net(current, warped=frames, unwarped=frames, mask=masks,
+                          confidence=masks, depth=torch.zeros((1, 1, h, w), device=self.device))
         return self._clock() - t0
 
     # ------------------------------------------------------------------ configuration
@@ -805,7 +814,7 @@ class Enhancer:
                 'depth': tensor(np.zeros((h, w), np.float32) if depth is None
                                 else depth / DEPTH_SCALE_M)[None, None],
             }
-            out = self.net(cur, **kwargs)
+            out = self._run_net(cur, **kwargs)
             image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
             image = image.cpu().numpy()
         timings['net'] = (self._clock() - t2) * 1e3

@@ -453,3 +453,31 @@ def _feed_real_frame(enh, drive, i, image):
     enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
     enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
     enh.add_frame(int(drive.camera_stamps_ns[i]), image)
+
+
+@pytest.mark.parametrize('task', ['sr', 'denoise'])
+def test_jit_runtime_gives_the_eager_output(task):
+    from sparse_enhance.enhancer import load_camera_model
+    from sparse_enhance.nets import build_net
+    from sparse_enhance.nets.runtime import TracedNet
+    torch.manual_seed(0)
+    net = build_net(task, 'ours_m', features=8)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))      # not the identity of a fresh net
+    camera = load_camera_model('kitti:2011_09_26')
+    eager = Enhancer(EnhancerConfig.for_task(task), camera, net=net)
+    jit = Enhancer(EnhancerConfig.for_task(task, runtime='jit'), camera, net=net)
+    assert isinstance(jit._run_net, TracedNet) and jit._run_net.inputs == net.inputs
+    size = (64, 24)
+    assert jit.warm_up(size) > 0.0 and eager.warm_up(size) > 0.0
+    h, w = size[1], size[0]
+    inputs = {'warped': torch.rand(1, 2, 3, h, w), 'unwarped': torch.rand(1, 2, 3, h, w),
+              'mask': torch.ones(1, 2, 1, h, w), 'confidence': torch.rand(1, 2, 1, h, w),
+              'depth': torch.rand(1, 1, h, w)}
+    current = torch.rand(1, 3, h, w)
+    with torch.inference_mode():
+        expected = eager._run_net(current, **inputs)
+        traced = jit._run_net(current, **inputs)
+    np.testing.assert_allclose(traced.numpy(), expected.numpy(), atol=1e-5, rtol=0)
+    assert len(jit._run_net._traces) == 1        # traced once, at warm-up

@@ -83,19 +83,15 @@ def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int
 
     import torch
     model = copy.deepcopy(net).eval()
-    names = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
-    args = tuple(inputs[n] for n in names)
+    from sparse_enhance.nets.runtime import INPUT_NAMES
+    args = tuple(inputs[n] for n in INPUT_NAMES)
     with torch.inference_mode():
         # build_net gives channels_last; 'eager' measures the plain NCHW layout for comparison.
         layout = torch.contiguous_format if runtime == 'eager' else torch.channels_last
         model = model.to(memory_format=layout)
         if runtime == 'jit':
-            import warnings
-            with warnings.catch_warnings():
-                # Shape checks become constants of the trace: right for one fixed frame size.
-                warnings.simplefilter('ignore', torch.jit.TracerWarning)
-                warnings.simplefilter('ignore', DeprecationWarning)
-                model = torch.jit.freeze(torch.jit.trace(model, args, check_trace=False))
+            from sparse_enhance.nets.runtime import trace
+            model = trace(model, args)    # for this one frame size
         for _ in range(warmup):
             model(*args)
         times = []
