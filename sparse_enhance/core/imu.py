@@ -207,10 +207,11 @@ class ImuIntegrator:
             replaced by its speed along the IMU's x axis (forward), ``(sign(v_x) |v|, 0, 0)``
             (for a speed-only source such as wheel odometry, or a velocity whose direction
             is less trustworthy than its magnitude). Real KITTI: drive 0052's OXTS reports a
-            steady 1.1 deg rightward slip (vl = -0.044 m/s at vf = 2.3 m/s) that the camera
-            does not make (solvePnP of the LiDAR points on DIS: 0.1 deg); the slip moves
-            every depth flow ~0.6 px sideways, and ``'nonholonomic'`` gains 0.6-0.8 dB of
-            warp PSNR on the static road (``sparse-enhance flow-eval``). Synthetic drives
+            steady 1.1 deg rightward slip (vl = -0.044 m/s at vf = 2.3 m/s) while the car
+            drives straight down its lane (the camera's own motion, estimated from the
+            images, shows no such slip); the slip shifts every depth flow sideways, and
+            ``'nonholonomic'`` gains 0.6-0.85 dB of warp PSNR on the static road
+            (``sparse-enhance flow-eval``: the ``ours v measured`` row). Synthetic drives
             have exact velocities, and there ``'measured'`` is exact (lever-arm and grade
             components make ``'nonholonomic'`` 0.5 % off).
 

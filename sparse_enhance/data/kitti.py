@@ -18,9 +18,8 @@ frame, so they step by 100 or 110 ms while the Velodyne-triggered camera runs at
 ~9.7 Hz (drive 0052: 100, 100, 110, 100, 100, 110, ... ms; 103.4 ms on average). A camera
 stream without stamps therefore gets :func:`regular_stamps` of the OXTS stamps (the
 least-squares line through them: within 5.3 ms of each on drive 0052), not the OXTS stamps
-themselves: taking the 10 ms steps as camera time made the depth flow of every third frame
-pair too long (on drive 0052's road, against DIS on the clean frames: 1.0-1.3 px off on the
-110 ms pairs vs 0.4-0.7 px on the others; 0.5-0.9 px on all pairs with the regular stamps).
+themselves: taking the 10 ms steps as camera time makes the ego-motion of every third frame
+pair (the 110 ms ones) ~6 % too long and the others ~3 % too short, and so the depth flow.
 The OXTS samples keep their own stamps (the instants they were measured at). A missing
 Velodyne stream takes the camera stamps (the sensor facing forward triggers the camera).
 
@@ -936,7 +935,7 @@ class KittiDrive:
 
         A synthetic drive writes its IMU at 100 Hz beside the frame-rate ``oxts/`` (and the
         converter puts that stream on the bag's Imu topic); a real sync drive has ``oxts/``
-        only. Integrating at 10 Hz instead of 100 Hz costs the paper mode ~0.1 deg a frame.
+        only.
 
         Returns:
             ``(stamps_ns, records)``.
