@@ -45,8 +45,12 @@ class TracedNet:
         self._traces: Dict[Tuple, Any] = {}
 
     def __getattr__(self, name: str) -> Any:
-        # inputs, num_temporal, upscale, ...: the wrapped network's attributes.
-        return getattr(self.__dict__['net'], name)
+        # inputs, num_temporal, upscale, ...: the wrapped network's attributes (only names
+        # this object lacks reach here; before __init__ has set ``net`` there are none).
+        net = self.__dict__.get('net')
+        if net is None:
+            raise AttributeError(name)
+        return getattr(net, name)
 
     def __call__(self, current: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
         """Run the network on keyword inputs named as in ``INPUT_NAMES``."""

@@ -34,9 +34,9 @@ pairs, on the same pixel masks for every row:
   be; the margin: penumbra and the shadow's motion) leaves the road pixels whose
   appearance only the camera's motion changes. The shadows come from the clean frames t
   and k and the LiDAR/pose masks only, never from a flow (an earlier version took the
-  threshold's median over ``static``, i.e. after the reference's ``valid``: on drive 0052 at
-  the SR resolution that let ~700 pixels of moving shadow into three pairs and moved ours
-  by 2.5 dB), and the mask is the same for every row;
+  threshold's median over ``static``, i.e. after the reference's ``valid``, which on drive
+  0052 at the SR resolution let moving shadow into three frame pairs), and the mask is the
+  same for every row;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
   ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
 
@@ -213,11 +213,11 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     """
     from sparse_enhance.core.imu import ImuIntegrator, invert_transform, rotation_angle_deg
     from sparse_enhance.errors import EgoMotionError
+    other = _other_model(drive)
     modes = {'paper': {'mode': 'paper'},
              'paper_zero_v0': {'mode': 'paper', 'initial_velocity': 'zero'},
              'velocity': {'mode': 'velocity'},
-             f'velocity_{_other_model(drive)}': {'mode': 'velocity',
-                                                 'velocity_model': _other_model(drive)}}
+             f'velocity_{other}': {'mode': 'velocity', 'velocity_model': other}}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
