@@ -512,9 +512,9 @@ def regular_stamps(stamps_ns: np.ndarray, *, tolerance_ns: int = 6_000_000) -> n
 
     The sync OXTS stamps of a KITTI drive are the nearest 100 Hz sample to each frame (see the
     module docstring): the frames' own, steady instants lie within half a sample (5 ms) of
-    them (drive 0052: 5.3 ms at most, the OXTS clock jitters too). Where some stamp lies further
-    than ``tolerance_ns`` from the fitted line (a dropped
-    frame, a pause), the stamps are returned unchanged.
+    them (drive 0052: 5.3 ms at most, the OXTS clock jitters too). Where some stamp lies
+    further than ``tolerance_ns`` from the fitted line (a dropped frame, a pause), the stamps
+    are returned unchanged.
 
     Args:
         stamps_ns: (N,) int64 increasing stamps, ns.
@@ -714,29 +714,25 @@ def oxts_body_velocity(record: OxtsRecord) -> 'tuple[np.ndarray, np.ndarray]':
     return linear, np.array([record.wx, record.wy, record.wz])
 
 
-def feed_oxts(target: object, stamps_ns: Sequence[int], records: Sequence[OxtsRecord], *,
-              poses: 'np.ndarray | None' = None) -> None:
+def feed_oxts(target: object, stamps_ns: Sequence[int], records: Sequence[OxtsRecord]) -> None:
     """Feed OXTS records to an ego-motion integrator or front-end as the bag's topics would.
 
     Each record gives one IMU sample (the body triads ``wx, wy, wz`` and ``ax, ay, az`` with
     the orientation ``Rz(yaw) Ry(pitch) Rx(roll)``, as the converter's Imu messages carry) and
-    one velocity measurement (:func:`oxts_body_velocity`); ``poses`` (one ``T_world_imu`` per
-    record) are fed too where given.
+    one velocity measurement (:func:`oxts_body_velocity`). Poses (pose mode) are the caller's
+    to add: they come at the frame rate, the IMU stream may be denser.
 
     Args:
-        target: Anything with ``add_imu``, ``add_velocity`` (and ``add_pose``) like
+        target: Anything with ``add_imu`` and ``add_velocity`` like
             :class:`sparse_enhance.core.imu.ImuIntegrator`.
         stamps_ns: Stamp of each record, int ns.
         records: The records.
-        poses: Optional (N, 4, 4) poses.
     """
-    for i, (stamp, record) in enumerate(zip(stamps_ns, records)):
+    for stamp, record in zip(stamps_ns, records):
         target.add_imu(int(stamp), np.array([record.wx, record.wy, record.wz]),
                        np.array([record.ax, record.ay, record.az]),
                        euler_to_quaternion_xyzw(record.roll, record.pitch, record.yaw))
         target.add_velocity(int(stamp), oxts_body_velocity(record)[0])
-        if poses is not None:
-            target.add_pose(int(stamp), poses[i])
 
 
 class KittiDrive:
