@@ -12,6 +12,8 @@ enhance_node:
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
     mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
     egomotion: paper       # paper (IMU integration) | velocity (measured velocity + gyro)
+    velocity_source: auto  # auto: LiDAR odometry until a velocity / odometry topic speaks |
+                           # topic | lidar
     velocity_model: nonholonomic  # KITTI: forward speed only (its OXTS velocity has a steady
                                   # 1.1 deg sideslip); measured: use the velocity as given
     sync_tolerance: 0.05   # s, frame <-> LiDAR sweep stamp match

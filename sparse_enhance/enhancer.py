@@ -31,6 +31,7 @@ MODES = ('centered', 'causal')
 DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')
 VELOCITY_MODELS = ('measured', 'nonholonomic')
+VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 RUNTIMES = ('eager', 'jit')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
@@ -98,6 +99,10 @@ class EnhancerConfig:
     egomotion: str = field(default='paper', metadata=_meta(
         'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
         choices=EGOMOTIONS))
+    velocity_source: str = field(default='auto', metadata=_meta(
+        'Velocity of the ego-motion: auto (LiDAR odometry until a velocity or odometry topic '
+        'speaks, then that), topic (velocity / odometry topics only) or lidar (LiDAR '
+        'odometry only)', choices=VELOCITY_SOURCES))
     velocity_model: str = field(default='measured', metadata=_meta(
         'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
         'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
@@ -389,6 +394,7 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
     fe_config = frontend.FrontEndConfig(num_sweeps=config.num_sweeps,
                                         block_size=config.block_size, mode=config.mode,
                                         egomotion=config.egomotion,
+                                        velocity_source=config.velocity_source,
                                         velocity_model=config.velocity_model)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
@@ -620,6 +626,26 @@ class Enhancer:
         points = np.asarray(points_lidar, np.float32)
         if self._push('points', stamp_ns, points) and self._front is not None:
             self._front.add_sweep(int(stamp_ns), points)
+            self._check_odometry()
+
+    def _check_odometry(self) -> None:
+        odometry = getattr(self._front, 'odometry', None)
+        status = odometry.last_status if odometry is not None else ''
+        if status and status not in ('ok', 'first'):
+            self._throttle('odometry', f'LiDAR odometry failed ({status}): no velocity from '
+                           'this sweep; the ego-motion goes on with the velocities it has '
+                           '(frames fall back to single-frame once none covers them)')
+
+    def egomotion_status(self) -> dict:
+        """Where the ego-motion's velocity comes from (for diagnostics).
+
+        Returns:
+            The front-end's ``velocity_status()`` (see
+            :meth:`sparse_enhance.core.frontend.FlowFrontEnd.velocity_status`), or ``{}``
+            before the front-end exists.
+        """
+        status = getattr(self._front, 'velocity_status', None)
+        return status() if status is not None else {}
 
     def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
         """Queue one camera frame to be enhanced when its temporal frames and data are there.

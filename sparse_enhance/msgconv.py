@@ -626,6 +626,21 @@ def twist_to_velocity(msg: Any) -> 'tuple[int, np.ndarray, np.ndarray]':
             _vector3(msg.twist.angular))
 
 
+def odometry_to_velocity(msg: Any) -> 'tuple[int, np.ndarray]':
+    """Read the body velocity of a ``nav_msgs/Odometry`` (wheel or visual-inertial odometry).
+
+    REP-105: ``twist`` is in ``child_frame_id`` (the robot's body frame), which the node
+    takes as the IMU's axes (a lever arm between them is not corrected).
+
+    Args:
+        msg: Odometry message.
+
+    Returns:
+        ``(stamp_ns, linear (3,) float64 m/s)``.
+    """
+    return stamp_to_ns(msg.header.stamp), _vector3(msg.twist.twist.linear)
+
+
 def make_twist_stamped(linear: np.ndarray, angular: np.ndarray, *, stamp_ns: int,
                        frame_id: str, factory: MessageFactory) -> Any:
     """Build a ``geometry_msgs/TwistStamped``.

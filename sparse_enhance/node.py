@@ -1,8 +1,10 @@
 """``enhance_node``: the ROS 2 adapter around :class:`sparse_enhance.enhancer.Enhancer`.
 
 Subscribes (relative names, remap them): ``image`` (sensor_msgs/Image), ``points``
-(PointCloud2), ``imu`` (Imu), optional ``camera_info`` and ``velocity`` (TwistStamped), all
-with ``qos_profile_sensor_data`` unless the ``image_qos`` parameter or a REP-2003
+(PointCloud2), ``imu`` (Imu), and optional ``camera_info``, ``velocity`` (TwistStamped) and
+``odometry`` (nav_msgs/Odometry, its body-frame twist); without a velocity or odometry topic
+the ego-motion's velocity comes from LiDAR odometry (``velocity_source``). All with
+``qos_profile_sensor_data`` unless the ``image_qos`` parameter or a REP-2003
 ``qos_overrides.<topic>.subscription.*`` parameter says otherwise. Publishes
 ``image_enhanced`` (same stamp and frame_id as the input; SR: 4x the size),
 ``camera_info_enhanced`` (K of the output, D = 0), ``debug/depth`` (32FC1, metres) and
@@ -22,6 +24,7 @@ from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
@@ -195,6 +198,8 @@ class EnhanceNode(Node):
                                  qos_overriding_options=overrides)
         self.create_subscription(TwistStamped, 'velocity', self._on_sensor('velocity'),
                                  imu_qos, qos_overriding_options=overrides)
+        self.create_subscription(Odometry, 'odometry', self._on_sensor('odometry'),
+                                 imu_qos, qos_overriding_options=overrides)
         self.create_subscription(CameraInfo, 'camera_info', self._on_camera_info, sensor_qos,
                                  qos_overriding_options=overrides)
         self.image_pub = self.create_publisher(Image, 'image_enhanced', 10,
@@ -315,6 +320,9 @@ class EnhanceNode(Node):
             elif kind == 'points':
                 self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
                                         msgconv.pointcloud2_to_numpy(msg))
+            elif kind == 'odometry':
+                stamp, linear = msgconv.odometry_to_velocity(msg)
+                self.enhancer.add_velocity(stamp, linear)
             else:
                 stamp, linear, _ = msgconv.twist_to_velocity(msg)
                 self.enhancer.add_velocity(stamp, linear)
@@ -365,6 +373,7 @@ class EnhanceNode(Node):
             dropped = self.dropped + self.enhancer.counters['dropped']
             counters = dict(self.enhancer.counters)
             fallback = self.last_fallback
+            ego = self.enhancer.egomotion_status()
         level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
         values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
                   'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
@@ -373,7 +382,11 @@ class EnhanceNode(Node):
                   'fallback_frames': str(counters['fallback_frames']),
                   'resets': str(counters['resets']), 'task': self.config.task,
                   'device': self.enhancer.device, 'block_size': str(self.config.block_size),
-                  'num_sweeps': str(self.config.num_sweeps)}
+                  'num_sweeps': str(self.config.num_sweeps),
+                  'egomotion': self.config.egomotion,
+                  'velocity_source': ego.get('velocity_source', 'none yet'),
+                  'lidar_odometry': ego.get('odometry') or 'off',
+                  'lidar_odometry_failures': str(ego.get('odometry_failed', 0))}
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',
             message=f'single-frame fallback ({fallback})' if fallback else 'full path',

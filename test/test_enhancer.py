@@ -444,15 +444,56 @@ def test_velocity_model_reaches_the_ego_motion():
         EnhancerConfig.for_task('sr', velocity_model='sideways')
 
 
-def _feed_real_frame(enh, drive, i, image):
+def _feed_real_frame(enh, drive, i, image, *, velocity=True, orientation=True):
     """Feed frame i of a KITTI drive: its OXTS record as Imu + velocity, its sweep, the image."""
     from sparse_enhance.bag import oxts_body_velocity, oxts_to_imu_sample
     sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
     enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration,
-                sample.orientation_xyzw)
-    enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
+                sample.orientation_xyzw if orientation else None)
+    if velocity:
+        enh.add_velocity(sample.stamp_ns, oxts_body_velocity(drive.oxts(i))[0])
     enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
     enh.add_frame(int(drive.camera_stamps_ns[i]), image)
+
+
+@pytest.mark.parametrize('egomotion', ['paper', 'velocity'])
+def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
+        kitti_drive_dir, egomotion):
+    from sparse_enhance.data.kitti import KittiDrive
+    from sparse_enhance.enhancer import load_camera_model
+    drive = KittiDrive(kitti_drive_dir)
+    config = EnhancerConfig.for_task('denoise', egomotion=egomotion,
+                                     velocity_model='nonholonomic')
+    enh = Enhancer(config, load_camera_model('kitti:2011_09_26'), net=RecordingNet())
+    outs = []
+    for i in range(6):
+        _feed_real_frame(enh, drive, i, drive.image(i), velocity=False, orientation=False)
+        outs += enh.poll()
+    outs += enh.flush()
+    assert len(outs) == 6
+    # Frame 0 has no t-1; from the third frame on the sweeps give the velocity.
+    assert all(o.fallback == '' for o in outs[2:5]), [o.reason for o in outs]
+    status = enh.egomotion_status()
+    assert status['velocity_source'] == 'lidar' and status['odometry'] == 'ok'
+    assert status['velocities'] >= 4
+
+
+def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
+    from sparse_enhance.data.kitti import KittiDrive
+    from sparse_enhance.enhancer import load_camera_model
+    drive = KittiDrive(kitti_drive_dir)
+    camera = load_camera_model('kitti:2011_09_26')
+    auto = Enhancer(EnhancerConfig.for_task('denoise'), camera, net=RecordingNet())
+    lidar_only = Enhancer(EnhancerConfig.for_task('denoise', velocity_source='lidar'), camera,
+                          net=RecordingNet())
+    for enh in (auto, lidar_only):
+        for i in range(3):
+            _feed_real_frame(enh, drive, i, drive.image(i), velocity=i >= 2)
+            enh.poll()
+    assert auto.egomotion_status()['velocity_source'] == 'topic'
+    assert auto.egomotion_status()['velocities'] == 1         # LiDAR's were dropped
+    assert lidar_only.egomotion_status()['velocity_source'] == 'lidar'
+    assert lidar_only.egomotion_status()['ignored_velocities'] == 1
 
 
 @pytest.mark.parametrize('task', ['sr', 'denoise'])

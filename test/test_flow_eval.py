@@ -99,9 +99,13 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     assert result['rows']['ours']['time_ms_median'] > 0.0
     errors = result['egomotion_errors']
     # Real KITTI: the nonholonomic velocity model by default, the measured one for comparison.
-    assert set(errors) == {'paper', 'paper_zero_v0', 'velocity', 'velocity_measured'}
-    # OXTS velocities make the velocity mode good to a few centimetres per frame.
+    assert set(errors) == {'paper', 'paper_first_v0', 'paper_zero_v0', 'velocity',
+                           'velocity_measured', 'velocity_lidar', 'paper_lidar'}
+    # OXTS velocities make the velocity mode good to a few centimetres per frame, and so does
+    # LiDAR odometry without any velocity topic (0.23 m a frame here).
     assert errors['velocity']['1']['trans_m_median'] < 0.05
+    assert errors['velocity_lidar']['1']['trans_m_median'] < 0.05
+    assert errors['paper_lidar']['1']['trans_m_median'] < 0.05
     assert figure.stat().st_size > 10000
     assert 'ego-motion error' in capsys.readouterr().out
 
@@ -118,6 +122,8 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
     assert result['frontend']['cpu_median_ms'] > 0.0
     assert result['fill (denoise)']['frames'] == 2 and result['fill (denoise)']['median_ms'] > 0
+    odometry = result['lidar odometry (a sweep)']
+    assert odometry['frames'] == 3 and odometry['median_ms'] > 0     # sweeps 1-3 of 0-3
     # The profile names where the time goes: OpenCV's remap is among the costliest calls.
     names = [name for name, ms in result['profile']]
     assert len(names) == 12 and all(ms >= 0.0 for _, ms in result['profile'])

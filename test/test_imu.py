@@ -132,7 +132,13 @@ def test_no_data_and_missing_initial_velocity_raise():
     imu = ImuIntegrator('velocity')
     imu.add_imu(0, np.zeros(3), G)
     imu.add_imu(100 * MS, np.zeros(3), G)
-    with pytest.raises(EgoMotionError, match='no usable IMU'):
+    # IMU samples without any velocity: the message names the missing velocity.
+    with pytest.raises(EgoMotionError, match='no velocity measurement yet'):
+        imu.relative_pose(0, 100 * MS)
+    imu.add_velocity(0, [1.0, 0.0, 0.0])
+    imu.clear_velocities()
+    assert imu.num_velocities == 0
+    with pytest.raises(EgoMotionError, match='no velocity measurement yet'):
         imu.relative_pose(0, 100 * MS)
     with pytest.raises(EgoMotionError, match='no pose'):
         ImuIntegrator('pose').relative_pose(0, 1)

@@ -24,12 +24,14 @@ import numpy as np
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       sweep_confidence)
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
-                                     VELOCITY_MODELS)
+                                     invert_transform, VELOCITY_MODELS)
+from sparse_enhance.core.odometry import LidarOdometry, OdometryConfig
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import MAX_BLOCK, winners_from_pixels
 from sparse_enhance.errors import ConfigError, EgoMotionError
 
 FRONTEND_MODES = ('centered', 'causal')
+VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
 NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
 
@@ -49,9 +51,18 @@ class FrontEndConfig:
             denoise).
         mode: ``'centered'`` (t-1, t+1) or ``'causal'`` (t-1, t-2).
         egomotion: ``'paper'``, ``'velocity'`` or ``'pose'`` (see core/imu.py).
-        initial_velocity: Paper mode's initial velocity: ``'measured'`` or ``'zero'``.
+        initial_velocity: Paper mode's initial velocity: ``'latest'`` (each frame pair from
+            the latest velocity before it), ``'measured'`` (the first of the stream: the
+            paper) or ``'zero'``.
         velocity_model: ``'measured'`` or ``'nonholonomic'`` (velocities reduced to the forward
             speed; real KITTI); see :class:`~sparse_enhance.core.imu.ImuIntegrator`.
+        velocity_source: Where the velocities come from: ``'topic'`` (only
+            :meth:`FlowFrontEnd.add_velocity`: a TwistStamped or Odometry), ``'lidar'``
+            (only LiDAR odometry, :mod:`~sparse_enhance.core.odometry`; given velocities are
+            ignored) or ``'auto'`` (LiDAR odometry until a given velocity arrives, then
+            that; the odometry then stops).
+        drop_moving: Leave the points LiDAR odometry finds moving out of the merged sweeps
+            (their static-world flow is wrong), wherever the odometry runs.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -76,11 +87,16 @@ class FrontEndConfig:
         'temporal frames: centered (t-1, t+1) or causal (t-1, t-2)', choices=FRONTEND_MODES))
     egomotion: str = field(default='paper', metadata=_meta(
         'ego-motion source', choices=EGOMOTION_MODES))
-    initial_velocity: str = field(default='measured', metadata=_meta(
+    initial_velocity: str = field(default='latest', metadata=_meta(
         'paper mode initial velocity', choices=INITIAL_VELOCITIES))
     velocity_model: str = field(default='measured', metadata=_meta(
         'velocity measurements: measured (as given) or nonholonomic (forward speed only; '
         'real KITTI)', choices=VELOCITY_MODELS))
+    velocity_source: str = field(default='auto', metadata=_meta(
+        'velocities: auto (LiDAR odometry until a velocity topic speaks), topic or lidar',
+        choices=VELOCITY_SOURCES))
+    drop_moving: bool = field(default=True, metadata=_meta(
+        'leave moving points (LiDAR odometry) out of the merged sweeps'))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
@@ -215,6 +231,13 @@ class FlowFrontEnd:
         self._map_buffers: dict[int, np.ndarray] = {}
         self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
                       if config.threads > 1 else None)
+        self.odometry: 'LidarOdometry | None' = None
+        if config.velocity_source != 'topic' and config.egomotion != 'pose':
+            T_lidar_imu = invert_transform(self.T_cam_lidar) @ np.asarray(T_cam_imu, np.float64)
+            self.odometry = LidarOdometry(OdometryConfig(), T_lidar_imu=T_lidar_imu)
+        # The velocity source in use: 'lidar' until a given velocity arrives in auto mode.
+        self.velocity_in_use = 'topic' if self.odometry is None else 'lidar'
+        self.ignored_velocities = 0
 
     def _buffer_capacity(self, num_sweeps: int) -> int:
         return num_sweeps + (1 if self.config.mode == 'centered' else 0)
@@ -226,7 +249,17 @@ class FlowFrontEnd:
         self.integrator.add_imu(stamp_ns, gyro_rad_s, accel_m_s2, orientation_xyzw)
 
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
-        """Add a velocity measurement (IMU frame, m/s); see :meth:`ImuIntegrator.add_velocity`."""
+        """Add a given velocity (IMU frame, m/s); see :meth:`ImuIntegrator.add_velocity`.
+
+        Under ``velocity_source='lidar'`` it is ignored (counted); under ``'auto'`` the first
+        one replaces the LiDAR odometry's velocities for good.
+        """
+        if self.config.velocity_source == 'lidar':
+            self.ignored_velocities += 1
+            return
+        if self.velocity_in_use == 'lidar':
+            self.integrator.clear_velocities()
+            self.velocity_in_use = 'topic'
         self.integrator.add_velocity(stamp_ns, linear_m_s)
 
     def add_pose(self, stamp_ns: int, T_world_imu: np.ndarray) -> None:
@@ -234,8 +267,36 @@ class FlowFrontEnd:
         self.integrator.add_pose(stamp_ns, T_world_imu)
 
     def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> int:
-        """Add a LiDAR sweep (N x 3+ float, LiDAR frame); returns the points kept."""
-        return self.sweeps.add(stamp_ns, points_lidar)
+        """Add a LiDAR sweep (N x 3+ float, LiDAR frame); returns the points kept.
+
+        With LiDAR odometry the sweep is registered first: its velocities feed the
+        ego-motion (while LiDAR is the velocity source) and its moving points are left out of
+        the merged sweeps (``drop_moving``).
+        """
+        moving = None
+        if self.odometry is not None and self.velocity_in_use == 'lidar':
+            step = self.odometry.register(stamp_ns, points_lidar)
+            if self.velocity_in_use == 'lidar':
+                for stamp, velocity in step.velocities:
+                    self.integrator.add_velocity(stamp, velocity)
+            if self.config.drop_moving and step.moving.any():
+                moving = step.moving
+        return self.sweeps.add(stamp_ns, points_lidar, moving=moving)
+
+    def velocity_status(self) -> dict:
+        """Return where the ego-motion's velocity comes from, for diagnostics.
+
+        Returns:
+            ``{'velocity_source': 'lidar' | 'topic', 'velocities': n held,
+            'odometry': last registration status ('' without odometry),
+            'odometry_failed': failed registrations, 'ignored_velocities': n}``.
+        """
+        odo = self.odometry
+        return {'velocity_source': self.velocity_in_use,
+                'velocities': self.integrator.num_velocities,
+                'odometry': odo.last_status if odo is not None else '',
+                'odometry_failed': odo.counters['failed'] if odo is not None else 0,
+                'ignored_velocities': self.ignored_velocities}
 
     # ------------------------------------------------------------------ run-time settings
     @property

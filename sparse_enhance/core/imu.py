@@ -9,7 +9,10 @@ Three modes, all fed through the same :class:`ImuIntegrator`:
     velocity state is integrated (piecewise-constant acceleration, exact for a constant one).
     The velocity state starts at the first velocity measurement of each stream segment
     (``initial_velocity='measured'``) or at zero (``'zero'``); later velocity measurements are
-    not used, so the error grows with time, exactly as in the paper.
+    not used, so the error grows with time, exactly as in the paper. ``'latest'`` starts each
+    query's integration afresh from the latest velocity measurement at or before its stamps
+    (the accelerometer then only bridges the frame interval; the first measurements of a
+    LiDAR-odometry track are its worst, and ``'measured'`` would keep their error forever).
 ``velocity``
     The same gyro attitude, translation from measured velocities (IMU frame, for example KITTI
     OXTS ``vf, vl, vu`` levelled back into the body frame, or a TwistStamped) integrated with
@@ -38,7 +41,7 @@ _LOG = logging.getLogger(__name__)
 
 GRAVITY_M_S2 = 9.80665
 EGOMOTION_MODES = ('paper', 'velocity', 'pose')
-INITIAL_VELOCITIES = ('measured', 'zero')
+INITIAL_VELOCITIES = ('latest', 'measured', 'zero')
 VELOCITY_MODELS = ('measured', 'nonholonomic')
 
 
@@ -198,7 +201,8 @@ class ImuIntegrator:
             KITTI's 10 Hz sync OXTS with one dropped record).
         max_extrapolation_ns: How far a query stamp may lie outside the samples (default 60 ms;
             KITTI camera and OXTS stamps differ by a few ms).
-        initial_velocity: Paper mode: ``'measured'`` (first velocity measurement of each
+        initial_velocity: Paper mode: ``'latest'`` (each query from the latest velocity
+            measurement before it), ``'measured'`` (first velocity measurement of each
             segment; samples before it are unusable) or ``'zero'``.
         history_ns: Samples older than this behind the newest one are dropped (the paper-mode
             state at the new oldest sample is kept, so integration continues).
@@ -292,6 +296,16 @@ class ImuIntegrator:
             value = np.array([math.copysign(float(np.linalg.norm(value)), value[0]), 0.0, 0.0])
         self._add(self._vel, int(stamp_ns), value)
 
+    def clear_velocities(self) -> None:
+        """Forget every velocity measurement (another velocity source takes over)."""
+        self._vel.clear()
+        self._segments = None
+
+    @property
+    def num_velocities(self) -> int:
+        """Number of velocity measurements held."""
+        return len(self._vel)
+
     def add_pose(self, stamp_ns: int, T_world_imu: np.ndarray) -> None:
         """Add one pose of the IMU (pose mode): OXTS pose or ground truth.
 
@@ -355,7 +369,34 @@ class ImuIntegrator:
         segment = self._segment_for(min(a, b), max(a, b))
         T_world_a = self._memo_pose(segment, a)[0]
         T_imub_world = self._memo_pose(segment, b)[1]
+        if self.mode == 'paper' and self.initial_velocity == 'latest':
+            # Restart the velocity state at the latest measurement s <= min(a, b): the
+            # position from s on shifts by (v_measured(s) - v_state(s)) * (t - s).
+            stamp, dv = self._velocity_correction(segment, min(a, b))
+            T_world_a = T_world_a.copy()
+            T_world_a[:3, 3] += dv * ((a - stamp) * 1e-9)
+            T_world_b = self._memo_pose(segment, b)[0].copy()
+            T_world_b[:3, 3] += dv * ((b - stamp) * 1e-9)
+            T_imub_world = invert_transform(T_world_b)
         return T_imub_world @ T_world_a
+
+    def _velocity_correction(self, seg: _Segment, stamp: int) -> tuple[int, np.ndarray]:
+        """Return the latest velocity stamp <= stamp in the segment and its correction.
+
+        The stamp is the segment's first measurement where none is earlier; the correction is
+        the world-frame measured velocity there less the integrated velocity state.
+        """
+        stamps = np.array(sorted(self._vel), dtype=np.int64)
+        inside = stamps[(stamps >= seg.stamps_ns[0] - self.max_extrapolation_ns)
+                        & (stamps <= seg.stamps_ns[-1] + self.max_extrapolation_ns)]
+        if len(inside) == 0:
+            return int(seg.stamps_ns[0]), np.zeros(3)
+        j = int(np.searchsorted(inside, stamp, side='right')) - 1
+        s = int(inside[max(j, 0)])
+        i, tau = self._locate(seg, s)
+        angles, _, velocity = self._interp(seg, i, tau)
+        measured = euler_to_matrix(angles[0], angles[1], angles[2]) @ self._vel[s]
+        return s, measured - velocity
 
     def relative_camera_pose(self, stamp_a_ns: int, stamp_b_ns: int) -> np.ndarray:
         """Return ``T_camB_camA = T_cam_imu @ T_imuB_imuA @ T_imu_cam`` (4, 4) float64.
@@ -401,6 +442,11 @@ class ImuIntegrator:
             self._pose_memo.clear()
             self._segments = self._integrate()
         if not self._segments:
+            if self._imu and not self._vel:
+                raise EgoMotionError(
+                    f'{self.mode} mode: no velocity measurement yet ({len(self._imu)} IMU '
+                    'samples): the IMU alone cannot give the velocity to start from (a '
+                    'velocity or odometry topic, or LiDAR odometry, must give one)')
             raise EgoMotionError(f'{self.mode} mode: no usable IMU data '
                                  f'({len(self._imu)} samples, {len(self._vel)} velocities)')
         tol = self.max_extrapolation_ns
@@ -515,7 +561,8 @@ class ImuIntegrator:
         velocity_body, covered = self._velocities_at(stamps)
         anchored = (self._anchor is not None and self._anchor[0] == stamps[0]
                     and self._anchor[2] is not None)
-        if self.mode == 'velocity' or (self.initial_velocity == 'measured' and not anchored):
+        from_measured = self.initial_velocity in ('measured', 'latest')
+        if self.mode == 'velocity' or (from_measured and not anchored):
             usable = np.flatnonzero(covered)
             if len(usable) == 0:
                 return None
@@ -541,7 +588,7 @@ class ImuIntegrator:
             accel[:, 2] -= GRAVITY_M_S2
             if anchored:
                 v0 = self._anchor[3]
-            elif self.initial_velocity == 'measured':
+            elif from_measured:
                 v0 = R_world_imu[0] @ velocity_body[0]
             else:
                 v0 = np.zeros(3)

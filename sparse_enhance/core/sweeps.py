@@ -100,18 +100,24 @@ class SweepBuffer:
         """Drop every stored sweep."""
         self._sweeps.clear()
 
-    def add(self, stamp_ns: int, points_lidar: np.ndarray) -> int:
+    def add(self, stamp_ns: int, points_lidar: np.ndarray,
+            moving: 'np.ndarray | None' = None) -> int:
         """Store one sweep: move it into the camera frame and cull it to the frustum.
 
         Args:
             stamp_ns: Sweep stamp (the time the LiDAR faced the camera's view), int ns.
             points_lidar: (N, 3+) float points in the LiDAR frame, m (extra columns, e.g.
                 reflectance, are ignored).
+            moving: Optional (N,) bool: points that move (LiDAR odometry); they are left out
+                (a static-world flow is wrong on them, and registered into another frame's
+                time they would sit where the object no longer is).
 
         Returns:
             The number of points kept.
         """
         xyz = np.asarray(points_lidar)[:, :3]
+        if moving is not None:
+            xyz = xyz[~np.asarray(moving, bool)]
         points_cam = transform_rows(self.T_cam_lidar, xyz.T.astype(np.float32))
         keep = cull_to_frustum(points_cam.T, self.K, self.size, margin_px=self.margin_px,
                                min_depth_m=self.min_depth_m)

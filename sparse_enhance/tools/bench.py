@@ -26,6 +26,10 @@ TARGETS = {
 _SAMPLE = Path('data') / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0052_sync'
 
 
+ODOMETRY = 'lidar odometry (a sweep)'
+"""bench flow's row: core.odometry registering one full sweep (no velocity topic)."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add one sub-parser per target."""
     targets = parser.add_subparsers(dest='target', metavar='TARGET', required=True)
@@ -83,7 +87,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     core.fill.densify of both temporal frames on that configuration's outputs (what denoise
     Ours-M adds, outside the front-end's own time). DIS computes the two
     flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
-    same two frames.
+    same two frames. ``lidar odometry (a sweep)`` registers each full sweep with
+    core.odometry (what the node adds per sweep without a velocity topic).
 
     Args:
         data: KITTI drive folder.
@@ -116,7 +121,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
     times: dict[str, list] = {name: [] for name in list(configs) + ['fill (denoise)']
-                              + list(dis)}
+                              + list(dis) + [ODOMETRY]}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
     profiler = None
@@ -127,7 +132,11 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                 drive.T_cam_imu)
         feed_egomotion(profiled, drive)
     profiled_frames = 0
+    from sparse_enhance.core.imu import invert_transform
+    from sparse_enhance.core.odometry import LidarOdometry
     for _ in range(repeat):
+        odometry = LidarOdometry(
+            T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
         fronts = {}
         for name, config in configs.items():
             fronts[name] = FlowFrontEnd(config, drive.K, drive.size, drive.T_cam_velo,
@@ -136,6 +145,11 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
         for i in range(n):
             for fe in list(fronts.values()) + ([profiled] if profiler and _ == 0 else []):
                 fe.add_sweep(int(drive.velo_ns[i]), drive.scans[i])
+            start, start_cpu = time.perf_counter(), time.process_time()
+            odometry.register(int(drive.velo_ns[i]), drive.scans[i])
+            if i > 0:       # the first sweep of a track only seeds the map
+                times[ODOMETRY].append((time.perf_counter() - start) * 1e3)
+                cpu[ODOMETRY].append((time.process_time() - start_cpu) * 1e3)
             t = i - 1
             if t < 1:
                 continue
@@ -209,7 +223,7 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'fill (denoise)',
-                 'dis_ultrafast', 'dis_medium'):
+                 ODOMETRY, 'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
               f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')

@@ -200,6 +200,31 @@ def feed_egomotion(target: Any, drive: _Drive) -> None:
         target.add_pose(int(stamp), T)
 
 
+class _ImuOnly:
+    """Passes IMU samples on and drops velocities (a robot without a velocity topic)."""
+
+    def __init__(self, target: Any) -> None:
+        self.add_imu = target.add_imu
+
+    def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
+        """Drop the velocity."""
+
+
+def lidar_velocities(drive: _Drive) -> list[tuple[int, np.ndarray]]:
+    """Velocities of the IMU from LiDAR odometry over the drive's scans, as the node has them.
+
+    Returns:
+        ``(stamp_ns, v_imu (3,) m/s)`` in arrival order (a later one of a stamp replaces it).
+    """
+    from sparse_enhance.core.imu import invert_transform
+    from sparse_enhance.core.odometry import LidarOdometry
+    odometry = LidarOdometry(T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
+    out = []
+    for stamp, scan in zip(drive.velo_ns, drive.scans):
+        out.extend(odometry.register(int(stamp), scan).velocities)
+    return out
+
+
 def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     """Relative-pose errors of each ego-motion mode against the pose source (OXTS or GT).
 
@@ -214,10 +239,14 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     from sparse_enhance.core.imu import ImuIntegrator, invert_transform, rotation_angle_deg
     from sparse_enhance.errors import EgoMotionError
     other = _other_model(drive)
-    modes = {'paper': {'mode': 'paper'},
+    modes = {'paper': {'mode': 'paper', 'initial_velocity': 'latest'},
+             'paper_first_v0': {'mode': 'paper', 'initial_velocity': 'measured'},
              'paper_zero_v0': {'mode': 'paper', 'initial_velocity': 'zero'},
              'velocity': {'mode': 'velocity'},
-             f'velocity_{other}': {'mode': 'velocity', 'velocity_model': other}}
+             f'velocity_{other}': {'mode': 'velocity', 'velocity_model': other},
+             'velocity_lidar': {'mode': 'velocity', 'lidar': True},
+             'paper_lidar': {'mode': 'paper', 'initial_velocity': 'latest', 'lidar': True}}
+    from_lidar = lidar_velocities(drive)
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
@@ -225,8 +254,15 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
     out: dict[str, Any] = {}
     for name, kwargs in modes.items():
         mode = kwargs.pop('mode')
+        lidar = kwargs.pop('lidar', False)
         integrator = ImuIntegrator(mode, **{'velocity_model': drive.velocity_model, **kwargs})
-        feed_egomotion(integrator, replace(drive, pose_ns=np.zeros(0), T_world_imu=[]))
+        no_poses = replace(drive, pose_ns=np.zeros(0), T_world_imu=[])
+        if lidar:
+            feed_egomotion(_ImuOnly(integrator), no_poses)
+            for stamp, velocity in from_lidar:
+                integrator.add_velocity(stamp, velocity)
+        else:
+            feed_egomotion(integrator, no_poses)
         out[name] = {}
         for span in spans:
             rot, trans, dist = [], [], []
@@ -452,9 +488,15 @@ def _ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
             rows[f'ours ego={mode}'] = {'egomotion': mode, **REFERENCE}
     rows['ours ego=paper v0=0'] = {'egomotion': 'paper', 'initial_velocity': 'zero',
                                    **REFERENCE}
+    rows['ours ego=paper v0=first'] = {'egomotion': 'paper', 'initial_velocity': 'measured',
+                                       **REFERENCE}
     # The other velocity model than the drive's (see KittiDrive.velocity_model).
     rows[f'ours v {other_model}'] = {'egomotion': ego, 'velocity_model': other_model,
                                      **REFERENCE}
+    # Without a velocity topic: the velocity from LiDAR odometry (core/odometry.py).
+    for mode in ('velocity', 'paper'):
+        rows[f'ours ego={mode} v=lidar'] = {'egomotion': mode, 'velocity_source': 'lidar',
+                                            **REFERENCE}
     return rows
 
 

@@ -33,6 +33,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))
+    parser.add_argument('--velocity-source', default='auto', choices=('auto', 'topic', 'lidar'),
+                        help='auto: LiDAR odometry until the bag gives a velocity; lidar: '
+                        'ignore the velocity topic (a robot without one)')
     parser.add_argument('--velocity-model', default='measured',
                         choices=('measured', 'nonholonomic'),
                         help='nonholonomic: forward speed only (real KITTI bags)')
@@ -47,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from sparse_enhance.enhancer import EnhancerConfig
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
                'device': args.device, 'weights': args.weights,
-               'velocity_model': args.velocity_model}
+               'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source}
     if args.block_size is not None:
         options['block_size'] = args.block_size
     config = EnhancerConfig.for_task(args.task, **options)

@@ -1,0 +1,322 @@
+"""LiDAR odometry: the ego-velocity (and moving points) from the sweeps themselves.
+
+The IMU gives rotation well but velocity poorly (the paper integrates the accelerometer from
+a measured initial velocity). A robot without a velocity topic still has its LiDAR: each sweep
+is registered against a local map of the previous (static) sweeps with KISS-ICP's point-to-
+point ICP (Vizzo et al., RA-L 2023; the C++ core of PyPI ``kiss-icp``, used through its
+registration and voxel-map bindings, not its full pipeline, so that the moving points can be
+kept out of the map and the registration). The velocity of the IMU at each sweep stamp is
+the slope of a least-squares line through the positions of the neighbouring sweeps (a short
+smoothing window: one registration is a centimetre-level pose, a finite difference of two of
+them is a noisy velocity), expressed in the IMU frame like a TwistStamped would be.
+
+Moving points: after registration, a point of the sweep farther than ``moving_threshold_m``
+from every point of the previous sweep's static points (both in the odometry frame) has
+moved (or was hidden before): it is left out of the second registration pass and of the
+map, and reported per input point so that the flow front-end can drop it from older sweeps.
+
+Frames: ``T_odom_lidar`` maps LiDAR points into the odometry frame (the first sweep's LiDAR
+frame); velocities are of the IMU origin, in the IMU frame at the stamp.
+"""
+
+from collections import deque
+from dataclasses import dataclass, field, fields
+import logging
+
+import numpy as np
+
+from sparse_enhance.core.imu import invert_transform, rotation_angle_deg
+from sparse_enhance.errors import ConfigError
+
+_LOG = logging.getLogger(__name__)
+
+COARSE_KERNELS_M = (1.0, 0.3)
+"""Kernels of the first registration of a track, before ``kernel_m`` (no prediction yet)."""
+
+
+def _meta(description: str, low: float, high: float) -> dict:
+    return {'description': description, 'range': (low, high)}
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    """Settings of :class:`LidarOdometry` (validated on construction).
+
+    Attributes:
+        voxel_size_m: Map voxel (KISS-ICP's ``voxel_size``): the map keeps points
+            ``voxel_size_m / 2`` apart, the registration uses one point per
+            ``1.5 voxel_size_m`` cell (KISS-ICP's defaults for this voxel).
+        min_range_m: Points nearer to the LiDAR are dropped (the vehicle itself), m.
+        max_range_m: Points farther are dropped, m.
+        kernel_m: Scale of the robust (Geman-McClure) kernel; correspondences are sought
+            within three times this, m. Small: the registration trusts only close matches,
+            so that slowly moving traffic cannot pull it (drive 0052: 0.5 m gave speeds 8 %
+            short, 0.1 m 1 %; ``sparse-enhance flow-eval --egomotion-report``).
+        moving_threshold_m: A point farther than this (plus ``moving_range_slope`` times its
+            range) from the previous sweep's static points after registration counts as
+            moving, m (above the map's point spacing).
+        moving_range_slope: Growth of the moving threshold with range: the beams spread
+            (HDL-64: 0.4 deg between rings, 7 mm per m), m per m.
+        moving_lag: Moving points are found against the static points of the sweep this many
+            sweeps back (or the oldest of the track): slow traffic moves too little between
+            two sweeps to tell (drive 0052: 0.2 m a sweep).
+        window: Sweeps in the least-squares velocity fit (centred where the newer sweeps are
+            there; the newest velocity uses the last ``window - 1``).
+        max_interval_ns: Sweeps further apart than this start a new track (map cleared).
+        max_step_m: A registration that moves the pose more than this away from the
+            constant-velocity prediction is rejected (the map is rebuilt), m.
+        max_speed_m_s: Velocities above this are implausible and not emitted, m/s.
+        min_points: Sweeps with fewer usable points are not registered.
+    """
+
+    voxel_size_m: float = field(default=0.5, metadata=_meta('map voxel (m)', 0.05, 5.0))
+    min_range_m: float = field(default=3.0, metadata=_meta('nearest point (m)', 0.0, 50.0))
+    max_range_m: float = field(default=80.0, metadata=_meta('farthest point (m)', 1.0, 500.0))
+    kernel_m: float = field(default=0.1, metadata=_meta('robust kernel (m)', 0.01, 5.0))
+    moving_threshold_m: float = field(default=0.3, metadata=_meta(
+        'moving-point residual (m)', 0.01, 10.0))
+    moving_range_slope: float = field(default=0.01, metadata=_meta(
+        'moving threshold growth with range (m per m: the beams spread)', 0.0, 1.0))
+    moving_lag: int = field(default=4, metadata=_meta(
+        'sweeps back that moving points are compared with', 1, 20))
+    window: int = field(default=4, metadata=_meta('velocity fit window (sweeps)', 2, 20))
+    max_interval_ns: int = field(default=300_000_000, metadata=_meta(
+        'longest sweep interval of a track (ns)', 1, 10_000_000_000))
+    max_step_m: float = field(default=1.0, metadata=_meta(
+        'largest correction of the prediction (m)', 0.01, 100.0))
+    max_speed_m_s: float = field(default=70.0, metadata=_meta('fastest speed (m/s)', 0.1, 1e3))
+    min_points: int = field(default=200, metadata=_meta('fewest points a sweep', 3, 1e6))
+    second_pass: bool = field(default=False, metadata=_meta(
+        'register again without the moving points', 0, 1))
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            low, high = f.metadata['range']
+            value = getattr(self, f.name)
+            if not low <= value <= high:
+                raise ConfigError(f'odometry {f.name} must be in [{low}, {high}], got {value!r}')
+        if self.min_range_m >= self.max_range_m:
+            raise ConfigError('odometry min_range_m must be below max_range_m')
+
+
+@dataclass(frozen=True)
+class OdometryStep:
+    """What one registered sweep gives.
+
+    Attributes:
+        stamp_ns: The sweep's stamp.
+        T_odom_lidar: (4, 4) float64 pose of the LiDAR in the odometry frame (None when the
+            sweep could not be registered).
+        moving: (N,) bool per input point: moved since the previous sweep (all False on the
+            first sweep of a track, or when registration failed).
+        velocities: ``(stamp_ns, v_imu (3,) m/s)`` estimates to (re)feed the ego-motion; a
+            stamp seen before replaces its earlier estimate.
+        status: ``'ok'``, ``'first'`` (a new track starts here) or why it failed.
+    """
+
+    stamp_ns: int
+    T_odom_lidar: 'np.ndarray | None'
+    moving: np.ndarray
+    velocities: list[tuple[int, np.ndarray]]
+    status: str
+
+
+def _kiss():
+    from kiss_icp.pybind import kiss_icp_pybind
+    return kiss_icp_pybind
+
+
+def _voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Return one int64 key per point's voxel (21 bits per axis, wraps far away)."""
+    cells = np.floor(points / voxel).astype(np.int64) & 0x1FFFFF
+    return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+
+
+def fit_velocity(stamps_ns: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """Return the slope of the least-squares line through positions over time.
+
+    Args:
+        stamps_ns: (n,) int stamps, n >= 2, not all equal.
+        positions: (n, 3) float64 positions, m.
+
+    Returns:
+        (3,) float64 velocity, m/s.
+    """
+    t = (np.asarray(stamps_ns, np.int64) - int(stamps_ns[0])) * 1e-9
+    t = t - t.mean()
+    p = np.asarray(positions, np.float64)
+    return (t[:, None] * (p - p.mean(axis=0))).sum(axis=0) / float((t * t).sum())
+
+
+class LidarOdometry:
+    """Registers LiDAR sweeps one after the other; gives the IMU velocity and moving points.
+
+    Args:
+        config: The :class:`OdometryConfig`.
+        T_lidar_imu: (4, 4) float64 LiDAR <- IMU extrinsics (velocities are of the IMU).
+
+    Raises:
+        ConfigError: On an invalid config.
+    """
+
+    def __init__(self, config: 'OdometryConfig | None' = None, *,
+                 T_lidar_imu: 'np.ndarray | None' = None) -> None:
+        self.config = config or OdometryConfig()
+        self.T_lidar_imu = (np.eye(4) if T_lidar_imu is None
+                            else np.asarray(T_lidar_imu, np.float64))
+        self._kp = _kiss()
+        self._registration = self._kp._Registration(
+            max_num_iterations=100, convergence_criterion=1e-4, max_num_threads=1)
+        self._map = None
+        self._poses: deque = deque(maxlen=max(self.config.window + 1, 3))
+        self._trees: deque = deque(maxlen=self.config.moving_lag)
+        self.counters = {'registered': 0, 'failed': 0, 'tracks': 0}
+        self.last_status = ''
+
+    def reset(self) -> None:
+        """Forget the map and the track (the next sweep starts a new one)."""
+        self._map = None
+        self._poses.clear()
+        self._trees.clear()
+
+    # ------------------------------------------------------------------ registration
+    def _new_map(self):
+        return self._kp._VoxelHashMap(voxel_size=self.config.voxel_size_m,
+                                      max_distance=self.config.max_range_m,
+                                      max_points_per_voxel=20)
+
+    def _downsample(self, points: np.ndarray, voxel: float) -> np.ndarray:
+        return np.asarray(self._kp._voxel_down_sample(self._kp._Vector3dVector(points), voxel))
+
+    def _align(self, source: np.ndarray, guess: np.ndarray, sigma: 'float | None' = None
+               ) -> np.ndarray:
+        sigma = self.config.kernel_m if sigma is None else sigma
+        return np.asarray(self._registration._align_points_to_map(
+            points=self._kp._Vector3dVector(source), voxel_map=self._map, initial_guess=guess,
+            max_correspondance_distance=3.0 * sigma, kernel=sigma))
+
+    def _residuals(self, points_odom: np.ndarray, range_m: np.ndarray) -> np.ndarray:
+        """Distance to the previous static sweep over the moving threshold at that range."""
+        if not self._trees:
+            return np.zeros(len(points_odom))
+        threshold = self.config.moving_threshold_m + self.config.moving_range_slope * range_m
+        dist, _ = self._trees[0].query(points_odom, distance_upper_bound=4.0 * threshold.max())
+        return dist / threshold
+
+    def _prediction(self, stamp_ns: int) -> np.ndarray:
+        if len(self._poses) < 2:
+            return self._poses[-1][1].copy()
+        (s0, T0), (s1, T1) = self._poses[-2], self._poses[-1]
+        delta = invert_transform(T0) @ T1
+        scale = (stamp_ns - s1) / max(s1 - s0, 1)
+        if abs(scale - 1.0) < 0.05:
+            return T1 @ delta
+        # Not evenly spaced: scale the translation only (rotations here are small).
+        step = delta.copy()
+        step[:3, 3] *= scale
+        return T1 @ step
+
+    def register(self, stamp_ns: int, points_lidar: np.ndarray) -> OdometryStep:
+        """Register one sweep and return the pose, moving points and velocity estimates.
+
+        Args:
+            stamp_ns: Sweep stamp, int ns (sweeps must come in stamp order; an older or much
+                later stamp starts a new track).
+            points_lidar: (N, 3+) float points in the LiDAR frame, m (extra columns ignored).
+
+        Returns:
+            The :class:`OdometryStep`.
+        """
+        from scipy.spatial import cKDTree
+        stamp_ns = int(stamp_ns)
+        xyz = np.asarray(points_lidar)[:, :3].astype(np.float64)
+        n = len(xyz)
+        moving = np.zeros(n, bool)
+        finite = np.isfinite(xyz).all(axis=1)
+        rng = np.linalg.norm(np.where(finite[:, None], xyz, 0.0), axis=1)
+        usable = finite & (rng > self.config.min_range_m) & (rng < self.config.max_range_m)
+        if int(usable.sum()) < self.config.min_points:
+            return self._fail(stamp_ns, moving, f'{int(usable.sum())} usable points '
+                              f'(< {self.config.min_points})')
+        if self._poses and not 0 < stamp_ns - self._poses[-1][0] <= self.config.max_interval_ns:
+            gap = (stamp_ns - self._poses[-1][0]) / 1e9
+            _LOG.debug('sweep %d ns: %.3f s after the last one: new odometry track', stamp_ns, gap)
+            self.reset()
+        voxel = self.config.voxel_size_m
+        points = xyz[usable]
+        frame = self._downsample(points, 0.5 * voxel)
+        source = self._downsample(frame, 1.5 * voxel)
+        status = 'ok'
+        if self._map is None:
+            self._map = self._new_map()
+            T = np.eye(4) if not self._poses else self._poses[-1][1]
+            self.counters['tracks'] += 1
+            status = 'first'
+            static_frame = frame
+        else:
+            guess = self._prediction(stamp_ns)
+            if len(self._poses) < 2:
+                # No velocity to predict from yet: coarse kernels find the motion first (a
+                # fine one only sees correspondences within 3 kernel_m of the start).
+                for sigma in COARSE_KERNELS_M:
+                    if sigma > self.config.kernel_m:
+                        guess = self._align(source, guess, sigma)
+            T = self._align(source, guess)
+            if not np.all(np.isfinite(T)) or \
+                    np.linalg.norm(T[:3, 3] - guess[:3, 3]) > self.config.max_step_m or \
+                    rotation_angle_deg(guess[:3, :3].T @ T[:3, :3]) > 10.0:
+                self.reset()
+                return self._fail(stamp_ns, moving, 'registration diverged from the '
+                                  'constant-velocity prediction (map rebuilt)')
+            src_res = self._residuals(source @ T[:3, :3].T + T[:3, 3],
+                                      np.linalg.norm(source, axis=1))
+            keep = src_res < 1.0
+            if self.config.second_pass and not keep.all() and \
+                    keep.sum() >= max(self.config.min_points // 4, 10):
+                T = self._align(source[keep], T)
+            frame_res = self._residuals(frame @ T[:3, :3].T + T[:3, 3],
+                                        np.linalg.norm(frame, axis=1))
+            static = frame_res < 1.0
+            static_frame = frame[static]
+            moving_keys = _voxel_keys(frame[~static], 0.5 * voxel)
+            if len(moving_keys):
+                moving[np.flatnonzero(usable)] = np.isin(_voxel_keys(points, 0.5 * voxel),
+                                                         moving_keys)
+        self._map._update(self._kp._Vector3dVector(static_frame), T)
+        static_odom = static_frame @ T[:3, :3].T + T[:3, 3]
+        self._trees.append(cKDTree(static_odom))
+        self._poses.append((stamp_ns, T))
+        self.counters['registered'] += 1
+        self.last_status = status
+        return OdometryStep(stamp_ns, T, moving, self._velocities(), status)
+
+    def _fail(self, stamp_ns: int, moving: np.ndarray, reason: str) -> OdometryStep:
+        self.counters['failed'] += 1
+        self.last_status = reason
+        return OdometryStep(stamp_ns, None, moving, [], reason)
+
+    # ------------------------------------------------------------------ velocity
+    def _velocities(self) -> list[tuple[int, np.ndarray]]:
+        """Velocity estimates at the two newest sweeps (the older one now better centred)."""
+        poses = list(self._poses)
+        if len(poses) < 2:
+            return []
+        stamps = np.array([s for s, _ in poses], np.int64)
+        T_odom_imu = [T @ self.T_lidar_imu for _, T in poses]
+        positions = np.stack([T[:3, 3] for T in T_odom_imu])
+        half = self.config.window // 2
+        out = []
+        for j in (len(poses) - 2, len(poses) - 1):
+            if j < 1 and len(poses) > 2:
+                continue
+            lo = max(0, j - half)
+            hi = min(len(poses), lo + self.config.window)
+            lo = max(0, hi - self.config.window)
+            velocity_odom = fit_velocity(stamps[lo:hi], positions[lo:hi])
+            velocity_imu = T_odom_imu[j][:3, :3].T @ velocity_odom
+            if float(np.linalg.norm(velocity_imu)) > self.config.max_speed_m_s:
+                _LOG.debug('odometry velocity %.1f m/s at %d ns is implausible; dropped',
+                           float(np.linalg.norm(velocity_imu)), stamps[j])
+                continue
+            out.append((int(stamps[j]), velocity_imu))
+        return out

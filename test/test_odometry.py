@@ -1,0 +1,121 @@
+"""LiDAR odometry: known motions of a synthetic scene give back their velocity and movers."""
+
+import numpy as np
+import pytest
+
+from sparse_enhance.core.odometry import fit_velocity, LidarOdometry, OdometryConfig
+from sparse_enhance.errors import ConfigError
+
+MS = 1_000_000
+
+
+def _scene(rng: np.random.Generator) -> np.ndarray:
+    """Return a street: ground, two facades with recesses and poles, in the world frame."""
+    ground = np.column_stack([rng.uniform(-30, 60, 6000), rng.uniform(-10, 10, 6000),
+                              np.full(6000, -1.7)])
+    walls = []
+    for side in (-9.0, 9.0):
+        x = rng.uniform(-30, 60, 5000)
+        z = rng.uniform(-1.7, 6.0, 5000)
+        # Recesses every 7 m break the facade's sliding symmetry along the street.
+        y = side + np.where((x % 7.0) < 1.5, np.sign(side) * 0.8, 0.0)
+        walls.append(np.column_stack([x, y, z]))
+    poles = []
+    for x0 in np.arange(-25, 60, 6.0):
+        for y0 in (-6.0, 6.5):
+            a = rng.uniform(0, 2 * np.pi, 150)
+            poles.append(np.column_stack([x0 + 0.15 * np.cos(a), y0 + 0.15 * np.sin(a),
+                                          rng.uniform(-1.7, 4.0, 150)]))
+    return np.vstack([ground] + walls + poles)
+
+
+def _box(centre: np.ndarray, rng: np.random.Generator, n: int = 1500) -> np.ndarray:
+    """Points on the surface of a 4 x 2 x 1.5 m box (a car) around ``centre``."""
+    half = np.array([2.0, 1.0, 0.75])
+    points = rng.uniform(-1, 1, (n, 3))
+    axis = rng.integers(0, 3, n)
+    points[np.arange(n), axis] = np.sign(points[np.arange(n), axis])
+    return centre + points * half
+
+
+def _drive(speed_m_s: float, frames: int, *, mover_speed: float = 0.0,
+           interval_ms: int = 100, seed: int = 0) -> list[tuple[int, np.ndarray, int]]:
+    """Sweeps of a LiDAR moving along +x; optionally a car crossing the street (+y)."""
+    rng = np.random.default_rng(seed)
+    world = _scene(rng)
+    sweeps = []
+    for i in range(frames):
+        t = i * interval_ms * 1e-3
+        keep = rng.random(len(world)) < 0.85   # each sweep samples the scene anew
+        points = world[keep] - np.array([speed_m_s * t, 0.0, 0.0])
+        n_static = len(points)
+        if mover_speed:
+            car = _box(np.array([15.0 + speed_m_s * t, -4.0 + mover_speed * t, -0.9]), rng)
+            points = np.vstack([points, car - np.array([speed_m_s * t, 0.0, 0.0])])
+        sweeps.append((i * interval_ms * MS, points.astype(np.float32), n_static))
+    return sweeps
+
+
+def test_fit_velocity_is_the_slope_of_a_line():
+    stamps = np.array([0, 100, 200, 300]) * MS
+    positions = np.array([[1.0, 2.0, 3.0]]) + np.outer(stamps * 1e-9, [4.0, -1.0, 0.5])
+    np.testing.assert_allclose(fit_velocity(stamps, positions), [4.0, -1.0, 0.5], atol=1e-9)
+
+
+@pytest.mark.parametrize('speed', [2.0, 10.0])
+def test_constant_speed_drive_gives_its_velocity(speed):
+    odometry = LidarOdometry(OdometryConfig())
+    velocities = {}
+    for stamp, points, _ in _drive(speed, 8):
+        step = odometry.register(stamp, points)
+        assert step.status in ('ok', 'first')
+        velocities.update(dict(step.velocities))
+    # After the first few sweeps of the track (its first velocity comes from two sweeps).
+    for stamp in sorted(velocities)[2:]:
+        np.testing.assert_allclose(velocities[stamp], [speed, 0.0, 0.0], atol=0.03 * speed)
+
+
+def test_velocity_is_of_the_imu_in_its_own_frame():
+    # The IMU's x axis points along LiDAR +y: motion along LiDAR +x is along IMU -y.
+    T_lidar_imu = np.eye(4)
+    T_lidar_imu[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T_lidar_imu[:3, 3] = [0.5, 0.0, -0.3]
+    odometry = LidarOdometry(T_lidar_imu=T_lidar_imu)
+    last = None
+    for stamp, points, _ in _drive(5.0, 6):
+        last = odometry.register(stamp, points)
+    np.testing.assert_allclose(dict(last.velocities)[last.stamp_ns], [0.0, -5.0, 0.0],
+                               atol=0.15)
+
+
+def test_a_crossing_car_is_flagged_moving_and_the_street_is_not():
+    odometry = LidarOdometry()
+    for stamp, points, n_static in _drive(5.0, 8, mover_speed=4.0):
+        step = odometry.register(stamp, points)
+    assert step.moving[n_static:].mean() > 0.3
+    assert step.moving[:n_static].mean() < 0.05
+    # The mover does not pull the registration.
+    np.testing.assert_allclose(dict(step.velocities)[step.stamp_ns], [5.0, 0.0, 0.0],
+                               atol=0.15)
+
+
+def test_gap_in_stamps_starts_a_new_track_and_sparse_sweeps_fail_cleanly():
+    odometry = LidarOdometry()
+    sweeps = _drive(5.0, 3)
+    for stamp, points, _ in sweeps:
+        odometry.register(stamp, points)
+    later = odometry.register(sweeps[-1][0] + 2_000 * MS, sweeps[0][1])
+    assert later.status == 'first' and later.velocities == []
+    assert odometry.counters['tracks'] == 2
+    nan = np.full((5000, 3), np.nan, np.float32)
+    step = odometry.register(later.stamp_ns + 100 * MS, nan)
+    assert step.T_odom_lidar is None and 'usable points' in step.status
+    assert step.moving.shape == (5000,) and not step.moving.any()
+    assert odometry.counters['failed'] == 1
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ConfigError, match='kernel_m'):
+        OdometryConfig(kernel_m=0.0)
+    with pytest.raises(ConfigError, match='min_range_m'):
+        OdometryConfig(min_range_m=90.0, max_range_m=80.0)
