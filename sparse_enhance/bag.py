@@ -30,13 +30,14 @@ Stamps (header and bag record time, int ns UTC) come from ``image_02/timestamps.
 This module uses rosbags (not rclpy): it writes bags on machines without a ROS graph.
 """
 
+import contextlib
 from dataclasses import dataclass, field
 import math
 import os
 from pathlib import Path
 import shutil
 import tempfile
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -218,7 +219,16 @@ def oxts_to_imu_sample(record: kitti.OxtsRecord, stamp_ns: int) -> msgconv.ImuSa
 
 # --------------------------------------------------------------------------- conversion
 
-def _qos(durability: str) -> Any:
+def offered_qos(durability: str) -> Any:
+    """Return the rosbags QoS a bag offers a topic with: reliable, 'volatile' or 'transient_local'.
+
+    Args:
+        durability: ``'transient_local'`` (latched: keep last 1) or ``'volatile'`` (keep last
+            10).
+
+    Returns:
+        A ``rosbags.interfaces.Qos``.
+    """
     from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                     QosReliability, QosTime)
 
@@ -243,6 +253,39 @@ def _check_increasing(stamps_ns: np.ndarray, path: Path) -> None:
 
 def _unique_sibling(path: Path) -> Path:
     return Path(tempfile.mkdtemp(prefix=f'.{path.name}.', suffix='.partial', dir=path.parent))
+
+
+@contextlib.contextmanager
+def staged_bag(out_bag: 'Path | str', *, force: bool = False) -> Iterator[Path]:
+    """Give the path to write a new bag at; move the bag to ``out_bag`` when the block ends.
+
+    The bag is written as ``<hidden temporary sibling>/<out_bag's name>``, so its data file
+    is named as ``convert`` names it (``NAME.mcap``, ``NAME.db3``; rosbag2 names it after the
+    folder), and renamed into place only when the block ends without an exception; on one,
+    nothing is left behind.
+
+    Args:
+        out_bag: The bag folder to create.
+        force: Replace an existing ``out_bag`` (only once the new bag is complete).
+
+    Yields:
+        The path to open the rosbags ``Writer`` at (it must not exist yet).
+
+    Raises:
+        DataError: ``out_bag`` exists and ``force`` is not set.
+    """
+    out_bag = Path(out_bag)
+    if (out_bag.exists() or out_bag.is_symlink()) and not force:
+        raise DataError(out_bag, 'already exists (use --force to replace it)')
+    out_bag.parent.mkdir(parents=True, exist_ok=True)
+    staging = _unique_sibling(out_bag)
+    try:
+        yield staging / out_bag.name
+        if out_bag.exists() or out_bag.is_symlink():
+            os.rename(out_bag, staging / 'replaced')
+        os.rename(staging / out_bag.name, out_bag)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: str = 'mcap',
@@ -332,7 +375,7 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
         try:
             def connection(topic: str, msgtype: str, durability: str = 'volatile') -> Any:
                 return writer.add_connection(topic, msgtype, typestore=typestore,
-                                             offered_qos_profiles=[_qos(durability)])
+                                             offered_qos_profiles=[offered_qos(durability)])
 
             def writer_for(topic: str, msgtype: str,
                            durability: str = 'volatile') -> Callable[[Any, int], None]:

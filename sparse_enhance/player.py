@@ -14,11 +14,10 @@ from dataclasses import dataclass, field
 import importlib
 import logging
 from pathlib import Path
-import shutil
 import struct
 import threading
 import time
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Collection, Iterable, Sequence
 
 import numpy as np
 
@@ -27,6 +26,7 @@ from sparse_enhance.errors import ConfigError, DataError
 
 _LOG = logging.getLogger(__name__)
 _NS = 1_000_000_000
+LATCHED_TOPICS = ('/tf_static',)  # played latched even where the bag stores no QoS
 
 
 def rclpy_message_class(msgtype: str) -> 'type | None':
@@ -91,8 +91,11 @@ class BagTopicInfo:
 def bag_topics(path: 'Path | str') -> dict[str, BagTopicInfo]:
     """List the topics of a bag.
 
+    A topic is latched when the bag offers it transient-local, or when the bag stores no QoS
+    for it and it is one of ``LATCHED_TOPICS``.
+
     Args:
-        path: Bag folder (MCAP or sqlite3).
+        path: Bag folder (MCAP or sqlite3) or a bare ``.mcap`` file.
 
     Returns:
         Topic name -> BagTopicInfo.
@@ -107,8 +110,11 @@ def bag_topics(path: 'Path | str') -> dict[str, BagTopicInfo]:
         with AnyReader([Path(path)], default_typestore=store) as reader:
             out = {}
             for c in reader.connections:
+                qos = getattr(c.ext, 'offered_qos_profiles', []) or []
+                # A bag without stored QoS (a bare .mcap of kitti2mcap) still latches
+                # /tf_static: tf2 subscribes to it transient-local.
                 latched = any('transient_local' in str(getattr(q, 'durability', '')).lower()
-                              for q in getattr(c.ext, 'offered_qos_profiles', []) or [])
+                              for q in qos) or (not qos and c.topic in LATCHED_TOPICS)
                 fields = reader.typestore.fielddefs.get(c.msgtype, ((), ()))[1]
                 has_header = bool(fields) and fields[0][0] == 'header'
                 prev = out.get(c.topic)
@@ -353,24 +359,41 @@ class Recorder:
                 self._lock.wait(timeout=min(left, 0.1))
         return True
 
-    def wait_idle(self, idle_s: float, timeout_s: float) -> None:
+    def wait_idle(self, idle_s: float, timeout_s: float, *,
+                  stamps: 'Collection[int] | None' = None) -> bool:
         """Wait until no message arrived for idle_s seconds since now or the last message.
 
         Args:
             idle_s: Quiet period in seconds that ends the wait.
             timeout_s: Longest wait in seconds.
+            stamps: Only messages with one of these header stamps count (e.g. the stamps a
+                player sent: outputs of the bag's frames), so that a periodic topic such as
+                /diagnostics, stamped with the time it is sent, does not hold the wait up to
+                the timeout. None: every message counts.
+
+        Returns:
+            True once the quiet period was seen, False at the timeout.
         """
         start = time.time_ns()
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             with self._lock:
-                last = max((m[-1][1] for m in self.messages.values() if m), default=0)
+                last = max((m[i][1] for m in self.messages.values()
+                            if (i := self._last_counted(m, stamps)) is not None), default=0)
             if time.time_ns() - max(last, start) > idle_s * _NS:
-                return
+                return True
             time.sleep(min(0.05, idle_s))
+        return False
+
+    @staticmethod
+    def _last_counted(msgs: list, stamps: 'Collection[int] | None') -> 'int | None':
+        for i in range(len(msgs) - 1, -1, -1):
+            if stamps is None or msgs[i][0] in stamps:
+                return i
+        return None
 
     def write_bag(self, out: 'Path | str', *, storage: str = 'mcap') -> Path:
-        """Write the recorded messages into a new bag (atomically: temp sibling, then rename).
+        """Write the recorded messages into a new bag (atomically: bag.staged_bag).
 
         Args:
             out: Bag folder to create (must not exist).
@@ -384,24 +407,23 @@ class Recorder:
         """
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import get_typestore, Stores
+
+        from sparse_enhance.bag import staged_bag
         out = Path(out)
         if out.exists():
             raise DataError(out, 'already exists')
-        staging = out.with_name(f'.{out.name}.partial')
-        shutil.rmtree(staging, ignore_errors=True)
         store = get_typestore(Stores.ROS2_JAZZY)
         plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
         try:
-            with Writer(staging, version=9, storage_plugin=plugin) as writer:
+            with staged_bag(out) as staging, \
+                    Writer(staging, version=9, storage_plugin=plugin) as writer:
                 rows = []
                 for topic, msgs in self.messages.items():
                     conn = writer.add_connection(topic, self.types[topic], typestore=store)
                     rows += [(recv, conn, raw) for _, recv, raw in msgs]
                 for recv, conn, raw in sorted(rows, key=lambda r: r[0]):
                     writer.write(conn, recv, raw)
-            staging.rename(out)
         except Exception as exc:  # noqa: B902 - any failure must leave no partial bag
-            shutil.rmtree(staging, ignore_errors=True)
             raise DataError(out, f'cannot write bag: {exc}') from exc
         return out
 

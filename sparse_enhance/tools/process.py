@@ -2,9 +2,14 @@
 
 Reads every message in record order, feeds the same :class:`~sparse_enhance.enhancer.Enhancer`
 the node uses (no DDS, as fast as the CPU/GPU allows), and writes a new bag holding all input
-messages plus ``<ns>/image_<task>_enhanced`` and its ``/camera_info``. The calibration comes
-from ``--calibration`` or, by default, from the bag itself (``/tf_static`` and the input's
-``camera_info``). The bag is written into a hidden sibling and renamed at the end (atomic).
+messages plus ``<ns>/image_<task>_enhanced`` (``<input>_enhanced`` for an input topic of
+another name) and its ``/camera_info``. BAG is a rosbag2 folder or a bare ``.mcap`` file (as
+kitti2mcap writes). The calibration comes from ``--calibration`` or, by default, from the bag
+itself (``/tf_static`` and the input's ``camera_info``). ``--degrade TASK`` takes a clean
+camera (the bag's ``image_raw``), degrades each frame on the fly as ``convert --degrade`` does
+(frame i: ``np.random.default_rng(seed + i)``), writes that stream as ``image_<task>_input``
+and scores the output against the clean frames. The bag is written into a hidden sibling and
+renamed at the end (atomic); a run that enhances no frame fails and writes nothing.
 """
 
 import argparse
@@ -12,22 +17,40 @@ import json
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
-_SENSOR_TYPES = {'sensor_msgs/msg/PointCloud2': 'points', 'sensor_msgs/msg/Imu': 'imu',
-                 'geometry_msgs/msg/TwistStamped': 'velocity'}
+IMAGE = 'sensor_msgs/msg/Image'
+# kind -> (message type, option that names the topic)
+_KINDS = {'input': (IMAGE, '--input-topic'),
+          'points': ('sensor_msgs/msg/PointCloud2', '--points-topic'),
+          'imu': ('sensor_msgs/msg/Imu', '--imu-topic'),
+          'velocity': ('geometry_msgs/msg/TwistStamped', '--velocity-topic')}
+_CALIBRATION_HINT = ('pass --calibration (a KITTI calibration folder, a YAML with K, size, '
+                     'T_cam_lidar and T_cam_imu, or kitti:2011_09_26)')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the process options to a parser."""
-    parser.add_argument('bag', help='input rosbag2 (e.g. from sparse-enhance convert --degrade)')
+    parser.add_argument('bag', help='input rosbag2 folder or bare .mcap file (e.g. from '
+                        'sparse-enhance convert --degrade, or kitti2mcap)')
     parser.add_argument('out_bag', help='output rosbag2 folder (must not exist unless --force)')
-    parser.add_argument('--task', required=True, choices=('sr', 'deblur', 'denoise'))
+    parser.add_argument('--task', default=None, choices=('sr', 'deblur', 'denoise'),
+                        help='required unless --degrade names it')
+    parser.add_argument('--degrade', default=None, metavar='TASK',
+                        choices=('sr', 'deblur', 'denoise'),
+                        help="degrade the bag's clean image_raw (or --input-topic) for TASK "
+                             'on the fly and score the output against the clean frames')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='--degrade: frame i uses seed + i (as convert --degrade)')
     parser.add_argument('--input-topic', default=None,
-                        help="degraded image topic (default: the bag's image_<task>_input)")
-    parser.add_argument('--points-topic', default=None, help='default: the PointCloud2 topic')
-    parser.add_argument('--imu-topic', default=None, help='default: the Imu topic')
-    parser.add_argument('--velocity-topic', default=None, help='default: the TwistStamped topic')
+                        help="image topic to enhance (default: the bag's image_<task>_input; "
+                             'with --degrade its image_raw)')
+    parser.add_argument('--points-topic', default=None,
+                        help='default: the one PointCloud2 topic')
+    parser.add_argument('--imu-topic', default=None, help='default: the one Imu topic')
+    parser.add_argument('--velocity-topic', default=None,
+                        help='default: the one TwistStamped topic')
     parser.add_argument('--calibration', default=None,
-                        help='KITTI calibration folder or YAML (default: from the bag)')
+                        help='KITTI calibration folder, YAML or kitti:2011_09_26 (default: '
+                             "from the bag's /tf_static and camera_info)")
     parser.add_argument('--weights', default='', help='weights file (default: shipped)')
     parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
@@ -45,16 +68,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Process the bag and print a report."""
     from sparse_enhance.enhancer import EnhancerConfig
+    from sparse_enhance.errors import ConfigError
+    task = args.task or args.degrade
+    if task is None:
+        raise ConfigError('--task is required (or --degrade TASK for a clean-camera bag)')
+    if args.degrade and args.degrade != task:
+        raise ConfigError(f'--degrade {args.degrade} and --task {task} differ')
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
                'device': args.device, 'weights': args.weights,
                'velocity_model': args.velocity_model}
     if args.block_size is not None:
         options['block_size'] = args.block_size
-    config = EnhancerConfig.for_task(args.task, **options)
+    config = EnhancerConfig.for_task(task, **options)
     topics = {'input': args.input_topic, 'points': args.points_topic, 'imu': args.imu_topic,
               'velocity': args.velocity_topic}
     report = process_bag(args.bag, args.out_bag, config, topics=topics,
-                         calibration=args.calibration, storage=args.storage, force=args.force)
+                         calibration=args.calibration, storage=args.storage, force=args.force,
+                         degrade=bool(args.degrade), seed=args.seed)
     for line in report_lines(report):
         print(line)
     if args.json:
@@ -71,6 +101,11 @@ def enhanced_topic(input_topic: str, task: str) -> str:
     return input_topic + '_enhanced'
 
 
+def degraded_topic(clean_topic: str, task: str) -> str:
+    """Return the topic ``--degrade`` writes ('/ns/image_raw' -> '/ns/image_<task>_input')."""
+    return clean_topic.rsplit('/', 1)[0] + f'/image_{task}_input'
+
+
 def static_transform(edges: 'list[tuple[str, str, object]]', target: str, source: str):
     """Compose ``T_target_source`` (4x4) through a tree of (parent, child, T_parent_child).
 
@@ -83,7 +118,8 @@ def static_transform(edges: 'list[tuple[str, str, object]]', target: str, source
         4x4 float64 numpy array.
 
     Raises:
-        ConfigError: When the two frames are not connected.
+        ConfigError: When the two frames are not connected (the message lists the tree's
+            frames).
     """
     import numpy as np
 
@@ -102,26 +138,55 @@ def static_transform(edges: 'list[tuple[str, str, object]]', target: str, source
                 seen[nxt] = seen[frame] @ T
                 queue.append(nxt)
     if source not in seen:
-        raise ConfigError(f'no static transform connects {source} to {target}')
+        raise ConfigError(f'no static transform connects {source} to {target} (the tree has '
+                          f'the frames {", ".join(sorted(graph)) or "none"})')
     return seen[source]
 
 
-def _topics(info: dict, task: str, given: dict) -> dict:
+def _of_type(info: dict, msgtype: str) -> str:
+    return ', '.join(sorted(t for t, i in info.items() if i.msgtype == msgtype)) or 'none'
+
+
+def _find_input(info: dict, task: str, degrade: bool) -> str:
+    from sparse_enhance.errors import ConfigError
+    suffix = '/image_raw' if degrade else f'/image_{task}_input'
+    candidates = [t for t, i in info.items() if t.endswith(suffix) and i.msgtype == IMAGE]
+    if len(candidates) == 1:
+        return candidates[0]
+    what = 'clean image_raw' if degrade else f'{task} input (image_{task}_input)'
+    hint = ''
+    clean = [t for t, i in info.items() if t.endswith('/image_raw') and i.msgtype == IMAGE]
+    if not degrade and clean:
+        hint = (f'; a clean camera ({clean[0]}): --degrade {task} degrades it on the fly and '
+                'scores against it, --input-topic enhances it as it is')
+    raise ConfigError(f'cannot tell the {what} topic ({len(candidates)} candidates; image '
+                      f'topics in the bag: {_of_type(info, IMAGE)}): use --input-topic{hint}')
+
+
+def _topics(info: dict, task: str, given: dict, degrade: bool = False) -> dict:
+    """Resolve and check the topics: input by name, sensors by type (the one of its type)."""
     from sparse_enhance.errors import ConfigError
     out = dict(given)
     if out['input'] is None:
-        candidates = [t for t in info if t.endswith(f'/image_{task}_input')]
-        if len(candidates) != 1:
-            raise ConfigError(f'cannot tell the {task} input topic ({len(candidates)} '
-                              f'image_{task}_input topics): use --input-topic')
-        out['input'] = candidates[0]
-    for msgtype, kind in _SENSOR_TYPES.items():
+        out['input'] = _find_input(info, task, degrade)
+    for kind, (msgtype, _) in _KINDS.items():
         if out[kind] is None:
             found = [t for t, i in info.items() if i.msgtype == msgtype]
             out[kind] = found[0] if len(found) == 1 else None
     for kind, topic in out.items():
-        if topic is not None and topic not in info:
-            raise ConfigError(f'{topic} ({kind}) is not in the bag')
+        if topic is None:
+            continue
+        msgtype, option = _KINDS[kind]
+        if topic not in info:
+            raise ConfigError(f'{topic} ({option}) is not in the bag; its {msgtype} topics: '
+                              f'{_of_type(info, msgtype)}')
+        if info[topic].msgtype != msgtype:
+            raise ConfigError(f'{topic} ({option}) is a {info[topic].msgtype} topic, not '
+                              f'{msgtype}; its {msgtype} topics: '
+                              f'{_of_type(info, msgtype)}')
+    if degrade and degraded_topic(out['input'], task) in info:
+        raise ConfigError(f'the bag already holds {degraded_topic(out["input"], task)}: '
+                          'process it without --degrade')
     return out
 
 
@@ -141,6 +206,7 @@ def _camera_from_bag(bag, topics: dict):
                           topics['imu']) if t and t in info]
     frames: dict[str, str] = {}
     edges, K, size = [], None, None
+    sensors = sum(topics[k] is not None for k in ('input', 'points', 'imu'))
     for topic, msgtype, _, raw in iter_raw(bag, wanted):
         if topic == '/tf_static':
             for tf in store.deserialize_cdr(raw, msgtype).transforms:
@@ -152,43 +218,56 @@ def _camera_from_bag(bag, topics: dict):
             kind = next((k for k, t in topics.items() if t == topic), None)
             if kind is not None and kind not in frames:
                 frames[kind] = store.deserialize_cdr(raw, msgtype).header.frame_id
-        if K is not None and edges and len(frames) >= 3:
+        if K is not None and edges and len(frames) >= sensors:
             break
     if K is None or not edges:
         raise ConfigError(f'{bag} lacks {info_topic if K is None else "/tf_static"}: '
-                          'pass --calibration')
+                          f'{_CALIBRATION_HINT}')
     camera = frames.get('input', 'camera_color_left')
-    return CameraModel(K=K, size=size,
-                       T_cam_lidar=static_transform(edges, camera, frames['points']),
-                       T_cam_imu=static_transform(edges, camera, frames.get('imu', camera)))
+
+    def transform(kind: str):
+        frame = frames.get(kind, camera)
+        try:
+            return static_transform(edges, camera, frame)
+        except ConfigError as exc:
+            raise ConfigError(f'{bag}: /tf_static: {exc}; {frame} is the frame_id of '
+                              f'{topics[kind]}: {_CALIBRATION_HINT}') from None
+
+    return CameraModel(K=K, size=size, T_cam_lidar=transform('points'),
+                       T_cam_imu=transform('imu'))
 
 
 def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 calibration: 'str | None' = None, storage: str = 'mcap', force: bool = False,
-                progress: bool = True) -> dict:
+                progress: bool = True, degrade: bool = False, seed: int = 0) -> dict:
     """Enhance a bag's degraded image stream offline and write the result as a new bag.
 
     Args:
-        bag: Input bag folder.
-        out_bag: Output bag folder (atomic write).
+        bag: Input bag folder, or a bare ``.mcap`` file.
+        out_bag: Output bag folder (atomic write; its data file is ``<name>.mcap`` / ``.db3``).
         config: EnhancerConfig.
         topics: {'input', 'points', 'imu', 'velocity'} topic names; None entries are found by
-            name (image_<task>_input) or message type.
+            name (image_<task>_input; with ``degrade`` image_raw) or message type.
         calibration: KITTI calibration folder or YAML; None: /tf_static + camera_info.
         storage: 'mcap' or 'sqlite3'.
         force: Replace an existing out_bag.
         progress: Show a tqdm bar.
+        degrade: The input is a clean camera: degrade frame i with
+            ``degrade.degrade(image, task, rng=np.random.default_rng(seed + i))``, write it as
+            ``<ns>/image_<task>_input`` (and its camera_info), enhance it, and score the output
+            against the clean frame.
+        seed: Base seed of ``degrade``.
 
     Returns:
         Report dict: frames in/out, fallback frames, mean timings, fps, and PSNR/SSIM against
-        image_raw when the bag has it.
+        the clean frames (the bag's image_raw, or the input itself with ``degrade``).
 
     Raises:
-        DataError: Unreadable input, existing output without force, write failure.
-        ConfigError: Missing topics or calibration.
+        DataError: Unreadable input, existing output without force, write failure, or no
+            frame enhanced (then nothing is written).
+        ConfigError: Missing or wrong-type topics, or missing calibration.
     """
     from pathlib import Path
-    import shutil
     import time
 
     import numpy as np
@@ -198,110 +277,128 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from tqdm import tqdm
 
     from sparse_enhance import msgconv
-    from sparse_enhance.data import degrade
+    from sparse_enhance.bag import offered_qos, staged_bag
+    from sparse_enhance.data import degrade as degrade_mod
     from sparse_enhance.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
     from sparse_enhance.player import bag_topics, score_image
 
     bag, out_bag = Path(bag), Path(out_bag)
-    if out_bag.exists() and not force:
+    if (out_bag.exists() or out_bag.is_symlink()) and not force:
         raise DataError(out_bag, 'already exists (use --force to replace it)')
     info = bag_topics(bag)
-    topics = _topics(info, config.task, topics or dict.fromkeys(
-        ('input', 'points', 'imu', 'velocity')))
+    task = config.task
+    topics = _topics(info, task, topics or dict.fromkeys(_KINDS), degrade)
     camera = (load_camera_model(calibration) if calibration
               else _camera_from_bag(bag, topics))
     enhancer = Enhancer(config, camera)
     store = get_typestore(Stores.ROS2_JAZZY)
     factory = msgconv.RosbagsFactory(store)
-    out_topic = enhanced_topic(topics['input'], config.task)
-    raw_topic = next((t for t in info if t.endswith('/image_raw')), None)
+    low_topic = degraded_topic(topics['input'], task) if degrade else None
+    out_topic = enhanced_topic(low_topic or topics['input'], task)
+    # Ground truth: the clean frames the input was made from, never the input itself.
+    raw_topic = None if degrade else next(
+        (t for t in info if t.endswith('/image_raw') and t != topics['input']), None)
     truth: dict[int, np.ndarray] = {}
     inputs: dict[int, np.ndarray] = {}
     scores, input_scores, timings, fallbacks = [], [], [], 0
-    staging = out_bag.with_name(f'.{out_bag.name}.partial')
-    shutil.rmtree(staging, ignore_errors=True)
     start = time.perf_counter()
     total = sum(i.count for i in info.values())
-    try:
-        with AnyReader([bag], default_typestore=store) as reader, \
-                Writer(staging, version=9, storage_plugin=StoragePlugin[storage.upper()]) as w:
-            conns = {}
-            for c in reader.connections:
-                if c.topic not in conns:
-                    qos = getattr(c.ext, 'offered_qos_profiles', None) or []
-                    conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=store,
-                                                      offered_qos_profiles=list(qos))
-            out_img = w.add_connection(out_topic, 'sensor_msgs/msg/Image', typestore=store)
-            out_info = w.add_connection(out_topic + '/camera_info',
-                                        'sensor_msgs/msg/CameraInfo', typestore=store)
-            frame_ids: dict[int, str] = {}
-            clock = [0]
+    with staged_bag(out_bag, force=force) as staging, \
+            AnyReader([bag], default_typestore=store) as reader, \
+            Writer(staging, version=9, storage_plugin=StoragePlugin[storage.upper()]) as w:
+        conns = {}
+        for c in reader.connections:
+            if c.topic not in conns:
+                qos = list(getattr(c.ext, 'offered_qos_profiles', None) or [])
+                if not qos and info[c.topic].latched:
+                    qos = [offered_qos('transient_local')]  # /tf_static of a QoS-less bag
+                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=store,
+                                                  offered_qos_profiles=qos)
 
-            def write_results(results) -> None:
-                nonlocal fallbacks
-                for r in results:
-                    stamp = r.stamp_ns
-                    img = msgconv.numpy_to_image(r.image, 'rgb8', stamp_ns=stamp,
-                                                 frame_id=frame_ids.get(stamp, ''),
-                                                 factory=factory)
-                    ci = msgconv.make_camera_info(
-                        r.K, (r.image.shape[1], r.image.shape[0]), stamp_ns=stamp,
-                        frame_id=frame_ids.get(stamp, ''), factory=factory)
-                    w.write(out_img, clock[0], store.serialize_cdr(img, 'sensor_msgs/msg/Image'))
-                    w.write(out_info, clock[0],
-                            store.serialize_cdr(ci, 'sensor_msgs/msg/CameraInfo'))
-                    timings.append(r.timings_ms.get('total', 0.0))
-                    fallbacks += bool(r.fallback)
-                    if stamp in truth:
-                        target = degrade.target_for(truth.pop(stamp), config.task)
-                        if target.shape == r.image.shape:
-                            scores.append(score_image(r.image, target))
-                            base = inputs.pop(stamp)
-                            if base.shape != target.shape:
-                                base = degrade.upscale_bicubic(base, 4)
-                            input_scores.append(score_image(base, target))
+        def image_writer(topic: str):
+            image_conn = w.add_connection(topic, IMAGE, typestore=store)
+            info_conn = w.add_connection(topic + '/camera_info', 'sensor_msgs/msg/CameraInfo',
+                                         typestore=store)
 
-            for conn, t_ns, raw in tqdm(reader.messages(), total=total, desc='process',
-                                        unit='msg', disable=not progress):
-                clock[0] = max(clock[0], int(t_ns))
-                w.write(conns[conn.topic], int(t_ns), raw)
-                topic = conn.topic
-                if topic not in topics.values() and topic != raw_topic:
-                    continue
-                msg = reader.deserialize(raw, conn.msgtype)
-                if topic == raw_topic:
-                    truth[msgconv.stamp_to_ns(msg.header.stamp)] = msgconv.image_to_rgb(msg)
-                    continue
-                if topic == topics['input']:
-                    stamp = msgconv.stamp_to_ns(msg.header.stamp)
-                    frame_ids[stamp] = msg.header.frame_id
-                    image = msgconv.image_to_rgb(msg)
-                    inputs[stamp] = image
-                    enhancer.add_frame(stamp, image)
-                elif topic == topics['points']:
-                    enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
-                                       msgconv.pointcloud2_to_numpy(msg))
-                elif topic == topics['imu']:
-                    s = msgconv.imu_to_sample(msg)
-                    enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
-                                     s.orientation_xyzw)
-                elif topic == topics['velocity']:
-                    stamp, linear, _ = msgconv.twist_to_velocity(msg)
-                    enhancer.add_velocity(stamp, linear)
-                write_results(enhancer.poll())
-            write_results(enhancer.flush())
-        out_bag.parent.mkdir(parents=True, exist_ok=True)
-        if out_bag.exists():
-            shutil.rmtree(out_bag)
-        staging.rename(out_bag)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+            def write(image, K, stamp: int, frame_id: str, t_ns: int) -> None:
+                img = msgconv.numpy_to_image(image, 'rgb8', stamp_ns=stamp, frame_id=frame_id,
+                                             factory=factory)
+                ci = msgconv.make_camera_info(K, (image.shape[1], image.shape[0]),
+                                              stamp_ns=stamp, frame_id=frame_id,
+                                              factory=factory)
+                w.write(image_conn, t_ns, store.serialize_cdr(img, IMAGE))
+                w.write(info_conn, t_ns, store.serialize_cdr(ci, 'sensor_msgs/msg/CameraInfo'))
+            return write
+
+        write_low = image_writer(low_topic) if degrade else None
+        K_low = degrade_mod.degraded_intrinsics(camera.K, task) if degrade else None
+        write_out = image_writer(out_topic)
+        frame_ids: dict[int, str] = {}
+        clock = [0]
+
+        def write_results(results) -> None:
+            nonlocal fallbacks
+            for r in results:
+                stamp = r.stamp_ns
+                write_out(r.image, r.K, stamp, frame_ids.pop(stamp, ''), clock[0])
+                timings.append(r.timings_ms.get('total', 0.0))
+                fallbacks += bool(r.fallback)
+                base = inputs.pop(stamp, None)
+                if stamp in truth:
+                    target = degrade_mod.target_for(truth.pop(stamp), task)
+                    if target.shape == r.image.shape and base is not None:
+                        scores.append(score_image(r.image, target))
+                        if base.shape != target.shape:
+                            base = degrade_mod.upscale_bicubic(base, 4)
+                        input_scores.append(score_image(base, target))
+
+        frame_index = 0
+        for conn, t_ns, raw in tqdm(reader.messages(), total=total, desc='process',
+                                    unit='msg', disable=not progress):
+            clock[0] = max(clock[0], int(t_ns))
+            w.write(conns[conn.topic], int(t_ns), raw)
+            topic = conn.topic
+            if topic not in topics.values() and topic != raw_topic:
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            if topic == topics['input']:
+                stamp = msgconv.stamp_to_ns(msg.header.stamp)
+                frame_ids[stamp] = msg.header.frame_id
+                image = msgconv.image_to_rgb(msg)
+                if degrade:
+                    truth[stamp] = image
+                    image = degrade_mod.degrade(image, task,
+                                                rng=np.random.default_rng(seed + frame_index))
+                    write_low(image, K_low, stamp, msg.header.frame_id, int(t_ns))
+                frame_index += 1
+                inputs[stamp] = image
+                enhancer.add_frame(stamp, image)
+            elif topic == raw_topic:
+                truth[msgconv.stamp_to_ns(msg.header.stamp)] = msgconv.image_to_rgb(msg)
+                continue
+            elif topic == topics['points']:
+                enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
+                                   msgconv.pointcloud2_to_numpy(msg))
+            elif topic == topics['imu']:
+                s = msgconv.imu_to_sample(msg)
+                enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
+                                 s.orientation_xyzw)
+            elif topic == topics['velocity']:
+                stamp, linear, _ = msgconv.twist_to_velocity(msg)
+                enhancer.add_velocity(stamp, linear)
+            write_results(enhancer.poll())
+        write_results(enhancer.flush())
+        c = enhancer.counters
+        if c['frames_out'] == 0:
+            raise DataError(bag, f'no frame enhanced, nothing written: {topics["input"]} '
+                            + (f'gave {c["frames_in"]} frames and none came out'
+                               if c['frames_in'] else 'holds no message'))
     wall = time.perf_counter() - start
-    c = enhancer.counters
-    report = {'bag': str(bag), 'out_bag': str(out_bag), 'task': config.task,
-              'input_topic': topics['input'], 'output_topic': out_topic,
+    report = {'bag': str(bag), 'out_bag': str(out_bag), 'task': task,
+              'input_topic': topics['input'], 'degraded_topic': low_topic,
+              'output_topic': out_topic, 'ground_truth_topic': topics['input'] if degrade
+              else raw_topic, 'topics': topics,
               'frames_in': c['frames_in'], 'frames_out': c['frames_out'],
               'dropped': c['dropped'], 'fallback_frames': fallbacks, 'resets': c['resets'],
               'wall_s': wall, 'fps': c['frames_out'] / wall if wall > 0 else 0.0,
@@ -318,13 +415,19 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
 
 def report_lines(report: dict) -> list[str]:
     """Format a process report as text lines."""
+    source = (f"{report['input_topic']} degraded into {report['degraded_topic']}"
+              if report.get('degraded_topic') else report['input_topic'])
     lines = [f"{report['bag']} -> {report['out_bag']} ({report['task']}, {report['device']}"
              f"{', untrained net' if report['untrained'] else ''})",
-             f"  {report['input_topic']} -> {report['output_topic']}: "
+             f"  {source} -> {report['output_topic']}: "
              f"{report['frames_out']}/{report['frames_in']} frames, "
              f"{report['fallback_frames']} single-frame, {report['fps']:.2f} fps, "
              f"{report['enhance_ms_mean']:.1f} ms per frame"]
     if 'psnr' in report:
-        lines.append(f"  vs image_raw: PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} "
-                     f"(input {report['input_psnr']:.2f} dB / {report['input_ssim']:.4f})")
+        lines.append(f"  vs {report['ground_truth_topic']}: PSNR {report['psnr']:.2f} dB, "
+                     f"SSIM {report['ssim']:.4f} (input {report['input_psnr']:.2f} dB / "
+                     f"{report['input_ssim']:.4f})")
+    elif not report.get('ground_truth_topic'):
+        lines.append('  no PSNR: the bag has no clean frames beside the input (a clean '
+                     'camera: --degrade TASK degrades it and scores against it)')
     return lines

@@ -8,7 +8,7 @@ HELP = 'Play a rosbag2 into the live ROS graph (like ros2 bag play), record topi
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the replay options to a parser."""
-    parser.add_argument('bag', help='rosbag2 folder (MCAP or sqlite3)')
+    parser.add_argument('bag', help='rosbag2 folder (MCAP or sqlite3) or a bare .mcap file')
     parser.add_argument('--rate', type=float, default=1.0, help='playback speed factor')
     parser.add_argument('--loop', action='store_true', help='play again and again (Ctrl-C ends)')
     parser.add_argument('--loops', type=int, default=None,
@@ -75,11 +75,19 @@ def run(args: argparse.Namespace) -> int:
             player.play(loops=loops, stop=stop, progress=True)
         except KeyboardInterrupt:
             stop.set()
+        drained = None
         if recorder is not None:
-            # The node may still be working through its queue: wait for a quiet period.
-            recorder.wait_idle(5.0 if args.wait_for else 1.0, args.wait_timeout)
+            # The node may still be working through its queue: wait for a quiet period of
+            # outputs of the played frames (a periodic topic such as /diagnostics never idles).
+            sent = {s for stamps in player.played.sent_ns.values() for s in stamps}
+            drained = recorder.wait_idle(5.0 if args.wait_for else 1.0, args.wait_timeout,
+                                         stamps=sent)
+            if not drained:
+                _warn(f'outputs still arriving after --wait-timeout {args.wait_timeout:g} s; '
+                      'the report may miss the last ones')
         report = pl.build_report(args.bag, player.played, recorder, rate=args.rate,
                                  quality=not args.no_quality)
+        report['drained'] = drained
         for line in pl.report_lines(report):
             print(line)
         if args.out and recorder is not None:
