@@ -408,3 +408,30 @@ def test_synthetic_drive(tmp_path):
     assert (low.width, low.height) == (310, 93)
     np.testing.assert_array_equal(msgconv.image_to_numpy(messages[bag.TOPIC_IMAGE][0][1]),
                                   _png_rgb(drive / 'image_02' / 'data' / '0000000000.png'))
+
+
+@pytest.mark.parametrize('storage', bag.STORAGES)
+def test_staged_bag_names_the_data_file_after_the_bag(tmp_path, storage):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    def write(out, **kwargs):
+        with bag.staged_bag(out, **kwargs) as path, \
+                Writer(path, version=9, storage_plugin=StoragePlugin[storage.upper()]) as w:
+            conn = w.add_connection('/a', 'std_msgs/msg/String', typestore=TYPESTORE)
+            w.write(conn, 1, TYPESTORE.serialize_cdr(
+                TYPESTORE.types['std_msgs/msg/String'](data='x'), 'std_msgs/msg/String'))
+
+    out = tmp_path / 'rec'
+    write(out)
+    suffix = '.mcap' if storage == 'mcap' else '.db3'
+    assert sorted(p.name for p in out.iterdir()) == ['metadata.yaml', f'rec{suffix}']
+    assert [p.name for p in tmp_path.iterdir()] == ['rec']
+    assert bag.summarize_bag(out).topics['/a'].count == 1
+    with pytest.raises(DataError, match='already exists'):
+        write(out)
+    with pytest.raises(RuntimeError, match='boom'):
+        with bag.staged_bag(out, force=True):
+            raise RuntimeError('boom')
+    assert [p.name for p in tmp_path.iterdir()] == ['rec']  # the old bag is kept
+    write(out, force=True)
+    assert [p.name for p in tmp_path.iterdir()] == ['rec']

@@ -52,6 +52,9 @@ def test_recorder_bag_roundtrip_and_report(tmp_path):
     assert rec.wait_for(lambda: rec.count('/out') == 3, 0.1)
     assert not rec.wait_for(lambda: rec.count('/out') == 4, 0.05)
     bag = rec.write_bag(tmp_path / 'rec')
+    # The data file is named after the bag (as convert names it), no hidden staging is left.
+    assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'rec.mcap']
+    assert [p.name for p in tmp_path.iterdir()] == ['rec']
     got = [(t, msgconv.stamp_to_ns(m.header.stamp)) for t, _, _, m in iter_bag_messages(bag)]
     assert got == [('/out', 10), ('/out', 20), ('/out', 30)]
     with pytest.raises(DataError, match='already exists'):
@@ -150,3 +153,43 @@ def test_report_pairs_each_loop_with_its_own_send(tmp_path):
     assert entry['matched'] == 4 and entry['ratio'] == 1.0
     assert entry['latency_ms']['max'] < 1e3 and min(
         f['latency_ms'] for f in entry['frames']) >= 0.0
+
+
+def test_wait_idle_is_not_held_up_by_a_periodic_topic():
+    import threading
+    import time
+
+    node = _FakeNode()
+    rec = pl.Recorder(node, {'/diagnostics': 'sensor_msgs/msg/Image'})
+    stop = threading.Event()
+
+    def periodic():  # stamped with the time it is sent, like /diagnostics
+        while not stop.wait(0.01):
+            node.callback(_image_raw(time.time_ns()))
+
+    thread = threading.Thread(target=periodic, daemon=True)
+    thread.start()
+    try:
+        assert rec.wait_for(lambda: rec.count('/diagnostics') >= 3, 10.0)
+        assert rec.wait_idle(0.5, 30.0, stamps={10, 20})  # no output of a played stamp
+        assert not rec.wait_idle(0.5, 1.5)  # every message counts: it never idles
+    finally:
+        stop.set()
+        thread.join()
+
+
+def test_kitti2mcap_bag_latches_tf_static_without_stored_qos(kitti2mcap_bag, monkeypatch):
+    from rclpy.qos import DurabilityPolicy
+    info = pl.bag_topics(kitti2mcap_bag)
+    assert kitti2mcap_bag.is_file() and not (kitti2mcap_bag.parent / 'metadata.yaml').exists()
+    assert {t: i.count for t, i in info.items()} == {
+        '/kitti/camera_color_left/image_raw': 4, '/kitti/camera_color_left/camera_info': 4,
+        '/kitti/velodyne_points': 4, '/kitti/imu': 4, '/tf_static': 4}
+    assert [t for t, i in info.items() if i.latched] == ['/tf_static']
+    # Played transient-local even where tf2_msgs cannot be imported here (the PyPI wheels).
+    monkeypatch.setattr(pl, 'rclpy_message_class', lambda msgtype: object)
+    node = _FakeNode()
+    pl.Player(node, kitti2mcap_bag)
+    assert node.qos['/tf_static'].durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert node.qos['/tf_static'].depth == 1
+    assert node.qos['/kitti/imu'].durability == DurabilityPolicy.VOLATILE
