@@ -105,6 +105,12 @@ def synthetic_drive4(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope='session')
+def kitti2mcap_writer():
+    """Return :func:`write_kitti2mcap_bag` (for tests that need a variant of the bag)."""
+    return write_kitti2mcap_bag
+
+
+@pytest.fixture(scope='session')
 def kitti2mcap_bag(synthetic_drive4, tmp_path_factory) -> Path:
     """Return a bare kitti2mcap-style .mcap of the 4-frame synthetic drive."""
     return write_kitti2mcap_bag(synthetic_drive4,

@@ -33,7 +33,7 @@ DOMAIN_ID = int(os.environ.get('ROS_DOMAIN_ID') or 1 + os.getpid() % 100)
 
 @pytest.fixture
 def deblur_node():
-    """The real enhance_node (deblur of the clean camera), spun in its own context."""
+    """Spin the real enhance_node (deblur of the clean camera) in its own context."""
     from sparse_enhance.node import EnhanceNode
     apply_transport_profile()
     context = rclpy.Context()

@@ -173,10 +173,9 @@ def test_process_enhances_an_image_raw_input_topic(kitti2mcap_bag, tmp_path, cap
     assert bag_topics(out)['/tf_static'].latched  # written with the latched QoS it lacked
 
 
-def test_process_that_enhances_nothing_fails_and_writes_nothing(synthetic_drive4, tmp_path,
-                                                                 capsys):
-    from conftest import write_kitti2mcap_bag
-    bag = write_kitti2mcap_bag(synthetic_drive4, tmp_path / 'empty.mcap', empty=(K2M_IMAGE,))
+def test_process_that_enhances_nothing_fails_and_writes_nothing(
+        synthetic_drive4, kitti2mcap_writer, tmp_path, capsys):
+    bag = kitti2mcap_writer(synthetic_drive4, tmp_path / 'empty.mcap', empty=(K2M_IMAGE,))
     rc = _process(bag, tmp_path / 'out', '--task', 'deblur', '--input-topic', K2M_IMAGE,
                   '--calibration', KITTI_CAL)
     assert rc == 1

@@ -341,7 +341,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
             nonlocal fallbacks
             for r in results:
                 stamp = r.stamp_ns
-                write_out(r.image, r.K, stamp, frame_ids.pop(stamp, ''), clock[0])
+                write_out(r.image, r.K, stamp, frame_ids.get(stamp, ''), clock[0])
                 timings.append(r.timings_ms.get('total', 0.0))
                 fallbacks += bool(r.fallback)
                 base = inputs.pop(stamp, None)
