@@ -4,10 +4,15 @@
 # Every parameter, its range and its meaning: sparse_enhance/enhancer.py (EnhancerConfig) and
 # sparse_enhance/node.py (NodeConfig). block_size and num_sweeps can be changed live
 # (ros2 param set /enhance_node block_size 5).
+# weights and calibration are not set here: an entry for enhance_node in a params file
+# beats a -p override on the command line (the ROS rule), so pass them with -p:
+#   -p weights:=my_sr.pt (default: the shipped weights/sr_ours_m.pt; untrained net
+#   if absent), -p calibration:=DIR_OR_YAML (default kitti:2011_09_26).
+# Likewise each entry below beats -p: to change one per run, use a copy of this file. The
+# node logs the weights file it loaded.
 enhance_node:
   ros__parameters:
     task: sr
-    weights: ''            # empty: the shipped weights/sr_ours_m.pt (untrained net if absent)
     block_size: 3          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
     mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
@@ -20,7 +25,6 @@ enhance_node:
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
     runtime: eager         # eager | jit (torch.jit trace per frame size; bench nets: no faster for sr)
     debug: false           # also publish debug/depth and debug/flow
-    calibration: kitti:2011_09_26  # or a KITTI calibration folder / YAML (K, size, T_cam_lidar, T_cam_imu)
     image_qos: sensor_data # sensor_data | reliable | best_effort
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)
     lookahead_timeout: 0.5 # s a frame waits for t+1 / data on a live stream

@@ -22,7 +22,7 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
-from sparse_enhance.timesync import ADDED, RESET, STALE, Throttle, TimeSync
+from sparse_enhance.timesync import ADDED, HELD, RESET, STALE, Throttle, TimeSync
 
 _LOG = logging.getLogger(__name__)
 
@@ -37,6 +37,12 @@ UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 #: Depth normalisation of the network input contract (metres / 80).
 DEPTH_SCALE_M = 80.0
 _NS = 1_000_000_000
+#: Most points kept of one LiDAR sweep (an Ouster OS-128 gives 262144); a larger sweep is
+#: thinned with a stride, so one huge cloud cannot stall the frames behind it.
+MAX_SWEEP_POINTS = 300_000
+#: IMU and velocity samples up to this much older than their stream's latest are taken in
+#: stamp order (a driver or DDS that delivers a few samples out of order), not as a jump back.
+REORDER_NS = 50_000_000
 
 #: The calibration parameter value naming the KITTI 2011_09_26 calibration built into data/kitti.
 BUILTIN_CALIBRATION = 'kitti:2011_09_26'
@@ -214,6 +220,8 @@ class CameraModel:
         """
         from sparse_enhance.data.degrade import scale_intrinsics
         size = (int(size[0]), int(size[1]))
+        if min(size) <= 0:
+            raise ConfigError(f'images of {size[0]}x{size[1]} have no pixels')
         if size == tuple(self.size):
             return self
         factor = round(self.size[0] / size[0])
@@ -490,9 +498,12 @@ class Enhancer:
         self._pending_config: 'EnhancerConfig | None' = None
         capacities = {'frames': max_pending + 3, 'points': 12, 'imu': 4000, 'velocity': 4000}
         self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
-                             on_reset=self._on_reset)
+                             on_reset=self._on_reset, before_reset=self._before_reset,
+                             on_discard=self._on_discard,
+                             reorder_ns={'imu': REORDER_NS, 'velocity': REORDER_NS})
         self._pending: list[int] = []
         self._forced: set[int] = set()
+        self._new_size: 'tuple[int, int] | None' = None
         self._ready: list[Enhanced] = []
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
@@ -555,6 +566,16 @@ class Enhancer:
                 self._front.num_sweeps = self.config.num_sweeps
         self._pending_config = None
 
+    def _before_reset(self) -> None:
+        if self._pending:
+            # A looping bag: enhance what waits with the data there is, rather than losing
+            # those frames; the next poll() returns them.
+            self._ready = self.poll(force=True)  # poll() hands back what was ready too
+
+    def _on_discard(self, stream: str, stamp_ns: int) -> None:
+        if stream == 'frames':
+            self.counters['dropped'] += 1
+
     def _on_reset(self) -> None:
         self._front = None
         self._pending.clear()
@@ -580,19 +601,18 @@ class Enhancer:
         if self._watermark is None or stamp_ns > self._watermark:
             self._watermark = stamp_ns
 
-    def _push(self, stream: str, stamp_ns: int, item: Any) -> bool:
-        """Buffer an item; True when it was simply appended (forward it to the front-end)."""
-        last = self.sync[stream].latest_stamp
-        if last is not None and int(stamp_ns) <= last and self._pending:
-            # A reset is coming (looping bag): enhance what waits with the data there is,
-            # rather than losing those frames; the next poll() returns them.
-            self._ready = self.poll(force=True)  # poll() hands back what was ready too
+    def _push(self, stream: str, stamp_ns: int, item: Any) -> str:
+        """Buffer an item; ADDED when it is in the buffer (forward it to the front-end)."""
         status = self.sync.push(stream, stamp_ns, item)
         if status == RESET:
             self._watermark = None
-        if status != STALE:
+            for name, stamp in self.sync.replayed:
+                self._advance(stamp)
+                if name == 'frames':
+                    self._pending.append(stamp)
+        elif status == ADDED:
             self._advance(stamp_ns)
-        return status == ADDED
+        return status
 
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
@@ -606,19 +626,28 @@ class Enhancer:
         """
         sample = (np.asarray(gyro_rad_s, np.float64), np.asarray(accel_m_s2, np.float64),
                   None if orientation_xyzw is None else np.asarray(orientation_xyzw))
-        if self._push('imu', stamp_ns, sample) and self._front is not None:
+        if self._push('imu', stamp_ns, sample) == ADDED and self._front is not None:
             self._front.add_imu(int(stamp_ns), *sample)
 
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
         """Add one linear velocity of the IMU in its own frame (m/s)."""
         linear = np.asarray(linear_m_s, np.float64)
-        if self._push('velocity', stamp_ns, linear) and self._front is not None:
+        if self._push('velocity', stamp_ns, linear) == ADDED and self._front is not None:
             self._front.add_velocity(int(stamp_ns), linear)
 
     def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
-        """Add one LiDAR sweep: (N, 3) float points in the LiDAR frame, metres."""
+        """Add one LiDAR sweep: (N, 3) float points in the LiDAR frame, metres.
+
+        A sweep of more than MAX_SWEEP_POINTS points is thinned to at most that many (every
+        k-th point), with a throttled warning.
+        """
         points = np.asarray(points_lidar, np.float32)
-        if self._push('points', stamp_ns, points) and self._front is not None:
+        if len(points) > MAX_SWEEP_POINTS:
+            stride = -(-len(points) // MAX_SWEEP_POINTS)
+            self._throttle('sweep_size', f'LiDAR sweep of {len(points)} points: every '
+                           f'{stride}th kept (at most {MAX_SWEEP_POINTS})')
+            points = points[::stride]
+        if self._push('points', stamp_ns, points) == ADDED and self._front is not None:
             self._front.add_sweep(int(stamp_ns), points)
 
     def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
@@ -629,21 +658,41 @@ class Enhancer:
             image: (h, w, 3) uint8 RGB (the degraded input).
             meta: Passed through to the Enhanced result (e.g. frame_id).
 
+        A frame of another size than the frame before is dropped (a stray, with a throttled
+        warning) unless the next frame has its size too: then the stream has changed size, the
+        frames waiting are enhanced and the new size starts over without temporal frames.
+
         Raises:
             ConfigError: The image size matches neither the camera nor an integer downscale.
         """
         image = np.ascontiguousarray(image)
         size = (image.shape[1], image.shape[0])
         if self.camera is None or tuple(self.camera.size) != size:
-            self.camera = self._calibrated.for_image_size(size)
+            camera = self._calibrated.for_image_size(size)
+            if self.camera is not None and self._new_size != size:
+                self._new_size = size
+                self.counters['frames_in'] += 1
+                self.counters['dropped'] += 1
+                self._throttle('frame_size', (
+                    f'frame of {size[0]}x{size[1]} among {self.camera.size[0]}x'
+                    f'{self.camera.size[1]} frames dropped (two in a row change the size)'))
+                return
+            if self._pending:
+                self._ready = self.poll(force=True)
+            self.sync['frames'].clear()
+            self.camera = camera
             self._front = None
+        self._new_size = None
         stamp_ns = int(stamp_ns)
         self.counters['frames_in'] += 1
-        if not self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock())) \
-                and self.sync['frames'].get(stamp_ns) is None:
+        status = self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock()))
+        if status == STALE:
             self.counters['dropped'] += 1  # a straggler of the epoch before a reset
             return
-        self._pending.append(stamp_ns)
+        if status == HELD:
+            return  # a stamp back: counted as dropped if no other stream confirms the jump
+        if status == ADDED:
+            self._pending.append(stamp_ns)
         # Frames waiting for data are never dropped: beyond max_pending the oldest ones stop
         # waiting and are enhanced with what there is (dropping for a compute backlog is the
         # caller's queue's job, e.g. the node's inbox).

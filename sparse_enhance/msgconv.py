@@ -25,7 +25,8 @@ import numpy as np
 from sparse_enhance.errors import MessageError
 
 __all__ = [
-    'IMAGE_ENCODINGS', 'POINTFIELD_DTYPES', 'ImuSample', 'MessageFactory', 'RclpyFactory',
+    'IMAGE_ENCODINGS', 'MAX_ACCELERATION_M_S2', 'MAX_ANGULAR_VELOCITY_RAD_S', 'MAX_SPEED_M_S',
+    'POINTFIELD_DTYPES', 'RGB_ENCODINGS', 'ImuSample', 'MessageFactory', 'RclpyFactory',
     'RosbagsFactory', 'camera_info_to_K', 'image_to_numpy', 'image_to_rgb',
     'imu_to_sample', 'make_camera_info', 'make_header', 'make_tf_message',
     'make_transform_stamped', 'make_twist_stamped', 'matrix_to_quaternion_xyzw',
@@ -59,6 +60,16 @@ POINTFIELD_DTYPES: 'dict[int, np.dtype]' = {
     8: np.dtype('<f8'),  # FLOAT64
 }
 _FLOAT32 = 7
+#: The encodings :func:`image_to_rgb` converts.
+RGB_ENCODINGS = ('rgb8', 'bgr8', 'rgba8', 'bgra8', 'mono8')
+
+# Plausibility limits: a reading beyond them is a broken message, not a motion.
+#: Largest angular velocity accepted, rad/s (a +-2000 deg/s gyro saturates at 35).
+MAX_ANGULAR_VELOCITY_RAD_S = 100.0
+#: Largest specific force accepted, m/s^2 (100 g).
+MAX_ACCELERATION_M_S2 = 1000.0
+#: Largest linear speed accepted, m/s (the speed of sound).
+MAX_SPEED_M_S = 343.0
 
 
 # --------------------------------------------------------------------------- factories
@@ -250,7 +261,8 @@ def image_to_numpy(msg: Any) -> np.ndarray:
         be a read-only view of the message's buffer.
 
     Raises:
-        MessageError: Unknown encoding, ``step`` shorter than a row, or too little data.
+        MessageError: Unknown encoding, a zero width or height, ``step`` shorter than a row,
+            or too little data.
     """
     encoding = str(msg.encoding)
     if encoding not in IMAGE_ENCODINGS:
@@ -258,6 +270,8 @@ def image_to_numpy(msg: Any) -> np.ndarray:
                            f'(supported: {", ".join(IMAGE_ENCODINGS)})')
     dtype, channels = IMAGE_ENCODINGS[encoding]
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
+    if width <= 0 or height <= 0:
+        raise MessageError(f'image has size {width} x {height}: no pixels')
     row_bytes = width * channels * dtype.itemsize
     if step < row_bytes:
         raise MessageError(f'image step {step} is smaller than a row of {width} {encoding} '
@@ -283,8 +297,11 @@ def image_to_rgb(msg: Any) -> np.ndarray:
     Raises:
         MessageError: Any other encoding, or a malformed message.
     """
-    image = image_to_numpy(msg)
     encoding = str(msg.encoding)
+    if encoding not in RGB_ENCODINGS:
+        raise MessageError(f'unsupported image encoding {encoding!r} '
+                           f'(supported: {", ".join(RGB_ENCODINGS)})')
+    image = image_to_numpy(msg)
     if encoding == 'rgb8':
         return image
     if encoding == 'rgba8':
@@ -482,7 +499,8 @@ def imu_to_sample(msg: Any) -> ImuSample:
 
     Raises:
         MessageError: The message marks angular velocity or linear acceleration as absent
-            (covariance[0] == -1), or holds non-finite values.
+            (covariance[0] == -1), or holds non-finite values or values beyond
+            MAX_ANGULAR_VELOCITY_RAD_S / MAX_ACCELERATION_M_S2.
     """
     for name in ('angular_velocity', 'linear_acceleration'):
         if float(getattr(msg, f'{name}_covariance')[0]) == -1.0:
@@ -491,6 +509,11 @@ def imu_to_sample(msg: Any) -> ImuSample:
     accel = _vector3(msg.linear_acceleration)
     if not (np.isfinite(omega).all() and np.isfinite(accel).all()):
         raise MessageError('Imu message holds non-finite angular velocity or acceleration')
+    if np.abs(omega).max() > MAX_ANGULAR_VELOCITY_RAD_S or \
+            np.abs(accel).max() > MAX_ACCELERATION_M_S2:
+        raise MessageError(f'Imu message holds an implausible angular velocity {omega} rad/s or '
+                           f'acceleration {accel} m/s^2 (limits {MAX_ANGULAR_VELOCITY_RAD_S:g}, '
+                           f'{MAX_ACCELERATION_M_S2:g})')
     orientation = None
     if float(msg.orientation_covariance[0]) != -1.0:
         q = msg.orientation
@@ -621,9 +644,20 @@ def twist_to_velocity(msg: Any) -> 'tuple[int, np.ndarray, np.ndarray]':
 
     Returns:
         ``(stamp_ns, linear (3,) float64 m/s, angular (3,) float64 rad/s)`` in the header frame.
+
+    Raises:
+        MessageError: Non-finite values, a speed beyond MAX_SPEED_M_S or an angular velocity
+            beyond MAX_ANGULAR_VELOCITY_RAD_S.
     """
-    return (stamp_to_ns(msg.header.stamp), _vector3(msg.twist.linear),
-            _vector3(msg.twist.angular))
+    linear, angular = _vector3(msg.twist.linear), _vector3(msg.twist.angular)
+    if not (np.isfinite(linear).all() and np.isfinite(angular).all()):
+        raise MessageError('TwistStamped holds non-finite values')
+    if np.linalg.norm(linear) > MAX_SPEED_M_S or \
+            np.abs(angular).max() > MAX_ANGULAR_VELOCITY_RAD_S:
+        raise MessageError(f'TwistStamped holds an implausible velocity {linear} m/s or angular '
+                           f'velocity {angular} rad/s (limits {MAX_SPEED_M_S:g}, '
+                           f'{MAX_ANGULAR_VELOCITY_RAD_S:g})')
+    return stamp_to_ns(msg.header.stamp), linear, angular
 
 
 def make_twist_stamped(linear: np.ndarray, angular: np.ndarray, *, stamp_ns: int,

@@ -35,7 +35,8 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
 from sparse_enhance import msgconv
 from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, check_field, Enhanced, Enhancer,
-                                     EnhancerConfig, flow_to_rgb, load_camera_model)
+                                     EnhancerConfig, flow_to_rgb, load_camera_model,
+                                     shipped_weights)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
 from sparse_enhance.timesync import Throttle
@@ -211,12 +212,15 @@ class EnhanceNode(Node):
         self._factory = msgconv.RclpyFactory()
         self._worker = threading.Thread(target=self._work, name='enhance_worker', daemon=True)
         self._worker.start()
+        weights = self.config.weights or str(shipped_weights(task))
+        if net is not None:
+            weights = 'given by the caller'
+        elif self.enhancer.weights_metadata.get('untrained'):
+            weights = f'untrained (no file at {weights})'
         self.get_logger().info(
             f'{task}: block_size {self.config.block_size}, num_sweeps {self.config.num_sweeps},'
             f' {self.config.mode}, egomotion {self.config.egomotion}, device '
-            f'{self.enhancer.device}, weights '
-            f'{"untrained" if self.enhancer.weights_metadata.get("untrained") else "loaded"}'
-            f', warm-up {warm_s:.2f} s')
+            f'{self.enhancer.device}, weights {weights}, warm-up {warm_s:.2f} s')
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, f: 'dataclasses.Field', default: Any) -> Any:
@@ -331,7 +335,11 @@ class EnhanceNode(Node):
                                 meta=(msg.header.frame_id, arrived))
         info = self._camera_info
         if info is not None and (info.width, info.height) == (image.shape[1], image.shape[0]):
-            K_info, _ = msgconv.camera_info_to_K(info)
+            try:
+                K_info, _ = msgconv.camera_info_to_K(info)
+            except MessageError as exc:  # the frame is enhanced with the calibration anyway
+                self._throttle('bad:camera_info', f'camera_info ignored: {exc}')
+                return
             if np.abs(K_info - self.enhancer.camera.K).max() > 1.0:
                 self._throttle('camera_info', 'camera_info K differs from the calibration by '
                                'more than 1 px; using the calibration')

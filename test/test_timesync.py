@@ -2,7 +2,8 @@
 
 import pytest
 
-from sparse_enhance.timesync import ADDED, RESET, STALE, StampBuffer, Throttle, TimeSync
+from sparse_enhance.timesync import (ADDED, HELD, RESET, STALE, StampBuffer, Throttle,
+                                     TimeSync)
 
 
 class FakeClock:
@@ -59,34 +60,91 @@ def test_capacity_must_be_positive():
 
 
 def test_backward_jump_resets_all_streams_with_one_warning():
-    warnings, resets = [], []
+    warnings, resets, before = [], [], []
     clock = FakeClock()
     sync = TimeSync({'image': 4, 'points': 4}, warn=warnings.append, clock=clock,
-                    on_reset=lambda: resets.append(1))
+                    on_reset=lambda: resets.append(1),
+                    before_reset=lambda: before.append(len(sync['image'])))
     for s in (100, 200, 300):
         assert sync.push('image', s, s) == ADDED
         assert sync.push('points', s + 1, s) == ADDED
-    # A looping bag: every stream jumps back on its own, a moment apart.
-    assert sync.push('image', 100, 'loop') == RESET
-    assert [s for s, _ in sync['image']] == [100]
-    assert len(sync['points']) == 0
-    clock.t = 0.5
-    assert sync.push('points', 101, 'new') == ADDED  # points was cleared: plain append
-    assert sync.push('image', 100, 'dup') == RESET  # a duplicate resets too; no new warning
+    # A looping bag: every stream jumps back on its own, a moment apart; three messages of
+    # the new epoch confirm the jump and start it.
+    assert sync.push('image', 100, 'loop') == HELD
+    assert sync.push('points', 101, 'loop') == HELD
+    assert [s for s, _ in sync['image']] == [100, 200, 300] and not resets
+    assert sync.push('image', 200, 'loop2') == RESET
+    assert before == [3]  # called before the buffers were cleared
+    assert [i for _, i in sync['image']] == ['loop', 'loop2']
+    assert [i for _, i in sync['points']] == ['loop']
+    assert sync.replayed == [('image', 100), ('points', 101), ('image', 200)]
     assert len(warnings) == 1 and 'backward jump' in warnings[0]
-    assert sync.resets == 2 and len(resets) == 2
+    assert sync.resets == 1 and len(resets) == 1 and sync.strays == 0
     clock.t = 10.0
-    sync.push('image', 50, 'x')
-    assert len(warnings) == 2 and 'duplicate' not in warnings[1]
+    for s in (50, 51, 52):
+        sync.push('image', s, 'x')
+    assert len(warnings) == 2 and sync.resets == 2
+
+
+@pytest.mark.parametrize('stray', [0, 200, 250, 299])
+def test_one_stray_stamp_costs_that_message_only(stray):
+    """A sample stamped 0, a duplicate or one stamped back while the streams go on."""
+    warnings, discarded = [], []
+    sync = TimeSync({'image': 8, 'imu': 8}, warn=warnings.append,
+                    on_discard=lambda n, s: discarded.append((n, s)))
+    for s in (100, 200, 300):
+        sync.push('image', s, s)
+        sync.push('imu', s, s)
+    assert sync.push('imu', stray, 'stray') == HELD
+    assert sync.push('image', 400, 400) == ADDED  # another stream: the stray still waits
+    assert sync.push('imu', 400, 400) == ADDED    # its own stream goes on: it was a stray
+    assert discarded == [('imu', stray)] and sync.resets == 0 and sync.strays == 1
+    assert [s for s, _ in sync['imu']] == [100, 200, 300, 400]
+    assert len(warnings) == 1 and 'stray' in warnings[0] and f'{stray} ns' in warnings[0]
+
+
+def test_two_strays_on_different_streams_do_not_reset():
+    sync = TimeSync({'image': 8, 'imu': 8, 'points': 8}, warn=lambda m: None)
+    for s in (100, 200, 300):
+        for name in sync.buffers:
+            sync.push(name, s, s)
+    assert sync.push('imu', 0, 'a') == HELD
+    assert sync.push('image', 0, 'b') == HELD  # also 0: still one short of a reset
+    assert sync.push('imu', 0, 'c') == HELD    # a duplicate of a held stamp confirms nothing
+    assert sync.push('imu', 400, 400) == ADDED and sync.push('image', 400, 400) == ADDED
+    assert sync.resets == 0 and sync.strays >= 2
+
+
+def test_reorder_window_inserts_in_stamp_order():
+    sync = TimeSync({'imu': 8, 'image': 8}, warn=lambda m: None, reorder_ns={'imu': 25})
+    for s in (100, 110, 120):
+        sync.push('imu', s, s)
+    assert sync.push('imu', 105, 'late') == ADDED
+    assert sync.push('imu', 110, 'dup') == HELD      # a duplicate is not reordered
+    assert sync.push('imu', 90, 'too late') == HELD  # 30 behind: outside the window
+    assert sync.push('image', 100, 'x') == ADDED
+    assert sync.push('image', 95, 'y') == HELD       # no window on this stream
+    assert [s for s, _ in sync['imu']] == [100, 105, 110, 120]
+    assert sync.reordered == 1 and sync.resets == 0
+
+
+def test_insert_keeps_capacity_and_refuses_duplicates():
+    buf = StampBuffer(3)
+    for s in (10, 20, 30):
+        buf.push(s, s)
+    assert not buf.insert(20, 'dup') and not buf.insert(5, 'older than a full buffer')
+    assert buf.insert(25, 25)
+    assert [s for s, _ in buf] == [20, 25, 30]
 
 
 def test_duplicate_is_named():
     warnings = []
     sync = TimeSync({'imu': 4}, warn=warnings.append)
     sync.push('imu', 7, 'a')
-    sync.push('imu', 7, 'b')
-    assert 'duplicate' in warnings[0]
-    assert [i for _, i in sync['imu']] == ['b']
+    assert sync.push('imu', 7, 'b') == HELD
+    assert sync.push('imu', 8, 'c') == ADDED
+    assert 'not newer than 7 ns' in warnings[0] and 'stray' in warnings[0]
+    assert [i for _, i in sync['imu']] == ['a', 'c']
 
 
 def test_throttle_per_key_and_suppressed_count():
@@ -112,10 +170,11 @@ def test_stragglers_of_the_old_epoch_are_dropped_after_a_reset():
         sync.push('image', 1000 * ms + i * 100 * ms, i)
         sync.push('imu', 1000 * ms + i * 100 * ms, i)
     sync.push('image', 1000 * ms + 6 * 100 * ms, 6)
-    assert sync.push('image', 1000 * ms, 'loop') == RESET
+    assert sync.push('image', 1000 * ms, 'loop') == HELD
+    assert sync.push('imu', 1000 * ms, 'new') == HELD
+    assert sync.push('imu', 1050 * ms, 'new') == RESET
     # The IMU sample of frame 6 was still in flight: far ahead of the new epoch.
     assert sync.push('imu', 1600 * ms, 'late') == STALE
-    assert sync.push('imu', 1000 * ms, 'new') == ADDED
     assert sync.push('imu', 1100 * ms, 'new') == ADDED
     assert sync.push('image', 1100 * ms, 'new') == ADDED
     assert sync.stragglers == 1 and sync.resets == 1 and len(warnings) == 1

@@ -86,7 +86,8 @@ def sweep_confidence(uv: np.ndarray, depth: np.ndarray, sweep_id: np.ndarray,
         return np.ones((height, width), np.float32)
     cells = (np.floor(uv[:, 1] + 0.5).astype(np.int64) // cell).clip(0, ch - 1) * cw \
         + (np.floor(uv[:, 0] + 0.5).astype(np.int64) // cell).clip(0, cw - 1)
-    sweeps = int(sweep_id.max()) + 1
+    # The reference sweep may have no point in view (a cloud of NaNs): it sees no cell then.
+    sweeps = max(int(sweep_id.max()), int(reference_sweep)) + 1
     nearest = np.full(sweeps * cw * ch, np.inf, np.float32)
     np.minimum.at(nearest, sweep_id.astype(np.int64) * (cw * ch) + cells,
                   depth.astype(np.float32))
