@@ -5,10 +5,10 @@
 # sparse_enhance/node.py (NodeConfig). block_size and num_sweeps can be changed live
 # (ros2 param set /enhance_node block_size 5).
 # weights and calibration are not set here: an entry for enhance_node in a params file
-# beats a -p override on the command line (the ROS rule), so pass them with -p:
+# beats a -p override given before --params-file (the ROS rule), so pass them with -p:
 #   -p weights:=my_sr.pt (default: the shipped weights/sr_ours_m.pt; untrained net
 #   if absent), -p calibration:=DIR_OR_YAML (default kitti:2011_09_26).
-# Likewise each entry below beats -p: to change one per run, use a copy of this file. The
+# Likewise each entry below: to change one per run, give -p after --params-file. The
 # node logs the weights file it loaded.
 enhance_node:
   ros__parameters:

@@ -1,12 +1,13 @@
 """Tests of EnhanceNode's parameter layer and inbox policy (private context, no traffic)."""
 
 import os
+from pathlib import Path
 
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, Imu
-from sparse_enhance.errors import ConfigError
+from sparse_enhance.errors import ConfigError, WeightsError
 from sparse_enhance.node import EnhanceNode
 
 
@@ -84,3 +85,21 @@ def test_inbox_keeps_queue_size_frames_and_counts_the_dropped(make_node):
         assert sum(item[0] == 'imu' for item in node._inbox) == 5  # sensors are never dropped
         node._inbox.clear()  # nothing for the worker to convert after the test
         node._inbox_frames = 0
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+@pytest.mark.parametrize('p_first', [True, False])
+def test_p_overrides_weights_and_calibration_of_the_shipped_params_file(task, p_first, tmp_path):
+    # An entry in a params file beats a -p given before it: the shipped YAMLs leave them out.
+    yaml_path = Path(__file__).resolve().parents[1] / 'config' / f'{task}.yaml'
+    for arg, error, match in ((f'weights:={tmp_path}/mine.pt', WeightsError, 'mine.pt'),
+                              (f'calibration:={tmp_path}/calib', ConfigError, 'calib')):
+        args = [['-p', arg], ['--params-file', str(yaml_path)]]
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=1 + os.getpid() % 100,
+                   args=['--ros-args', *args[not p_first], *args[p_first]])
+        try:
+            with pytest.raises(error, match=match):
+                EnhanceNode(context=context)
+        finally:
+            rclpy.try_shutdown(context=context)
