@@ -116,7 +116,8 @@ def test_image_to_rgb(factory):
     np.testing.assert_array_equal(msgconv.image_to_rgb(msg), np.stack([mono] * 3, axis=2))
     msg16 = msgconv.numpy_to_image(mono.astype(np.uint16), 'mono16', stamp_ns=0,
                                    frame_id='c', factory=factory)
-    with pytest.raises(MessageError, match='cannot convert a mono16 image to RGB'):
+    with pytest.raises(MessageError, match=r"encoding 'mono16' \(supported: rgb8, bgr8, "
+                                           r'rgba8, bgra8, mono8\)'):
         msgconv.image_to_rgb(msg16)
 
 
