@@ -10,6 +10,7 @@ import array
 import os
 import re
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -43,6 +44,16 @@ def _spin(node):
     thread = threading.Thread(target=executor.spin, daemon=True)
     thread.start()
     return executor, thread
+
+
+def _wait_until(predicate, timeout_s):
+    """Poll predicate (graph state: nothing notifies) until it holds or the deadline passes."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
 
 
 def _stream(rng, factory):
@@ -132,15 +143,13 @@ def test_a_mixed_malformed_stream_costs_no_valid_frame_and_logs_no_error(tmp_pat
              'camera_info': CameraInfo}
     pubs = {t: peer.create_publisher(types[t], t, qos) for t in TOPICS}
     try:
-        with cond:
-            assert cond.wait_for(lambda: all(p.get_subscription_count() for p in pubs.values())
-                                 and node.count_publishers('image_enhanced'), DEADLINE_S)
+        assert _wait_until(lambda: all(p.get_subscription_count() for p in pubs.values())
+                           and peer.count_publishers('image_enhanced'), DEADLINE_S)
         messages, frames = _stream(np.random.default_rng(0), msgconv.RclpyFactory())
         for topic, msg in messages:
             pubs[topic].publish(msg)
-            if topic == 'image':  # the stream's pace: a frame per 100 ms of wall time
-                with cond:
-                    cond.wait_for(lambda: False, 0.1)
+            if topic == 'image':
+                time.sleep(0.1)  # the stream's pace (10 Hz), not a synchronisation
         with cond:
             assert cond.wait_for(lambda: len(received) >= len(frames), DEADLINE_S), received
         assert sorted(received) == frames
