@@ -153,6 +153,9 @@ def test_process_enhances_an_image_raw_input_topic(kitti2mcap_bag, tmp_path, cap
     import json
     report = json.loads((tmp_path / 'r.json').read_text())
     assert report['frames_in'] == report['frames_out'] == 4 and 'psnr' not in report
+    # No velocity topic: LiDAR odometry gives the velocity, so the temporal path runs once
+    # a velocity is there (frame 0 has no t-1, frame 1 no velocity before its t-1).
+    assert report['fallback_frames'] <= 2
     assert report['output_topic'] == f'{K2M_IMAGE}_enhanced'
     assert report['topics'] == {'input': K2M_IMAGE, 'points': '/kitti/velodyne_points',
                                 'imu': '/kitti/imu', 'velocity': None}
