@@ -1,0 +1,133 @@
+"""Run-time monitors of the node: messages missing in transit, running medians of stage times.
+
+No ROS imports. :class:`GapCounter` reads one stream's header stamps in arrival order and
+counts the messages that never arrived: a gap between consecutive stamps larger than
+``factor`` (1.5) times the stream's median interval holds ``round(gap / median) - 1`` missing
+messages (at least 1). :class:`StreamGaps` keeps one counter per stream. :class:`RunningMedians`
+keeps the last ``window`` values of named timings (milliseconds) and gives their medians.
+"""
+
+import collections
+import statistics
+import threading
+from typing import Mapping
+
+
+class GapCounter:
+    """Count the messages missing from one stream from the gaps in its header stamps.
+
+    The median interval is taken over the last ``window`` intervals (gaps included, so a
+    stream whose rate really changes is followed). Until ``min_intervals`` intervals are known
+    nothing is judged. A stamp that does not increase (a looping bag, a restarted driver) or
+    jumps ahead by more than ``max_gap_ns`` (a new recording) starts over without counting.
+
+    Args:
+        factor: A gap larger than factor x the median interval holds missing messages (> 1).
+        window: Intervals the median is taken over (>= 1).
+        min_intervals: Intervals needed before gaps are judged (>= 1).
+        max_gap_ns: Larger forward jumps are a new epoch, not losses (int ns).
+
+    Raises:
+        ValueError: On a factor <= 1 or a window / min_intervals < 1.
+    """
+
+    def __init__(self, *, factor: float = 1.5, window: int = 50, min_intervals: int = 5,
+                 max_gap_ns: int = 5_000_000_000) -> None:
+        if not factor > 1.0:
+            raise ValueError(f'factor must be > 1, got {factor}')
+        if window < 1 or min_intervals < 1:
+            raise ValueError(f'window and min_intervals must be >= 1, got {window}, '
+                             f'{min_intervals}')
+        self.factor = float(factor)
+        self.min_intervals = int(min_intervals)
+        self.max_gap_ns = int(max_gap_ns)
+        self._intervals: collections.deque = collections.deque(maxlen=int(window))
+        self._last: 'int | None' = None
+        self.missing = 0
+        self.gaps = 0
+        self.last_gap_ns = 0
+        self.last_median_ns = 0
+
+    def add(self, stamp_ns: int) -> int:
+        """Take the next stamp of the stream (arrival order).
+
+        Args:
+            stamp_ns: Header stamp, int ns.
+
+        Returns:
+            How many messages are missing just before this one (0 when none).
+        """
+        stamp_ns = int(stamp_ns)
+        last, self._last = self._last, stamp_ns
+        if last is None:
+            return 0
+        gap = stamp_ns - last
+        if gap <= 0 or gap > self.max_gap_ns:
+            self._intervals.clear()
+            return 0
+        missing = 0
+        if len(self._intervals) >= self.min_intervals:
+            median = statistics.median(self._intervals)
+            if gap > self.factor * median:
+                missing = max(1, round(gap / median) - 1)
+                self.missing += missing
+                self.gaps += 1
+                self.last_gap_ns, self.last_median_ns = gap, int(median)
+        self._intervals.append(gap)
+        return missing
+
+
+class StreamGaps:
+    """One :class:`GapCounter` per named stream (created on first use).
+
+    Args:
+        **options: Passed to every GapCounter.
+    """
+
+    def __init__(self, **options: float) -> None:
+        self._options = options
+        self.counters: dict[str, GapCounter] = {}
+
+    def add(self, stream: str, stamp_ns: int) -> int:
+        """Take the next stamp of a stream; return the messages missing just before it."""
+        counter = self.counters.get(stream)
+        if counter is None:
+            counter = self.counters[stream] = GapCounter(**self._options)
+        return counter.add(stamp_ns)
+
+    def missing(self, stream: str) -> int:
+        """Messages of a stream counted missing so far (0 for a stream never seen)."""
+        counter = self.counters.get(stream)
+        return counter.missing if counter is not None else 0
+
+
+class RunningMedians:
+    """The last ``window`` values of named timings and their medians (thread-safe).
+
+    Args:
+        window: Values kept per name (>= 1).
+    """
+
+    def __init__(self, window: int = 200) -> None:
+        self._window = int(window)
+        self._values: dict[str, collections.deque] = {}
+        self._lock = threading.Lock()
+
+    def add(self, name: str, value: float) -> None:
+        """Record one value (e.g. milliseconds) of a name."""
+        with self._lock:
+            values = self._values.get(name)
+            if values is None:
+                values = self._values[name] = collections.deque(maxlen=self._window)
+            values.append(float(value))
+
+    def add_all(self, values: Mapping[str, float]) -> None:
+        """Record one value of each name in a mapping."""
+        for name, value in values.items():
+            self.add(name, value)
+
+    def medians(self) -> dict[str, float]:
+        """Return name -> median of its kept values (names in first-recorded order)."""
+        with self._lock:
+            kept = {name: list(values) for name, values in self._values.items()}
+        return {name: statistics.median(values) for name, values in kept.items() if values}
