@@ -312,7 +312,10 @@ class Enhanced:
         reason: Human-readable detail of the fallback ('' when none).
         flow_coverage: Mean fraction of pixels with a valid warp over the temporal frames.
         neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
-        timings_ms: Per stage wall time ('flow', 'warp', 'net', 'total').
+        timings_ms: Per stage wall time: 'flow' (the front-end call) with the front-end's
+            own stages where it reports them ('egomotion', 'sweeps', 'projection_flow',
+            'remap', 'confidence': core.frontend ``last_timings_ms``), 'warp' (the temporal
+            slots, 'fill' included), 'fill', 'net' (tensors in and out included), 'total'.
         depth: (h, w) float32 metres of the projected LiDAR in frame t (debug only, 0 = none).
         flow: (h, w, 2) float32 flow to the first temporal frame (debug only).
     """
@@ -758,6 +761,9 @@ class Enhancer:
                     flows = front.flows(frame.stamp_ns, [n.stamp_ns for n in temporal])
                 results = list(flows.results)
                 sparse_depth = getattr(flows, 'sparse_depth', None)
+                stages = getattr(front, 'last_timings_ms', None)
+                if isinstance(stages, dict):
+                    timings.update(stages)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
         timings['flow'] = (self._clock() - t0) * 1e3
@@ -769,6 +775,7 @@ class Enhancer:
         confidence = np.zeros((slots, h, w), np.float32)
         depth = None if fallback else sparse_depth
         first_flow = None
+        fill_s = 0.0
         from sparse_enhance.core.fill import densify
         if not fallback and self.input_mode != 'none':
             # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
@@ -787,15 +794,18 @@ class Enhancer:
                     confidence[slot] = np.where(m, conf, 0.0)
                     if self.fill['fill'] != 'none' and hasattr(result, 'T_camk_camt'):
                         m = np.array(m, bool)
+                        t_fill = self._clock()
                         densify(current, n_frame.image, warped[slot], m, confidence[slot],
                                 result.depth, result.T_camk_camt, self.camera.K,
                                 mode=self.fill['fill'],
                                 fill_confidence=self.fill['fill_confidence'])
+                        fill_s += self._clock() - t_fill
                     mask[slot] = m
                     if first_flow is None:
                         first_flow = flow
         coverage = float(mask.mean()) if not fallback else 0.0
         timings['warp'] = (self._clock() - t1) * 1e3
+        timings['fill'] = fill_s * 1e3
         self._note_fallback(fallback, reason)
         t2 = self._clock()
         dev = self.device

@@ -422,6 +422,12 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
         outs += enh.poll()
     middle = outs[1]
     assert middle.fallback == ''
+    # The front-end's stages and the fill are timed (their sum within the whole frame).
+    stages = ('egomotion', 'sweeps', 'projection_flow', 'remap', 'confidence')
+    assert all(middle.timings_ms[k] > 0 for k in stages)
+    assert sum(middle.timings_ms[k] for k in stages) <= middle.timings_ms['flow']
+    assert (middle.timings_ms['fill'] > 0) == (fill != 'none')
+    assert middle.timings_ms['fill'] <= middle.timings_ms['warp'] <= middle.timings_ms['total']
     mask = net.last['mask'][0, :, 0].numpy()
     confidence = net.last['confidence'][0, :, 0].numpy()
     top = mask[:, :60]   # rows above the LiDAR's field of view

@@ -221,3 +221,19 @@ def test_process_matches_a_brute_force_reference(block, threads, mode):
         # Bilinear weights are quantised to 1/32 px: a flow 2e-4 px off may round apart.
         assert np.abs(result.warped.astype(int) - warped).max() <= 1
         assert (result.warped != warped).mean() < 0.01
+
+
+@pytest.mark.parametrize('threads', [1, 2])
+def test_process_reports_the_time_of_each_stage(threads):
+    import time
+    frames = _frames(5)
+    fe = _front_end(confidence='both', threads=threads)
+    assert fe.last_timings_ms == {}
+    start = time.perf_counter()
+    fe.process(200 * MS, frames[2], [(100 * MS, frames[1]), (300 * MS, frames[3])])
+    wall_ms = (time.perf_counter() - start) * 1e3
+    stages = fe.last_timings_ms
+    assert set(stages) == {'egomotion', 'sweeps', 'projection_flow', 'remap', 'confidence'}
+    assert all(v > 0 for v in stages.values()), stages
+    # The stages partition the call (up to the clock reads around it).
+    assert sum(stages.values()) <= wall_ms

@@ -16,6 +16,7 @@ parameters from its fields (``metadata``: description, and range or choices).
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
 import threading
+import time
 from typing import Sequence
 
 import cv2
@@ -215,6 +216,10 @@ class FlowFrontEnd:
         self._map_buffers: dict[int, np.ndarray] = {}
         self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
                       if config.threads > 1 else None)
+        #: Wall ms of the stages of the last process() call: egomotion, sweeps,
+        #: projection_flow (projection, z-buffer, Eq. 1, the per-pixel gathers), remap (the
+        #: backward warps), confidence.
+        self.last_timings_ms: dict[str, float] = {}
 
     def _buffer_capacity(self, num_sweeps: int) -> int:
         return num_sweeps + (1 if self.config.mode == 'centered' else 0)
@@ -307,8 +312,12 @@ class FlowFrontEnd:
         """
         cfg = self.config
         width, height = self.size
+        clock = time.perf_counter
+        t_start = clock()
         poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
+        t_poses = clock()
         merged = self.merged(stamp_t_ns)
+        t_merged = clock()
         x, y, z, u, v, sweep_id = self._project(merged)
         count = len(z)
         col = (u + 0.5).astype(np.int32)   # u >= -0.5, so truncation is the floor
@@ -338,21 +347,29 @@ class FlowFrontEnd:
             array[row1:] = 0
         if row1 > row0:
             np.take(table, winners.index, axis=0, mode='clip', out=packed[row0:row1])
+        t_projected = clock()
+        gather_s, remap_s = [0.0] * n_k, [0.0] * n_k   # per k: each thread writes its own
 
         def gather_and_warp(k: int) -> 'np.ndarray | None':
+            t0 = clock()
             if row1 > row0:
                 np.take(flow_tables[k].view(np.complex64)[:, 0], winners.index, mode='clip',
                         out=flows[k][row0:row1].view(np.complex64)[..., 0])
+            t1 = clock()
+            gather_s[k] = t1 - t0
             stamp_k, image_k = neighbours[k]
             if image_k is None:
                 return None
-            return self._warp(self._source(stamp_k, image_k), flows[k], row0, row1)
+            warped = self._warp(self._source(stamp_k, image_k), flows[k], row0, row1)
+            remap_s[k] = clock() - t1
+            return warped
 
         # np.take and cv2.remap release the GIL: the temporal frames overlap.
         if self._pool is not None and n_k > 1:
             warps = list(self._pool.map(gather_and_warp, range(n_k)))
         else:
             warps = [gather_and_warp(k) for k in range(n_k)]
+        t_warped = clock()
         depth = packed[..., 0:4].view(np.float32)[..., 0]
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
@@ -385,8 +402,20 @@ class FlowFrontEnd:
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,
                                              valid=valid if photometric is None else None)
             results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
+        t_confidence = clock()
         sparse = single.gather(z) if single is not None else None
         self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
+        t_end = clock()
+        warp_s = t_warped - t_projected
+        # The gathers and warps of the temporal frames may overlap in threads: split the
+        # section's wall time in the proportion of their own times.
+        busy = sum(gather_s) + sum(remap_s)
+        remap = warp_s * sum(remap_s) / busy if busy > 0 else 0.0
+        self.last_timings_ms = {
+            'egomotion': (t_poses - t_start) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
+            'projection_flow': (t_projected - t_merged + warp_s - remap
+                                + t_end - t_confidence) * 1e3,
+            'remap': remap * 1e3, 'confidence': (t_confidence - t_warped) * 1e3}
         return FrameFlows(int(stamp_t_ns), results, sparse, count, merged.stamps_ns)
 
     def _project(self, merged: MergedSweeps) -> tuple[np.ndarray, ...]:
