@@ -10,7 +10,10 @@ with ``qos_profile_sensor_data`` unless the ``image_qos`` parameter or a REP-200
 
 Callbacks only store messages; a worker thread converts them, runs the enhancer and publishes.
 Frames wait in a bounded queue (``queue_size``); when it is full the oldest pending frame is
-dropped and counted (latest-frame policy).
+dropped and counted (latest-frame policy). Messages lost in transit are counted from the gaps
+in each stream's header stamps (:mod:`sparse_enhance.monitor`), warned once per stream and
+reported in ``/diagnostics`` (``missing_<stream>``), as are the running medians of the
+stages' times (``stage_<name>_ms``; docs/node.md).
 """
 
 import collections
@@ -37,6 +40,7 @@ from sparse_enhance import msgconv
 from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, check_field, Enhanced, Enhancer,
                                      EnhancerConfig, flow_to_rgb, load_camera_model)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
+from sparse_enhance.monitor import RunningMedians, StreamGaps
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
 from sparse_enhance.timesync import Throttle
 from sparse_enhance.transport import apply_transport_profile
@@ -124,6 +128,7 @@ class _Stats:
         lat = np.array(self.latencies_ms) if self.latencies_ms else np.array([np.nan])
         out = {'input_rate_hz': self.inputs / span, 'output_rate_hz': self.outputs / span,
                'latency_p50_ms': float(np.percentile(lat, 50)),
+               'latency_p90_ms': float(np.percentile(lat, 90)),
                'latency_p99_ms': float(np.percentile(lat, 99))}
         self.window_start, self.inputs, self.outputs = now, 0, 0
         return out
@@ -180,6 +185,9 @@ class EnhanceNode(Node):
         self.dropped = 0
         self._stats = _Stats()
         self.last_fallback = ''
+        self._stages = RunningMedians(window=200)
+        self._gaps = StreamGaps()
+        self._gaps_warned: set[str] = set()
 
         overrides = QoSOverridingOptions.with_default_policies()
         image_qos = qos_from_string(self.node_config.image_qos, depth=max(queue, 5))
@@ -251,8 +259,21 @@ class EnhanceNode(Node):
             self.get_logger().info(f'from the next frame: {changed}')
 
     # ------------------------------------------------------------------ callbacks
+    def _count_missing(self, stream: str, msg: Any) -> None:
+        if self._gaps.add(stream, msgconv.stamp_to_ns(msg.header.stamp)) and \
+                stream not in self._gaps_warned:
+            self._gaps_warned.add(stream)
+            gaps = self._gaps.counters[stream]
+            self.get_logger().warning(
+                f'{stream}: {gaps.missing} message(s) missing in transit (a stamp gap of '
+                f'{gaps.last_gap_ns / 1e6:.0f} ms, the median interval is '
+                f'{gaps.last_median_ns / 1e6:.0f} ms); counted in /diagnostics as '
+                f'missing_{stream}, warned once; see docs/transport.md (transport profile, '
+                'reliable QoS)')
+
     def _on_image(self, msg: Image) -> None:
         with self._lock:
+            self._count_missing('image', msg)
             if self._inbox_frames >= self.node_config.queue_size:
                 oldest = next(i for i, item in enumerate(self._inbox) if item[0] == 'image')
                 del self._inbox[oldest]
@@ -266,6 +287,7 @@ class EnhanceNode(Node):
     def _on_sensor(self, kind: str) -> Callable[[Any], None]:
         def callback(msg: Any) -> None:
             with self._lock:
+                self._count_missing(kind, msg)
                 if len(self._inbox) > 100_000:
                     self._inbox.popleft()  # nobody drains it: never grow without bound
                 self._inbox.append((kind, msg, 0.0))
@@ -313,8 +335,12 @@ class EnhanceNode(Node):
                 self.enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
                                       s.orientation_xyzw)
             elif kind == 'points':
-                self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
-                                        msgconv.pointcloud2_to_numpy(msg))
+                t0 = time.perf_counter()
+                points = msgconv.pointcloud2_to_numpy(msg)
+                t1 = time.perf_counter()
+                self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp), points)
+                self._stages.add('deserialize_points', (t1 - t0) * 1e3)
+                self._stages.add('sweep_add', (time.perf_counter() - t1) * 1e3)
             else:
                 stamp, linear, _ = msgconv.twist_to_velocity(msg)
                 self.enhancer.add_velocity(stamp, linear)
@@ -322,13 +348,17 @@ class EnhanceNode(Node):
             self._throttle(f'bad:{kind}', f'{kind} message ignored: {exc}')
 
     def _feed_frame(self, msg: Image, arrived: float) -> None:
+        t0 = time.perf_counter()
         try:
             image = msgconv.image_to_rgb(msg)
         except MessageError as exc:
             self._throttle('bad:image', f'image ignored: {exc}')
             return
+        t1 = time.perf_counter()
         self.enhancer.add_frame(msgconv.stamp_to_ns(msg.header.stamp), image,
                                 meta=(msg.header.frame_id, arrived))
+        self._stages.add('deserialize', (t1 - t0) * 1e3)
+        self._stages.add('sync', (time.perf_counter() - t1) * 1e3)
         info = self._camera_info
         if info is not None and (info.width, info.height) == (image.shape[1], image.shape[0]):
             K_info, _ = msgconv.camera_info_to_K(info)
@@ -340,11 +370,18 @@ class EnhanceNode(Node):
         frame_id, arrived = result.meta
         stamp = result.stamp_ns
         f = self._factory
-        self.image_pub.publish(msgconv.numpy_to_image(result.image, 'rgb8', stamp_ns=stamp,
-                                                      frame_id=frame_id, factory=f))
+        t0 = time.perf_counter()
+        image_msg = msgconv.numpy_to_image(result.image, 'rgb8', stamp_ns=stamp,
+                                           frame_id=frame_id, factory=f)
         size = (result.image.shape[1], result.image.shape[0])
-        self.info_pub.publish(msgconv.make_camera_info(result.K, size, stamp_ns=stamp,
-                                                       frame_id=frame_id, factory=f))
+        info_msg = msgconv.make_camera_info(result.K, size, stamp_ns=stamp, frame_id=frame_id,
+                                            factory=f)
+        t1 = time.perf_counter()
+        self.image_pub.publish(image_msg)   # rclpy serialises in publish()
+        self.info_pub.publish(info_msg)
+        t2 = time.perf_counter()
+        self._stages.add_all(result.timings_ms)
+        self._stages.add_all({'serialize': (t1 - t0) * 1e3, 'publish': (t2 - t1) * 1e3})
         if self.config.debug and result.depth is not None:
             self.depth_pub.publish(msgconv.numpy_to_image(
                 result.depth.astype(np.float32), '32FC1', stamp_ns=stamp, frame_id=frame_id,
@@ -365,6 +402,9 @@ class EnhanceNode(Node):
             dropped = self.dropped + self.enhancer.counters['dropped']
             counters = dict(self.enhancer.counters)
             fallback = self.last_fallback
+            missing = {f'missing_{s}': str(self._gaps.missing(s))
+                       for s in ('image', 'points', 'imu', 'velocity')}
+        stages = {f'stage_{k}_ms': f'{v:.2f}' for k, v in self._stages.medians().items()}
         level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
         values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
                   'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
@@ -373,7 +413,7 @@ class EnhanceNode(Node):
                   'fallback_frames': str(counters['fallback_frames']),
                   'resets': str(counters['resets']), 'task': self.config.task,
                   'device': self.enhancer.device, 'block_size': str(self.config.block_size),
-                  'num_sweeps': str(self.config.num_sweeps)}
+                  'num_sweeps': str(self.config.num_sweeps), **missing, **stages}
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',
             message=f'single-frame fallback ({fallback})' if fallback else 'full path',

@@ -84,3 +84,35 @@ def test_inbox_keeps_queue_size_frames_and_counts_the_dropped(make_node):
         assert sum(item[0] == 'imu' for item in node._inbox) == 5  # sensors are never dropped
         node._inbox.clear()  # nothing for the worker to convert after the test
         node._inbox_frames = 0
+
+
+def test_messages_missing_in_transit_are_counted_warned_once_and_in_diagnostics(make_node):
+    node = make_node(queue_size=2)
+    warnings, published = [], []
+
+    class Logger:
+        def warning(self, message):
+            warnings.append(message)
+
+    node.get_logger = Logger
+    node.diag_pub = type('Pub', (), {'publish': staticmethod(published.append)})()
+    # Every 100 ms, with 200-300 missing (too early to judge) and 1000-1200 missing.
+    stamps_ms = [0, 100, 400, 500, 600, 700, 800, 900, 1300, 1400]
+    with node._lock:
+        for i, ms in enumerate(stamps_ms):
+            msg = Image(height=1, width=1, encoding='rgb8', step=3, data=bytes(3))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ms * 1_000_000, 10 ** 9)
+            node._on_image(msg)
+            imu = Imu()
+            imu.header.stamp.sec, imu.header.stamp.nanosec = divmod(ms * 1_000_000, 10 ** 9)
+            node._on_sensor('imu')(imu)
+        node._inbox.clear()  # nothing for the worker to convert after the test
+        node._inbox_frames = 0
+    # 100 -> 400 is judged before 5 intervals are known: only 900 -> 1300 counts (3 missing).
+    assert node._gaps.missing('image') == 3 and node._gaps.missing('imu') == 3
+    assert len(warnings) == 2 and all('docs/transport.md' in w for w in warnings)
+    assert warnings[0].startswith('image: 3 message(s) missing in transit')
+    node._publish_diagnostics()
+    values = {kv.key: kv.value for kv in published[-1].status[0].values}
+    assert values['missing_image'] == '3' and values['missing_imu'] == '3'
+    assert values['missing_points'] == '0' and values['missing_velocity'] == '0'
