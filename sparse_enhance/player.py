@@ -56,6 +56,26 @@ def header_stamp_ns(raw: bytes) -> int:
     return sec * _NS + nanosec
 
 
+def restamp(raw: bytes, stamp_ns: int) -> bytes:
+    """Return a copy of a CDR-serialised message with another header stamp.
+
+    Args:
+        raw: The serialised message (first field a std_msgs/Header), with its 4-byte CDR
+            encapsulation header.
+        stamp_ns: The new stamp, int nanoseconds (>= 0).
+
+    Returns:
+        The message bytes with the stamp replaced; every other byte unchanged.
+
+    Raises:
+        DataError: If the buffer is too short or not CDR.
+    """
+    header_stamp_ns(raw)
+    out = bytearray(raw)
+    struct.pack_into('<iI' if raw[1] == 1 else '>iI', out, 4, *divmod(int(stamp_ns), _NS))
+    return bytes(out)
+
+
 def parse_remaps(remaps: Sequence[str]) -> dict[str, str]:
     """Parse 'A:=B' topic remappings.
 

@@ -25,6 +25,20 @@ def test_header_stamp_rejects_garbage():
         pl.header_stamp_ns(b'\x07\x07')
 
 
+def test_restamp_changes_only_the_stamp():
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import Image
+    raw = _image_raw(1_317_046_775_668_269_525, value=7)
+    moved = pl.restamp(raw, 1_317_046_777_000_000_001)
+    assert pl.header_stamp_ns(moved) == 1_317_046_777_000_000_001
+    assert len(moved) == len(raw) and moved[12:] == raw[12:] and moved[:4] == raw[:4]
+    msg = deserialize_message(moved, Image)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_317_046_777, 1)
+    assert msg.header.frame_id == 'cam' and set(msg.data) == {7}
+    with pytest.raises(DataError, match='CDR'):
+        pl.restamp(b'\x07\x07', 0)
+
+
 def test_parse_remaps():
     assert pl.parse_remaps(['/a:=/b', 'c:=/d/e']) == {'/a': '/b', 'c': '/d/e'}
     with pytest.raises(ConfigError, match='FROM:=TO'):

@@ -21,6 +21,7 @@ TARGETS = {
     'flow': ('sparse_enhance.tools.bench', 'add_flow_arguments', 'run_flow_bench'),
     'nets': ('sparse_enhance.tools.bench_nets', 'add_nets_arguments', 'run_nets_bench'),
     'transport': ('sparse_enhance.tools.bench_transport', 'add_arguments', 'run'),
+    'node': ('sparse_enhance.tools.bench_node', 'add_arguments', 'run'),
 }
 
 _SAMPLE = Path('data') / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0052_sync'
