@@ -2,8 +2,12 @@
 
 No ROS imports. :class:`GapCounter` reads one stream's header stamps in arrival order and
 counts the messages that never arrived: a gap between consecutive stamps larger than
-``factor`` (1.5) times the stream's median interval holds ``round(gap / median) - 1`` missing
-messages (at least 1). :class:`StreamGaps` keeps one counter per stream. :class:`RunningMedians`
+``factor`` (1.5) times the stream's nominal interval holds ``round(gap / nominal) - 1``
+missing messages (at least 1). The nominal interval is the lower quartile of the recent
+intervals, not their median: when every other frame is lost (measured with ``bench node`` and
+Fast DDS defaults on the publisher's side) the median interval is two periods and the median
+rule counts almost nothing, while the lower quartile stays at one period until three quarters
+of the intervals are gaps. :class:`StreamGaps` keeps one counter per stream. :class:`RunningMedians`
 keeps the last ``window`` values of named timings (milliseconds) and gives their medians.
 """
 
@@ -16,29 +20,34 @@ from typing import Mapping
 class GapCounter:
     """Count the messages missing from one stream from the gaps in its header stamps.
 
-    The median interval is taken over the last ``window`` intervals (gaps included, so a
-    stream whose rate really changes is followed). Until ``min_intervals`` intervals are known
+    The nominal interval is the ``quantile`` (lower quartile) of the last ``window``
+    intervals (gaps included, so a stream whose rate really changes is followed). Until ``min_intervals`` intervals are known
     nothing is judged. A stamp that does not increase (a looping bag, a restarted driver) or
     jumps ahead by more than ``max_gap_ns`` (a new recording) starts over without counting.
 
     Args:
-        factor: A gap larger than factor x the median interval holds missing messages (> 1).
-        window: Intervals the median is taken over (>= 1).
+        factor: A gap larger than factor x the nominal interval holds missing messages (> 1).
+        window: Intervals the nominal interval is taken from (>= 1).
+        quantile: Which quantile of them is the nominal interval (0 < quantile <= 0.5).
         min_intervals: Intervals needed before gaps are judged (>= 1).
         max_gap_ns: Larger forward jumps are a new epoch, not losses (int ns).
 
     Raises:
-        ValueError: On a factor <= 1 or a window / min_intervals < 1.
+        ValueError: On a factor <= 1, a window / min_intervals < 1 or a quantile outside
+            (0, 0.5].
     """
 
-    def __init__(self, *, factor: float = 1.5, window: int = 50, min_intervals: int = 5,
-                 max_gap_ns: int = 5_000_000_000) -> None:
+    def __init__(self, *, factor: float = 1.5, window: int = 50, quantile: float = 0.25,
+                 min_intervals: int = 5, max_gap_ns: int = 5_000_000_000) -> None:
         if not factor > 1.0:
             raise ValueError(f'factor must be > 1, got {factor}')
+        if not 0.0 < quantile <= 0.5:
+            raise ValueError(f'quantile must be in (0, 0.5], got {quantile}')
         if window < 1 or min_intervals < 1:
             raise ValueError(f'window and min_intervals must be >= 1, got {window}, '
                              f'{min_intervals}')
         self.factor = float(factor)
+        self.quantile = float(quantile)
         self.min_intervals = int(min_intervals)
         self.max_gap_ns = int(max_gap_ns)
         self._intervals: collections.deque = collections.deque(maxlen=int(window))
@@ -46,7 +55,7 @@ class GapCounter:
         self.missing = 0
         self.gaps = 0
         self.last_gap_ns = 0
-        self.last_median_ns = 0
+        self.last_nominal_ns = 0
 
     def add(self, stamp_ns: int) -> int:
         """Take the next stamp of the stream (arrival order).
@@ -67,12 +76,13 @@ class GapCounter:
             return 0
         missing = 0
         if len(self._intervals) >= self.min_intervals:
-            median = statistics.median(self._intervals)
-            if gap > self.factor * median:
-                missing = max(1, round(gap / median) - 1)
+            ordered = sorted(self._intervals)
+            nominal = ordered[int((len(ordered) - 1) * self.quantile)]
+            if gap > self.factor * nominal:
+                missing = max(1, round(gap / nominal) - 1)
                 self.missing += missing
                 self.gaps += 1
-                self.last_gap_ns, self.last_median_ns = gap, int(median)
+                self.last_gap_ns, self.last_nominal_ns = gap, int(nominal)
         self._intervals.append(gap)
         return missing
 

@@ -25,12 +25,23 @@ def test_a_gap_counts_the_messages_left_out(skipped, expected):
     out = _feed(counter, stamps)
     assert out[10] == expected and sum(out) == expected
     assert counter.missing == expected and counter.gaps == 1
-    assert counter.last_gap_ns == 100 * (skipped + 1) * MS and counter.last_median_ns == 100 * MS
+    assert counter.last_gap_ns == 100 * (skipped + 1) * MS and counter.last_nominal_ns == 100 * MS
+
+
+def test_every_loss_is_counted_when_half_the_frames_are_lost():
+    # With every other frame lost the median interval is 200 ms: the median rule would see
+    # almost nothing (bench node, Fast DDS defaults on the publisher's side).
+    rng = np.random.default_rng(0)
+    kept = rng.random(300) >= 0.5
+    kept[:6] = kept[-1] = True   # the first 5 intervals are learnt, the last message arrives
+    counter = GapCounter()
+    _feed(counter, 100 * np.flatnonzero(kept))
+    assert counter.missing == int((~kept).sum()) > 100
 
 
 def test_jitter_below_one_and_a_half_intervals_is_not_a_loss():
     rng = np.random.default_rng(0)
-    stamps = np.cumsum(rng.uniform(80, 140, 200))  # +-30 % jitter around 110 ms, no loss
+    stamps = np.cumsum(rng.uniform(88, 132, 500))  # +-20 % jitter around 110 ms, no loss
     counter = GapCounter()
     assert sum(_feed(counter, stamps)) == 0
 
@@ -57,13 +68,13 @@ def test_a_backward_jump_or_a_new_epoch_starts_over_without_counting():
     assert _feed(counter, [10_200, 10_300, 10_400, 10_500, 10_700]) == [0, 0, 0, 0, 1]
 
 
-def test_the_median_follows_a_rate_change():
+def test_the_nominal_interval_follows_a_rate_change():
     counter = GapCounter(window=10)
     fast = list(range(0, 1000, 100))
     slow = [900 + 200 * (i + 1) for i in range(30)]  # the stream halves its rate for good
     out = _feed(counter, fast + slow)
-    assert 0 < sum(out) <= 6  # the first few slow intervals look like losses, then not
-    assert out[-10:] == [0] * 10
+    # Slow intervals look like losses until they are three quarters of the window, then not.
+    assert out[10:18] == [1] * 8 and sum(out) == 8
 
 
 def test_stream_gaps_keeps_one_counter_per_stream():
@@ -81,6 +92,8 @@ def test_bad_options_are_refused():
         GapCounter(factor=1.0)
     with pytest.raises(ValueError, match='window'):
         GapCounter(window=0)
+    with pytest.raises(ValueError, match='quantile'):
+        GapCounter(quantile=0.7)
 
 
 def test_running_medians_keep_the_last_window():

@@ -82,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='KITTI-layout drive (default: the real sample drive in ../shared)')
     parser.add_argument('--frames', type=int, default=None,
                         help='convert only the first N frames of the drive (default all)')
+    parser.add_argument('--publisher-profile', choices=('on', 'off'), default='on',
+                        help='the shipped Fast DDS profile on the playing side too (default on;'
+                             ' off: Fast DDS defaults there, as a driver without it; the node '
+                             'always has it)')
     parser.add_argument('--node-timeout', type=float, default=180.0,
                         help='seconds to wait for the node to come up (default 180)')
     parser.add_argument('--json', type=Path, help='also write the results to this JSON file')
@@ -325,7 +329,7 @@ def _play(graph: _Graph, messages: list, period_ns: int, rate_hz: float,
 
 def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
                mode: 'str | None' = None, frames: 'int | None' = None,
-               node_timeout: float = 180.0) -> dict[str, Any]:
+               node_timeout: float = 180.0, publisher_profile: bool = True) -> dict[str, Any]:
     """Run the node for one task and measure it (see the module docstring).
 
     Args:
@@ -336,6 +340,8 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         mode: centered or causal (default the task config's).
         frames: Convert only the first N frames.
         node_timeout: Seconds to wait for the node to come up.
+        publisher_profile: Whether this (the playing) process uses the shipped Fast DDS
+            profile; Fast DDS reads it once per process, so keep it the same for every call.
 
     Returns:
         JSON-ready results.
@@ -369,10 +375,10 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         if mode is not None:
             cmd += ['-p', f'mode:={mode}']
         log_path = Path(tmp) / 'node.log'
-        apply_transport_profile()
         with open(log_path, 'w') as log:
             node = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                     env=transport_env())
+        apply_transport_profile(enabled=publisher_profile)
         graph = None
         try:
             graph = _Graph(bag, topics, image_topic, out_topic)
@@ -416,7 +422,8 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
                 node.wait()
     result.update({'drive': str(drive_dir), 'drive_frames': sum(
         m[1] == image_topic for m in messages), 'frame_period_ms': period_ns / 1e6,
-        'rate_hz': rate_hz, 'seconds': seconds, 'load_before': list(load_before),
+        'rate_hz': rate_hz, 'seconds': seconds, 'publisher_profile': publisher_profile,
+        'load_before': list(load_before),
         'load_after': list(os.getloadavg()), 'cpus': os.cpu_count()})
     return result
 
@@ -464,7 +471,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
     """Format one task's results as text lines."""
     node = r['node']
     lines = [f"{r['task']} ({r['mode']}): {r['wall_s']:.0f} s at {r['input_rate_hz']:.2f} Hz "
-             f"in, drive of {r['drive_frames']} frames looped; load average "
+             f"in, drive of {r['drive_frames']} frames looped, publisher profile "
+             f"{'on' if r['publisher_profile'] else 'off'}; load average "
              f"{r['load_before'][0]:.2f} before, {r['load_after'][0]:.2f} after "
              f"({r['cpus']} CPUs)",
              f"  frames in {r['frames_in']}, out {r['frames_out']} "
@@ -516,7 +524,8 @@ def run(args: argparse.Namespace) -> int:
         print(f'== bench node: {task}, {args.seconds:g} s at {args.rate:g} Hz, {drive} ==',
               flush=True)
         result = bench_task(task, drive, seconds=args.seconds, rate_hz=args.rate,
-                            mode=args.mode, frames=args.frames, node_timeout=args.node_timeout)
+                            mode=args.mode, frames=args.frames, node_timeout=args.node_timeout,
+                            publisher_profile=args.publisher_profile == 'on')
         results.append(result)
         for line in report_lines(result):
             print(line, flush=True)
