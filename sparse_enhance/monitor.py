@@ -7,8 +7,9 @@ missing messages (at least 1). The nominal interval is the lower quartile of the
 intervals, not their median: when every other frame is lost (measured with ``bench node`` and
 Fast DDS defaults on the publisher's side) the median interval is two periods and the median
 rule counts almost nothing, while the lower quartile stays at one period until three quarters
-of the intervals are gaps. :class:`StreamGaps` keeps one counter per stream. :class:`RunningMedians`
-keeps the last ``window`` values of named timings (milliseconds) and gives their medians.
+of the intervals are gaps. :class:`StreamGaps` keeps one counter per stream.
+:class:`RunningMedians` keeps the last ``window`` values of named timings (milliseconds) and
+gives their medians.
 """
 
 import collections
@@ -21,8 +22,8 @@ class GapCounter:
     """Count the messages missing from one stream from the gaps in its header stamps.
 
     The nominal interval is the ``quantile`` (lower quartile) of the last ``window``
-    intervals (gaps included, so a stream whose rate really changes is followed). Until ``min_intervals`` intervals are known
-    nothing is judged. A stamp that does not increase (a looping bag, a restarted driver) or
+    intervals (gaps included, so a stream whose rate really changes is followed). Until
+    ``min_intervals`` intervals are known nothing is judged. A stamp that does not increase (a looping bag, a restarted driver) or
     jumps ahead by more than ``max_gap_ns`` (a new recording) starts over without counting.
 
     Args:

@@ -266,7 +266,7 @@ class EnhanceNode(Node):
             gaps = self._gaps.counters[stream]
             self.get_logger().warning(
                 f'{stream}: {gaps.missing} message(s) missing in transit (a stamp gap of '
-                f'{gaps.last_gap_ns / 1e6:.0f} ms, the stream\'s interval is '
+                f'{gaps.last_gap_ns / 1e6:.0f} ms, the nominal interval is '
                 f'{gaps.last_nominal_ns / 1e6:.0f} ms); counted in /diagnostics as '
                 f'missing_{stream}, warned once; see docs/transport.md (transport profile, '
                 'reliable QoS)')
