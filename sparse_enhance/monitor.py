@@ -23,8 +23,9 @@ class GapCounter:
 
     The nominal interval is the ``quantile`` (lower quartile) of the last ``window``
     intervals (gaps included, so a stream whose rate really changes is followed). Until
-    ``min_intervals`` intervals are known nothing is judged. A stamp that does not increase (a looping bag, a restarted driver) or
-    jumps ahead by more than ``max_gap_ns`` (a new recording) starts over without counting.
+    ``min_intervals`` intervals are known nothing is judged. A stamp that does not increase
+    (a looping bag, a restarted driver) or jumps ahead by more than ``max_gap_ns`` (a new
+    recording) starts over without counting.
 
     Args:
         factor: A gap larger than factor x the nominal interval holds missing messages (> 1).
