@@ -462,8 +462,19 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
         'node_peak_rss_mib': peak_rss / 2 ** 20,
         'rss_growth': rss_growth([t for t, _ in rss_samples], [r for _, r in rss_samples],
                                  warmup_seconds(seconds)),
+        'rss_mib_quarters': _quarters(rss_samples),
+        'rss_mib_series': [[round(t, 2), round(r / 2 ** 20, 1)] for t, r in rss_samples],
         'node': node_counts, 'stages_ms': stages, 'wall_s': wall,
         'per_frame_latency_ms': [round(v, 2) for v in latencies]}
+
+
+def _quarters(rss_samples: list) -> list[float]:
+    """RSS (MiB) at the samples nearest 25, 50, 75 and 100 % of the run."""
+    if not rss_samples:
+        return []
+    t = np.array([s[0] for s in rss_samples])
+    return [rss_samples[int(np.argmin(np.abs(t - q * t[-1])))][1] / 2 ** 20
+            for q in (0.25, 0.5, 0.75, 1.0)]
 
 
 # ---------------------------------------------------------------------- report
@@ -502,7 +513,10 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                  + (f", RSS growth after {rss['warmup_s']:.0f} s warm-up "
                     f"{100 * rss['growth']:+.1f} % ({rss['warmup_rss_mib']:.0f} -> "
                     f"{rss['max_rss_mib']:.0f} MiB; <= 5 %: {'yes' if rss['ok'] else 'NO'})"
-                    if rss else ''))
+                    if rss else '')
+                 + (' (RSS at 25/50/75/100 % of the run: ' + ' / '.join(
+                     f'{q:.0f}' for q in r['rss_mib_quarters']) + ' MiB)'
+                    if r['rss_mib_quarters'] else ''))
     if r['stages_ms']:
         lines.append('  stages, ms (running medians of the last 200 frames, /diagnostics):')
         labels = dict(STAGES)
