@@ -6,8 +6,12 @@ enhanced frame with its statistics. Per frame t it picks the temporal frames of 
 (``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
 the depth flow front-end for each one's flow, backward-warps them onto frame t, assembles the
 network's input tensors (sparse_enhance/nets/__init__.py) and runs the network. Without usable
-IMU or LiDAR data (missing, stale, or an EgoMotionError) the frame is enhanced single-frame:
-every temporal slot holds frame t itself with a zero mask, and a throttled warning says why.
+IMU or LiDAR data (missing, stale, or an EgoMotionError) or without any temporal frame, the frame
+is enhanced single-frame, with a throttled warning saying why: by the single-frame network
+loaded beside the task network (the shipped ``<task>_single.pt``, or ``fallback_weights``), so
+such a frame is never worse than single-frame enhancement; without one (a user ``weights`` file
+and no ``fallback_weights``) by the task network with frame t in every temporal slot and a zero
+mask.
 
 No ROS imports; the network and the front-end are injected (the real ones are the default).
 """
@@ -22,7 +26,8 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
-from sparse_enhance.timesync import ADDED, RESET, STALE, Throttle, TimeSync
+from sparse_enhance.timesync import (ADDED, IntervalEstimator, lookahead_wait_s, RESET, STALE,
+                                     Throttle, TimeSync)
 
 _LOG = logging.getLogger(__name__)
 
@@ -71,6 +76,10 @@ class EnhancerConfig:
     weights: str = field(default='', metadata=_meta(
         'Weights file (.pt); empty: the shipped weights of the task, or an untrained network '
         '(its bicubic / identity baseline) when none ship'))
+    fallback_weights: str = field(default='', metadata=_meta(
+        'Single-frame network (.pt) for frames without temporal data (no IMU / LiDAR / '
+        'neighbour); empty: the shipped <task>_single.pt when weights is empty, else the '
+        'weights network itself with frame t in every temporal slot'))
     block_size: int = field(default=3, metadata=_meta(
         'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
         int_range=(1, 15, 2), live=True, task_defaults={'sr': 3, 'deblur': 7, 'denoise': 7}))
@@ -309,6 +318,8 @@ class Enhanced:
         meta: Whatever the caller attached to the input frame (e.g. its frame_id).
         fallback: '' on the full path, else why it was enhanced single-frame ('no_imu',
             'no_lidar', 'egomotion_error', 'no_temporal_frames').
+        network: Which network ran: the weights file name ('denoise_single.pt'),
+            'untrained <task>' or, for a network passed in, its class name.
         reason: Human-readable detail of the fallback ('' when none).
         flow_coverage: Mean fraction of pixels with a valid warp over the temporal frames.
         neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
@@ -323,6 +334,7 @@ class Enhanced:
     meta: Any = None
     fallback: str = FALLBACK_NONE
     reason: str = ''
+    network: str = ''
     flow_coverage: float = 0.0
     neighbour_stamps: tuple[int, ...] = ()
     timings_ms: dict[str, float] = field(default_factory=dict)
@@ -365,6 +377,7 @@ class _Frame:
     image: np.ndarray
     meta: Any
     arrived: float
+    busy_at_arrival: float = 0.0
 
 
 def _flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, 'np.ndarray | None']:
@@ -423,7 +436,54 @@ def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
         return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
     from sparse_enhance.nets.weights import load_weights
     net, metadata = load_weights(path, expected_task=config.task)
-    return net.eval(), dict(metadata)
+    return net.eval(), {**metadata, 'file': path.name}
+
+
+def load_fallback_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
+    """Load the single-frame network that enhances the frames without temporal data.
+
+    The rule: ``fallback_weights`` when given; else, with the shipped task weights (``weights``
+    empty), the shipped ``weights/<task>_single.pt``; else none, since a user ``weights``
+    file may have been trained on another camera or degradation than the shipped
+    single-frame network (its own network then runs the fallback frames, frame t in every
+    temporal slot).
+
+    Args:
+        config: Enhancer config (task, weights, fallback_weights).
+
+    Returns:
+        (net, metadata): a torch module in eval mode and the weights metadata (with ``file``,
+        the file name), or (None, {}) when there is none (a warning names a missing shipped
+        file).
+
+    Raises:
+        WeightsError: A named fallback_weights file is missing, corrupt, or for another task.
+    """
+    from sparse_enhance.nets.weights import load_weights, weights_path
+    if config.fallback_weights:
+        path = Path(config.fallback_weights)
+        if not path.is_file():
+            raise WeightsError(f'fallback weights file {path} not found')
+    elif config.weights:
+        return None, {}
+    else:
+        path = weights_path(config.task, 'single')
+        if not path.is_file():
+            _LOG.warning('no shipped single-frame %s weights at %s: frames without temporal '
+                         'data run the task network', config.task, path)
+            return None, {}
+    net, metadata = load_weights(path, expected_task=config.task)
+    return net.eval(), {**metadata, 'file': path.name}
+
+
+def _network_name(net: Any, metadata: dict[str, Any]) -> str:
+    if metadata.get('untrained'):
+        return f'untrained {metadata.get("task", "")}'.strip()
+    return metadata.get('file') or type(net).__name__
+
+
+def _temporal_slots(net: Any) -> int:
+    return int(getattr(net, 'num_temporal', 2))
 
 
 def select_device(requested: str) -> str:
@@ -444,6 +504,9 @@ class Enhancer:
         camera: Geometry of the calibrated camera; images of a downscaled size (the SR input)
             are handled with :meth:`CameraModel.for_image_size`.
         net: A network following the input contract; default loaded from ``config``.
+        fallback_net: The single-frame network of the frames without temporal data; default
+            :func:`load_fallback_network` when ``net`` is loaded from the config or
+            ``fallback_weights`` is set, else none (``net`` runs those frames).
         front_end_factory: Builds the flow front-end from (config, camera); default
             :func:`default_front_end`. Called again after a reset or a live config change.
         warp: backward_warp(image, flow, valid) -> (warped, mask); default core.warp's.
@@ -453,6 +516,7 @@ class Enhancer:
     """
 
     def __init__(self, config: EnhancerConfig, camera: CameraModel, *, net: Any = None,
+                 fallback_net: Any = None,
                  front_end_factory: 'Callable[[EnhancerConfig, CameraModel], FrontEnd] | None'
                  = None, warp: 'Callable | None' = None, max_pending: int = 3,
                  warn: 'Callable[[str], None] | None' = None,
@@ -463,17 +527,24 @@ class Enhancer:
         self._calibrated = camera
         self.camera: 'CameraModel | None' = None
         self.device = select_device(config.device)
+        self.fallback_metadata: dict[str, Any] = {}
+        if fallback_net is None and (net is None or config.fallback_weights):
+            fallback_net, self.fallback_metadata = load_fallback_network(config)
         if net is None:
             net, self.weights_metadata = load_network(config)
         else:
             self.weights_metadata = {}
         self.net = net.to(self.device).eval()
-        self._run_net = self.net
-        if self.config.runtime == 'jit':
-            from sparse_enhance.nets.runtime import TracedNet
-            self._run_net = TracedNet(self.net)
+        self._run_net = self._runtime(self.net)
         self.input_mode = getattr(self.net, 'inputs', 'flow')
         self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
+        self.network_name = _network_name(self.net, self.weights_metadata)
+        #: The single-frame network of the fallback frames (None: the task network runs them).
+        self.fallback_net = (None if fallback_net is None
+                             else fallback_net.to(self.device).eval())
+        self._run_fallback = None if fallback_net is None else self._runtime(self.fallback_net)
+        self.fallback_network_name = (self.network_name if fallback_net is None else
+                                      _network_name(self.fallback_net, self.fallback_metadata))
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
@@ -497,10 +568,23 @@ class Enhancer:
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
-                         'resets': 0}
+                         'resets': 0, 'missing_neighbour_frames': 0}
+        # The frame interval, from the header stamps and from the arrival times (a bag played
+        # slower than recorded spaces arrivals wider than stamps; a backlog, the other way).
+        self._stamp_intervals = IntervalEstimator()
+        self._arrival_intervals = IntervalEstimator()
+        self._busy_s = 0.0  # seconds spent enhancing, in all
+
+    def _runtime(self, net: Any) -> Any:
+        if self.config.runtime == 'jit':
+            from sparse_enhance.nets.runtime import TracedNet
+            return TracedNet(net)
+        return net
 
     def warm_up(self, size: 'tuple[int, int] | None' = None) -> float:
-        """Run the network once on a black frame so the first real frame is not slow.
+        """Run the network (and the fallback network) once on a black frame.
+
+        So the first real frame is not slow (with the jit runtime, this makes the traces).
 
         Args:
             size: (width, height) of the input frames; default the calibrated size, divided
@@ -515,12 +599,16 @@ class Enhancer:
             size = (w // UPSCALE[self.config.task], h // UPSCALE[self.config.task])
         w, h = size
         t0 = self._clock()
+        runs = [(self._run_net, self.num_temporal)]
+        if self._run_fallback is not None:
+            runs.append((self._run_fallback, _temporal_slots(self.fallback_net)))
         with torch.inference_mode():
             current = torch.zeros((1, 3, h, w), device=self.device)
-            frames = torch.zeros((1, self.num_temporal, 3, h, w), device=self.device)
-            masks = torch.zeros((1, self.num_temporal, 1, h, w), device=self.device)
-            self._run_net(current, warped=frames, unwarped=frames, mask=masks,
-                          confidence=masks, depth=torch.zeros((1, 1, h, w), device=self.device))
+            for run, slots in runs:
+                frames = torch.zeros((1, slots, 3, h, w), device=self.device)
+                masks = torch.zeros((1, slots, 1, h, w), device=self.device)
+                run(current, warped=frames, unwarped=frames, mask=masks, confidence=masks,
+                    depth=torch.zeros((1, 1, h, w), device=self.device))
         return self._clock() - t0
 
     # ------------------------------------------------------------------ configuration
@@ -639,10 +727,13 @@ class Enhancer:
             self._front = None
         stamp_ns = int(stamp_ns)
         self.counters['frames_in'] += 1
-        if not self._push('frames', stamp_ns, _Frame(stamp_ns, image, meta, self._clock())) \
+        frame = _Frame(stamp_ns, image, meta, self._clock(), self._busy_s)
+        if not self._push('frames', stamp_ns, frame) \
                 and self.sync['frames'].get(stamp_ns) is None:
             self.counters['dropped'] += 1  # a straggler of the epoch before a reset
             return
+        self._stamp_intervals.add(stamp_ns / _NS)
+        self._arrival_intervals.add(self.sync['frames'].get(stamp_ns).arrived)
         self._pending.append(stamp_ns)
         # Frames waiting for data are never dropped: beyond max_pending the oldest ones stop
         # waiting and are enhanced with what there is (dropping for a compute backlog is the
@@ -650,6 +741,26 @@ class Enhancer:
         self._forced.update(self._pending[:max(0, len(self._pending) - self.max_pending)])
 
     # ------------------------------------------------------------------ scheduling
+    @property
+    def frame_interval_s(self) -> 'float | None':
+        """The measured frame interval in seconds (None before two frames).
+
+        The larger of the running medians of the stamp and the arrival intervals
+        (timesync.IntervalEstimator), so a wait derived from it is long enough for both.
+        """
+        known = [i for i in (self._stamp_intervals.interval_s,
+                             self._arrival_intervals.interval_s) if i is not None]
+        return max(known) if known else None
+
+    def lookahead_wait_s(self, floor_s: float, factor: float, cap_s: float) -> float:
+        """Return the wall-clock wait for a frame's t+1 from the measured frame interval.
+
+        ``max(floor_s, factor x frame_interval_s)``, at most ``cap_s`` (the wait, too, while
+        the interval is unknown); ``factor`` 0 gives the fixed ``floor_s``. See
+        timesync.lookahead_wait_s. Pass it to :meth:`poll` as ``timeout_s``.
+        """
+        return lookahead_wait_s(self.frame_interval_s, floor_s, factor, cap_s)
+
     def _neighbours(self, stamp_ns: int) -> tuple[list['_Frame | None'], bool]:
         """Temporal frames of a frame; the bool is False while a centered t+1 is awaited."""
         frames = [f for _, f in self.sync['frames']]
@@ -697,8 +808,7 @@ class Enhancer:
                 continue
             neighbours, complete = self._neighbours(stamp)
             end = max([stamp] + [n.stamp_ns for n in neighbours if n is not None])
-            timed_out = (timeout_s is not None
-                         and self._clock() - frame.arrived >= timeout_s)
+            timed_out = timeout_s is not None and self._waited_s(frame) >= timeout_s
             passed = self._watermark is not None and self._watermark > end + wait_ns
             if stamp in self._forced:
                 timed_out = True
@@ -712,8 +822,26 @@ class Enhancer:
             if not complete:
                 neighbours = [n if n is not None and n.stamp_ns < stamp else None
                               for n in neighbours]
+            if any(n is None for n in neighbours):
+                self.counters['missing_neighbour_frames'] += 1
+                if not complete and not force:
+                    self._throttle('lookahead', self._lookahead_message(frame, timeout_s))
             out.append(self._enhance(frame, neighbours))
         return out
+
+    def _waited_s(self, frame: _Frame) -> float:
+        # Time spent enhancing other frames is no waiting: a caller that feeds the enhancer
+        # from a queue (the node's worker) could not have fed t+1 meanwhile.
+        return self._clock() - frame.arrived - (self._busy_s - frame.busy_at_arrival)
+
+    def _lookahead_message(self, frame: _Frame, timeout_s: 'float | None') -> str:
+        waited = self._waited_s(frame)
+        interval = self.frame_interval_s
+        return (f'frame enhanced without its t+1 after waiting {waited:.2f} s '
+                f'(wait {timeout_s if timeout_s is not None else 0:.2f} s, frame interval '
+                f'{"unknown" if interval is None else f"{interval:.2f} s"}); '
+                f'{self.counters["missing_neighbour_frames"]} frames enhanced without a '
+                'neighbour so far (missing_neighbour_frames)')
 
     def flush(self) -> list[Enhanced]:
         """Enhance every queued frame now (end of input)."""
@@ -762,7 +890,10 @@ class Enhancer:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
         timings['flow'] = (self._clock() - t0) * 1e3
         t1 = self._clock()
-        slots = self.num_temporal
+        run_net, slots, network = self._run_net, self.num_temporal, self.network_name
+        if fallback and self._run_fallback is not None:
+            run_net, slots = self._run_fallback, _temporal_slots(self.fallback_net)
+            network = self.fallback_network_name
         warped = np.repeat(current[None], slots, axis=0)
         unwarped = warped.copy()
         mask = np.zeros((slots, h, w), np.float32)
@@ -814,11 +945,12 @@ class Enhancer:
                 'depth': tensor(np.zeros((h, w), np.float32) if depth is None
                                 else depth / DEPTH_SCALE_M)[None, None],
             }
-            out = self._run_net(cur, **kwargs)
+            out = run_net(cur, **kwargs)
             image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
             image = image.cpu().numpy()
         timings['net'] = (self._clock() - t2) * 1e3
         timings['total'] = (self._clock() - t0) * 1e3
+        self._busy_s += timings['total'] / 1e3
         self.counters['frames_out'] += 1
         if fallback:
             self.counters['fallback_frames'] += 1
@@ -826,7 +958,8 @@ class Enhancer:
         scale = image.shape[1] / w
         return Enhanced(
             stamp_ns=frame.stamp_ns, image=image, K=scale_intrinsics(self.camera.K, scale),
-            meta=frame.meta, fallback=fallback, reason=reason, flow_coverage=coverage,
+            meta=frame.meta, fallback=fallback, reason=reason, network=network,
+            flow_coverage=coverage,
             neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
             timings_ms=timings, depth=depth if self.config.debug else None,
             flow=first_flow if self.config.debug else None)

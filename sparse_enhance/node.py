@@ -60,9 +60,18 @@ class NodeConfig:
         'description': 'Frames waiting to be enhanced; beyond it the oldest is dropped',
         'choices': None, 'int_range': (1, 100, 1), 'float_range': None, 'live': False})
     lookahead_timeout: float = field(default=0.5, metadata={
-        'description': 'Seconds a frame waits for its t+1 (centered) or data before it is '
-                       'enhanced without them',
+        'description': 'Shortest wall-clock wait in seconds of a frame for its t+1 '
+                       '(centered) or data before it is enhanced without them; the whole '
+                       'wait when lookahead_factor is 0',
         'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
+    lookahead_factor: float = field(default=2.0, metadata={
+        'description': 'The wait is max(lookahead_timeout, lookahead_factor x the measured '
+                       'frame interval), at most lookahead_max; 0: a fixed lookahead_timeout',
+        'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
+    lookahead_max: float = field(default=5.0, metadata={
+        'description': 'Longest wait in seconds for t+1 (also the wait while the frame '
+                       'interval is unknown: the first frame)',
+        'choices': None, 'int_range': None, 'float_range': (0.0, 60.0), 'live': False})
     diagnostics_period: float = field(default=1.0, metadata={
         'description': 'Seconds between /diagnostics messages',
         'choices': None, 'int_range': None, 'float_range': (0.05, 60.0), 'live': False})
@@ -180,6 +189,7 @@ class EnhanceNode(Node):
         self.dropped = 0
         self._stats = _Stats()
         self.last_fallback = ''
+        self.last_network = ''
 
         overrides = QoSOverridingOptions.with_default_policies()
         image_qos = qos_from_string(self.node_config.image_qos, depth=max(queue, 5))
@@ -215,8 +225,8 @@ class EnhanceNode(Node):
             f'{task}: block_size {self.config.block_size}, num_sweeps {self.config.num_sweeps},'
             f' {self.config.mode}, egomotion {self.config.egomotion}, device '
             f'{self.enhancer.device}, weights '
-            f'{"untrained" if self.enhancer.weights_metadata.get("untrained") else "loaded"}'
-            f', warm-up {warm_s:.2f} s')
+            f'{self.enhancer.network_name}, single-frame fallback '
+            f'{self.enhancer.fallback_network_name}, warm-up {warm_s:.2f} s')
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, f: 'dataclasses.Field', default: Any) -> Any:
@@ -276,8 +286,13 @@ class EnhanceNode(Node):
         self._camera_info = msg
 
     # ------------------------------------------------------------------ worker
+    def lookahead_wait_s(self) -> float:
+        """Return the wall-clock wait of a frame for its t+1, from the measured interval."""
+        c = self.node_config
+        return self.enhancer.lookahead_wait_s(c.lookahead_timeout, c.lookahead_factor,
+                                              c.lookahead_max)
+
     def _work(self) -> None:
-        timeout = self.node_config.lookahead_timeout
         while True:
             with self._lock:
                 if not (self._inbox or self._updates or self._stop):
@@ -287,6 +302,8 @@ class EnhanceNode(Node):
                 item = self._inbox.popleft() if self._inbox else None
                 if item is not None and item[0] == 'image':
                     self._inbox_frames -= 1
+                # A frame still in the inbox may be the t+1 that a pending frame waits for.
+                frames_queued = self._inbox_frames > 0
                 updates, self._updates = self._updates, {}
             try:
                 if updates:
@@ -297,7 +314,8 @@ class EnhanceNode(Node):
                         self._feed_frame(msg, arrived)
                     else:
                         self._feed_sensor(kind, msg)
-                for result in self.enhancer.poll(timeout_s=timeout):
+                wait = None if frames_queued else self.lookahead_wait_s()
+                for result in self.enhancer.poll(timeout_s=wait):
                     self._publish(result)
             except SparseEnhanceError as exc:
                 self._throttle('worker', f'frame skipped: {exc}')
@@ -357,6 +375,7 @@ class EnhanceNode(Node):
             self._stats.latencies_ms.append((time.monotonic() - arrived) * 1e3)
             self._stats.coverage = result.flow_coverage
             self.last_fallback = result.fallback
+            self.last_network = result.network
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
@@ -365,13 +384,21 @@ class EnhanceNode(Node):
             dropped = self.dropped + self.enhancer.counters['dropped']
             counters = dict(self.enhancer.counters)
             fallback = self.last_fallback
+            network = self.last_network
+            interval = self.enhancer.frame_interval_s
+            wait = self.lookahead_wait_s()
         level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
         values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
                   'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
                   'frames_in': str(counters['frames_in']),
                   'frames_out': str(counters['frames_out']),
                   'fallback_frames': str(counters['fallback_frames']),
-                  'resets': str(counters['resets']), 'task': self.config.task,
+                  'missing_neighbour_frames': str(counters['missing_neighbour_frames']),
+                  'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
+                  'lookahead_wait_s': f'{wait:.3f}',
+                  'resets': str(counters['resets']), 'network': network or 'none',
+                  'fallback_network': self.enhancer.fallback_network_name,
+                  'task': self.config.task,
                   'device': self.enhancer.device, 'block_size': str(self.config.block_size),
                   'num_sweeps': str(self.config.num_sweeps)}
         status = DiagnosticStatus(

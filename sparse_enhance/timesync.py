@@ -9,7 +9,9 @@ the new epoch) are dropped as stragglers instead of starting another reset.
 """
 
 import bisect
+import collections
 import logging
+import statistics
 import time
 from typing import Callable, Generic, Iterator, TypeVar
 
@@ -200,6 +202,60 @@ class TimeSync:
             self._warn(f'time sync reset: {reason}; buffers cleared')
         if self._on_reset is not None:
             self._on_reset()
+
+
+class IntervalEstimator:
+    """A robust running estimate of a stream's interval: the median of its last intervals.
+
+    The median of the last ``window`` positive differences between successive times is
+    unmoved by a few dropped frames or a stall (an outlier interval), and follows a change of
+    rate within half a window. A time not after the previous one (a looping bag) is no
+    interval; it only becomes the new previous time.
+
+    Args:
+        window: Intervals kept (>= 1).
+    """
+
+    def __init__(self, window: int = 9) -> None:
+        if window < 1:
+            raise ValueError(f'window must be >= 1, got {window}')
+        self._intervals: collections.deque = collections.deque(maxlen=window)
+        self._last: 'float | None' = None
+
+    def add(self, t_s: float) -> None:
+        """Add the time of one more item (seconds, any origin)."""
+        t_s = float(t_s)
+        if self._last is not None and t_s > self._last:
+            self._intervals.append(t_s - self._last)
+        self._last = t_s
+
+    @property
+    def interval_s(self) -> 'float | None':
+        """The median interval in seconds, or None before two increasing times."""
+        return statistics.median(self._intervals) if self._intervals else None
+
+
+def lookahead_wait_s(interval_s: 'float | None', floor_s: float, factor: float,
+                     cap_s: float) -> float:
+    """Return how long a frame waits for its successor: ``max(floor, factor x interval)``.
+
+    Args:
+        interval_s: The measured frame interval in seconds; None while it is unknown.
+        floor_s: The shortest wait (and the whole wait when ``factor`` is 0).
+        factor: Intervals waited (about 2: one interval for the frame to come, one for jitter
+            and the compute it queues behind); 0: a fixed wait of ``floor_s``.
+        cap_s: The longest wait (taken as ``floor_s`` when smaller); also the wait while the
+            interval is unknown (the first frame of a slow camera keeps its successor).
+
+    Returns:
+        The wait in seconds.
+    """
+    if factor <= 0:
+        return floor_s
+    cap_s = max(cap_s, floor_s)
+    if interval_s is None:
+        return cap_s
+    return min(max(floor_s, factor * interval_s), cap_s)
 
 
 class Throttle:

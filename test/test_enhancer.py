@@ -481,3 +481,199 @@ def test_jit_runtime_gives_the_eager_output(task):
         traced = jit._run_net(current, **inputs)
     np.testing.assert_allclose(traced.numpy(), expected.numpy(), atol=1e-5, rtol=0)
     assert len(jit._run_net._traces) == 1        # traced once, at warm-up
+
+
+class ConstantNet(RecordingNet):
+    """A single-frame stand-in that returns a constant image (tells which network ran)."""
+
+    inputs = 'none'
+
+    def forward(self, current, **kwargs):
+        self.last = {'current': current, **kwargs}
+        return torch.full_like(current, 0.5)
+
+
+def test_fallback_frames_run_the_single_frame_network():
+    task, single = RecordingNet(), ConstantNet()
+    FakeFrontEnd.instances.clear()
+    enh = Enhancer(EnhancerConfig.for_task('deblur'), camera(), net=task, fallback_net=single,
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), warn=lambda m: None)
+    assert (enh.network_name, enh.fallback_network_name) == ('RecordingNet', 'ConstantNet')
+    outs = feed(enh, 0) + feed(enh, 1) + feed(enh, 2) + feed(enh, 3, lidar=False)
+    outs += feed(enh, 4, lidar=False) + enh.flush()
+    by_stamp = {(o.stamp_ns - T0) // PERIOD: o for o in outs}
+    # Frame 0 has t+1 and the data: the task network, which returns frame t itself.
+    assert by_stamp[1].fallback == '' and by_stamp[1].network == 'RecordingNet'
+    np.testing.assert_array_equal(by_stamp[1].image, image(1))
+    # Frames 3 and 4 lack LiDAR: the single-frame network ran (constant 0.5 -> 128).
+    for i in (3, 4):
+        assert by_stamp[i].fallback == 'no_lidar' and by_stamp[i].network == 'ConstantNet'
+        assert (by_stamp[i].image == 128).all()
+    assert enh.counters['fallback_frames'] == 2
+
+
+def test_without_a_fallback_network_the_task_network_runs_frame_t_everywhere():
+    enh, _ = make()
+    assert enh.fallback_net is None and enh.fallback_network_name == 'RecordingNet'
+    (out,) = feed(enh, 0, imu=False) + enh.flush()
+    assert out.fallback == 'no_temporal_frames' and out.network == 'RecordingNet'
+    np.testing.assert_array_equal(enh.net.last['warped'][0, 0].numpy(),
+                                  enh.net.last['current'][0].numpy())
+
+
+def test_shipped_weights_bring_the_shipped_single_frame_network():
+    from sparse_enhance.nets.weights import load_weights, weights_path
+    enh = Enhancer(EnhancerConfig.for_task('denoise', mode='causal'), camera((32, 24)),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), warn=lambda m: None)
+    assert enh.network_name == 'denoise_ours_m.pt'
+    assert enh.fallback_network_name == 'denoise_single.pt'
+    assert enh.fallback_net.inputs == 'none'
+    frame = np.random.default_rng(0).integers(0, 256, (24, 32, 3), dtype=np.uint8)
+    enh.add_frame(T0, frame)
+    (out,) = enh.flush()
+    assert out.fallback == 'no_temporal_frames' and out.network == 'denoise_single.pt'
+    # The known answer: the single-frame weights run directly on frame t.
+    single, _ = load_weights(weights_path('denoise', 'single'), 'denoise', 'single')
+    with torch.inference_mode():
+        cur = torch.from_numpy(frame).permute(2, 0, 1)[None].float() / 255.0
+        ref = single(cur, warped=cur[:, None].repeat(1, 2, 1, 1, 1),
+                     unwarped=cur[:, None].repeat(1, 2, 1, 1, 1),
+                     mask=torch.zeros(1, 2, 1, 24, 32), confidence=torch.zeros(1, 2, 1, 24, 32),
+                     depth=torch.zeros(1, 1, 24, 32))
+    expected = (ref[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
+    np.testing.assert_array_equal(out.image, expected)
+
+
+def test_user_weights_keep_their_own_fallback_unless_fallback_weights_is_set(tmp_path):
+    from sparse_enhance.errors import WeightsError
+    from sparse_enhance.nets.weights import weights_path
+    user = str(weights_path('deblur', 'ours_m'))
+    own = Enhancer(EnhancerConfig.for_task('deblur', weights=user), camera())
+    assert own.fallback_net is None and own.fallback_network_name == 'deblur_ours_m.pt'
+    single = str(weights_path('deblur', 'single'))
+    both = Enhancer(EnhancerConfig.for_task('deblur', weights=user, fallback_weights=single),
+                    camera())
+    assert both.fallback_network_name == 'deblur_single.pt'
+    with pytest.raises(WeightsError, match='fallback weights file .* not found'):
+        Enhancer(EnhancerConfig.for_task('deblur', fallback_weights=str(tmp_path / 'x.pt')),
+                 camera())
+    with pytest.raises(WeightsError, match='task'):
+        Enhancer(EnhancerConfig.for_task('deblur', fallback_weights=str(
+            weights_path('denoise', 'single'))), camera())
+
+
+def test_jit_runtime_traces_the_fallback_network_at_warm_up():
+    from sparse_enhance.nets.runtime import TracedNet
+    enh = Enhancer(EnhancerConfig.for_task('denoise', runtime='jit'), camera((32, 24)))
+    assert isinstance(enh._run_fallback, TracedNet)
+    enh.warm_up((32, 24))
+    assert len(enh._run_net._traces) == 1 and len(enh._run_fallback._traces) == 1
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def _live_stream(enh, clock, interval_s, n, wait, poll_step_s=0.05):
+    """Feed frames (with IMU and LiDAR) stamped and arriving every interval_s.
+
+    The enhancer is polled every poll_step_s, as the node's worker does, with the wait
+    ``wait()``.
+    """
+    outs, start = [], clock.t
+    for i in range(n):
+        stamp = T0 + round(i * interval_s * 1e9)
+        clock.t = start + i * interval_s
+        enh.add_imu(stamp, np.zeros(3), np.array([0, 0, 9.81]))
+        enh.add_sweep(stamp, np.ones((4, 3)))
+        enh.add_frame(stamp, image(i), meta=i)
+        end = clock.t + interval_s if i + 1 < n else clock.t + 10.0
+        while clock.t < end - 1e-9:
+            outs += [(o, clock.t) for o in enh.poll(timeout_s=wait())]
+            clock.t = round(clock.t + poll_step_s, 6)
+    return outs
+
+
+def _streaming_enhancer(clock, warnings):
+    return Enhancer(EnhancerConfig.for_task('deblur', sensor_wait=5.0), camera(),
+                    net=RecordingNet(), front_end_factory=lambda c, cam: FakeFrontEnd(c, cam),
+                    warn=warnings.append, clock=clock)
+
+
+def test_a_slow_camera_keeps_its_t_plus_one_with_the_derived_wait():
+    clock, warnings = Clock(), []
+    enh = _streaming_enhancer(clock, warnings)
+    outs = _live_stream(enh, clock, 0.6, 5, lambda: enh.lookahead_wait_s(0.5, 2.0, 5.0))
+    assert [o.meta for o, _ in outs] == [0, 1, 2, 3, 4]
+    assert enh.frame_interval_s == pytest.approx(0.6)
+    # Every frame but the last has its t+1 (frame 0 has no t-1 but has frame 1).
+    for o, _ in outs[:-1]:
+        assert T0 + round((o.meta + 1) * 0.6e9) in o.neighbour_stamps
+    # The stream then stalls: the last frame goes after 2 x 0.6 s, without its t+1.
+    last, released = outs[-1]
+    assert last.neighbour_stamps == (T0 + round(3 * 0.6e9),)
+    # Released at the first poll (every 0.05 s) once 1.2 s have passed.
+    assert 1.2 - 1e-6 <= released - (100.0 + 4 * 0.6) <= 1.25 + 1e-6
+    assert enh.counters['missing_neighbour_frames'] == 2   # frame 0 (no t-1) and the last
+    assert sum('without its t+1' in w for w in warnings) == 1
+    assert 'missing_neighbour_frames' in next(w for w in warnings if 't+1' in w)
+
+
+def test_a_fixed_half_second_wait_loses_t_plus_one_on_every_frame_of_a_slow_camera():
+    clock, warnings = Clock(), []
+    enh = _streaming_enhancer(clock, warnings)
+    outs = _live_stream(enh, clock, 0.6, 5, lambda: enh.lookahead_wait_s(0.5, 0.0, 5.0))
+    assert [o.meta for o, _ in outs] == [0, 1, 2, 3, 4]
+    assert all(all(s < o.stamp_ns for s in o.neighbour_stamps) for o, _ in outs)
+    assert enh.counters['missing_neighbour_frames'] == 5
+
+
+def test_a_stalled_fast_stream_falls_through_after_the_floor():
+    clock, warnings = Clock(), []
+    enh = _streaming_enhancer(clock, warnings)
+    outs = _live_stream(enh, clock, 0.1, 6, lambda: enh.lookahead_wait_s(0.5, 2.0, 5.0),
+                        poll_step_s=0.01)
+    assert [o.meta for o, _ in outs] == list(range(6))
+    last, released = outs[-1]
+    # 2 x 0.1 s is below the 0.5 s floor: the last frame waits exactly the floor.
+    assert 0.5 - 1e-6 <= released - (100.0 + 5 * 0.1) <= 0.51 + 1e-6
+    assert enh.counters['missing_neighbour_frames'] == 2
+
+
+class SlowNet(RecordingNet):
+    """Advances the fake clock by ``seconds`` per frame: an enhancer slower than the camera."""
+
+    def __init__(self, clock, seconds):
+        super().__init__()
+        self.clock, self.seconds = clock, seconds
+
+    def forward(self, current, **kwargs):
+        self.clock.t += self.seconds
+        return super().forward(current, **kwargs)
+
+
+def test_a_backlogged_enhancer_keeps_t_plus_one():
+    # 10 Hz frames queue up behind a 0.35 s enhancement (the node's inbox); each is fed when
+    # the worker gets to it, so t+1 comes 0.35 s after t: past the 0.3 s wait (the floor; the
+    # stamps give 2 x 0.1 s) of the first frames. The time spent enhancing frame t-1 is no
+    # waiting for t+1; later the wait follows the arrival interval (0.35 s) too.
+    clock, warnings = Clock(), []
+    enh = Enhancer(EnhancerConfig.for_task('deblur', sensor_wait=5.0), camera(),
+                   net=SlowNet(clock, 0.35), warn=warnings.append, clock=clock,
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam))
+    start, n, outs = clock.t, 8, []
+    for i in range(n):
+        stamp = T0 + i * PERIOD
+        clock.t = max(clock.t, start + i * 0.1)   # fed once the worker is free
+        enh.add_imu(stamp, np.zeros(3), np.array([0, 0, 9.81]))
+        enh.add_sweep(stamp, np.ones((4, 3)))
+        enh.add_frame(stamp, image(i), meta=i)
+        outs += enh.poll(timeout_s=enh.lookahead_wait_s(0.3, 2.0, 5.0))
+    assert enh.frame_interval_s == pytest.approx(0.35)
+    assert [o.meta for o in outs] == list(range(n - 1))
+    assert all(T0 + (o.meta + 1) * PERIOD in o.neighbour_stamps for o in outs)
+    assert enh.counters['missing_neighbour_frames'] == 1   # frame 0: no t-1

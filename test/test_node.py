@@ -2,6 +2,7 @@
 
 import os
 
+import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -84,3 +85,18 @@ def test_inbox_keeps_queue_size_frames_and_counts_the_dropped(make_node):
         assert sum(item[0] == 'imu' for item in node._inbox) == 5  # sensors are never dropped
         node._inbox.clear()  # nothing for the worker to convert after the test
         node._inbox_frames = 0
+
+
+def test_lookahead_wait_parameters_and_the_fixed_override(make_node):
+    node = make_node()
+    assert node.get_parameter('lookahead_factor').value == 2.0
+    assert node.describe_parameter('lookahead_max').floating_point_range[0].to_value == 60.0
+    assert node.lookahead_wait_s() == 5.0   # no frame yet: the interval is unknown, the cap
+    with node._lock:  # hold the worker off: the frames are not to be enhanced
+        for i in range(3):   # stamps 0.6 s apart (arrivals closer: the stamps decide)
+            node.enhancer.add_frame(1_000_000_000 + i * 600_000_000,
+                                    np.zeros((93, 310, 3), np.uint8))
+        assert node.lookahead_wait_s() == pytest.approx(1.2)
+        node.enhancer._pending.clear()
+    fixed = make_node(lookahead_factor=0.0, lookahead_timeout=0.7)
+    assert fixed.lookahead_wait_s() == pytest.approx(0.7)

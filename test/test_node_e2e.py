@@ -184,6 +184,10 @@ def test_every_frame_is_enhanced_with_its_stamp_size_and_camera_info(sr_bag_full
         d['frames_out'] == str(len(sent)) for d in _diagnostics(g)), DEADLINE_S)
     diag = [d for d in _diagnostics(g) if d['frames_out'] == str(len(sent))][-1]
     assert diag['dropped_frames'] == '0' and diag['fallback_state'] == 'none'
+    assert diag['network'] == 'sr_ours_m.pt' and diag['fallback_network'] == 'sr_single.pt'
+    # Only frame 0 (no t-1) and the last frame (no t+1 after the stream) lack a neighbour.
+    assert diag['missing_neighbour_frames'] == '2'
+    assert float(diag['frame_interval_s']) == pytest.approx(0.1, abs=0.02)
     assert 0.2 < float(diag['flow_coverage']) <= 1.0
 
 
@@ -241,7 +245,8 @@ def test_fallback_without_imu_still_enhances_every_frame(sr_bag, graph_factory):
     assert sorted(s for s, _, _ in outs) == sorted(played.sent_ns[INPUT])
     assert g.node.enhancer.counters['fallback_frames'] == len(outs)
     assert g.recorder.wait_for(lambda: any(
-        d['fallback_state'] == 'no_imu' for d in _diagnostics(g)), DEADLINE_S)
+        d['fallback_state'] == 'no_imu' and d['network'] == 'sr_single.pt'
+        for d in _diagnostics(g)), DEADLINE_S)
 
 
 def test_looping_bag_does_not_break_the_node(sr_bag, graph_factory):

@@ -108,3 +108,16 @@ def test_cli_process_prints_a_report(bag4, tmp_path, capsys):
     assert rc == 0
     assert '4/4 frames' in capsys.readouterr().out
     assert json.loads((tmp_path / 'r.json').read_text())['frames_out'] == 4
+
+
+def test_ignored_imu_sends_every_frame_through_the_single_frame_network(bag4, tmp_path):
+    from sparse_enhance.nets.weights import weights_path
+    report = process_bag(bag4, tmp_path / 'a', EnhancerConfig.for_task('sr'), progress=False,
+                         ignore=['imu'])
+    assert report['fallback_frames'] == 4 and report['networks'] == {'sr_single.pt': 4}
+    assert set(report['psnr_by_network']) == {'sr_single.pt'}
+    # The rule before the single-frame fallback network: Ours-M with frame t in every slot.
+    config = EnhancerConfig.for_task('sr', fallback_weights=str(weights_path('sr', 'ours_m')))
+    before = process_bag(bag4, tmp_path / 'b', config, progress=False, ignore=['imu'])
+    assert before['networks'] == {'sr_ours_m.pt': 4}
+    assert before['psnr'] != report['psnr']

@@ -122,3 +122,32 @@ def test_stragglers_of_the_old_epoch_are_dropped_after_a_reset():
     # After the straggler window, a forward jump is a gap in the data, not a straggler.
     clock.t = 5.0
     assert sync.push('imu', 9000 * ms, 'gap') == ADDED
+
+
+def test_interval_estimator_is_the_median_and_ignores_a_stall_and_a_jump_back():
+    from sparse_enhance.timesync import IntervalEstimator
+    est = IntervalEstimator(window=5)
+    assert est.interval_s is None
+    est.add(10.0)
+    assert est.interval_s is None
+    for t in (10.6, 11.2, 11.8, 14.8, 15.4):  # one 3 s stall among 0.6 s intervals
+        est.add(t)
+    assert est.interval_s == pytest.approx(0.6)
+    est.add(1.0)   # a looping bag: no interval, the new previous time
+    est.add(1.6)
+    assert est.interval_s == pytest.approx(0.6)
+    with pytest.raises(ValueError):
+        IntervalEstimator(window=0)
+
+
+@pytest.mark.parametrize('interval, factor, expected', [
+    (0.1, 2.0, 0.5),     # 10 Hz: the floor
+    (0.6, 2.0, 1.2),     # a 1.7 Hz camera: two intervals
+    (4.0, 2.0, 5.0),     # the cap
+    (None, 2.0, 5.0),    # unknown interval: the cap
+    (0.6, 0.0, 0.5),     # factor 0: the fixed floor
+])
+def test_lookahead_wait_follows_the_interval_between_floor_and_cap(interval, factor, expected):
+    from sparse_enhance.timesync import lookahead_wait_s
+    assert lookahead_wait_s(interval, 0.5, factor, 5.0) == pytest.approx(expected)
+    assert lookahead_wait_s(interval, 0.5, factor, 0.1) == pytest.approx(0.5)  # cap < floor

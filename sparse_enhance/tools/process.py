@@ -29,6 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--calibration', default=None,
                         help='KITTI calibration folder or YAML (default: from the bag)')
     parser.add_argument('--weights', default='', help='weights file (default: shipped)')
+    parser.add_argument('--fallback-weights', default='', metavar='F',
+                        help='single-frame network of the frames without temporal data '
+                             '(default: the shipped <task>_single.pt with the shipped weights, '
+                             'the --weights network itself with a --weights file)')
+    parser.add_argument('--ignore', action='append', default=[],
+                        choices=('points', 'imu', 'velocity'),
+                        help='leave a sensor stream out (repeatable; e.g. --ignore imu: every '
+                             'frame takes the single-frame fallback)')
+    parser.add_argument('--runtime', default='eager', choices=('eager', 'jit'))
     parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
@@ -47,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from sparse_enhance.enhancer import EnhancerConfig
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
                'device': args.device, 'weights': args.weights,
+               'fallback_weights': args.fallback_weights, 'runtime': args.runtime,
                'velocity_model': args.velocity_model}
     if args.block_size is not None:
         options['block_size'] = args.block_size
@@ -54,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     topics = {'input': args.input_topic, 'points': args.points_topic, 'imu': args.imu_topic,
               'velocity': args.velocity_topic}
     report = process_bag(args.bag, args.out_bag, config, topics=topics,
-                         calibration=args.calibration, storage=args.storage, force=args.force)
+                         calibration=args.calibration, storage=args.storage, force=args.force,
+                         ignore=args.ignore)
     for line in report_lines(report):
         print(line)
     if args.json:
@@ -165,7 +176,7 @@ def _camera_from_bag(bag, topics: dict):
 
 def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 calibration: 'str | None' = None, storage: str = 'mcap', force: bool = False,
-                progress: bool = True) -> dict:
+                progress: bool = True, ignore: 'tuple[str, ...] | list[str]' = ()) -> dict:
     """Enhance a bag's degraded image stream offline and write the result as a new bag.
 
     Args:
@@ -178,10 +189,13 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
         storage: 'mcap' or 'sqlite3'.
         force: Replace an existing out_bag.
         progress: Show a tqdm bar.
+        ignore: Sensor streams ('points', 'imu', 'velocity') not fed to the enhancer (they
+            are still copied into the output bag).
 
     Returns:
-        Report dict: frames in/out, fallback frames, mean timings, fps, and PSNR/SSIM against
-        image_raw when the bag has it.
+        Report dict: frames in/out, fallback frames, frames per network that ran
+        (``networks``), mean timings, fps, and PSNR/SSIM against image_raw when the bag has
+        it (also per network: ``psnr_by_network``).
 
     Raises:
         DataError: Unreadable input, existing output without force, write failure.
@@ -211,6 +225,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
         ('input', 'points', 'imu', 'velocity')))
     camera = (load_camera_model(calibration) if calibration
               else _camera_from_bag(bag, topics))
+    topics.update(dict.fromkeys(ignore))  # after the camera: it reads their frame_ids
     enhancer = Enhancer(config, camera)
     store = get_typestore(Stores.ROS2_JAZZY)
     factory = msgconv.RosbagsFactory(store)
@@ -219,6 +234,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     truth: dict[int, np.ndarray] = {}
     inputs: dict[int, np.ndarray] = {}
     scores, input_scores, timings, fallbacks = [], [], [], 0
+    networks: dict[str, list[float]] = {}
     staging = out_bag.with_name(f'.{out_bag.name}.partial')
     shutil.rmtree(staging, ignore_errors=True)
     start = time.perf_counter()
@@ -253,10 +269,12 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                             store.serialize_cdr(ci, 'sensor_msgs/msg/CameraInfo'))
                     timings.append(r.timings_ms.get('total', 0.0))
                     fallbacks += bool(r.fallback)
+                    networks.setdefault(r.network, [])
                     if stamp in truth:
                         target = degrade.target_for(truth.pop(stamp), config.task)
                         if target.shape == r.image.shape:
                             scores.append(score_image(r.image, target))
+                            networks[r.network].append(scores[-1][0])
                             base = inputs.pop(stamp)
                             if base.shape != target.shape:
                                 base = degrade.upscale_bicubic(base, 4)
@@ -304,6 +322,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
               'input_topic': topics['input'], 'output_topic': out_topic,
               'frames_in': c['frames_in'], 'frames_out': c['frames_out'],
               'dropped': c['dropped'], 'fallback_frames': fallbacks, 'resets': c['resets'],
+              'networks': {name: len(p) for name, p in networks.items()},
               'wall_s': wall, 'fps': c['frames_out'] / wall if wall > 0 else 0.0,
               'enhance_ms_mean': float(np.mean(timings)) if timings else 0.0,
               'device': enhancer.device,
@@ -313,6 +332,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
         report['ssim'] = float(np.mean([s[1] for s in scores]))
         report['input_psnr'] = float(np.mean([s[0] for s in input_scores]))
         report['input_ssim'] = float(np.mean([s[1] for s in input_scores]))
+        report['psnr_by_network'] = {name: float(np.mean(p)) for name, p in networks.items()
+                                     if p}
     return report
 
 
@@ -324,6 +345,10 @@ def report_lines(report: dict) -> list[str]:
              f"{report['frames_out']}/{report['frames_in']} frames, "
              f"{report['fallback_frames']} single-frame, {report['fps']:.2f} fps, "
              f"{report['enhance_ms_mean']:.1f} ms per frame"]
+    by_network = report.get('psnr_by_network', {})
+    for name, count in report.get('networks', {}).items():
+        psnr = f', PSNR {by_network[name]:.2f} dB' if name in by_network else ''
+        lines.append(f'  {name}: {count} frames{psnr}')
     if 'psnr' in report:
         lines.append(f"  vs image_raw: PSNR {report['psnr']:.2f} dB, SSIM {report['ssim']:.4f} "
                      f"(input {report['input_psnr']:.2f} dB / {report['input_ssim']:.4f})")
