@@ -23,5 +23,7 @@ enhance_node:
     calibration: kitti:2011_09_26  # or a KITTI calibration folder / YAML (K, size, T_cam_lidar, T_cam_imu)
     image_qos: sensor_data # sensor_data | reliable | best_effort
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)
-    lookahead_timeout: 0.5 # s a frame waits for t+1 / data on a live stream
+    lookahead_timeout: 0.5 # s, shortest wait of a frame for t+1 / data on a live stream
+    lookahead_factor: 2.0  # wait = max(lookahead_timeout, factor x frame interval); 0: fixed
+    lookahead_max: 5.0     # s, longest wait for t+1
     diagnostics_period: 1.0
