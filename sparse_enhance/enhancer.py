@@ -460,6 +460,7 @@ def load_fallback_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
         WeightsError: A named fallback_weights file is missing, corrupt, or for another task.
     """
     from sparse_enhance.nets.weights import load_weights, weights_path
+    variant = None  # a named file may hold any variant (the old rule: the task's own weights)
     if config.fallback_weights:
         path = Path(config.fallback_weights)
         if not path.is_file():
@@ -467,12 +468,12 @@ def load_fallback_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
     elif config.weights:
         return None, {}
     else:
-        path = weights_path(config.task, 'single')
+        path, variant = weights_path(config.task, 'single'), 'single'
         if not path.is_file():
             _LOG.warning('no shipped single-frame %s weights at %s: frames without temporal '
                          'data run the task network', config.task, path)
             return None, {}
-    net, metadata = load_weights(path, expected_task=config.task)
+    net, metadata = load_weights(path, expected_task=config.task, expected_variant=variant)
     return net.eval(), {**metadata, 'file': path.name}
 
 
