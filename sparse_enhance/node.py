@@ -68,9 +68,18 @@ class NodeConfig:
         'description': 'Frames waiting to be enhanced; beyond it the oldest is dropped',
         'choices': None, 'int_range': (1, 100, 1), 'float_range': None, 'live': False})
     lookahead_timeout: float = field(default=0.5, metadata={
-        'description': 'Seconds a frame waits for its t+1 (centered) or data before it is '
-                       'enhanced without them',
+        'description': 'Shortest wall-clock wait in seconds of a frame for its t+1 '
+                       '(centered) or data before it is enhanced without them; the whole '
+                       'wait when lookahead_factor is 0',
         'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
+    lookahead_factor: float = field(default=2.0, metadata={
+        'description': 'The wait is max(lookahead_timeout, lookahead_factor x the measured '
+                       'frame interval), at most lookahead_max; 0: a fixed lookahead_timeout',
+        'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
+    lookahead_max: float = field(default=5.0, metadata={
+        'description': 'Longest wait in seconds for t+1 (also the wait while the frame '
+                       'interval is unknown: the first frame)',
+        'choices': None, 'int_range': None, 'float_range': (0.0, 60.0), 'live': False})
     diagnostics_period: float = field(default=1.0, metadata={
         'description': 'Seconds between /diagnostics messages',
         'choices': None, 'int_range': None, 'float_range': (0.05, 60.0), 'live': False})
@@ -192,6 +201,7 @@ class EnhanceNode(Node):
         self._stages = RunningMedians(window=200)
         self._gaps = StreamGaps()
         self._gaps_warned: set[str] = set()
+        self.last_network = ''
 
         overrides = QoSOverridingOptions.with_default_policies()
         image_qos = qos_from_string(self.node_config.image_qos, depth=max(queue, 5))
@@ -233,7 +243,9 @@ class EnhanceNode(Node):
         self.get_logger().info(
             f'{task}: block_size {self.config.block_size}, num_sweeps {self.config.num_sweeps},'
             f' {self.config.mode}, egomotion {self.config.egomotion}, device '
-            f'{self.enhancer.device}, weights {weights}, warm-up {warm_s:.2f} s')
+            f'{self.enhancer.device}, weights {weights}, single-frame fallback '
+            f'{self.enhancer.fallback_network_name}, velocity {self.config.velocity_source}, '
+            f'warm-up {warm_s:.2f} s')
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, f: 'dataclasses.Field', default: Any) -> Any:
@@ -307,8 +319,13 @@ class EnhanceNode(Node):
         self._camera_info = msg
 
     # ------------------------------------------------------------------ worker
+    def lookahead_wait_s(self) -> float:
+        """Return the wall-clock wait of a frame for its t+1, from the measured interval."""
+        c = self.node_config
+        return self.enhancer.lookahead_wait_s(c.lookahead_timeout, c.lookahead_factor,
+                                              c.lookahead_max)
+
     def _work(self) -> None:
-        timeout = self.node_config.lookahead_timeout
         while True:
             with self._lock:
                 if not (self._inbox or self._updates or self._stop):
@@ -318,6 +335,8 @@ class EnhanceNode(Node):
                 item = self._inbox.popleft() if self._inbox else None
                 if item is not None and item[0] == 'image':
                     self._inbox_frames -= 1
+                # A frame still in the inbox may be the t+1 that a pending frame waits for.
+                frames_queued = self._inbox_frames > 0
                 updates, self._updates = self._updates, {}
             try:
                 if updates:
@@ -328,7 +347,8 @@ class EnhanceNode(Node):
                         self._feed_frame(msg, arrived)
                     else:
                         self._feed_sensor(kind, msg)
-                for result in self.enhancer.poll(timeout_s=timeout):
+                wait = None if frames_queued else self.lookahead_wait_s()
+                for result in self.enhancer.poll(timeout_s=wait):
                     self._publish(result)
             except SparseEnhanceError as exc:
                 self._throttle('worker', f'frame skipped: {exc}')
@@ -410,6 +430,7 @@ class EnhanceNode(Node):
             self._stats.latencies_ms.append((time.monotonic() - arrived) * 1e3)
             self._stats.coverage = result.flow_coverage
             self.last_fallback = result.fallback
+            self.last_network = result.network
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
@@ -422,13 +443,21 @@ class EnhanceNode(Node):
             missing = {f'missing_{s}': str(self._gaps.missing(s))
                        for s in ('image', 'points', 'imu', 'velocity', 'odometry')}
         stages = {f'stage_{k}_ms': f'{v:.2f}' for k, v in self._stages.medians().items()}
+            network = self.last_network
+            interval = self.enhancer.frame_interval_s
+            wait = self.lookahead_wait_s()
         level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
         values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
                   'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
                   'frames_in': str(counters['frames_in']),
                   'frames_out': str(counters['frames_out']),
                   'fallback_frames': str(counters['fallback_frames']),
-                  'resets': str(counters['resets']), 'task': self.config.task,
+                  'missing_neighbour_frames': str(counters['missing_neighbour_frames']),
+                  'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
+                  'lookahead_wait_s': f'{wait:.3f}',
+                  'resets': str(counters['resets']), 'network': network or 'none',
+                  'fallback_network': self.enhancer.fallback_network_name,
+                  'task': self.config.task,
                   'device': self.enhancer.device, 'block_size': str(self.config.block_size),
                   'num_sweeps': str(self.config.num_sweeps),
                   'egomotion': self.config.egomotion,

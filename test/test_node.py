@@ -3,6 +3,7 @@
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
@@ -135,3 +136,18 @@ def test_messages_missing_in_transit_are_counted_warned_once_and_in_diagnostics(
     values = {kv.key: kv.value for kv in published[-1].status[0].values}
     assert values['missing_image'] == '3' and values['missing_imu'] == '3'
     assert values['missing_points'] == '0' and values['missing_velocity'] == '0'
+
+
+def test_lookahead_wait_parameters_and_the_fixed_override(make_node):
+    node = make_node()
+    assert node.get_parameter('lookahead_factor').value == 2.0
+    assert node.describe_parameter('lookahead_max').floating_point_range[0].to_value == 60.0
+    assert node.lookahead_wait_s() == 5.0   # no frame yet: the interval is unknown, the cap
+    with node._lock:  # hold the worker off: the frames are not to be enhanced
+        for i in range(3):   # stamps 0.6 s apart (arrivals closer: the stamps decide)
+            node.enhancer.add_frame(1_000_000_000 + i * 600_000_000,
+                                    np.zeros((93, 310, 3), np.uint8))
+        assert node.lookahead_wait_s() == pytest.approx(1.2)
+        node.enhancer._pending.clear()
+    fixed = make_node(lookahead_factor=0.0, lookahead_timeout=0.7)
+    assert fixed.lookahead_wait_s() == pytest.approx(0.7)

@@ -272,3 +272,16 @@ def test_degrade_scores_the_output_against_the_clean_frames(kitti2mcap_bag, tmp_
     np.testing.assert_allclose(report['psnr'], np.mean(psnr), rtol=1e-9)
     np.testing.assert_allclose(report['input_psnr'], np.mean(input_psnr), rtol=1e-9)
     assert 15.0 < report['input_psnr'] < 45.0 and np.isfinite(report['ssim'])
+
+
+def test_ignored_imu_sends_every_frame_through_the_single_frame_network(bag4, tmp_path):
+    from sparse_enhance.nets.weights import weights_path
+    report = process_bag(bag4, tmp_path / 'a', EnhancerConfig.for_task('sr'), progress=False,
+                         ignore=['imu'])
+    assert report['fallback_frames'] == 4 and report['networks'] == {'sr_single.pt': 4}
+    assert set(report['psnr_by_network']) == {'sr_single.pt'}
+    # The rule before the single-frame fallback network: Ours-M with frame t in every slot.
+    config = EnhancerConfig.for_task('sr', fallback_weights=str(weights_path('sr', 'ours_m')))
+    before = process_bag(bag4, tmp_path / 'b', config, progress=False, ignore=['imu'])
+    assert before['networks'] == {'sr_ours_m.pt': 4}
+    assert before['psnr'] != report['psnr']

@@ -52,6 +52,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='KITTI calibration folder, YAML or kitti:2011_09_26 (default: '
                              "from the bag's /tf_static and camera_info)")
     parser.add_argument('--weights', default='', help='weights file (default: shipped)')
+    parser.add_argument('--fallback-weights', default='', metavar='F',
+                        help='single-frame network of the frames without temporal data '
+                             '(default: the shipped <task>_single.pt with the shipped weights, '
+                             'the --weights network itself with a --weights file)')
+    parser.add_argument('--ignore', action='append', default=[],
+                        choices=('points', 'imu', 'velocity'),
+                        help='leave a sensor stream out (repeatable; e.g. --ignore imu: every '
+                             'frame takes the single-frame fallback)')
+    parser.add_argument('--runtime', default='eager', choices=('eager', 'jit'))
     parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
@@ -79,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f'--degrade {args.degrade} and --task {task} differ')
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
                'device': args.device, 'weights': args.weights,
+               'fallback_weights': args.fallback_weights, 'runtime': args.runtime,
                'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source}
     if args.block_size is not None:
         options['block_size'] = args.block_size
@@ -87,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
               'velocity': args.velocity_topic}
     report = process_bag(args.bag, args.out_bag, config, topics=topics,
                          calibration=args.calibration, storage=args.storage, force=args.force,
-                         degrade=bool(args.degrade), seed=args.seed)
+                         degrade=bool(args.degrade), seed=args.seed, ignore=args.ignore)
     for line in report_lines(report):
         print(line)
     if args.json:
@@ -242,7 +252,8 @@ def _camera_from_bag(bag, topics: dict):
 
 def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 calibration: 'str | None' = None, storage: str = 'mcap', force: bool = False,
-                progress: bool = True, degrade: bool = False, seed: int = 0) -> dict:
+                progress: bool = True, degrade: bool = False, seed: int = 0,
+                ignore: 'tuple[str, ...] | list[str]' = ()) -> dict:
     """Enhance a bag's degraded image stream offline and write the result as a new bag.
 
     Args:
@@ -260,10 +271,14 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
             ``<ns>/image_<task>_input`` (and its camera_info), enhance it, and score the output
             against the clean frame.
         seed: Base seed of ``degrade``.
+        ignore: Sensor streams ('points', 'imu', 'velocity') not fed to the enhancer (they
+            are still copied into the output bag).
 
     Returns:
-        Report dict: frames in/out, fallback frames, mean timings, fps, and PSNR/SSIM against
-        the clean frames (the bag's image_raw, or the input itself with ``degrade``).
+        Report dict: frames in/out, fallback frames, frames per network that ran
+        (``networks``), mean timings, fps, and PSNR/SSIM against the clean frames (the bag's
+        image_raw, or the input itself with ``degrade``; also per network:
+        ``psnr_by_network``).
 
     Raises:
         DataError: Unreadable input, existing output without force, write failure, or no
@@ -294,6 +309,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     topics = _topics(info, task, topics or dict.fromkeys(_KINDS), degrade)
     camera = (load_camera_model(calibration) if calibration
               else _camera_from_bag(bag, topics))
+    fed = dict(topics)
+    fed.update(dict.fromkeys(ignore))  # after the camera: it reads their frame_ids
     enhancer = Enhancer(config, camera)
     store = get_typestore(Stores.ROS2_JAZZY)
     factory = msgconv.RosbagsFactory(store)
@@ -305,6 +322,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     truth: dict[int, np.ndarray] = {}
     inputs: dict[int, np.ndarray] = {}
     scores, input_scores, timings, fallbacks = [], [], [], 0
+    networks: dict[str, list[float]] = {}
     start = time.perf_counter()
     total = sum(i.count for i in info.values())
     with staged_bag(out_bag, force=force) as staging, \
@@ -347,11 +365,13 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 write_out(r.image, r.K, stamp, frame_ids.get(stamp, ''), clock[0])
                 timings.append(r.timings_ms.get('total', 0.0))
                 fallbacks += bool(r.fallback)
+                networks.setdefault(r.network, [])
                 base = inputs.pop(stamp, None)
                 if stamp in truth:
                     target = degrade_mod.target_for(truth.pop(stamp), task)
                     if target.shape == r.image.shape and base is not None:
                         scores.append(score_image(r.image, target))
+                        networks[r.network].append(scores[-1][0])
                         if base.shape != target.shape:
                             base = degrade_mod.upscale_bicubic(base, 4)
                         input_scores.append(score_image(base, target))
@@ -380,14 +400,14 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
             elif topic == raw_topic:
                 truth[msgconv.stamp_to_ns(msg.header.stamp)] = msgconv.image_to_rgb(msg)
                 continue
-            elif topic == topics['points']:
+            elif topic == fed['points']:
                 enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
                                    msgconv.pointcloud2_to_numpy(msg))
-            elif topic == topics['imu']:
+            elif topic == fed['imu']:
                 s = msgconv.imu_to_sample(msg)
                 enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
                                  s.orientation_xyzw)
-            elif topic == topics['velocity']:
+            elif topic == fed['velocity']:
                 stamp, linear, _ = msgconv.twist_to_velocity(msg)
                 enhancer.add_velocity(stamp, linear)
             write_results(enhancer.poll())
@@ -404,6 +424,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
               else raw_topic, 'topics': topics,
               'frames_in': c['frames_in'], 'frames_out': c['frames_out'],
               'dropped': c['dropped'], 'fallback_frames': fallbacks, 'resets': c['resets'],
+              'networks': {name: len(p) for name, p in networks.items()},
               'wall_s': wall, 'fps': c['frames_out'] / wall if wall > 0 else 0.0,
               'enhance_ms_mean': float(np.mean(timings)) if timings else 0.0,
               'device': enhancer.device,
@@ -413,6 +434,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
         report['ssim'] = float(np.mean([s[1] for s in scores]))
         report['input_psnr'] = float(np.mean([s[0] for s in input_scores]))
         report['input_ssim'] = float(np.mean([s[1] for s in input_scores]))
+        report['psnr_by_network'] = {name: float(np.mean(p)) for name, p in networks.items()
+                                     if p}
     return report
 
 
@@ -426,6 +449,10 @@ def report_lines(report: dict) -> list[str]:
              f"{report['frames_out']}/{report['frames_in']} frames, "
              f"{report['fallback_frames']} single-frame, {report['fps']:.2f} fps, "
              f"{report['enhance_ms_mean']:.1f} ms per frame"]
+    by_network = report.get('psnr_by_network', {})
+    for name, count in report.get('networks', {}).items():
+        psnr = f', PSNR {by_network[name]:.2f} dB' if name in by_network else ''
+        lines.append(f'  {name}: {count} frames{psnr}')
     if 'psnr' in report:
         lines.append(f"  vs {report['ground_truth_topic']}: PSNR {report['psnr']:.2f} dB, "
                      f"SSIM {report['ssim']:.4f} (input {report['input_psnr']:.2f} dB / "
