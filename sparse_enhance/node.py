@@ -442,10 +442,10 @@ class EnhanceNode(Node):
             ego = self.enhancer.egomotion_status()
             missing = {f'missing_{s}': str(self._gaps.missing(s))
                        for s in ('image', 'points', 'imu', 'velocity', 'odometry')}
-        stages = {f'stage_{k}_ms': f'{v:.2f}' for k, v in self._stages.medians().items()}
             network = self.last_network
             interval = self.enhancer.frame_interval_s
             wait = self.lookahead_wait_s()
+        stages = {f'stage_{k}_ms': f'{v:.2f}' for k, v in self._stages.medians().items()}
         level = DiagnosticStatus.WARN if fallback else DiagnosticStatus.OK
         values = {**{k: f'{v:.2f}' for k, v in snap.items()}, 'dropped_frames': str(dropped),
                   'flow_coverage': f'{coverage:.3f}', 'fallback_state': fallback or 'none',
