@@ -92,8 +92,10 @@ def test_a_crossing_car_is_flagged_moving_and_the_street_is_not():
     odometry = LidarOdometry()
     for stamp, points, n_static in _drive(5.0, 8, mover_speed=4.0):
         step = odometry.register(stamp, points)
-    assert step.moving[n_static:].mean() > 0.3
-    assert step.moving[:n_static].mean() < 0.05
+    # The faces across its motion move 0.8 m between the sweeps compared (two back: within
+    # the 1 m baseline); those along it slide over themselves and cannot tell.
+    assert step.moving[n_static:].mean() > 0.15
+    assert step.moving[:n_static].mean() < 0.03
     # The mover does not pull the registration.
     np.testing.assert_allclose(dict(step.velocities)[step.stamp_ns], [5.0, 0.0, 0.0],
                                atol=0.15)

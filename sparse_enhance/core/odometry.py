@@ -10,10 +10,10 @@ the slope of a least-squares line through the positions of the neighbouring swee
 smoothing window: one registration is a centimetre-level pose, a finite difference of two of
 them is a noisy velocity), expressed in the IMU frame like a TwistStamped would be.
 
-Moving points: after registration, a point of the sweep farther than ``moving_threshold_m``
-from every point of the previous sweep's static points (both in the odometry frame) has
-moved (or was hidden before): it is left out of the second registration pass and of the
-map, and reported per input point so that the flow front-end can drop it from older sweeps.
+Moving points: after registration, a point of the sweep farther than ``moving_threshold_m`` (growing
+with range) from every point of an earlier sweep (a few sweeps back, seen from nearby; both
+in the odometry frame) has moved (or was hidden before): it is left out of the map, and
+reported per input point so that the flow front-end can drop it from the merged sweeps.
 
 Frames: ``T_odom_lidar`` maps LiDAR points into the odometry frame (the first sweep's LiDAR
 frame); velocities are of the IMU origin, in the IMU frame at the stamp.
@@ -62,8 +62,11 @@ class OdometryConfig:
         moving_lag: Moving points are found against the static points of the sweep this many
             sweeps back (or the oldest of the track): slow traffic moves too little between
             two sweeps to tell (drive 0052: 0.2 m a sweep).
-        window: Sweeps in the least-squares velocity fit (centred where the newer sweeps are
-            there; the newest velocity uses the last ``window - 1``).
+        moving_max_baseline_m: ... but never one whose origin is farther than this from the
+            current one (the latest is used then): a long baseline shows much the older sweep
+            could not see (a synthetic drive at 11.6 m/s: a third of the points).
+        window: Sweeps in the least-squares velocity fit (centred on the sweep once the
+            newer sweeps are there; until then the ``window`` newest).
         max_interval_ns: Sweeps further apart than this start a new track (map cleared).
         max_step_m: A registration that moves the pose more than this away from the
             constant-velocity prediction is rejected (the map is rebuilt), m.
@@ -85,7 +88,9 @@ class OdometryConfig:
         'moving threshold growth with range (m per m: the beams spread)', 0.0, 1.0))
     moving_lag: int = field(default=4, metadata=_meta(
         'sweeps back that moving points are compared with', 1, 20))
-    window: int = field(default=4, metadata=_meta('velocity fit window (sweeps)', 2, 20))
+    moving_max_baseline_m: float = field(default=1.0, metadata=_meta(
+        'farthest sweep origin moving points are compared with (m)', 0.0, 100.0))
+    window: int = field(default=5, metadata=_meta('velocity fit window (sweeps)', 2, 20))
     max_interval_ns: int = field(default=300_000_000, metadata=_meta(
         'longest sweep interval of a track (ns)', 1, 10_000_000_000))
     max_step_m: float = field(default=1.0, metadata=_meta(
@@ -201,12 +206,20 @@ class LidarOdometry:
             points=self._kp._Vector3dVector(source), voxel_map=self._map, initial_guess=guess,
             max_correspondance_distance=3.0 * sigma, kernel=sigma))
 
-    def _residuals(self, points_odom: np.ndarray, range_m: np.ndarray) -> np.ndarray:
+    def _residuals(self, points_odom: np.ndarray, range_m: np.ndarray, origin: np.ndarray
+                   ) -> np.ndarray:
         """Distance to the previous static sweep over the moving threshold at that range."""
         if not self._trees:
             return np.zeros(len(points_odom))
         threshold = self.config.moving_threshold_m + self.config.moving_range_slope * range_m
-        dist, _ = self._trees[0].query(points_odom, distance_upper_bound=4.0 * threshold.max())
+        # The oldest kept sweep seen from within moving_max_baseline_m of here: a longer
+        # baseline shows too much that the older sweep could not see.
+        tree = self._trees[-1][1]
+        for older, candidate in self._trees:
+            if np.linalg.norm(older - origin) <= self.config.moving_max_baseline_m:
+                tree = candidate
+                break
+        dist, _ = tree.query(points_odom, distance_upper_bound=4.0 * threshold.max())
         return dist / threshold
 
     def _prediction(self, stamp_ns: int) -> np.ndarray:
@@ -276,11 +289,11 @@ class LidarOdometry:
                                   'constant-velocity prediction (map rebuilt)')
             if self.config.second_pass:
                 keep = self._residuals(source @ T[:3, :3].T + T[:3, 3],
-                                       np.linalg.norm(source, axis=1)) < 1.0
+                                       np.linalg.norm(source, axis=1), T[:3, 3]) < 1.0
                 if not keep.all() and keep.sum() >= max(self.config.min_points // 4, 10):
                     T = self._align(source[keep], T)
             frame_res = self._residuals(frame @ T[:3, :3].T + T[:3, 3],
-                                        np.linalg.norm(frame, axis=1))
+                                        np.linalg.norm(frame, axis=1), T[:3, 3])
             static = frame_res < 1.0
             static_frame = frame[static]
             moving_keys = _voxel_keys(frame[~static], 0.5 * voxel)
@@ -288,8 +301,9 @@ class LidarOdometry:
                 moving[np.flatnonzero(usable)] = np.isin(_voxel_keys(points, 0.5 * voxel),
                                                          moving_keys)
         self._map._update(self._kp._Vector3dVector(static_frame), T)
-        static_odom = static_frame @ T[:3, :3].T + T[:3, 3]
-        self._trees.append(cKDTree(static_odom))
+        # Later sweeps are compared with all of this one's points: leaving its moving points
+        # out would let every miss grow into more (a synthetic drive: 57 % after 2 s).
+        self._trees.append((T[:3, 3].copy(), cKDTree(frame @ T[:3, :3].T + T[:3, 3])))
         self._poses.append((stamp_ns, T))
         self.counters['registered'] += 1
         self.last_status = status
@@ -302,21 +316,26 @@ class LidarOdometry:
 
     # ------------------------------------------------------------------ velocity
     def _velocities(self) -> list[tuple[int, np.ndarray]]:
-        """Velocity estimates at the two newest sweeps (the older one now better centred)."""
+        """Velocity estimates at the newest sweeps, each from the most centred window there is.
+
+        The slope of a least-squares line is the velocity at the window's mean time (exact
+        under a constant acceleration): sweep j takes the window ``[j - h, j + h]``
+        (``h = window // 2``); near the newest sweep, where the sweeps after j are missing, it
+        takes the ``window`` newest ones (biased by the acceleration times the offset of their
+        centre; replaced as later sweeps arrive, once j is ``h`` sweeps back).
+        """
         poses = list(self._poses)
-        if len(poses) < 2:
+        n = len(poses)
+        if n < 2:
             return []
         stamps = np.array([s for s, _ in poses], np.int64)
         T_odom_imu = [T @ self.T_lidar_imu for _, T in poses]
         positions = np.stack([T[:3, 3] for T in T_odom_imu])
         half = self.config.window // 2
         out = []
-        for j in (len(poses) - 2, len(poses) - 1):
-            if j < 1 and len(poses) > 2:
-                continue
-            lo = max(0, j - half)
-            hi = min(len(poses), lo + self.config.window)
-            lo = max(0, hi - self.config.window)
+        for j in range(max(0, n - 1 - half), n):
+            hi = min(n, j + half + 1)
+            lo = max(0, min(j - half, hi - self.config.window))
             velocity_odom = fit_velocity(stamps[lo:hi], positions[lo:hi])
             velocity_imu = T_odom_imu[j][:3, :3].T @ velocity_odom
             if float(np.linalg.norm(velocity_imu)) > self.config.max_speed_m_s:

@@ -210,19 +210,32 @@ class _ImuOnly:
         """Drop the velocity."""
 
 
-def lidar_velocities(drive: _Drive) -> list[tuple[int, np.ndarray]]:
+def lidar_velocities(drive: _Drive) -> list[list[tuple[int, np.ndarray]]]:
     """Velocities of the IMU from LiDAR odometry over the drive's scans, as the node has them.
 
     Returns:
-        ``(stamp_ns, v_imu (3,) m/s)`` in arrival order (a later one of a stamp replaces it).
+        Per sweep, the ``(stamp_ns, v_imu (3,) m/s)`` estimates its registration gives (a
+        later one of a stamp replaces it): what the node knows once that sweep is in.
     """
     from sparse_enhance.core.imu import invert_transform
     from sparse_enhance.core.odometry import LidarOdometry
     odometry = LidarOdometry(T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
-    out = []
-    for stamp, scan in zip(drive.velo_ns, drive.scans):
-        out.extend(odometry.register(int(stamp), scan).velocities)
-    return out
+    return [odometry.register(int(stamp), scan).velocities
+            for stamp, scan in zip(drive.velo_ns, drive.scans)]
+
+
+def _pose_error(integrator: Any, ref: Any, a: int, b: int) -> 'tuple[float, float, float] | None':
+    """Return (rotation deg, translation m, distance m) of one pair, None without ego-motion."""
+    from sparse_enhance.core.imu import invert_transform, rotation_angle_deg
+    from sparse_enhance.errors import EgoMotionError
+    try:
+        T_est = integrator.relative_pose(a, b)
+        T_ref = ref.relative_pose(a, b)
+    except EgoMotionError:
+        return None
+    delta = invert_transform(T_ref) @ T_est
+    return (rotation_angle_deg(delta[:3, :3]), float(np.linalg.norm(T_est[:3, 3] - T_ref[:3, 3])),
+            float(np.linalg.norm(T_ref[:3, 3])))
 
 
 def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
@@ -236,8 +249,7 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
         ``{mode: {span: {rot_deg_median, rot_deg_max, trans_m_median, trans_m_max,
         trans_pct_median, distance_m_median, pairs}}}``.
     """
-    from sparse_enhance.core.imu import ImuIntegrator, invert_transform, rotation_angle_deg
-    from sparse_enhance.errors import EgoMotionError
+    from sparse_enhance.core.imu import ImuIntegrator
     other = _other_model(drive)
     modes = {'paper': {'mode': 'paper', 'initial_velocity': 'latest'},
              'paper_first_v0': {'mode': 'paper', 'initial_velocity': 'measured'},
@@ -257,27 +269,27 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
         lidar = kwargs.pop('lidar', False)
         integrator = ImuIntegrator(mode, **{'velocity_model': drive.velocity_model, **kwargs})
         no_poses = replace(drive, pose_ns=np.zeros(0), T_world_imu=[])
+        errors: dict[int, list] = {span: [] for span in spans}
         if lidar:
+            # Online, as the node: pair (i - span, i) once sweep i (frame i's) is registered.
             feed_egomotion(_ImuOnly(integrator), no_poses)
-            for stamp, velocity in from_lidar:
-                integrator.add_velocity(stamp, velocity)
+            for i, velocities in enumerate(from_lidar):
+                for stamp, velocity in velocities:
+                    integrator.add_velocity(stamp, velocity)
+                for span in spans:
+                    if i - span >= 0 and i < len(stamps):
+                        errors[span].append(_pose_error(integrator, ref, int(stamps[i - span]),
+                                                        int(stamps[i])))
         else:
             feed_egomotion(integrator, no_poses)
+            for span in spans:
+                errors[span] = [_pose_error(integrator, ref, int(stamps[i]),
+                                            int(stamps[i + span]))
+                                for i in range(len(stamps) - span)]
         out[name] = {}
         for span in spans:
-            rot, trans, dist = [], [], []
-            for i in range(len(stamps) - span):
-                a, b = int(stamps[i]), int(stamps[i + span])
-                try:
-                    T_est = integrator.relative_pose(a, b)
-                    T_ref = ref.relative_pose(a, b)
-                except EgoMotionError:
-                    continue
-                delta = invert_transform(T_ref) @ T_est
-                rot.append(rotation_angle_deg(delta[:3, :3]))
-                trans.append(float(np.linalg.norm(T_est[:3, 3] - T_ref[:3, 3])))
-                dist.append(float(np.linalg.norm(T_ref[:3, 3])))
-            rot, trans, dist = map(np.asarray, (rot, trans, dist))
+            kept = [e for e in errors[span] if e is not None]
+            rot, trans, dist = (np.array([e[k] for e in kept]) for k in range(3))
             pct = 100.0 * trans / np.maximum(dist, 1e-6)
             out[name][str(span)] = {
                 'pairs': int(len(rot)),
