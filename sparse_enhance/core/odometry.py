@@ -5,15 +5,16 @@ a measured initial velocity). A robot without a velocity topic still has its LiD
 is registered against a local map of the previous (static) sweeps with KISS-ICP's point-to-
 point ICP (Vizzo et al., RA-L 2023; the C++ core of PyPI ``kiss-icp``, used through its
 registration and voxel-map bindings, not its full pipeline, so that the moving points can be
-kept out of the map and the registration). The velocity of the IMU at each sweep stamp is
+kept out of the map). The velocity of the IMU at each sweep stamp is
 the slope of a least-squares line through the positions of the neighbouring sweeps (a short
 smoothing window: one registration is a centimetre-level pose, a finite difference of two of
 them is a noisy velocity), expressed in the IMU frame like a TwistStamped would be.
 
-Moving points: after registration, a point of the sweep farther than ``moving_threshold_m`` (growing
-with range) from every point of an earlier sweep (a few sweeps back, seen from nearby; both
-in the odometry frame) has moved (or was hidden before): it is left out of the map, and
-reported per input point so that the flow front-end can drop it from the merged sweeps.
+Moving points: after registration, a point of the sweep farther than ``moving_threshold_m``
+(growing with range) from every point of an earlier sweep (a few sweeps back, seen from
+nearby; both in the odometry frame) has moved (or was hidden before): it is left out of the
+map, and reported per input point so that the flow front-end can drop it from the merged
+sweeps.
 
 Frames: ``T_odom_lidar`` maps LiDAR points into the odometry frame (the first sweep's LiDAR
 frame); velocities are of the IMU origin, in the IMU frame at the stamp.
