@@ -2,19 +2,20 @@
 
 The IMU gives rotation well but velocity poorly (the paper integrates the accelerometer from
 a measured initial velocity). A robot without a velocity topic still has its LiDAR: each sweep
-is registered against a local map of the previous (static) sweeps with KISS-ICP's point-to-
+is registered against a local map of the previous sweeps with KISS-ICP's point-to-
 point ICP (Vizzo et al., RA-L 2023; the C++ core of PyPI ``kiss-icp``, used through its
 registration and voxel-map bindings, not its full pipeline, so that the moving points can be
-kept out of the map). The velocity of the IMU at each sweep stamp is
+found against earlier sweeps). The velocity of the IMU at each sweep stamp is
 the slope of a least-squares line through the positions of the neighbouring sweeps (a short
 smoothing window: one registration is a centimetre-level pose, a finite difference of two of
 them is a noisy velocity), expressed in the IMU frame like a TwistStamped would be.
 
 Moving points: after registration, a point of the sweep farther than ``moving_threshold_m``
 (growing with range) from every point of an earlier sweep (a few sweeps back, seen from
-nearby; both in the odometry frame) has moved (or was hidden before): it is left out of the
-map, and reported per input point so that the flow front-end can drop it from the merged
-sweeps.
+nearby; both in the odometry frame) has moved (or was hidden before): it is reported per
+input point so that the flow front-end can drop it from the merged sweeps. The map keeps every
+point: the small robust kernel already discounts the movers, and a map without them lost
+structure (a larger speed error on drive 0052).
 
 Frames: ``T_odom_lidar`` maps LiDAR points into the odometry frame (the first sweep's LiDAR
 frame); velocities are of the IMU origin, in the IMU frame at the stamp.
@@ -47,25 +48,26 @@ class OdometryConfig:
         voxel_size_m: Map voxel (KISS-ICP's ``voxel_size``): the map keeps points
             ``voxel_size_m / 2`` apart (KISS-ICP's default).
         source_voxel_m: The registration uses one point per cell of this size (KISS-ICP:
-            1.5 voxel_size_m; 2.5 halves the registration time on drive 0052 at the same
-            speed error: 0.060 vs 0.068 m/s rms).
+            1.5 voxel_size_m = 0.75 m; larger cells cost proportionally less, and on drive
+            0052 2.0 m gave about the speed error of 0.75 m at half the time; ``bench flow``
+            times the default).
         min_range_m: Points nearer to the LiDAR are dropped (the vehicle itself), m.
         max_range_m: Points farther are dropped, m.
         kernel_m: Scale of the robust (Geman-McClure) kernel; correspondences are sought
             within three times this, m. Small: the registration trusts only close matches,
-            so that slowly moving traffic cannot pull it (drive 0052: 0.5 m gave speeds 8 %
-            short, 0.1 m 1 %; ``sparse-enhance flow-eval --egomotion-report``).
+            so that slowly moving traffic cannot pull it (with KISS-ICP's adaptive kernel,
+            about 0.5 m here, drive 0052's speeds came out several per cent short).
         moving_threshold_m: A point farther than this (plus ``moving_range_slope`` times its
-            range) from the previous sweep's static points after registration counts as
+            range) from an earlier sweep's points after registration counts as
             moving, m (above the map's point spacing).
         moving_range_slope: Growth of the moving threshold with range: the beams spread
             (HDL-64: 0.4 deg between rings, 7 mm per m), m per m.
-        moving_lag: Moving points are found against the static points of the sweep this many
+        moving_lag: Moving points are found against the points of the sweep this many
             sweeps back (or the oldest of the track): slow traffic moves too little between
             two sweeps to tell (drive 0052: 0.2 m a sweep).
         moving_max_baseline_m: ... but never one whose origin is farther than this from the
-            current one (the latest is used then): a long baseline shows much the older sweep
-            could not see (a synthetic drive at 11.6 m/s: a third of the points).
+            current one (the latest is used then): a long baseline shows much that the older
+            sweep could not see, which would count as moving.
         window: Sweeps in the least-squares velocity fit (centred on the sweep once the
             newer sweeps are there; until then the ``window`` newest).
         max_interval_ns: Sweeps further apart than this start a new track (map cleared).
@@ -74,11 +76,12 @@ class OdometryConfig:
         max_speed_m_s: Velocities above this are implausible and not emitted, m/s.
         min_points: Sweeps with fewer usable points are not registered.
         second_pass: Register again without the moving points (off: the robust kernel
-            already discounts them; drive 0052 gave the same speed error for twice the time).
+            already discounts them; on drive 0052 it did not lower the speed error, for twice
+            the registration time).
     """
 
     voxel_size_m: float = field(default=0.5, metadata=_meta('map voxel (m)', 0.05, 5.0))
-    source_voxel_m: float = field(default=1.25, metadata=_meta(
+    source_voxel_m: float = field(default=2.0, metadata=_meta(
         'registration point spacing (m)', 0.05, 10.0))
     min_range_m: float = field(default=3.0, metadata=_meta('nearest point (m)', 0.0, 50.0))
     max_range_m: float = field(default=80.0, metadata=_meta('farthest point (m)', 1.0, 500.0))
@@ -209,7 +212,7 @@ class LidarOdometry:
 
     def _residuals(self, points_odom: np.ndarray, range_m: np.ndarray, origin: np.ndarray
                    ) -> np.ndarray:
-        """Distance to the previous static sweep over the moving threshold at that range."""
+        """Return the distance to an earlier sweep over the moving threshold at that range."""
         if not self._trees:
             return np.zeros(len(points_odom))
         threshold = self.config.moving_threshold_m + self.config.moving_range_slope * range_m
@@ -272,7 +275,6 @@ class LidarOdometry:
             T = np.eye(4) if not self._poses else self._poses[-1][1]
             self.counters['tracks'] += 1
             status = 'first'
-            static_frame = frame
         else:
             guess = self._prediction(stamp_ns)
             if len(self._poses) < 2:
@@ -296,14 +298,13 @@ class LidarOdometry:
             frame_res = self._residuals(frame @ T[:3, :3].T + T[:3, 3],
                                         np.linalg.norm(frame, axis=1), T[:3, 3])
             static = frame_res < 1.0
-            static_frame = frame[static]
             moving_keys = _voxel_keys(frame[~static], 0.5 * voxel)
             if len(moving_keys):
                 moving[np.flatnonzero(usable)] = np.isin(_voxel_keys(points, 0.5 * voxel),
                                                          moving_keys)
-        self._map._update(self._kp._Vector3dVector(static_frame), T)
+        self._map._update(self._kp._Vector3dVector(frame), T)
         # Later sweeps are compared with all of this one's points: leaving its moving points
-        # out would let every miss grow into more (a synthetic drive: 57 % after 2 s).
+        # out would let every false detection grow into more, sweep after sweep.
         self._trees.append((T[:3, 3].copy(), cKDTree(frame @ T[:3, :3].T + T[:3, 3])))
         self._poses.append((stamp_ns, T))
         self.counters['registered'] += 1

@@ -82,6 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='KITTI-layout drive (default: the real sample drive in ../shared)')
     parser.add_argument('--frames', type=int, default=None,
                         help='convert only the first N frames of the drive (default all)')
+    parser.add_argument('--velocity', choices=('on', 'off'), default='on',
+                        help="off: do not play the bag's velocity topic (Image + PointCloud2 + "
+                        'Imu only: the node takes its velocity from LiDAR odometry)')
     parser.add_argument('--publisher-profile', choices=('on', 'off'), default='on',
                         help='the shipped Fast DDS profile on the playing side too (default on;'
                              ' off: Fast DDS defaults there, as a driver without it; the node '
@@ -329,7 +332,8 @@ def _play(graph: _Graph, messages: list, period_ns: int, rate_hz: float,
 
 def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
                mode: 'str | None' = None, frames: 'int | None' = None,
-               node_timeout: float = 180.0, publisher_profile: bool = True) -> dict[str, Any]:
+               node_timeout: float = 180.0, publisher_profile: bool = True,
+               velocity: bool = True) -> dict[str, Any]:
     """Run the node for one task and measure it (see the module docstring).
 
     Args:
@@ -342,6 +346,7 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         node_timeout: Seconds to wait for the node to come up.
         publisher_profile: Whether this (the playing) process uses the shipped Fast DDS
             profile; Fast DDS reads it once per process, so keep it the same for every call.
+        velocity: Whether the bag's velocity topic is played (off: LiDAR odometry).
 
     Returns:
         JSON-ready results.
@@ -364,7 +369,8 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         raise ConfigError(f'--seconds and --rate must be > 0, got {seconds}, {rate_hz}')
     image_topic = f'/kitti/camera_color_left/image_{task}_input'
     out_topic = enhanced_topic(image_topic, task)
-    topics = [image_topic, f'{image_topic}/camera_info', *_SENSORS]
+    topics = [image_topic, f'{image_topic}/camera_info',
+              *(t for t in _SENSORS if velocity or not t.endswith('/gps/vel'))]
     load_before = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix='bench_node_') as tmp:
         bag = Path(tmp) / 'drive_bag'
@@ -423,6 +429,8 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
     result.update({'drive': str(drive_dir), 'drive_frames': sum(
         m[1] == image_topic for m in messages), 'frame_period_ms': period_ns / 1e6,
         'rate_hz': rate_hz, 'seconds': seconds, 'publisher_profile': publisher_profile,
+        'velocity_topic': velocity,
+        'velocity_source': result['egomotion'].get('velocity_source', ''),
         'load_before': list(load_before),
         'load_after': list(os.getloadavg()), 'cpus': os.cpu_count()})
     return result
@@ -448,6 +456,8 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
                                              'fallback_frames', 'resets']
                    + [f'missing_{s}' for s in _STREAMS] if k in diag}
     return {
+        'egomotion': {k: diag[k] for k in ('velocity_source', 'lidar_odometry',
+                                           'lidar_odometry_failures') if k in diag},
         'task': task, 'mode': mode, 'frames_in': len(sent), 'frames_out': len(pairs),
         'frames_not_returned': len(sent) - len(pairs),
         'out_ratio': len(pairs) / max(len(sent), 1),
@@ -483,7 +493,9 @@ def report_lines(r: dict[str, Any]) -> list[str]:
     node = r['node']
     lines = [f"{r['task']} ({r['mode']}): {r['wall_s']:.0f} s at {r['input_rate_hz']:.2f} Hz "
              f"in, drive of {r['drive_frames']} frames looped, publisher profile "
-             f"{'on' if r['publisher_profile'] else 'off'}; load average "
+             f"{'on' if r['publisher_profile'] else 'off'}, velocity topic "
+             f"{'on' if r.get('velocity_topic', True) else 'off'} (node's velocity source: "
+             f"{r.get('velocity_source') or '?'}); load average "
              f"{r['load_before'][0]:.2f} before, {r['load_after'][0]:.2f} after "
              f"({r['cpus']} CPUs)",
              f"  frames in {r['frames_in']}, out {r['frames_out']} "
@@ -539,7 +551,8 @@ def run(args: argparse.Namespace) -> int:
               flush=True)
         result = bench_task(task, drive, seconds=args.seconds, rate_hz=args.rate,
                             mode=args.mode, frames=args.frames, node_timeout=args.node_timeout,
-                            publisher_profile=args.publisher_profile == 'on')
+                            publisher_profile=args.publisher_profile == 'on',
+                            velocity=args.velocity == 'on')
         results.append(result)
         for line in report_lines(result):
             print(line, flush=True)
