@@ -22,6 +22,7 @@ SUBCOMMANDS = {
     'process': 'sparse_enhance.tools.process',
     'flow-eval': 'sparse_enhance.tools.flow_eval',
     'bench': 'sparse_enhance.tools.bench',
+    'live-eval': 'sparse_enhance.tools.live_eval',
 }
 
 
