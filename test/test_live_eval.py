@@ -200,16 +200,19 @@ def test_live_eval_runs_the_real_node(tiny_drive, tmp_path, capsys, monkeypatch)
                                                        str(1 + os.getpid() % 100)))
     out = tmp_path / 'live.json'
     rc = cli.main(['live-eval', str(tiny_drive), '--task', 'denoise', '--frames', '0:4',
-                   '--rate', '2', '--velocity', 'on', '--json', str(out)])
+                   '--rate', '2', '--velocity', 'on', '--params', 'queue_size:=10',
+                   '--json', str(out)])
     printed = capsys.readouterr().out
     assert rc == 0, printed
     r = json.loads(out.read_text())
     (p,) = r['passes']
     s = p['summary']
-    assert s['frames_in'] == 4 and s['frames_out'] >= 3, printed
+    # A queue that holds every frame: none is dropped however slow the machine.
+    assert s['frames_in'] == 4 and s['frames_out'] == 4, printed
     for key in ('psnr_out', 'psnr_in', 'psnr_classical', 'gain'):
         assert math.isfinite(s[key]), key
     done = [f for f in p['per_frame'] if f['psnr_out'] is not None]
     assert all(f['network'].endswith('.pt') for f in done), p['per_frame']
+    assert all(f['velocity_source'] == 'topic' for f in done), p['per_frame']
     assert p['node']['frames_in'] == '4' and p['node']['dropped_frames'] == '0'
     assert 'mean over' in printed

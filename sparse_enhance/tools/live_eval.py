@@ -52,11 +52,14 @@ SR_SCALE = 4
 NOISE_SIGMA = 25.0
 BLUR_SIGMA = 2.0
 FRAME_PERIOD_NS = 100_000_000
-#: fastNlMeansDenoisingColoredMulti: h (luminance), hColor, template and search windows.
-NLM_PARAMS = {'h': 10.0, 'hColor': 10.0, 'templateWindowSize': 7, 'searchWindowSize': 21}
-#: Unsharp masking ``x + amount (x - G_sigma * x)``, chosen on training frames (docs/results.md).
-UNSHARP_AMOUNT = 1.5
-UNSHARP_SIGMA = 2.0
+#: fastNlMeansDenoisingColoredMulti: h = hColor, template and search windows. h is the best of
+#: 8, 10, 12, 15, 18, 21, 25, 30 on training frames 2, 5, 8 of drive 0052 at sigma 25 (21: 25.44
+#: dB, 18: 25.41, 12: 22.80, 10: 22.18; docs/results.md).
+NLM_PARAMS = {'h': 21.0, 'hColor': 21.0, 'templateWindowSize': 7, 'searchWindowSize': 21}
+#: Unsharp masking ``x + amount (x - G_sigma * x)``: the best of a grid (sigma 1 to 3 px, amount
+#: 0.5 to 10) on training frames 0-9 of drive 0052 blurred with sigma 2 (27.24 dB, input 24.29).
+UNSHARP_AMOUNT = 8.0
+UNSHARP_SIGMA = 1.0
 _NS = 1_000_000_000
 _TOPIC = '/live_eval'
 _FRAME_CAMERA = 'camera_color_left'
