@@ -859,6 +859,10 @@ class Enhancer:
         imu_ok = imu_last is not None and imu_last >= end_ns - tol
         pts_ok = pts_last is not None and (self.sync['points'].nearest(stamp_ns, tol) is not None
                                            or pts_last > stamp_ns + tol)
+        if pts_ok and getattr(self._front, 'velocity_in_use', '') == 'lidar':
+            # The velocity comes from the sweeps: the ego-motion to the last temporal frame
+            # needs the sweep there registered.
+            pts_ok = pts_last >= end_ns - tol
         return imu_ok and pts_ok
 
     def poll(self, *, force: bool = False, timeout_s: 'float | None' = None) -> list[Enhanced]:

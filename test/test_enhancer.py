@@ -484,6 +484,25 @@ def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
     assert status['velocities'] >= 4
 
 
+def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_drive_dir):
+    from sparse_enhance.bag import oxts_to_imu_sample
+    from sparse_enhance.data.kitti import KittiDrive
+    from sparse_enhance.enhancer import load_camera_model
+    drive = KittiDrive(kitti_drive_dir)
+    enh = Enhancer(EnhancerConfig.for_task('denoise'), load_camera_model('kitti:2011_09_26'),
+                   net=RecordingNet())
+    outs = []
+    for i in range(5):
+        # Each image comes before its own sweep (a camera faster on the wire than the LiDAR).
+        sample = oxts_to_imu_sample(drive.oxts(i), int(drive.oxts_stamps_ns[i]))
+        enh.add_imu(sample.stamp_ns, sample.angular_velocity, sample.linear_acceleration)
+        enh.add_frame(int(drive.camera_stamps_ns[i]), drive.image(i))
+        outs += enh.poll()
+        enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
+        outs += enh.poll()
+    assert [o.fallback for o in outs[1:4]] == ['', '', ''], [o.reason for o in outs]
+
+
 def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
     from sparse_enhance.data.kitti import KittiDrive
     from sparse_enhance.enhancer import load_camera_model
