@@ -852,6 +852,14 @@ class Enhancer:
         nxt = frames[i + 1] if i + 1 < len(frames) else None
         return [prev, nxt], nxt is not None
 
+    def _velocity_from_lidar(self) -> bool:
+        """Whether the ego-motion's velocity comes from LiDAR odometry (now, or once built)."""
+        if self._front is not None:
+            return getattr(self._front, 'velocity_in_use', '') == 'lidar'
+        if self.config.velocity_source == 'lidar':
+            return True
+        return self.config.velocity_source == 'auto' and self.sync['velocity'].latest_stamp is None
+
     def _data_ready(self, stamp_ns: int, end_ns: int) -> bool:
         tol = int(self.config.sync_tolerance * _NS)
         imu_last = self.sync['imu'].latest_stamp
@@ -859,7 +867,7 @@ class Enhancer:
         imu_ok = imu_last is not None and imu_last >= end_ns - tol
         pts_ok = pts_last is not None and (self.sync['points'].nearest(stamp_ns, tol) is not None
                                            or pts_last > stamp_ns + tol)
-        if pts_ok and getattr(self._front, 'velocity_in_use', '') == 'lidar':
+        if pts_ok and self._velocity_from_lidar():
             # The velocity comes from the sweeps: the ego-motion to the last temporal frame
             # needs the sweep there registered.
             pts_ok = pts_last >= end_ns - tol

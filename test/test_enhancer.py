@@ -500,7 +500,8 @@ def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_d
         outs += enh.poll()
         enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
         outs += enh.poll()
-    assert [o.fallback for o in outs[1:4]] == ['', '', ''], [o.reason for o in outs]
+    # Frame 0 (no t-1) too: its ego-motion to t+1 needs the velocity of sweeps 0 and 1.
+    assert [o.fallback for o in outs[:4]] == ['', '', '', ''], [o.reason for o in outs]
 
 
 def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
