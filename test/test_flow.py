@@ -140,3 +140,24 @@ def test_flow_confidence_combines_and_masks():
     np.testing.assert_allclose(flow_confidence(valid=valid), valid.astype(np.float32))
     with pytest.raises(ValueError, match='at least one'):
         flow_confidence()
+
+
+def test_point_flow_matches_depth_flow():
+    """The fast Eq. 1 kernel gives the reference's flow and validity (float32 rounding)."""
+    from sparse_enhance.core.flow import point_flow
+    rng = np.random.default_rng(3)
+    points, uv = _random_points(rng, 2000)
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(0.01, -0.02, 0.03)
+    T[:3, 3] = [0.3, -0.1, 1.5]
+    rows = np.concatenate([points.T, uv.T]).astype(np.float32)
+    out = np.full((2000, 2), np.nan, np.float32)
+    valid = point_flow(rows, T, K, SIZE, 0.1, out)
+    ref, ref_valid = depth_flow(points.astype(np.float32), T, K, SIZE, min_depth_m=0.1)
+    assert 100 < valid.sum() < 2000
+    # Validity may differ within rounding of frame k's border only.
+    assert np.count_nonzero(valid != ref_valid) <= 2
+    both = valid & ref_valid
+    np.testing.assert_allclose(out[both], ref[both], atol=2e-3)
+    np.testing.assert_array_equal(out[~valid], 0.0)
+    assert not np.signbit(out[~valid]).any()

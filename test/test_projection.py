@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from sparse_enhance.core.projection import (cull_to_frustum, depth_keys, MAX_POINTS,
-                                            project_points, transform_rows, zbuffer)
+from sparse_enhance.core.projection import (cull_to_frustum, depth_keys, MAX_POINTS, pixel_of,
+                                            project_points, project_rows, transform_rows,
+                                            zbuffer)
 from sparse_enhance.errors import ConfigError
 
 K = np.array([[100.0, 0.0, 20.0], [0.0, 100.0, 10.0], [0.0, 0.0, 1.0]])
@@ -61,3 +62,28 @@ def test_transform_rows_matches_matrix_product():
     points = rng.normal(size=(50, 3)).astype(np.float32)
     expected = points @ T[:3, :3].T + T[:3, 3]
     np.testing.assert_allclose(transform_rows(T, points.T).T, expected, atol=1e-5)
+
+
+def test_project_rows_matches_project_points():
+    """The fast kernel keeps the reference's points, at float32 rounding of (u, v)."""
+    rng = np.random.default_rng(0)
+    points = np.stack([rng.uniform(-8, 8, 3000), rng.uniform(-3, 3, 3000),
+                       rng.uniform(-5, 40, 3000)], axis=1).astype(np.float32)
+    points[::97] = np.nan
+    sweep = (np.arange(3000) % 5).astype(np.int16)
+    out = project_rows(points.T, sweep, K, SIZE, min_depth_m=0.5)
+    uv, depth, index = project_points(points, K, SIZE, min_depth_m=0.5)
+    # Points within float32 rounding of the image border may go either way.
+    near = np.abs(np.concatenate([uv - -0.5, uv - (np.array(SIZE) - 0.5)], axis=1)).min(1)
+    assert abs(out.rows.shape[1] - len(index)) <= np.count_nonzero(near < 1e-3)
+    assert out.rows.shape[1] > 100
+    same = np.flatnonzero(near >= 1e-3)
+    # Every reference point away from the border is among the fast path's (no KeyError).
+    fast = dict(zip(map(tuple, out.rows[:3].T.tolist()), range(out.rows.shape[1])))
+    at = np.array([fast[tuple(points[i].tolist())] for i in index[same]])
+    np.testing.assert_allclose(out.rows[3:5, at].T, uv[same], atol=1e-3)
+    np.testing.assert_array_equal(out.rows[2, at], depth[same])
+    np.testing.assert_array_equal(out.sweep_id[at], sweep[index[same]])
+    col, row = pixel_of(out.rows[3:5].T, SIZE)
+    np.testing.assert_array_equal(out.col, col)
+    np.testing.assert_array_equal(out.row, row)

@@ -71,3 +71,58 @@ def test_backward_warp_bilinear_half_pixel():
     warped, mask = backward_warp(image, flow, valid)
     np.testing.assert_allclose(warped[1:, :11], image[1:, :11] + 5.0, atol=0.01)
     assert not mask[0].any() and not warped[0].any()
+
+
+def _reference_winners(col, row, depth, block, size):
+    """The plain blocked z-buffer: float64 keys scattered by np.minimum.at, cv2.erode."""
+    import cv2
+    from sparse_enhance.core.projection import decode_index, depth_keys, key_image
+    width, height = size
+    keys = key_image(col, row, depth_keys(depth), width, height)
+    blocked = cv2.erode(keys, np.ones((block, block), np.uint8))
+    return (np.minimum(decode_index(blocked), len(depth)),
+            np.minimum(decode_index(keys), len(depth)))
+
+
+@pytest.mark.parametrize('block', [1, 3, 7])
+def test_winners_kernel_matches_the_plain_blocked_zbuffer(block):
+    from sparse_enhance.core.warp import winners_from_pixels
+    rng = np.random.default_rng(block)
+    size = (40, 30)
+    n = 300
+    col = rng.integers(0, 40, n).astype(np.int32)
+    row = rng.integers(8, 25, n).astype(np.int32)
+    depth = rng.choice([2.0, 2.0004, 5.0, 9.5], n).astype(np.float32)   # ties on depth_mm
+    blocked, single = winners_from_pixels(col, row, depth, block, size, single=True)
+    ref_blocked, ref_single = _reference_winners(col, row, depth, block, size)
+    np.testing.assert_array_equal(blocked.expand(blocked.index, n), ref_blocked)
+    np.testing.assert_array_equal(single.expand(single.index, n), ref_single)
+    assert (ref_blocked < n).any() and (ref_blocked == n).any()
+
+
+def test_warp_frame_matches_warp_blocks_and_cv2_remap():
+    import cv2
+    from sparse_enhance.core.warp import warp_frame
+    rng = np.random.default_rng(5)
+    width, height = 50, 32
+    uv = np.stack([rng.uniform(-0.5, width - 0.5, 400), rng.uniform(10, 25, 400)], 1)
+    uv = uv.astype(np.float32)
+    flows = rng.uniform(-4, 4, (400, 2)).astype(np.float32)
+    ok = rng.random(400) < 0.8
+    flows[~ok] = 0.0
+    depth = rng.uniform(1, 20, 400).astype(np.float32)
+    image = rng.integers(0, 256, (height, width, 4), np.uint8)
+    winners = block_winners(uv, depth, 3, (width, height))
+    flow = np.empty((height, width, 2), np.float32)
+    valid = np.empty((height, width), bool)
+    warped = warp_frame(winners, np.concatenate([flows, [[0, 0]]]).astype(np.float32),
+                        np.concatenate([ok, [False]]), image, flow, valid)
+    ref_flow, covered, _ = warp_blocks(uv, flows, depth, 3, (width, height))
+    np.testing.assert_array_equal(flow, ref_flow)
+    np.testing.assert_array_equal(valid, winners.gather(np.concatenate([ok, [False]])[:-1],
+                                                        empty=False))
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)
+    ref = cv2.remap(image, grid + ref_flow, None, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_array_equal(warped, ref)
+    assert covered.any() and not covered.all() and valid.any()

@@ -10,9 +10,13 @@ Eq. 1 assumes a static scene; moving objects get wrong flows. Two cues flag them
   it was; a static surface registers onto itself.
 * :func:`photometric_confidence` (image): the warped frame k against frame t at a coarse
   scale, where noise, blur and low resolution matter little.
+
+:func:`point_flow` is the runtime's Eq. 1 (a numba kernel on the rows the front-end projects);
+:func:`depth_flow` is its plain reference.
 """
 
 import cv2
+import numba
 import numpy as np
 
 
@@ -55,6 +59,58 @@ def depth_flow(points_cam_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
         valid &= (uk >= -0.5) & (uk < width - 0.5) & (vk >= -0.5) & (vk < height - 0.5)
     flow[~valid] = 0.0
     return flow, valid
+
+
+def point_flow(rows: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
+               size: tuple[int, int], min_depth_m: float, out: np.ndarray) -> np.ndarray:
+    """Eq. 1 for points whose projection (u, v) in frame t is known (fast, float32).
+
+    The plain reference is :func:`depth_flow`; this computes the same flow in float32,
+    ``q = R P + t`` row by row, ``u_k = (q_x * (1 / max(q_z, min_depth_m))) * fx + cx`` and
+    the flow ``u_k - u``, likewise for v.
+
+    Args:
+        rows: (5, M) float32 rows x, y, z (camera frame t, m) and u, v (pixel coordinates in
+            frame t), e.g. :attr:`~sparse_enhance.core.projection.ProjectedPoints.rows`.
+        T_camk_camt: (4, 4) float64 camera k <- camera t.
+        K: (3, 3) float64 intrinsics.
+        size: (width, height) of frame k.
+        min_depth_m: Points nearer than this to camera k are invalid.
+        out: (M, 2) C-contiguous float32 receiving the flow (dx, dy), 0 where invalid.
+
+    Returns:
+        (M,) bool validity: in front of camera k and inside its image.
+    """
+    R = np.ascontiguousarray(T_camk_camt[:3, :3], np.float32)
+    t = np.ascontiguousarray(T_camk_camt[:3, 3], np.float32)
+    width, height = size
+    valid = np.empty(rows.shape[1], np.bool_)
+    f32 = np.float32
+    _point_flow_kernel(rows, R, t, f32(K[0, 0]), f32(K[1, 1]), f32(K[0, 2]), f32(K[1, 2]),
+                       f32(min_depth_m), f32(width - 0.5), f32(height - 0.5), out, valid)
+    return valid
+
+
+@numba.njit(cache=True, nogil=True)
+def _point_flow_kernel(rows, R, t, fx, fy, cx, cy, min_z, u_end, v_end, out,
+                       valid):  # pragma: no cover (compiled)
+    zero, one, half = np.float32(0.0), np.float32(1.0), np.float32(0.5)
+    for i in range(rows.shape[1]):
+        x, y, z = rows[0, i], rows[1, i], rows[2, i]
+        qz = x * R[2, 0] + y * R[2, 1] + z * R[2, 2] + t[2]
+        ok = qz > min_z
+        # Invalid points get a finite stand-in depth (their flow is zeroed below); NaN stays.
+        if qz < min_z:
+            qz = min_z
+        inv_z = one / qz
+        uk = (x * R[0, 0] + y * R[0, 1] + z * R[0, 2] + t[0]) * inv_z * fx + cx
+        vk = (x * R[1, 0] + y * R[1, 1] + z * R[1, 2] + t[1]) * inv_z * fy + cy
+        ok = ok and uk >= -half and uk < u_end and vk >= -half and vk < v_end
+        # Multiply by the mask, then + 0 turns -0.0 into 0.0 (as the reference's zeros).
+        keep = one if ok else zero
+        out[i, 0] = (uk - rows[3, i]) * keep + zero
+        out[i, 1] = (vk - rows[4, i]) * keep + zero
+        valid[i] = ok
 
 
 def sweep_confidence(uv: np.ndarray, depth: np.ndarray, sweep_id: np.ndarray,

@@ -15,7 +15,6 @@ parameters from its fields (``metadata``: description, and range or choices).
 
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
-import threading
 import time
 from typing import Sequence
 
@@ -23,12 +22,13 @@ import cv2
 import numpy as np
 
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
-                                      sweep_confidence)
+                                      point_flow, sweep_confidence)
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
                                      invert_transform, VELOCITY_MODELS)
 from sparse_enhance.core.odometry import LidarOdometry, OdometryConfig
+from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
-from sparse_enhance.core.warp import MAX_BLOCK, winners_from_pixels
+from sparse_enhance.core.warp import MAX_BLOCK, warp_frame, winners_from_pixels
 from sparse_enhance.errors import ConfigError, EgoMotionError
 
 FRONTEND_MODES = ('centered', 'causal')
@@ -159,8 +159,7 @@ class FlowResult:
             frame k unwarped (the flow there is 0), so mask it with ``valid``. None when no
             image was given.
 
-    ``flow``, ``valid``, ``confidence``, ``depth`` and ``warped`` may be strided views (of
-    one packed per-pixel gather, of an RGBA warp); ``np.ascontiguousarray`` them where a
+    ``warped`` may be a strided view (of an RGBA warp); ``np.ascontiguousarray`` it where a
     contiguous array is needed.
     """
 
@@ -225,11 +224,6 @@ class FlowFrontEnd:
         self._num_sweeps = config.num_sweeps
         self._block = config.block_size
         self._sources: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        width, height = self.size
-        self._grid = np.empty((height, width, 2), np.float32)
-        self._grid[..., 0] = np.arange(width, dtype=np.float32)[None, :]
-        self._grid[..., 1] = np.arange(height, dtype=np.float32)[:, None]
-        self._map_buffers: dict[int, np.ndarray] = {}
         self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
                       if config.threads > 1 else None)
         self.odometry: 'LidarOdometry | None' = None
@@ -379,63 +373,46 @@ class FlowFrontEnd:
         t_poses = clock()
         merged = self.merged(stamp_t_ns)
         t_merged = clock()
-        x, y, z, u, v, sweep_id = self._project(merged)
-        count = len(z)
-        col = (u + 0.5).astype(np.int32)   # u >= -0.5, so truncation is the floor
-        row = (v + 0.5).astype(np.int32)
-        winners, single = winners_from_pixels(col, row, z, self._block, self.size,
+        points = project_rows(merged.points_cam, merged.sweep_id, self.K, self.size,
+                              min_depth_m=cfg.min_depth_m)
+        count = points.rows.shape[1]
+        winners, single = winners_from_pixels(points.col, points.row, points.rows[2],
+                                              self._block, self.size,
                                               single=cfg.sparse_depth)
-        row0, row1 = winners.row0, winners.row0 + winners.index.shape[0]
         n_k = len(neighbours)
-        # Per point: the flow to each k (one complex64 (dx, dy) each, gathered contiguously:
-        # remap wants a contiguous map) and a packed item (depth, valid_k as float32 = the
-        # cue-free confidence, valid_k as bytes). One extra row for the empty pixels.
+        # Per point: the flow to each k and its validity, with one extra empty row (the
+        # pixels no block covers).
         flow_tables = np.zeros((n_k, count + 1, 2), np.float32)
-        layout = _PackedLayout(n_k)
-        table = np.zeros((count + 1, layout.row_bytes), np.uint8)
-        floats = table[:, :layout.float_bytes].view(np.float32)
-        floats[:count, 0] = z
+        valid_tables = np.zeros((n_k, count + 1), np.bool_)
         for k, T in enumerate(poses):
-            valid_k = _point_flow(x, y, z, u, v, T, self.K, self.size, cfg.min_depth_m,
-                                  flow_tables[k, :count])
-            floats[:count, 1 + k] = valid_k
-            table[:count, layout.valid_at + k] = valid_k
-        packed = np.empty((height, width, layout.row_bytes), np.uint8)
+            valid_tables[k, :count] = point_flow(points.rows, T, self.K, self.size,
+                                                 cfg.min_depth_m, flow_tables[k, :count])
         flows = [np.empty((height, width, 2), np.float32) for _ in range(n_k)]
-        # Only the rows outside the band need zeros (the band is written by the gathers).
-        for array in [packed] + flows:
-            array[:row0] = 0
-            array[row1:] = 0
-        if row1 > row0:
-            np.take(table, winners.index, axis=0, mode='clip', out=packed[row0:row1])
+        valids = [np.empty((height, width), np.bool_) for _ in range(n_k)]
         t_projected = clock()
-        gather_s, remap_s = [0.0] * n_k, [0.0] * n_k   # per k: each thread writes its own
+        remap_s = [0.0] * n_k   # per k: each thread writes its own
 
         def gather_and_warp(k: int) -> 'np.ndarray | None':
             t0 = clock()
-            if row1 > row0:
-                np.take(flow_tables[k].view(np.complex64)[:, 0], winners.index, mode='clip',
-                        out=flows[k][row0:row1].view(np.complex64)[..., 0])
-            t1 = clock()
-            gather_s[k] = t1 - t0
             stamp_k, image_k = neighbours[k]
-            if image_k is None:
-                return None
-            warped = self._warp(self._source(stamp_k, image_k), flows[k], row0, row1)
-            remap_s[k] = clock() - t1
+            source = self._source(stamp_k, image_k) if image_k is not None else None
+            warped = warp_frame(winners, flow_tables[k], valid_tables[k], source, flows[k],
+                                valids[k])
+            remap_s[k] = clock() - t0
             return warped
 
-        # np.take and cv2.remap release the GIL: the temporal frames overlap.
+        # The kernels release the GIL: the temporal frames overlap.
         if self._pool is not None and n_k > 1:
             warps = list(self._pool.map(gather_and_warp, range(n_k)))
         else:
             warps = [gather_and_warp(k) for k in range(n_k)]
         t_warped = clock()
-        depth = packed[..., 0:4].view(np.float32)[..., 0]
+        depth = winners.gather(points.rows[2])
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
             geometric = sweep_confidence(
-                np.stack([u, v], axis=1), z, sweep_id, merged.reference, self.size,
+                points.rows[3:5].T, points.rows[2], points.sweep_id, merged.reference,
+                self.size,
                 cell=cfg.confidence_cell, rel_tol=cfg.confidence_rel_tol,
                 abs_tol_m=cfg.confidence_abs_tol_m)
         gray_t = None
@@ -443,10 +420,7 @@ class FlowFrontEnd:
             gray_t = gray_float(self._source(stamp_t_ns, image_t))   # once for every k
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
-            flow, warped_source = flows[k], warps[k]
-            valid = packed[..., layout.valid_at + k].view(np.bool_)
-            at = 4 * (1 + k)
-            plain = packed[..., at:at + 4].view(np.float32)[..., 0]
+            flow, valid, warped_source = flows[k], valids[k], warps[k]
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
@@ -457,53 +431,22 @@ class FlowFrontEnd:
                                                      scale=cfg.photometric_scale,
                                                      sigma=cfg.photometric_sigma)
             if geometric is None and photometric is None:
-                confidence = plain      # valid as float32, gathered with it
+                confidence = valid.view(np.uint8).astype(np.float32)
             else:
                 # The photometric cue is already 0 where invalid: no second mask pass.
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,
                                              valid=valid if photometric is None else None)
             results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
         t_confidence = clock()
-        sparse = single.gather(z) if single is not None else None
+        sparse = single.gather(points.rows[2]) if single is not None else None
         self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
         t_end = clock()
-        warp_s = t_warped - t_projected
-        # The gathers and warps of the temporal frames may overlap in threads: split the
-        # section's wall time in the proportion of their own times.
-        busy = sum(gather_s) + sum(remap_s)
-        remap = warp_s * sum(remap_s) / busy if busy > 0 else 0.0
         self.last_timings_ms = {
             'egomotion': (t_poses - t_start) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
-            'projection_flow': (t_projected - t_merged + warp_s - remap
-                                + t_end - t_confidence) * 1e3,
-            'remap': remap * 1e3, 'confidence': (t_confidence - t_warped) * 1e3}
+            'projection_flow': (t_projected - t_merged + t_end - t_confidence) * 1e3,
+            'remap': (t_warped - t_projected) * 1e3,
+            'confidence': (t_confidence - t_warped) * 1e3}
         return FrameFlows(int(stamp_t_ns), results, sparse, count, merged.stamps_ns)
-
-    def _project(self, merged: MergedSweeps) -> tuple[np.ndarray, ...]:
-        """Project the merged points; keep those inside the image (rows x, y, z, u, v, id)."""
-        x, y, z = merged.points_cam
-        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-        width, height = self.size
-        # x, y, z, u, v and the sweep id as rows of one array: one compaction for all six.
-        rows = np.empty((6, len(z)), np.float32)
-        rows[:3] = merged.points_cam
-        u, v = rows[3], rows[4]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            inv_z = np.float32(1.0) / z
-            np.multiply(x, inv_z, out=u)
-            u *= np.float32(fx)
-            u += np.float32(cx)
-            np.multiply(y, inv_z, out=v)
-            v *= np.float32(fy)
-            v += np.float32(cy)
-            keep = z > self.config.min_depth_m
-            keep &= u >= -0.5
-            keep &= u < width - 0.5
-            keep &= v >= -0.5
-            keep &= v < height - 0.5
-        rows[5] = merged.sweep_id      # small ints: exact in float32
-        x, y, z, u, v, sweep_id = np.compress(keep, rows, axis=1)
-        return (x, y, z, u, v, sweep_id.astype(np.int16))
 
     def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
         """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""
@@ -522,93 +465,6 @@ class FlowFrontEnd:
         if len(self._sources) > keep:
             for stamp in sorted(self._sources, key=lambda s: abs(s - stamp_t_ns))[keep:]:
                 del self._sources[stamp]
-
-    def _warp(self, source: np.ndarray, flow: np.ndarray, row0: int, row1: int) -> np.ndarray:
-        """Backward-warp ``source`` with ``flow`` on rows [row0, row1); identity elsewhere."""
-        out = np.empty_like(source)
-        out[:row0] = source[:row0]
-        out[row1:] = source[row1:]
-        if row1 > row0:
-            grid = self._grid[row0:row1]
-            # The sampling map is scratch: one buffer per thread, reused across calls.
-            buffer = self._map_buffers.get(threading.get_ident())
-            if buffer is None:
-                buffer = self._map_buffers.setdefault(threading.get_ident(),
-                                                      np.empty_like(self._grid))
-            sample = buffer[:row1 - row0]
-            np.add(grid, flow[row0:row1], out=sample)
-            cv2.remap(source, sample, None, cv2.INTER_LINEAR, dst=out[row0:row1],
-                      borderMode=cv2.BORDER_REPLICATE)
-        return out
-
-
-class _PackedLayout:
-    """Byte layout of the per-point (and per-pixel) packed item for n temporal frames.
-
-    float32 words: depth at 0; valid_k as float32 (the cue-free confidence) at 1 + k; then
-    valid_k as bytes; padded to a multiple of 8 bytes.
-    """
-
-    def __init__(self, n: int) -> None:
-        self.float_bytes = 4 * (n + 1)
-        self.valid_at = self.float_bytes
-        self.row_bytes = -(-(self.float_bytes + n) // 8) * 8
-
-
-def _point_flow(x: np.ndarray, y: np.ndarray, z: np.ndarray, u: np.ndarray, v: np.ndarray,
-                T: np.ndarray, K: np.ndarray, size: tuple[int, int], min_depth_m: float,
-                out: np.ndarray) -> np.ndarray:
-    """Apply Eq. 1 to rows of points whose projection (u, v) in frame t is known.
-
-    Args:
-        x: (M,) float32 camera-t x of the points, m (y, z likewise).
-        y: (M,) float32.
-        z: (M,) float32.
-        u: (M,) float32 column of the points in frame t (v: row).
-        v: (M,) float32.
-        T: (4, 4) float64 ``T_camk_camt``.
-        K: (3, 3) float64 intrinsics.
-        size: (width, height).
-        min_depth_m: Points nearer than this in frame k are invalid.
-        out: (M, 2) float32 (may be strided) receiving the flow (dx, dy), 0 where invalid.
-
-    Returns:
-        (M,) bool validity: in front of camera k and inside its image.
-    """
-    R = T[:3, :3].astype(np.float32)
-    t = T[:3, 3].astype(np.float32)
-    width, height = size
-    tmp = np.empty_like(x)
-
-    def row(i: int, dst: np.ndarray) -> np.ndarray:
-        np.multiply(x, R[i, 0], out=dst)
-        dst += np.multiply(y, R[i, 1], out=tmp)
-        dst += np.multiply(z, R[i, 2], out=tmp)
-        dst += t[i]
-        return dst
-
-    qz = row(2, np.empty_like(x))
-    valid = qz > min_depth_m
-    # Invalid points get a finite stand-in depth (their flow is zeroed below): no boolean
-    # indexing, no inf/nan.
-    np.maximum(qz, np.float32(min_depth_m), out=qz)
-    np.divide(np.float32(1.0), qz, out=qz)
-    targets = np.empty((2,) + x.shape, np.float32)
-    for i, (focal, centre, limit, own) in enumerate(((K[0, 0], K[0, 2], width, u),
-                                                     (K[1, 1], K[1, 2], height, v))):
-        target = row(i, targets[i])
-        target *= qz
-        target *= np.float32(focal)
-        target += np.float32(centre)
-        valid &= target >= -0.5
-        valid &= target < limit - 0.5
-        target -= own
-    for i in range(2):
-        # Zero the invalid flows: multiply by the mask, then + 0 turns -0.0 into 0.0.
-        targets[i] *= valid
-        targets[i] += np.float32(0.0)
-        out[:, i] = targets[i]
-    return valid
 
 
 __all__ = ['CONFIDENCE_CUES', 'EgoMotionError', 'FlowFrontEnd', 'FlowResult', 'FrameFlows',

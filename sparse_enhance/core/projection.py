@@ -7,10 +7,16 @@ The z-buffer works on float64 *keys* ``2**52 + round(depth_mm) * 2**INDEX_BITS +
 point_index``: they are exact integers, the smaller key is the nearer point (ties: the lower
 index). The ``2**52`` bias gives every key the same binary exponent, so the integer part is the
 float's mantissa bits and the point index comes back out of a key by masking its bit pattern
-(no float -> int conversion pass). :mod:`sparse_enhance.core.warp` reuses the same keys for the
-blocked fill.
+(no float -> int conversion pass). :mod:`sparse_enhance.core.warp` uses the same ordering (as
+int64 keys) for the blocked fill.
+
+:func:`project_rows` is the runtime's projection (a numba kernel, float32 as the front-end
+computes); :func:`project_points` is its plain float64 reference.
 """
 
+from typing import NamedTuple
+
+import numba
 import numpy as np
 
 from sparse_enhance.errors import ConfigError
@@ -105,6 +111,80 @@ def project_points(points_cam: np.ndarray, K: np.ndarray, size: tuple[int, int],
     uv[:, 0] = u[index]
     uv[:, 1] = v[index]
     return uv, z[index].astype(np.float32), index
+
+
+class ProjectedPoints(NamedTuple):
+    """The merged points that project into the image, as :func:`project_rows` keeps them.
+
+    Attributes:
+        rows: (5, M) float32 rows x, y, z (camera frame, m) and u, v (pixel coordinates).
+        sweep_id: (M,) int16 sweep of each point.
+        col: (M,) int32 pixel column containing (u, v) (row: pixel row).
+        row: (M,) int32.
+    """
+
+    rows: np.ndarray
+    sweep_id: np.ndarray
+    col: np.ndarray
+    row: np.ndarray
+
+
+def project_rows(points_cam: np.ndarray, sweep_id: np.ndarray, K: np.ndarray,
+                 size: tuple[int, int], *, min_depth_m: float) -> ProjectedPoints:
+    """Project camera-frame points stored as rows and keep those inside the image (fast).
+
+    The same pinhole model and pixel convention as :func:`project_points`, in float32:
+    ``u = (x * (1 / z)) * fx + cx`` (each operation rounded to float32), and likewise v.
+
+    Args:
+        points_cam: (3, N) float32 rows x, y, z in the camera frame, m.
+        sweep_id: (N,) int sweep of each point.
+        K: (3, 3) float64 intrinsics (zero skew).
+        size: (width, height) in pixels.
+        min_depth_m: Points nearer than this (or behind the camera) are dropped.
+
+    Returns:
+        The :class:`ProjectedPoints`, in the order of ``points_cam``.
+    """
+    points = np.ascontiguousarray(points_cam, np.float32)
+    ids = np.ascontiguousarray(sweep_id, np.int16)
+    n = points.shape[1]
+    rows = np.empty((5, n), np.float32)
+    ids_out = np.empty(n, np.int16)
+    pixels = np.empty((2, n), np.int32)
+    width, height = size
+    f32 = np.float32
+    m = _project_kernel(points, ids, f32(K[0, 0]), f32(K[1, 1]), f32(K[0, 2]), f32(K[1, 2]),
+                        f32(min_depth_m), f32(width - 0.5), f32(height - 0.5), rows, ids_out,
+                        pixels)
+    return ProjectedPoints(rows[:, :m], ids_out[:m], pixels[0, :m], pixels[1, :m])
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_kernel(points, ids, fx, fy, cx, cy, min_z, u_end, v_end, rows, ids_out,
+                    pixels):  # pragma: no cover (compiled)
+    one, half = np.float32(1.0), np.float32(0.5)
+    m = 0
+    for i in range(points.shape[1]):
+        z = points[2, i]
+        if not z > min_z:
+            continue
+        inv_z = one / z
+        u = points[0, i] * inv_z * fx + cx
+        v = points[1, i] * inv_z * fy + cy
+        if not (u >= -half and u < u_end and v >= -half and v < v_end):
+            continue
+        rows[0, m] = points[0, i]
+        rows[1, m] = points[1, i]
+        rows[2, m] = z
+        rows[3, m] = u
+        rows[4, m] = v
+        ids_out[m] = ids[i]
+        # u >= -0.5, so truncation is the floor.
+        pixels[0, m] = np.int32(u + half)
+        pixels[1, m] = np.int32(v + half)
+        m += 1
+    return m
 
 
 def pixel_of(uv: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:

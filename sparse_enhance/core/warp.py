@@ -2,17 +2,24 @@
 
 Each projected point's flow is copied to its b x b block of pixels; where blocks overlap the
 nearer point wins. This is a z-buffer of depth keys (see
-:mod:`sparse_enhance.core.projection`) followed by a b x b min-filter (``cv2.erode`` on the
-float64 keys): at every pixel it leaves the key, and so the index, of the nearest point whose
-block covers the pixel. Only the band of rows that holds points is processed.
+:mod:`sparse_enhance.core.projection`) followed by a b x b min-filter: at every pixel it leaves
+the key, and so the index, of the nearest point whose block covers the pixel. Only the band of
+rows that holds points is processed.
+
+The runtime's kernels (numba): :func:`winners_from_pixels` (z-buffer and min-filter) and
+:func:`warp_frame` (per-pixel flows and the sampling map, then ``cv2.remap``). Their plain
+references are :func:`~sparse_enhance.core.projection.zbuffer` with ``cv2.erode``,
+:func:`warp_blocks` and :func:`backward_warp`.
 """
 
 from dataclasses import dataclass
+import threading
 
 import cv2
+import numba
 import numpy as np
 
-from sparse_enhance.core.projection import decode_index, depth_keys, key_image, pixel_of
+from sparse_enhance.core.projection import INDEX_BITS, MAX_POINTS, pixel_of
 from sparse_enhance.errors import ConfigError
 
 MAX_BLOCK = 15
@@ -23,9 +30,8 @@ class BlockWinners:
     """Which point each pixel copies its flow from, on a band of rows of the image.
 
     Attributes:
-        index: (rows, W) int64 index of the winning point per pixel of the band; a value
-            >= ``count`` where no block covers the pixel (gathers clip it onto one extra
-            table row).
+        index: (rows, W) int32 index of the winning point per pixel of the band; ``count``
+            where no block covers the pixel (gathers take it from one extra table row).
         row0: First image row of the band.
         count: Number of points M (the index of the empty pixels).
         size: (width, height) of the full image.
@@ -110,6 +116,11 @@ def winners_from_pixels(col: np.ndarray, row: np.ndarray, depth: np.ndarray, blo
                         ) -> tuple[BlockWinners, 'BlockWinners | None']:
     """As :func:`block_winners`, from integer pixels; optionally also the b = 1 winners.
 
+    A numba kernel: the z-buffer of int64 keys ``round(depth_mm) << INDEX_BITS | index``
+    (the order of :func:`~sparse_enhance.core.projection.depth_keys`) on the band of rows
+    that holds the points, then a separable b x b min-filter (what ``cv2.erode`` of the key
+    image gives; :func:`~sparse_enhance.core.projection.zbuffer` is the b = 1 reference).
+
     Args:
         col: (M,) int columns in [0, W).
         row: (M,) int rows in [0, H).
@@ -119,41 +130,152 @@ def winners_from_pixels(col: np.ndarray, row: np.ndarray, depth: np.ndarray, blo
         single: Also return the per-pixel (b = 1) z-buffer winners, at no extra scatter.
 
     Returns:
-        ``(blocked, single_or_none)`` :class:`BlockWinners`.
+        ``(blocked, single_or_none)`` :class:`BlockWinners` (int32 indices, ``count`` where
+        empty).
 
     Raises:
-        ConfigError: On an even or out-of-range block size.
+        ConfigError: On an even or out-of-range block size, or more than MAX_POINTS points.
     """
     if block % 2 != 1 or not 1 <= block <= MAX_BLOCK:
         raise ConfigError(f'block size must be odd and in 1..{MAX_BLOCK}, got {block}')
     width, height = size
     count = len(depth)
     if count == 0:
-        empty = BlockWinners(np.zeros((0, width), np.int64), 0, 0, size)
+        empty = BlockWinners(np.zeros((0, width), np.int32), 0, 0, size)
         return empty, (empty if single else None)
+    if count > MAX_POINTS:
+        raise ConfigError(f'{count} points exceed the z-buffer limit of {MAX_POINTS}')
     radius = block // 2
     row0 = max(int(row.min()) - radius, 0)
     row1 = min(int(row.max()) + radius + 1, height)
-    keys = key_image(col, row, depth_keys(depth), width, row1 - row0, row0)
-    single_winners = None
-    if block == 1:
-        single_winners = BlockWinners(_clip_empty(decode_index(keys, in_place=True), count),
-                                      row0, count, size)
-        return single_winners, (single_winners if single else None)
-    # Rectangular kernels are separable in OpenCV; the constant border is +max, so pixels
-    # near the border only see the points inside the image.
-    blocked = cv2.erode(keys, np.ones((block, block), np.uint8))
-    if single:
-        single_winners = BlockWinners(_clip_empty(decode_index(keys, in_place=True), count),
-                                      row0, count, size)
-    return (BlockWinners(_clip_empty(decode_index(blocked, in_place=True), count), row0,
-                         count, size), single_winners)
+    blocked = np.empty((row1 - row0, width), np.int32)
+    one = np.empty((row1 - row0, width) if single else (0, width), np.int32)
+    _winners_kernel(np.ascontiguousarray(col, np.int32), np.ascontiguousarray(row, np.int32),
+                    np.ascontiguousarray(depth, np.float32), radius, row0, blocked, one)
+    single_winners = BlockWinners(one, row0, count, size) if single else None
+    return BlockWinners(blocked, row0, count, size), single_winners
 
 
-def _clip_empty(index: np.ndarray, count: int) -> np.ndarray:
-    # Empty pixels decode to MAX_POINTS (>= count); take(mode='clip') maps them onto the
-    # extra table row at ``count``, so no pass over the image is spent on them here.
-    return index
+_EMPTY_KEY = (2 ** 31 - 1) * 2 ** INDEX_BITS + MAX_POINTS
+_MAX_DEPTH_MM = float(2 ** 31 - 2)
+
+
+@numba.njit(cache=True, nogil=True)
+def _winners_kernel(col, row, depth, radius, row0, blocked, single):  # pragma: no cover
+    rows, width = blocked.shape
+    count = len(depth)
+    keys = np.full((rows, width), _EMPTY_KEY, np.int64)
+    for i in range(count):
+        mm = np.rint(np.float64(depth[i]) * 1000.0)
+        if not mm <= _MAX_DEPTH_MM:
+            mm = _MAX_DEPTH_MM
+        key = (np.int64(mm) << INDEX_BITS) | i
+        r, c = row[i] - row0, col[i]
+        if key < keys[r, c]:
+            keys[r, c] = key
+    if single.shape[0] > 0:
+        _decode(keys, count, single)
+    # Min over the block: along each row into a ring of 2 radius + 1 rows (they stay in the
+    # cache), then down the ring's rows; loops over contiguous columns vectorise.
+    span = 2 * radius + 1
+    ring = np.empty((span, width), np.int64)
+    column = np.empty((1, width), np.int64)
+    for r in range(rows + radius):
+        if r < rows:
+            across = ring[r % span]
+            across[:] = keys[r]
+            for d in range(1, radius + 1):
+                for c in range(width - d):
+                    across[c] = min(across[c], keys[r, c + d])
+                for c in range(d, width):
+                    across[c] = min(across[c], keys[r, c - d])
+        out = r - radius
+        if out >= 0:
+            low, high = max(out - radius, 0), min(out + radius, rows - 1)
+            best = column[0]
+            best[:] = ring[low % span]
+            for j in range(low + 1, high + 1):
+                below = ring[j % span]
+                for c in range(width):
+                    best[c] = min(best[c], below[c])
+            _decode(column, count, blocked[out:out + 1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _decode(keys, count, out):  # pragma: no cover (compiled)
+    rows, width = keys.shape
+    for r in range(rows):
+        for c in range(width):
+            out[r, c] = min(np.int32(keys[r, c] & MAX_POINTS), np.int32(count))
+
+
+def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.ndarray,
+               image: 'np.ndarray | None', flow: np.ndarray, valid: np.ndarray
+               ) -> 'np.ndarray | None':
+    """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
+
+    Each pixel takes the flow and validity of its winning point (0 and False where no block
+    covers it): a numba kernel that also writes the sampling map ``p + flow(p)`` of the band
+    for ``cv2.remap`` (bilinear, border replicated; outside the band the flow is 0 and frame k
+    is copied). The plain reference is :func:`warp_blocks` (+ ``cv2.remap``).
+
+    Args:
+        winners: The :class:`BlockWinners` of frame t's points.
+        flow_table: (M + 1, 2) C-contiguous float32 per-point flow (dx, dy), row M zero.
+        valid_table: (M + 1,) bool per-point validity, row M False.
+        image: (H, W, C) or (H, W) frame k (any type cv2.remap takes; RGBA uint8 warps
+            fastest), or None (no warp).
+        flow: (H, W, 2) C-contiguous float32 output: the dense flow.
+        valid: (H, W) bool output: the validity.
+
+    Returns:
+        Frame k warped onto frame t (its shape and dtype), or None without an image.
+    """
+    row0, rows = winners.row0, winners.index.shape[0]
+    sample = _sample_buffer(rows, flow.shape[1]) if image is not None else _NO_MAP
+    _flow_kernel(winners.index, row0, winners.count, flow_table, valid_table, flow, valid,
+                 sample)
+    if image is None:
+        return None
+    warped = np.empty_like(image)
+    warped[:row0] = image[:row0]
+    warped[row0 + rows:] = image[row0 + rows:]
+    if rows:
+        cv2.remap(image, sample, None, cv2.INTER_LINEAR, dst=warped[row0:row0 + rows],
+                  borderMode=cv2.BORDER_REPLICATE)
+    return warped
+
+
+_NO_MAP = np.zeros((0, 0, 2), np.float32)
+_SAMPLE_BUFFERS = threading.local()
+
+
+def _sample_buffer(rows: int, width: int) -> np.ndarray:
+    """Return a (rows, width, 2) float32 scratch map, one buffer per thread, reused."""
+    buffer = getattr(_SAMPLE_BUFFERS, 'map', None)
+    if buffer is None or buffer.shape[1] != width or buffer.shape[0] < rows:
+        buffer = _SAMPLE_BUFFERS.map = np.empty((max(rows, 1), width, 2), np.float32)
+    return buffer[:rows]
+
+
+@numba.njit(cache=True, nogil=True)
+def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid,
+                 sample):  # pragma: no cover (compiled)
+    height, width = flow.shape[:2]
+    rows = index.shape[0]
+    mapped = sample.shape[0] > 0
+    for y in range(height):
+        band = row0 <= y < row0 + rows
+        for x in range(width):
+            i = index[y - row0, x] if band else count
+            dx, dy = flow_table[i, 0], flow_table[i, 1]
+            flow[y, x, 0] = dx
+            flow[y, x, 1] = dy
+            valid[y, x] = valid_table[i]
+            if band and mapped:
+                # The sampling point as np.add(grid, flow) gives it (float32).
+                sample[y - row0, x, 0] = np.float32(x) + dx
+                sample[y - row0, x, 1] = np.float32(y) + dy
 
 
 def warp_blocks(uv: np.ndarray, flow: np.ndarray, depth: np.ndarray, block: int,
