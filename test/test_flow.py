@@ -161,3 +161,17 @@ def test_point_flow_matches_depth_flow():
     np.testing.assert_allclose(out[both], ref[both], atol=2e-3)
     np.testing.assert_array_equal(out[~valid], 0.0)
     assert not np.signbit(out[~valid]).any()
+
+
+def test_photometric_confidence_uint8_path_equals_the_float_path():
+    """The uint8 planes (fill's path) give the float path's values bit for bit."""
+    rng = np.random.default_rng(4)
+    first = rng.integers(0, 256, (40, 66, 3), dtype=np.uint8)
+    warped = rng.integers(0, 256, (40, 66, 4), dtype=np.uint8)
+    mask = rng.random((40, 66)) < 0.7
+    fast = photometric_confidence(first, warped, mask)
+    plain = photometric_confidence(gray_float(first), gray_float(warped), mask)
+    np.testing.assert_array_equal(fast, plain)
+    loose = photometric_confidence(first, warped, mask.view(np.uint8), masked=False)
+    np.testing.assert_array_equal(loose[mask], plain[mask])
+    assert (plain[~mask] == 0).all() and (loose[~mask] > 0).any()

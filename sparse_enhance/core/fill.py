@@ -22,6 +22,8 @@ from typing import Tuple
 import cv2
 import numpy as np
 
+from sparse_enhance.core.flow import photometric_confidence
+
 FILL_MODES = ('none', 'rotation', 'column')
 
 
@@ -259,8 +261,9 @@ def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: 
         else:
             target[fill_mask[split:row1]] = values
     where_u8 = fill_mask[row0:row1].view(np.uint8)
-    photometric = _photometric(image_t[row0:row1], warped[row0:row1], where_u8,
-                               photometric_scale, photometric_sigma)
+    photometric = photometric_confidence(image_t[row0:row1], warped[row0:row1], where_u8,
+                                         scale=photometric_scale, sigma=photometric_sigma,
+                                         masked=False)
     photometric *= np.float32(fill_confidence)
     cv2.copyTo(photometric, where_u8, confidence[row0:row1])
     mask |= fill_mask
@@ -282,49 +285,6 @@ def _pixel_grid(width: int, height: int) -> np.ndarray:
             _GRIDS.clear()
         _GRIDS[(width, height)] = grid
     return grid
-
-
-def _photometric(image_t: np.ndarray, warped_k: np.ndarray, where_u8: np.ndarray,
-                 scale: int, sigma: float) -> np.ndarray:
-    """Return :func:`~sparse_enhance.core.flow.photometric_confidence` where ``where_u8``.
-
-    The same values on the pixels of ``where_u8`` (bit for bit), computed with fewer
-    full-resolution passes: the weighted grey planes are built in uint8 (grey levels and the
-    0/1 weight are small integers, exact in float32) and cast once, and the final product
-    with the 0/1 weight is left out (the caller copies only the pixels where it is 1).
-
-    Args:
-        image_t: (h, W, 3) uint8 frame t (any other input goes through
-            ``photometric_confidence`` itself).
-        warped_k: (h, W, 3) uint8 warped frame k.
-        where_u8: (h, W) uint8 0/1 weight (the filled pixels).
-        scale: Averaging size in pixels.
-        sigma: Tolerated difference in grey level, as a fraction of 255.
-
-    Returns:
-        (h, W) float32 confidence, equal to ``photometric_confidence``'s where ``where_u8``
-        is 1 (arbitrary elsewhere).
-    """
-    if not (image_t.dtype == warped_k.dtype == np.uint8 and image_t.ndim == warped_k.ndim == 3
-            and image_t.shape[2] == warped_k.shape[2] == 3):
-        from sparse_enhance.core.flow import photometric_confidence
-        return photometric_confidence(image_t, warped_k, where_u8.view(np.bool_),
-                                      scale=scale, sigma=sigma)
-    height, width = where_u8.shape
-    gray_t = cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
-    gray_k = cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY)
-    np.multiply(gray_t, where_u8, out=gray_t)
-    np.multiply(gray_k, where_u8, out=gray_k)
-    planes = cv2.merge([where_u8, gray_t, gray_k]).astype(np.float32)
-    small = (max(width // scale, 1), max(height // scale, 1))
-    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA).reshape(
-        small[1], small[0], 3)
-    w, mean_t, mean_k = means[..., 0], means[..., 1], means[..., 2]
-    diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
-    diff = cv2.blur(diff, (3, 3))
-    confidence = np.exp(-(diff / (sigma * 255.0)) ** 2)
-    confidence = cv2.resize(confidence, (width, height), interpolation=cv2.INTER_LINEAR)
-    return confidence.astype(np.float32, copy=False)
 
 
 __all__ = ['FILL_MODES', 'FilledFlow', 'coarse_inverse_depth', 'densify', 'fill_flow',

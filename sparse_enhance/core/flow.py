@@ -160,7 +160,8 @@ def sweep_confidence(uv: np.ndarray, depth: np.ndarray, sweep_id: np.ndarray,
 
 
 def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.ndarray, *,
-                           scale: int = 4, sigma: float = 0.08) -> np.ndarray:
+                           scale: int = 4, sigma: float = 0.08,
+                           masked: bool = True) -> np.ndarray:
     """Confidence from the photometric agreement of frame t and warped frame k, coarsely.
 
     Both frames are averaged over ``scale x scale`` pixels (``INTER_AREA``; invalid pixels
@@ -170,32 +171,48 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
     Args:
         image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is), or its
             :func:`gray_float` (computed once for several temporal frames).
-        warped_k: Same shape, frame k warped onto frame t.
-        mask: (H, W) bool validity of the warp.
+        warped_k: Same shape, frame k warped onto frame t (RGBA also taken).
+        mask: (H, W) bool validity of the warp (a 0/1 uint8 image also taken).
         scale: Averaging size in pixels.
         sigma: Tolerated difference in grey level, as a fraction of 255.
+        masked: Zero the confidence where ``mask`` is False; without it those pixels hold
+            arbitrary values (one full-resolution pass less for a caller that copies only
+            the masked pixels).
 
     Returns:
-        (H, W) float32 confidence in [0, 1] (0 where ``mask`` is False).
+        (H, W) float32 confidence in [0, 1] (0 where ``mask`` is False if ``masked``).
     """
     height, width = mask.shape
-    gray_t = gray_float(image_t)
-    gray_k = gray_float(warped_k)
+    # bool -> uint8 through a contiguous copy: the mask is often a strided view, and numpy's
+    # strided bool -> float cast is several times slower.
+    weight_u8 = np.ascontiguousarray(mask, np.uint8 if mask.dtype == np.uint8 else np.bool_
+                                     ).view(np.uint8)
     # The weight and both weighted grey images as one 3-channel image: one resize (OpenCV
     # resamples each channel alike, so the means are those of three separate resizes).
-    # bool -> float32 through a contiguous uint8 copy: the mask is often a strided view, and
-    # numpy's strided bool -> float cast is several times slower.
-    weight = np.ascontiguousarray(mask, np.bool_).view(np.uint8).astype(np.float32)
-    planes = cv2.merge([weight, gray_t * weight, gray_k * weight])
+    if image_t.dtype == warped_k.dtype == np.uint8 and image_t.ndim == warped_k.ndim == 3:
+        # Grey levels and the 0/1 weight are small integers: the weighted planes in uint8,
+        # cast once, are exactly the float32 products.
+        gray_t = cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
+        gray_k = cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY)
+        np.multiply(gray_t, weight_u8, out=gray_t)
+        np.multiply(gray_k, weight_u8, out=gray_k)
+        planes = cv2.merge([weight_u8, gray_t, gray_k]).astype(np.float32)
+        weight = None
+    else:
+        weight = weight_u8.astype(np.float32)
+        planes = cv2.merge([weight, gray_float(image_t) * weight,
+                            gray_float(warped_k) * weight])
     small = (max(width // scale, 1), max(height // scale, 1))
-    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA)
+    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA).reshape(
+        small[1], small[0], 3)
     w, mean_t, mean_k = means[..., 0], means[..., 1], means[..., 2]
     diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
     diff = cv2.blur(diff, (3, 3))
     confidence = np.exp(-(diff / (sigma * 255.0)) ** 2)
     confidence = cv2.resize(confidence, (width, height), interpolation=cv2.INTER_LINEAR)
-    # Confidences are >= 0, so multiplying by the mask zeroes exactly the invalid pixels.
-    np.multiply(confidence, weight, out=confidence)
+    if masked:
+        # Confidences are >= 0, so multiplying by the mask zeroes exactly the invalid pixels.
+        np.multiply(confidence, weight if weight is not None else weight_u8, out=confidence)
     return confidence.astype(np.float32, copy=False)
 
 

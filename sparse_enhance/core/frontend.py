@@ -389,6 +389,16 @@ class FlowFrontEnd:
                                                  cfg.min_depth_m, flow_tables[k, :count])
         flows = [np.empty((height, width, 2), np.float32) for _ in range(n_k)]
         valids = [np.empty((height, width), np.bool_) for _ in range(n_k)]
+        depth_table = np.zeros(count + 1, np.float32)
+        depth_table[:count] = points.rows[2]
+        # The first temporal frame's kernel writes the depth.
+        depth = (np.empty((height, width), np.float32) if n_k
+                 else winners.gather(points.rows[2]))
+        # The cue-free confidence is the validity as float32, written with it.
+        cue_free = cfg.confidence == 'none' or (
+            image_t is None and (cfg.confidence == 'photometric' or len(merged.stamps_ns) < 2))
+        plains = [np.empty((height, width), np.float32) if cue_free else None
+                  for _ in range(n_k)]
         t_projected = clock()
         remap_s = [0.0] * n_k   # per k: each thread writes its own
 
@@ -397,7 +407,8 @@ class FlowFrontEnd:
             stamp_k, image_k = neighbours[k]
             source = self._source(stamp_k, image_k) if image_k is not None else None
             warped = warp_frame(winners, flow_tables[k], valid_tables[k], source, flows[k],
-                                valids[k])
+                                valids[k], depth_table=depth_table,
+                                depth=depth if k == 0 else None, valid_float=plains[k])
             remap_s[k] = clock() - t0
             return warped
 
@@ -407,7 +418,6 @@ class FlowFrontEnd:
         else:
             warps = [gather_and_warp(k) for k in range(n_k)]
         t_warped = clock()
-        depth = winners.gather(points.rows[2])
         geometric = None
         if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
             geometric = sweep_confidence(
@@ -431,7 +441,7 @@ class FlowFrontEnd:
                                                      scale=cfg.photometric_scale,
                                                      sigma=cfg.photometric_sigma)
             if geometric is None and photometric is None:
-                confidence = valid.view(np.uint8).astype(np.float32)
+                confidence = plains[k] if plains[k] is not None else valid.astype(np.float32)
             else:
                 # The photometric cue is already 0 where invalid: no second mask pass.
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,

@@ -210,8 +210,9 @@ def _decode(keys, count, out):  # pragma: no cover (compiled)
 
 
 def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.ndarray,
-               image: 'np.ndarray | None', flow: np.ndarray, valid: np.ndarray
-               ) -> 'np.ndarray | None':
+               image: 'np.ndarray | None', flow: np.ndarray, valid: np.ndarray, *,
+               depth_table: 'np.ndarray | None' = None, depth: 'np.ndarray | None' = None,
+               valid_float: 'np.ndarray | None' = None) -> 'np.ndarray | None':
     """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
 
     Each pixel takes the flow and validity of its winning point (0 and False where no block
@@ -227,14 +228,19 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
             fastest), or None (no warp).
         flow: (H, W, 2) C-contiguous float32 output: the dense flow.
         valid: (H, W) bool output: the validity.
+        depth_table: (M + 1,) float32 per-point depth, row M zero (with ``depth``).
+        depth: Optional (H, W) float32 output: the depth of each pixel's winning point.
+        valid_float: Optional (H, W) float32 output: the validity as 0 / 1.
 
     Returns:
         Frame k warped onto frame t (its shape and dtype), or None without an image.
     """
     row0, rows = winners.row0, winners.index.shape[0]
     sample = _sample_buffer(rows, flow.shape[1]) if image is not None else _NO_MAP
+    none = _NO_IMAGE
     _flow_kernel(winners.index, row0, winners.count, flow_table, valid_table, flow, valid,
-                 sample)
+                 sample, depth_table if depth is not None else _NO_TABLE,
+                 none if depth is None else depth, none if valid_float is None else valid_float)
     if image is None:
         return None
     warped = np.empty_like(image)
@@ -247,6 +253,8 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
 
 
 _NO_MAP = np.zeros((0, 0, 2), np.float32)
+_NO_IMAGE = np.zeros((0, 0), np.float32)
+_NO_TABLE = np.zeros(0, np.float32)
 _SAMPLE_BUFFERS = threading.local()
 
 
@@ -259,11 +267,12 @@ def _sample_buffer(rows: int, width: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid,
-                 sample):  # pragma: no cover (compiled)
+def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid, sample,
+                 depth_table, depth, valid_float):  # pragma: no cover (compiled)
     height, width = flow.shape[:2]
     rows = index.shape[0]
     mapped = sample.shape[0] > 0
+    with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
     for y in range(height):
         band = row0 <= y < row0 + rows
         for x in range(width):
@@ -272,6 +281,10 @@ def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid,
             flow[y, x, 0] = dx
             flow[y, x, 1] = dy
             valid[y, x] = valid_table[i]
+            if with_depth:
+                depth[y, x] = depth_table[i]
+            if with_float:
+                valid_float[y, x] = np.float32(1.0) if valid_table[i] else np.float32(0.0)
             if band and mapped:
                 # The sampling point as np.add(grid, flow) gives it (float32).
                 sample[y - row0, x, 0] = np.float32(x) + dx
