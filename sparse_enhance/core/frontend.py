@@ -234,8 +234,8 @@ class FlowFrontEnd:
         self.velocity_in_use = 'topic' if self.odometry is None else 'lidar'
         self.ignored_velocities = 0
         #: Wall ms of the stages of the last process() call: egomotion, sweeps,
-        #: projection_flow (projection, z-buffer, Eq. 1, the per-pixel gathers), remap (the
-        #: backward warps), confidence.
+        #: projection_flow (projection, z-buffer and blocked fill, Eq. 1), remap (the
+        #: per-pixel flows, depth and sampling maps, and the backward warps), confidence.
         self.last_timings_ms: dict[str, float] = {}
 
     def _buffer_capacity(self, num_sweeps: int) -> int:
@@ -427,7 +427,11 @@ class FlowFrontEnd:
                 abs_tol_m=cfg.confidence_abs_tol_m)
         gray_t = None
         if image_t is not None and cfg.confidence in ('photometric', 'both'):
-            gray_t = gray_float(self._source(stamp_t_ns, image_t))   # once for every k
+            source_t = self._source(stamp_t_ns, image_t)
+            # uint8 frames take photometric_confidence's uint8 path (the same values); other
+            # types are converted to grey once for every k.
+            gray_t = source_t if source_t.dtype == np.uint8 and source_t.ndim == 3 \
+                else gray_float(source_t)
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
             flow, valid, warped_source = flows[k], valids[k], warps[k]
