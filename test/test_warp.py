@@ -74,7 +74,7 @@ def test_backward_warp_bilinear_half_pixel():
 
 
 def _reference_winners(col, row, depth, block, size):
-    """The plain blocked z-buffer: float64 keys scattered by np.minimum.at, cv2.erode."""
+    """Return the plain blocked z-buffer: float64 keys, np.minimum.at, cv2.erode."""
     import cv2
     from sparse_enhance.core.projection import decode_index, depth_keys, key_image
     width, height = size
