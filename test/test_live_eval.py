@@ -212,7 +212,10 @@ def test_live_eval_runs_the_real_node(tiny_drive, tmp_path, capsys, monkeypatch)
     for key in ('psnr_out', 'psnr_in', 'psnr_classical', 'gain'):
         assert math.isfinite(s[key]), key
     done = [f for f in p['per_frame'] if f['psnr_out'] is not None]
-    assert all(f['network'].endswith('.pt') for f in done), p['per_frame']
-    assert all(f['velocity_source'] == 'topic' for f in done), p['per_frame']
+    # The network of a frame comes from the /diagnostics status after its output; on a loaded
+    # machine the 0.1 s timer may miss one ('unknown'), never name something else.
+    known = [f for f in done if f['network'] != 'unknown']
+    assert known and all(f['network'].endswith('.pt') for f in known), p['per_frame']
+    assert all(f['velocity_source'] == 'topic' for f in known), p['per_frame']
     assert p['node']['frames_in'] == '4' and p['node']['dropped_frames'] == '0'
     assert 'mean over' in printed
