@@ -37,7 +37,7 @@ DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')
 VELOCITY_MODELS = ('measured', 'nonholonomic')
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
-RUNTIMES = ('eager', 'jit')
+RUNTIMES = ('eager', 'jit', 'openvino')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 #: Depth normalisation of the network input contract (metres / 80).
@@ -108,8 +108,9 @@ class EnhancerConfig:
         'Inference device; cuda falls back to cpu with a warning when unavailable',
         choices=DEVICES))
     runtime: str = field(default='eager', metadata=_meta(
-        'Network runtime: eager PyTorch, or jit (a frozen torch.jit trace per frame size, '
-        'made at warm-up or on the first frame; faster on CPU, see bench nets)',
+        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size) or '
+        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only); '
+        'traces and conversions are made at warm-up or on the first frame (see bench nets)',
         choices=RUNTIMES))
     egomotion: str = field(default='paper', metadata=_meta(
         'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
@@ -597,10 +598,13 @@ class Enhancer:
         self._busy_s = 0.0  # seconds spent enhancing, in all
 
     def _runtime(self, net: Any) -> Any:
-        if self.config.runtime == 'jit':
-            from sparse_enhance.nets.runtime import TracedNet
-            return TracedNet(net)
-        return net
+        from sparse_enhance.nets.runtime import wrap
+        runtime = self.config.runtime
+        if runtime == 'openvino' and self.device != 'cpu':
+            # OpenVINO's CPU plugin only: on a GPU the torch network runs eagerly.
+            _LOG.warning(f'runtime openvino runs on the CPU only: eager on {self.device}')
+            runtime = 'eager'
+        return wrap(net, runtime)
 
     def warm_up(self, size: 'tuple[int, int] | None' = None) -> float:
         """Run the network (and the fallback network) once on a black frame.

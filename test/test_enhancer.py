@@ -530,6 +530,26 @@ def test_jit_runtime_gives_the_eager_output(task):
     assert len(jit._run_net._traces) == 1        # traced once, at warm-up
 
 
+def test_openvino_runtime_gives_the_eager_output_of_both_networks():
+    from sparse_enhance.nets.runtime import OpenVINONet
+    enh = Enhancer(EnhancerConfig.for_task('deblur', runtime='openvino'), camera((32, 24)))
+    assert isinstance(enh._run_net, OpenVINONet) and isinstance(enh._run_fallback, OpenVINONet)
+    enh.warm_up((32, 24))
+    gen = torch.Generator().manual_seed(0)
+    for run, net in [(enh._run_net, enh.net), (enh._run_fallback, enh.fallback_net)]:
+        assert len(run._traces) == 1                  # converted at warm-up
+        t = net.num_temporal
+        inputs = {'warped': torch.rand(1, t, 3, 24, 32, generator=gen),
+                  'unwarped': torch.rand(1, t, 3, 24, 32, generator=gen),
+                  'mask': torch.ones(1, t, 1, 24, 32), 'depth': torch.zeros(1, 1, 24, 32),
+                  'confidence': torch.rand(1, t, 1, 24, 32, generator=gen)}
+        current = torch.rand(1, 3, 24, 32, generator=gen)
+        with torch.inference_mode():
+            np.testing.assert_allclose(run(current, **inputs).numpy(),
+                                       net(current, **inputs).numpy(), atol=1e-4, rtol=0)
+        assert len(run._traces) == 1
+
+
 class ConstantNet(RecordingNet):
     """A single-frame stand-in that returns a constant image (tells which network ran)."""
 

@@ -1,16 +1,26 @@
-"""CPU inference runtimes of the enhancement networks: eager PyTorch or a frozen torch.jit trace.
+"""CPU inference runtimes of the enhancement networks: eager PyTorch, torch.jit or OpenVINO.
 
-torch stays the source of truth: a trace is made from the loaded network itself, per input
-shape, on first use. ``sparse-enhance bench nets`` times both (jit is the faster runtime for
-most networks here); the ROS node picks one with its ``runtime`` parameter.
+torch stays the source of truth: a jit trace or an OpenVINO model is made from the loaded
+network itself, per input shape, on first use (the node's warm-up), and kept in memory.
+``sparse-enhance bench nets`` times the runtimes side by side; the ROS node picks one with its
+``runtime`` parameter. OpenVINO (``openvino``) converts the module with its PyTorch front-end
+(a TorchScript trace, no ONNX file) into a static-shape graph that its CPU plugin compiles with
+fused convolutions and in-place concatenations, in float32 (``INFERENCE_PRECISION_HINT``: on
+CPUs with AMX or AVX512-BF16 its default would be bfloat16, which changes the output).
+
+No runtime keeps state between calls: the recurrent back-ends (SR, deblur) carry their hidden
+state over the T temporal frames within one call (blocks.RecurrentBackend), so one trace or
+compiled graph per shape reproduces the network exactly.
 """
 
-from typing import Any, Dict, Tuple
+import threading
+from typing import Any, Dict, Optional, Tuple
 import warnings
 
+import numpy as np
 import torch
 
-RUNTIMES = ('eager', 'jit')
+RUNTIMES = ('eager', 'jit', 'openvino')
 #: The networks' inputs in their positional order (see sparse_enhance.nets).
 INPUT_NAMES = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
 
@@ -31,12 +41,39 @@ def trace(net: torch.nn.Module, args: Tuple[torch.Tensor, ...]) -> torch.nn.Modu
         return torch.jit.freeze(torch.jit.trace(net.eval(), args, check_trace=False))
 
 
-class TracedNet:
-    """Call a network through one frozen trace per input shape, traced on first use.
+def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
+                     threads: Optional[int] = None) -> Any:
+    """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
+
+    Args:
+        net: An EnhancementNet in eval mode on the CPU (not modified).
+        args: One float32 CPU tensor per name of ``INPUT_NAMES``, in that order.
+        threads: Inference threads (default: torch's intra-op threads, the machine's cores).
+
+    Returns:
+        The ``openvino.CompiledModel``: inputs named as ``INPUT_NAMES``, static shapes (those
+        of ``args``), float32 throughout, one output (B, 3, H, W).
+    """
+    import openvino
+    threads = torch.get_num_threads() if threads is None else threads
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter('ignore', torch.jit.TracerWarning)
+        warnings.simplefilter('ignore', DeprecationWarning)
+        model = openvino.convert_model(net.eval(), example_input=args,
+                                       input=[tuple(a.shape) for a in args])
+    for port, name in zip(model.inputs, INPUT_NAMES):
+        port.get_tensor().set_names({name})
+    config = {'INFERENCE_PRECISION_HINT': 'f32', 'PERFORMANCE_HINT': 'LATENCY',
+              'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads)}
+    return openvino.Core().compile_model(model, 'CPU', config)
+
+
+class _PerShapeNet:
+    """Call a network through one compiled form per input shape, made on first use.
 
     Args:
         net: An EnhancementNet in eval mode.
-        max_shapes: Traces kept (the oldest is dropped beyond it).
+        max_shapes: Compiled forms kept (the oldest is dropped beyond it).
     """
 
     def __init__(self, net: torch.nn.Module, max_shapes: int = 4) -> None:
@@ -52,16 +89,93 @@ class TracedNet:
             raise AttributeError(name)
         return getattr(net, name)
 
+    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+        raise NotImplementedError
+
+    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+        raise NotImplementedError
+
     def __call__(self, current: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
         """Run the network on keyword inputs named as in ``INPUT_NAMES``."""
         args = (current,) + tuple(inputs[name] for name in INPUT_NAMES[1:])
         key = tuple(tuple(a.shape) for a in args) + (str(current.device),)
-        traced = self._traces.get(key)
-        if traced is None:
+        compiled = self._traces.get(key)
+        if compiled is None:
             if len(self._traces) >= self.max_shapes:
                 del self._traces[next(iter(self._traces))]
-            traced = self._traces[key] = trace(self.net, args)
-        return traced(*args)
+            compiled = self._traces[key] = self._compile(args)
+        return self._run(compiled, args)
 
 
-__all__ = ['INPUT_NAMES', 'RUNTIMES', 'TracedNet', 'trace']
+class TracedNet(_PerShapeNet):
+    """Call a network through one frozen torch.jit trace per input shape, traced on first use.
+
+    Args:
+        net: An EnhancementNet in eval mode.
+        max_shapes: Traces kept (the oldest is dropped beyond it).
+    """
+
+    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+        return trace(self.net, args)
+
+    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+        return compiled(*args)
+
+
+class OpenVINONet(_PerShapeNet):
+    """Call a network through OpenVINO's CPU plugin, one compiled model per input shape.
+
+    Inputs are float32 CPU tensors (B, ...) as the torch network takes them; the output is a
+    new float32 CPU tensor, the network's output (equal to eager's within float32 rounding,
+    see test_runtime.py). Calls are serialised (one infer request per shape).
+
+    Args:
+        net: An EnhancementNet in eval mode on the CPU.
+        max_shapes: Compiled models kept (the oldest is dropped beyond it).
+        threads: Inference threads (default: torch's intra-op threads at compile time).
+    """
+
+    def __init__(self, net: torch.nn.Module, max_shapes: int = 4,
+                 threads: Optional[int] = None) -> None:
+        super().__init__(net, max_shapes)
+        self.threads = threads
+        self._lock = threading.Lock()
+
+    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+        compiled = compile_openvino(self.net, args, self.threads)
+        return compiled, compiled.create_infer_request()
+
+    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+        _, request = compiled
+        arrays = [np.ascontiguousarray(a.detach().numpy(), dtype=np.float32) for a in args]
+        with self._lock:
+            request.infer(arrays, share_inputs=True)
+            out = np.array(request.get_output_tensor(0).data, copy=True)
+        return torch.from_numpy(out)
+
+
+def wrap(net: torch.nn.Module, runtime: str) -> Any:
+    """Return ``net`` called through one runtime.
+
+    Args:
+        net: An EnhancementNet in eval mode.
+        runtime: One of ``RUNTIMES``.
+
+    Returns:
+        ``net`` itself ('eager'), a TracedNet ('jit') or an OpenVINONet ('openvino'); each is
+        called as the network is, with the inputs of ``INPUT_NAMES`` as keywords.
+
+    Raises:
+        ValueError: Unknown runtime.
+    """
+    if runtime == 'eager':
+        return net
+    if runtime == 'jit':
+        return TracedNet(net)
+    if runtime == 'openvino':
+        return OpenVINONet(net)
+    raise ValueError(f'runtime must be one of {RUNTIMES}, got {runtime!r}')
+
+
+__all__ = ['INPUT_NAMES', 'OpenVINONet', 'RUNTIMES', 'TracedNet', 'compile_openvino', 'trace',
+           'wrap']

@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         choices=('points', 'imu', 'velocity'),
                         help='leave a sensor stream out (repeatable; e.g. --ignore imu: every '
                              'frame takes the single-frame fallback)')
-    parser.add_argument('--runtime', default='eager', choices=('eager', 'jit'))
+    parser.add_argument('--runtime', default='eager', choices=('eager', 'jit', 'openvino'))
     parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)

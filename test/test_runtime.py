@@ -1,0 +1,87 @@
+"""Tests of the network runtimes (sparse_enhance/nets/runtime.py): outputs equal eager's."""
+
+import numpy as np
+import pytest
+from sparse_enhance.nets import build_net, load_weights, weights_path
+from sparse_enhance.nets.runtime import INPUT_NAMES, OpenVINONet, TracedNet, wrap
+import torch
+
+#: Odd sizes: the deblur / denoise nets reflect-pad to their unshuffle factor 4 inside.
+H, W = 22, 37
+
+
+def _perturbed(task, variant, **kwargs):
+    torch.manual_seed(0)
+    net = build_net(task, variant, features=8, **kwargs).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))      # not the identity of a fresh net
+    return net
+
+
+def _inputs(seed, h=H, w=W, temporal=2):
+    gen = torch.Generator().manual_seed(seed)
+
+    def rand(*shape):
+        return torch.rand(*shape, generator=gen)
+
+    return {'current': rand(1, 3, h, w), 'warped': rand(1, temporal, 3, h, w),
+            'unwarped': rand(1, temporal, 3, h, w),
+            'mask': (rand(1, temporal, 1, h, w) > 0.3).float(),
+            'confidence': rand(1, temporal, 1, h, w), 'depth': rand(1, 1, h, w)}
+
+
+def _assert_equal(net, run, inputs, atol=1e-4):
+    with torch.inference_mode():
+        expected = net(**inputs)
+        got = run(**inputs)
+    assert got.shape == expected.shape and got.dtype == torch.float32
+    np.testing.assert_allclose(got.numpy(), expected.numpy(), atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+@pytest.mark.parametrize('variant', ['ours_m', 'vefusion', 'single'])
+def test_openvino_gives_the_eager_output(task, variant):
+    net = _perturbed(task, variant)
+    run = wrap(net, 'openvino')
+    assert isinstance(run, OpenVINONet) and run.inputs == net.inputs
+    _assert_equal(net, run, _inputs(1))
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur'])
+def test_openvino_keeps_no_state_between_calls_of_the_recurrent_nets(task):
+    # The hidden state runs over the temporal frames within one call: a converted graph that
+    # kept any of it would give a different output for the same input after another input.
+    net = _perturbed(task, 'ours_m')
+    run = OpenVINONet(net)
+    a, b = _inputs(1), _inputs(2)
+    for inputs in (a, b, a):
+        _assert_equal(net, run, inputs)
+    assert len(run._traces) == 1                     # one shape, converted once
+
+
+def test_openvino_converts_once_per_shape_and_drops_the_oldest():
+    net = _perturbed('denoise', 'ours_m')
+    run = OpenVINONet(net, max_shapes=2)
+    for h in (20, 24, 20, 28):
+        _assert_equal(net, run, _inputs(h, h=h))
+    assert [key[0] for key in run._traces] == [(1, 3, 24, W), (1, 3, 28, W)]  # first in, out
+
+
+def test_openvino_with_more_temporal_frames():
+    net = _perturbed('deblur', 'ours_m', num_temporal=3)
+    _assert_equal(net, OpenVINONet(net, threads=1), _inputs(3, temporal=3))
+
+
+def test_openvino_gives_the_eager_output_of_shipped_weights():
+    net, _ = load_weights(weights_path('deblur', 'ours_m'), 'deblur', 'ours_m')
+    _assert_equal(net, wrap(net, 'openvino'), _inputs(4, h=64, w=96))
+
+
+def test_wrap_picks_the_runtime():
+    net = _perturbed('sr', 'single')
+    assert wrap(net, 'eager') is net
+    assert isinstance(wrap(net, 'jit'), TracedNet)
+    with pytest.raises(ValueError, match='runtime must be one of'):
+        wrap(net, 'onnx')
+    assert INPUT_NAMES[0] == 'current'
