@@ -8,13 +8,27 @@ from sparse_enhance.tools import bench_nets
 def test_bench_nets_reports_each_runtime(tmp_path, capsys):
     out = tmp_path / 'nets.json'
     rc = bench_nets.main(['--tasks', 'sr', '--variants', 'single', 'ours_m', '--runs', '2',
-                          '--warmup', '0', '--runtimes', 'eager', 'jit', '--json', str(out)])
+                          '--warmup', '0', '--runtimes', 'eager', 'jit', 'openvino',
+                          '--json', str(out)])
     assert rc == 0
     rows = json.loads(out.read_text())
     assert [(r['variant'], r['runtime']) for r in rows] == [
-        ('single', 'eager'), ('single', 'jit'), ('ours_m', 'eager'), ('ours_m', 'jit')]
+        (variant, runtime) for variant in ('single', 'ours_m')
+        for runtime in ('eager', 'jit', 'openvino')]
     for row in rows:
         assert row['min_ms'] <= row['median_ms'] <= row['p90_ms'] and row['cpu_ms'] > 0
         assert row['params'] > 10_000 and row['size_mb'] < 5
+        assert row['reference'] == 'jit' and row['setup_s'] >= 0
+        jit = next(r for r in rows if r['variant'] == row['variant'] and r['runtime'] == 'jit')
+        assert row['cpu_ratio'] == row['cpu_ms'] / jit['cpu_ms']
+        assert row['wall_ratio'] == row['median_ms'] / jit['median_ms']
     text = capsys.readouterr().out
-    assert 'sr       ours_m' in text and 'jit' in text
+    assert 'sr       ours_m' in text and 'openvino' in text and 'xjit wall' in text
+
+
+def test_runtimes_take_turns():
+    order = []
+    times = bench_nets.time_runtimes({'a': lambda: order.append('a'),
+                                      'b': lambda: order.append('b')}, count=2, warmup=1)
+    assert order == ['a', 'b'] * 3
+    assert [len(times[k]['wall']) for k in 'ab'] == [2, 2]

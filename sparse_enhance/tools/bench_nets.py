@@ -2,17 +2,20 @@
 
 Meant as the 'nets' target of ``sparse-enhance bench`` (``run_nets_bench(args)`` after
 ``add_nets_arguments(parser)``); also runs alone as ``python -m sparse_enhance.tools.bench_nets``.
-For each task and method it prints the parameter count, the weights size and the median, p90
-and minimum latency per frame (the minimum is the least disturbed by other processes on a
-shared machine) and the median process CPU time per frame (all threads: about threads x the
-latency on idle cores) of each CPU runtime: eager, channels_last, and torch.jit.trace + freeze
-(on channels_last). torch stays the source of truth; the fastest runtime is reported.
+For each task and method it prints the parameter count, the weights size and, for each CPU
+runtime (eager NCHW, channels_last, torch.jit.trace + freeze on channels_last, OpenVINO), the
+median, p90 and minimum latency per frame (the minimum is the least disturbed by other
+processes on a shared machine), the median process CPU time per frame (all threads: about
+threads x the latency on idle cores) and both medians as a ratio to the reference runtime
+(jit when timed). The runtimes take turns run by run, so that the load of other processes on a
+shared machine falls on each alike. torch stays the source of truth: jit and OpenVINO are made
+from the torch network for this frame size (their one-off set-up time is printed too).
 """
 
 import argparse
 import json
 import sys
-from typing import Dict, List, Sequence
+from typing import Callable, Dict, List, Sequence
 
 HELP = 'Time the enhancement networks on a KITTI-sized frame (median, p90 per runtime).'
 
@@ -22,7 +25,7 @@ SR_LR_HW = (93, 310)
 
 #: Methods timed: DIS-flow and Ours-S share Ours-M's architecture (only weights differ).
 BENCH_VARIANTS = ('single', 'vefusion', 'ours_m')
-RUNTIMES = ('eager', 'channels_last', 'jit')
+RUNTIMES = ('eager', 'channels_last', 'jit', 'openvino')
 
 
 def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
@@ -38,8 +41,8 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--warmup', type=int, default=3, help='untimed runs first (default 3)')
     parser.add_argument('--threads', type=int, default=2,
                         help='torch intra-op threads (default 2, this machine)')
-    parser.add_argument('--budget-ms', type=float, default=60.0,
-                        help='real-time budget per frame in ms (default 60)')
+    parser.add_argument('--budget-ms', type=float, default=40.0,
+                        help='budget of the network per frame in ms (default 40, issue 11)')
     parser.add_argument('--json', type=str, default=None, help='also write the results here')
 
 
@@ -61,47 +64,69 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> Dict[str, 'obje
     }
 
 
-def time_net(net: 'object', inputs: Dict[str, 'object'], runtime: str, runs: int,
-             warmup: int, cpu_times: 'List[float] | None' = None) -> List[float]:
-    """Time one network under one runtime.
+def prepare(net: 'object', inputs: Dict[str, 'object'], runtime: str,
+            threads: int) -> 'Callable[[], object]':
+    """Make a network callable under one runtime for one frame size.
 
     Args:
-        net: An EnhancementNet in eval mode.
+        net: An EnhancementNet in eval mode (copied, not modified).
         inputs: Keyword inputs of the network (see sparse_enhance.nets).
-        runtime: 'eager' (NCHW), 'channels_last' (what build_net gives) or 'jit'
-            (torch.jit.trace + freeze on channels_last).
-        runs: Timed runs.
-        warmup: Untimed runs before.
-        cpu_times: If given, the process CPU time (all threads) of each run in ms is appended;
-            unlike wall time it hardly grows when other processes share the cores.
+        runtime: 'eager' (NCHW), 'channels_last' (what build_net gives), 'jit'
+            (torch.jit.trace + freeze on channels_last) or 'openvino' (OpenVINO CPU, float32).
+        threads: Inference threads of OpenVINO (torch's are set globally).
 
     Returns:
-        The ``runs`` latencies in milliseconds.
+        A function of no arguments that runs the network once on ``inputs``.
     """
     import copy
+
+    import torch
+
+    from sparse_enhance.nets.runtime import INPUT_NAMES, OpenVINONet, trace
+    model = copy.deepcopy(net).eval()
+    args = tuple(inputs[n] for n in INPUT_NAMES)
+    # build_net gives channels_last; 'eager' measures the plain NCHW layout for comparison.
+    layout = torch.contiguous_format if runtime == 'eager' else torch.channels_last
+    model = model.to(memory_format=layout)
+    if runtime == 'jit':
+        model = trace(model, args)    # for this one frame size
+    elif runtime == 'openvino':
+        wrapped = OpenVINONet(model, threads=threads)
+        wrapped(**inputs)             # converts and compiles for this frame size
+        return lambda: wrapped(**inputs)
+    return lambda: model(*args)
+
+
+def time_runtimes(runs: 'Dict[str, Callable[[], object]]', count: int,
+                  warmup: int) -> Dict[str, Dict[str, List[float]]]:
+    """Time several runtimes of one network, taking turns run by run.
+
+    Args:
+        runs: Runtime name -> function that runs the network once (see prepare).
+        count: Timed runs of each.
+        warmup: Untimed runs of each before.
+
+    Returns:
+        Runtime name -> {'wall': latencies in ms, 'cpu': process CPU times in ms (all
+        threads; unlike wall time they hardly grow when other processes share the cores)}.
+    """
     import time
 
     import torch
-    model = copy.deepcopy(net).eval()
-    from sparse_enhance.nets.runtime import INPUT_NAMES
-    args = tuple(inputs[n] for n in INPUT_NAMES)
+    times: Dict[str, Dict[str, List[float]]] = {k: {'wall': [], 'cpu': []} for k in runs}
     with torch.inference_mode():
-        # build_net gives channels_last; 'eager' measures the plain NCHW layout for comparison.
-        layout = torch.contiguous_format if runtime == 'eager' else torch.channels_last
-        model = model.to(memory_format=layout)
-        if runtime == 'jit':
-            from sparse_enhance.nets.runtime import trace
-            model = trace(model, args)    # for this one frame size
-        for _ in range(warmup):
-            model(*args)
-        times = []
-        for _ in range(runs):
-            start, cpu_start = time.perf_counter(), time.process_time()
-            model(*args)
-            times.append((time.perf_counter() - start) * 1e3)
-            if cpu_times is not None:
-                cpu_times.append((time.process_time() - cpu_start) * 1e3)
+        for i in range(warmup + count):
+            for name, run in runs.items():
+                start, cpu_start = time.perf_counter(), time.process_time()
+                run()
+                if i >= warmup:
+                    times[name]['wall'].append((time.perf_counter() - start) * 1e3)
+                    times[name]['cpu'].append((time.process_time() - cpu_start) * 1e3)
     return times
+
+
+def _reference(runtimes: Sequence[str]) -> str:
+    return 'jit' if 'jit' in runtimes else runtimes[0]
 
 
 def run_nets_bench(args: argparse.Namespace) -> int:
@@ -113,38 +138,53 @@ def run_nets_bench(args: argparse.Namespace) -> int:
     Returns:
         0 (the benchmark reports, it does not judge; rows over budget are marked).
     """
+    import time
+
     import numpy as np
     import torch
 
     from sparse_enhance.nets import build_net, count_parameters
 
     torch.set_num_threads(args.threads)
+    runtimes = list(dict.fromkeys(args.runtimes))
+    ref = _reference(runtimes)
     results = []
     print(f'torch {torch.__version__}, {torch.get_num_threads()} threads, {args.runs} runs '
-          f'after {args.warmup} warm-up; KITTI frame {KITTI_HW[1]}x{KITTI_HW[0]} '
-          f'(SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x{4 * SR_LR_HW[0]})')
+          f'after {args.warmup} warm-up, runtimes in turn; KITTI frame {KITTI_HW[1]}x'
+          f'{KITTI_HW[0]} (SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x'
+          f'{4 * SR_LR_HW[0]}); x{ref}: median wall / cpu as a ratio to {ref}\'s')
     print(f'{"task":8s} {"method":9s} {"params":>8s} {"MB":>5s} {"runtime":14s} '
-          f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s}')
+          f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s} '
+          f'{"x" + ref + " wall":>10s} {"cpu":>5s} {"setup s":>7s}')
     for task in args.tasks:
         inputs = _inputs(task)
         for variant in args.variants:
             net = build_net(task, variant).eval()
             params = count_parameters(net)
             size_mb = sum(t.numel() * t.element_size() for t in net.state_dict().values()) / 1e6
-            for runtime in args.runtimes:
-                cpu: List[float] = []
-                times = np.array(time_net(net, inputs, runtime, args.runs, args.warmup, cpu))
-                cpu_ms = float(np.median(cpu))
-                median, p90 = float(np.median(times)), float(np.percentile(times, 90))
-                fastest = float(times.min())
+            runs, setup = {}, {}
+            for runtime in runtimes:
+                start = time.perf_counter()
+                runs[runtime] = prepare(net, inputs, runtime, args.threads)
+                setup[runtime] = time.perf_counter() - start
+            times = time_runtimes(runs, args.runs, args.warmup)
+            ref_wall = float(np.median(times[ref]['wall']))
+            ref_cpu = float(np.median(times[ref]['cpu']))
+            for runtime in runtimes:
+                wall, cpu = np.array(times[runtime]['wall']), np.array(times[runtime]['cpu'])
+                median, p90 = float(np.median(wall)), float(np.percentile(wall, 90))
+                fastest, cpu_ms = float(wall.min()), float(np.median(cpu))
                 flag = '' if median <= args.budget_ms else f'  > {args.budget_ms:g} ms budget'
                 print(f'{task:8s} {variant:9s} {params:8d} {size_mb:5.2f} {runtime:14s} '
-                      f'{median:9.1f} {p90:7.1f} {fastest:7.1f} {cpu_ms:7.1f}{flag}', flush=True)
+                      f'{median:9.1f} {p90:7.1f} {fastest:7.1f} {cpu_ms:7.1f} '
+                      f'{median / ref_wall:10.2f} {cpu_ms / ref_cpu:5.2f} '
+                      f'{setup[runtime]:7.2f}{flag}', flush=True)
                 results.append({'task': task, 'variant': variant, 'params': params,
                                 'size_mb': size_mb, 'runtime': runtime, 'median_ms': median,
                                 'p90_ms': p90, 'min_ms': fastest, 'cpu_ms': cpu_ms,
-                                'runs': args.runs,
-                                'threads': args.threads})
+                                'reference': ref, 'wall_ratio': median / ref_wall,
+                                'cpu_ratio': cpu_ms / ref_cpu, 'setup_s': setup[runtime],
+                                'runs': args.runs, 'threads': args.threads})
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(results, f, indent=2)
