@@ -25,7 +25,8 @@ enhance_node:
     sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
-    runtime: jit           # eager | jit (torch.jit trace per frame size; bench nets: faster here)
+    runtime: openvino      # eager | jit | openvino (OpenVINO CPU, from the torch net per frame size;
+                           # equal outputs, bench nets: ~0.4x jit's CPU time here)
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)

@@ -85,3 +85,11 @@ def test_wrap_picks_the_runtime():
     with pytest.raises(ValueError, match='runtime must be one of'):
         wrap(net, 'onnx')
     assert INPUT_NAMES[0] == 'current'
+
+
+def test_openvino_conversion_opts_out_of_telemetry(monkeypatch):
+    monkeypatch.delenv('OPENVINO_TELEMETRY_OPTOUT', raising=False)
+    net = _perturbed('sr', 'single')
+    OpenVINONet(net)(**_inputs(5, h=8, w=8))
+    import os
+    assert os.environ['OPENVINO_TELEMETRY_OPTOUT'] == '1'

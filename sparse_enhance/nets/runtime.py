@@ -13,6 +13,7 @@ state over the T temporal frames within one call (blocks.RecurrentBackend), so o
 compiled graph per shape reproduces the network exactly.
 """
 
+import os
 import threading
 from typing import Any, Dict, Optional, Tuple
 import warnings
@@ -54,6 +55,8 @@ def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
         The ``openvino.CompiledModel``: inputs named as ``INPUT_NAMES``, static shapes (those
         of ``args``), float32 throughout, one output (B, 3, H, W).
     """
+    # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
+    os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
     import openvino
     threads = torch.get_num_threads() if threads is None else threads
     with torch.no_grad(), warnings.catch_warnings():

@@ -152,7 +152,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
     print(f'torch {torch.__version__}, {torch.get_num_threads()} threads, {args.runs} runs '
           f'after {args.warmup} warm-up, runtimes in turn; KITTI frame {KITTI_HW[1]}x'
           f'{KITTI_HW[0]} (SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x'
-          f'{4 * SR_LR_HW[0]}); x{ref}: median wall / cpu as a ratio to {ref}\'s')
+          f'{4 * SR_LR_HW[0]}); x{ref}: median wall / cpu as a ratio to those of {ref}')
     print(f'{"task":8s} {"method":9s} {"params":>8s} {"MB":>5s} {"runtime":14s} '
           f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s} '
           f'{"x" + ref + " wall":>10s} {"cpu":>5s} {"setup s":>7s}')
