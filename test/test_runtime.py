@@ -93,3 +93,18 @@ def test_openvino_conversion_opts_out_of_telemetry(monkeypatch):
     OpenVINONet(net)(**_inputs(5, h=8, w=8))
     import os
     assert os.environ['OPENVINO_TELEMETRY_OPTOUT'] == '1'
+
+
+def test_pack_padded_of_the_graph_export_equals_the_buffer():
+    from sparse_enhance.nets.blocks import graph_export, pack_padded
+    gen = torch.Generator().manual_seed(6)
+    parts = [torch.rand(2, c, 9, 14, generator=gen) for c in (3, 1, 4)]
+    for multiple in (1, 4):
+        buffer = pack_padded(parts, multiple)
+        with graph_export():
+            graph = pack_padded(parts, multiple)
+        assert graph.shape == buffer.shape == (2, 8, 9 + (-9) % multiple, 14 + (-14) % multiple)
+        assert torch.equal(graph, buffer)
+    with pytest.raises(RuntimeError), graph_export():
+        raise RuntimeError
+    assert pack_padded(parts, 4).stride()[1] == 1          # back to the channels_last buffer

@@ -7,7 +7,8 @@ gives the temporal features of frame k; the current frame's features are extract
 own. The task back-ends (sr.py, deblur.py, denoise.py) consume these features.
 """
 
-from typing import List, Optional, Tuple
+import contextlib
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 from sparse_enhance.nets.baselines import input_channels, INPUT_MODES, split_inputs
@@ -95,6 +96,25 @@ class ResidualDenseBlock(nn.Module):
         return x + self.fuse(torch.cat(feats, dim=1))
 
 
+#: Set within graph_export(): pack_padded gives the plain cat + pad graph.
+_GRAPH_EXPORT = [False]
+
+
+@contextlib.contextmanager
+def graph_export() -> Iterator[None]:
+    """Within this context, pack_padded is written as torch.cat + reflect F.pad.
+
+    The same values as its one-pass buffer, but as ops that a graph compiler (OpenVINO) fuses,
+    where the buffer's slice assignments become scatter updates that cost a third of the
+    converted deblur / denoise networks' time. Eager torch and jit keep the buffer.
+    """
+    previous, _GRAPH_EXPORT[0] = _GRAPH_EXPORT[0], True
+    try:
+        yield
+    finally:
+        _GRAPH_EXPORT[0] = previous
+
+
 def pack_padded(parts: List[torch.Tensor], multiple: int) -> torch.Tensor:
     """Concatenate (N, c_i, H, W) tensors along channels, reflect-padded to a multiple, NHWC.
 
@@ -113,6 +133,11 @@ def pack_padded(parts: List[torch.Tensor], multiple: int) -> torch.Tensor:
     batch, _, height, width = parts[0].shape
     channels = sum(p.shape[1] for p in parts)
     pad_h, pad_w = (-height) % multiple, (-width) % multiple
+    if _GRAPH_EXPORT[0]:
+        packed = torch.cat(parts, dim=1) if len(parts) > 1 else parts[0]
+        if pad_h or pad_w:
+            packed = F.pad(packed, (0, pad_w, 0, pad_h), mode='reflect')
+        return packed
     buf = parts[0].new_empty((batch, height + pad_h, width + pad_w, channels))
     start = 0
     for part in parts:

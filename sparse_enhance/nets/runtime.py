@@ -19,6 +19,7 @@ from typing import Any, Dict, Optional, Tuple
 import warnings
 
 import numpy as np
+from sparse_enhance.nets.blocks import graph_export
 import torch
 
 RUNTIMES = ('eager', 'jit', 'openvino')
@@ -59,7 +60,7 @@ def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
     os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
     import openvino
     threads = torch.get_num_threads() if threads is None else threads
-    with torch.no_grad(), warnings.catch_warnings():
+    with torch.no_grad(), warnings.catch_warnings(), graph_export():
         warnings.simplefilter('ignore', torch.jit.TracerWarning)
         warnings.simplefilter('ignore', DeprecationWarning)
         model = openvino.convert_model(net.eval(), example_input=args,
