@@ -42,7 +42,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from sparse_enhance import msgconv
-from sparse_enhance.core.imu import euler_to_matrix
+from sparse_enhance.core.geometry import euler_to_matrix
 from sparse_enhance.data import degrade as degrade_mod
 from sparse_enhance.data import kitti
 from sparse_enhance.data.kitti import oxts_body_velocity  # noqa: F401 - re-exported

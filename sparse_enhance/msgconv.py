@@ -17,11 +17,11 @@ Malformed messages raise :class:`sparse_enhance.errors.MessageError` with the re
 import array
 from dataclasses import dataclass
 import importlib
-import math
 from typing import Any, Protocol, Sequence
 
 import numpy as np
 
+from sparse_enhance.core.geometry import quaternion_to_matrix, quaternion_xyzw_from_matrix
 from sparse_enhance.errors import MessageError
 
 __all__ = [
@@ -704,34 +704,9 @@ def make_twist_stamped(linear: np.ndarray, angular: np.ndarray, *, stamp_ns: int
 def matrix_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
     """Convert a 3x3 rotation matrix to a unit quaternion (x, y, z, w) with w >= 0.
 
-    Args:
-        R: 3x3 rotation matrix (orthonormalised first, so slightly noisy input is fine).
-
-    Returns:
-        (4,) float64 quaternion.
+    See :func:`sparse_enhance.core.geometry.quaternion_xyzw_from_matrix` (the one definition).
     """
-    u, _, vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
-    R = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
-    # Shepperd's method: branch on the largest of w, x, y, z for numerical stability.
-    trace = np.trace(R)
-    diag = np.diag(R)
-    k = int(np.argmax([trace, *diag]))
-    if k == 0:
-        w = 0.5 * math.sqrt(max(1.0 + trace, 0.0))
-        s = 0.25 / w
-        q = [(R[2, 1] - R[1, 2]) * s, (R[0, 2] - R[2, 0]) * s, (R[1, 0] - R[0, 1]) * s, w]
-    else:
-        i = k - 1
-        j, m = (i + 1) % 3, (i + 2) % 3
-        v = 0.5 * math.sqrt(max(1.0 + R[i, i] - R[j, j] - R[m, m], 0.0))
-        s = 0.25 / v
-        q = [0.0, 0.0, 0.0, (R[m, j] - R[j, m]) * s]
-        q[i] = v
-        q[j] = (R[j, i] + R[i, j]) * s
-        q[m] = (R[m, i] + R[i, m]) * s
-    quat = np.asarray(q, dtype=np.float64)
-    quat /= np.linalg.norm(quat)
-    return -quat if quat[3] < 0 else quat
+    return quaternion_xyzw_from_matrix(R)
 
 
 def quaternion_xyzw_to_matrix(q: 'np.ndarray | Sequence[float]') -> np.ndarray:
@@ -750,12 +725,7 @@ def quaternion_xyzw_to_matrix(q: 'np.ndarray | Sequence[float]') -> np.ndarray:
     norm = np.linalg.norm(quat)
     if not np.isfinite(norm) or norm < 1e-12:
         raise MessageError(f'quaternion {quat} is not a rotation')
-    x, y, z, w = quat / norm
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return quaternion_to_matrix(quat)
 
 
 def make_transform_stamped(T_parent_child: np.ndarray, *, stamp_ns: int,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sparse_enhance.core.fill import (coarse_inverse_depth, densify, fill_flow,
                                       inverse_depth_flow, propagate_inverse_depth)
-from sparse_enhance.core.imu import euler_to_matrix
+from sparse_enhance.core.geometry import euler_to_matrix
 
 K = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 29.5], [0.0, 0.0, 1.0]])
 SIZE = (160, 60)  # (width, height)

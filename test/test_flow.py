@@ -6,7 +6,7 @@ import pytest
 
 from sparse_enhance.core.flow import (depth_flow, flow_confidence, gray_float,
                                       photometric_confidence, sweep_confidence)
-from sparse_enhance.core.imu import euler_to_matrix
+from sparse_enhance.core.geometry import euler_to_matrix
 
 K = np.array([[700.0, 0.0, 320.0], [0.0, 690.0, 120.0], [0.0, 0.0, 1.0]])
 SIZE = (640, 240)

@@ -6,7 +6,7 @@ import pytest
 
 from sparse_enhance.core.flow import depth_flow
 from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
-from sparse_enhance.core.imu import invert_transform
+from sparse_enhance.core.geometry import invert_transform
 from sparse_enhance.core.projection import project_points
 from sparse_enhance.core.warp import warp_blocks
 from sparse_enhance.errors import ConfigError, EgoMotionError

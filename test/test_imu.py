@@ -5,9 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from sparse_enhance.core.imu import (euler_to_matrix, GRAVITY_M_S2, ImuIntegrator,
-                                     invert_transform, matrix_to_euler, quaternion_to_matrix,
-                                     rotation_angle_deg, rotation_exp, rotation_log)
+from sparse_enhance.core.geometry import (euler_to_matrix, invert_transform, matrix_to_euler,
+                                          quaternion_to_matrix, rotation_angle_deg, rotation_exp,
+                                          rotation_log)
+from sparse_enhance.core.imu import GRAVITY_M_S2, ImuIntegrator
 from sparse_enhance.errors import ConfigError, EgoMotionError
 
 MS = 1_000_000
@@ -222,7 +223,7 @@ def test_velocity_model_keeps_reversing_and_rejects_unknown_models():
 
 
 def test_euler_quaternion_matches_the_rotation_matrix():
-    from sparse_enhance.core.imu import euler_to_quaternion_xyzw
+    from sparse_enhance.core.geometry import euler_to_quaternion_xyzw
     rng = np.random.default_rng(0)
     for roll, pitch, yaw in rng.uniform([-3.0, -1.5, -3.1], [3.0, 1.5, 3.1], (50, 3)):
         q = euler_to_quaternion_xyzw(roll, pitch, yaw)

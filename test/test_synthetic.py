@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from sparse_enhance.core.geometry import euler_to_matrix
 from sparse_enhance.data import kitti, synthetic
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.tools import cli
@@ -205,7 +206,7 @@ def test_integrating_100hz_imu_reproduces_gt_motion(drive: Path) -> None:
     gyro = np.stack([f['wx'], f['wy'], f['wz']], axis=1)
     accel = np.stack([f['ax'], f['ay'], f['az']], axis=1)
     # World = IMU frame of frame 0: gravity and the ENU velocity rotated into it.
-    R_enu_world = synthetic._euler_zyx(f['roll'][0], f['pitch'][0], f['yaw'][0])
+    R_enu_world = euler_to_matrix(f['roll'][0], f['pitch'][0], f['yaw'][0])
     gravity = R_enu_world.T @ np.array([0.0, 0.0, -synthetic.GRAVITY_MPS2])
     velocity_enu = np.stack([f['ve'], f['vn'], f['vu']], axis=1)
     T_world_imu = gt.poses_cam2 @ kd.calib.T_cam2_imu

@@ -23,8 +23,9 @@ import numpy as np
 
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
+from sparse_enhance.core.geometry import invert_transform
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
-                                     invert_transform, VELOCITY_MODELS)
+                                     VELOCITY_MODELS)
 from sparse_enhance.core.odometry import LidarOdometry, OdometryConfig
 from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer

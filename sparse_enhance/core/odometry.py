@@ -27,7 +27,7 @@ import logging
 
 import numpy as np
 
-from sparse_enhance.core.imu import invert_transform, rotation_angle_deg
+from sparse_enhance.core.geometry import invert_transform, rotation_angle_deg
 from sparse_enhance.errors import ConfigError
 
 _LOG = logging.getLogger(__name__)

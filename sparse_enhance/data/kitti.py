@@ -38,7 +38,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.core.imu import euler_to_matrix, euler_to_quaternion_xyzw
+from sparse_enhance.core.geometry import euler_to_matrix, euler_to_quaternion_xyzw
 from sparse_enhance.errors import ConfigError, DataError
 
 _LOG = logging.getLogger(__name__)

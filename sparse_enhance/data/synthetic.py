@@ -32,6 +32,7 @@ import tempfile
 import cv2
 import numpy as np
 
+from sparse_enhance.core.geometry import euler_to_matrix
 from sparse_enhance.data import kitti
 from sparse_enhance.errors import ConfigError, DataError
 
@@ -121,21 +122,10 @@ def _rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def _euler_zyx(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """Return (..., 3, 3) ``Rz(yaw) @ Ry(pitch) @ Rx(roll)`` (the OXTS/devkit convention)."""
-    cr, sr = np.cos(roll), np.sin(roll)
-    cp, sp = np.cos(pitch), np.sin(pitch)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    return np.stack([
-        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
-        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
-        np.stack([-sp, cp * sr, cp * cr], axis=-1)], axis=-2)
-
-
 def _tilt(roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     """Return (..., 3, 3) ``Ry(pitch) @ Rx(roll)``: body -> level (yaw-only) frame."""
     zero = np.zeros_like(roll)
-    return _euler_zyx(roll, pitch, zero)
+    return euler_to_matrix(roll, pitch, zero)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -221,7 +211,7 @@ class _Trajectory:
             droll - self.yaw_rate * sp,
             dpitch * cr + self.yaw_rate * sr * cp,
             self.yaw_rate * cr * cp - dpitch * sr], axis=1)
-        self.R = _euler_zyx(roll, pitch, yaw)
+        self.R = euler_to_matrix(roll, pitch, yaw)
 
     def index(self, time_s: 'np.ndarray | float') -> np.ndarray:
         """Return fine-grid indices of times (s since the first frame; multiples of 1 ms)."""

@@ -133,7 +133,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                 drive.T_cam_imu)
         feed_egomotion(profiled, drive)
     profiled_frames = 0
-    from sparse_enhance.core.imu import invert_transform
+    from sparse_enhance.core.geometry import invert_transform
     from sparse_enhance.core.odometry import LidarOdometry
     for _ in range(repeat):
         odometry = LidarOdometry(

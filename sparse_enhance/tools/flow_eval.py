@@ -217,7 +217,7 @@ def lidar_velocities(drive: _Drive) -> list[list[tuple[int, np.ndarray]]]:
         Per sweep, the ``(stamp_ns, v_imu (3,) m/s)`` estimates its registration gives (a
         later one of a stamp replaces it): what the node knows once that sweep is in.
     """
-    from sparse_enhance.core.imu import invert_transform
+    from sparse_enhance.core.geometry import invert_transform
     from sparse_enhance.core.odometry import LidarOdometry
     odometry = LidarOdometry(T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
     return [odometry.register(int(stamp), scan).velocities
@@ -226,7 +226,7 @@ def lidar_velocities(drive: _Drive) -> list[list[tuple[int, np.ndarray]]]:
 
 def _pose_error(integrator: Any, ref: Any, a: int, b: int) -> 'tuple[float, float, float] | None':
     """Return (rotation deg, translation m, distance m) of one pair, None without ego-motion."""
-    from sparse_enhance.core.imu import invert_transform, rotation_angle_deg
+    from sparse_enhance.core.geometry import invert_transform, rotation_angle_deg
     from sparse_enhance.errors import EgoMotionError
     try:
         T_est = integrator.relative_pose(a, b)
@@ -361,7 +361,8 @@ def moving_mask(drive: '_Drive', t: int, *, span: int = 2, radius_m: float = 0.2
     """
     import cv2
     from scipy.spatial import cKDTree
-    from sparse_enhance.core.imu import ImuIntegrator, invert_transform
+    from sparse_enhance.core.geometry import invert_transform
+    from sparse_enhance.core.imu import ImuIntegrator
     from sparse_enhance.core.projection import project_points
     from sparse_enhance.core.warp import block_winners
     width, height = drive.size
@@ -721,7 +722,7 @@ def _moving(drive: _Drive, t: int) -> np.ndarray:
 
 
 def _true_pose(drive: _Drive, t: int, k: int) -> np.ndarray:
-    from sparse_enhance.core.imu import invert_transform
+    from sparse_enhance.core.geometry import invert_transform
     poses = drive.gt.poses_cam2
     return invert_transform(poses[k]) @ poses[t]
 
