@@ -207,3 +207,16 @@ def test_kitti2mcap_bag_latches_tf_static_without_stored_qos(kitti2mcap_bag, mon
     assert node.qos['/tf_static'].durability == DurabilityPolicy.TRANSIENT_LOCAL
     assert node.qos['/tf_static'].depth == 1
     assert node.qos['/kitti/imu'].durability == DurabilityPolicy.VOLATILE
+
+
+def test_replay_drain_knows_when_every_played_frame_is_back():
+    from sparse_enhance.tools.replay import _all_back, _quiet_for
+    sent = {'/cam/image_input': [10, 20, 30], '/imu': [1, 2, 3, 4, 5], '/cam/info': [10, 20, 30]}
+    assert not _all_back([], sent)
+    assert not _all_back([(10, 0), (20, 0)], sent)       # the last frame is still due
+    assert _all_back([(10, 0), (20, 0), (30, 0)], sent)
+    import time
+    now = time.time_ns()
+    assert _quiet_for([(10, now - 11 * 10**9)], 10.0, now - 20 * 10**9)
+    assert not _quiet_for([(10, now - 1 * 10**9)], 10.0, now - 20 * 10**9)
+    assert not _quiet_for([], 10.0, now)                 # nothing yet, but just started

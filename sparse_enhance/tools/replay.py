@@ -80,8 +80,18 @@ def run(args: argparse.Namespace) -> int:
             # The node may still be working through its queue: wait for a quiet period of
             # outputs of the played frames (a periodic topic such as /diagnostics never idles).
             sent = {s for stamps in player.played.sent_ns.values() for s in stamps}
-            drained = recorder.wait_idle(5.0 if args.wait_for else 1.0, args.wait_timeout,
-                                         stamps=sent)
+            if args.wait_for:
+                import time
+                since = time.time_ns()
+                # Done once every played frame is back; else after a quiet period longer than
+                # the node's longest t+1 wait (lookahead_max, 5 s) for the last frame.
+                drained = recorder.wait_for(
+                    lambda: _all_back(recorder.messages.get(args.wait_for, []),
+                                      player.played.sent_ns)
+                    or _quiet_for(recorder.messages.get(args.wait_for, []), 10.0, since),
+                    args.wait_timeout)
+            else:
+                drained = recorder.wait_idle(1.0, args.wait_timeout, stamps=sent)
             if not drained:
                 _warn(f'outputs still arriving after --wait-timeout {args.wait_timeout:g} s; '
                       'the report may miss the last ones')
@@ -117,6 +127,27 @@ def _wait(predicate, timeout_s: float) -> bool:
             return True
         time.sleep(0.05)
     return False
+
+
+def _all_back(outputs: list, sent_ns: dict) -> bool:
+    """Return whether the outputs hold every stamp of the played topic they answer.
+
+    Args:
+        outputs: ``(stamp_ns, ...)`` messages recorded on the node's output topic.
+        sent_ns: Played topic -> stamps sent; the answered one shares the most stamps.
+    """
+    got = {m[0] for m in outputs}
+    if not got:
+        return False
+    best = max(sent_ns.values(), key=lambda stamps: len(got.intersection(stamps)), default=())
+    return set(best) <= got
+
+
+def _quiet_for(outputs: list, seconds: float, since_ns: int) -> bool:
+    """Return whether no output arrived for ``seconds`` (receive times, ns) since since_ns."""
+    import time
+    last = max(outputs[-1][1] if outputs else 0, since_ns)
+    return time.time_ns() - last > seconds * 1e9
 
 
 def _record_types(node, info, topics, timeout_s: float) -> dict:
