@@ -115,3 +115,14 @@ def kitti2mcap_bag(synthetic_drive4, tmp_path_factory) -> Path:
     """Return a bare kitti2mcap-style .mcap of the 4-frame synthetic drive."""
     return write_kitti2mcap_bag(synthetic_drive4,
                                 tmp_path_factory.mktemp('kitti2mcap') / 'drive.mcap')
+
+
+@pytest.fixture(scope='module')
+def tiny_drive(tmp_path_factory) -> Path:
+    """Return a 6-frame 320x96 synthetic drive (seed 1001) for quick end-to-end node runs."""
+    from sparse_enhance.data import synthetic
+    out = tmp_path_factory.mktemp('tiny_drive') / 'drive'
+    synthetic.generate_drive(out, frames=6, seed=1001, progress=False, workers=1,
+                             config=synthetic.SynthConfig(width=320, height=96,
+                                                          lidar_columns=720))
+    return out

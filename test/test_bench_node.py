@@ -61,16 +61,6 @@ def test_read_proc_of_this_process():
     assert cpu_s > 0 and 0 < rss <= peak
 
 
-@pytest.fixture(scope='module')
-def tiny_drive(tmp_path_factory):
-    from sparse_enhance.data import synthetic
-    out = tmp_path_factory.mktemp('bench_node') / 'drive'
-    synthetic.generate_drive(out, frames=6, seed=1001, progress=False, workers=1,
-                             config=synthetic.SynthConfig(width=320, height=96,
-                                                          lidar_columns=720))
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_bench_node_runs_the_real_node_and_reports(tiny_drive, tmp_path, capsys, monkeypatch):

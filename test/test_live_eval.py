@@ -172,19 +172,9 @@ def test_cli_registers_live_eval():
     assert args.rate == 2.0 and args.velocity == 'off' and args.kernel == 'cubic'
 
 
-@pytest.fixture(scope='module')
-def tiny_drive(tmp_path_factory):
-    from sparse_enhance.data import synthetic
-    out = tmp_path_factory.mktemp('live_eval') / 'drive'
-    synthetic.generate_drive(out, frames=5, seed=1001, progress=False, workers=1,
-                             config=synthetic.SynthConfig(width=320, height=96,
-                                                          lidar_columns=720))
-    return out
-
-
 def test_read_drive_of_a_synthetic_drive(tiny_drive):
     drive = le.read_drive(tiny_drive)
-    assert len(drive.image_paths) == 5 and drive.oxts.shape == (5, 30) and drive.synthetic
+    assert len(drive.image_paths) == 6 and drive.oxts.shape == (6, 30) and drive.synthetic
     assert drive.image_size == (320, 96)
     np.testing.assert_array_equal(np.diff(drive.stamps_ns), 100_000_000)
     frames = le.load_frames(drive, 'sr', 1, 4)

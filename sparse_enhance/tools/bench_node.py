@@ -356,12 +356,10 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
             message).
         DataError: A drive that cannot be converted.
     """
-    import signal
-
     from sparse_enhance.bag import convert_drive
     from sparse_enhance.data.kitti import KittiDrive
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.tools.demo import node_command
+    from sparse_enhance.tools.demo import node_command, stop_node
     from sparse_enhance.tools.process import enhanced_topic
     from sparse_enhance.transport import apply_transport_profile, transport_env
 
@@ -420,12 +418,7 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         finally:
             if graph is not None:
                 graph.close()
-            node.send_signal(signal.SIGINT)
-            try:
-                node.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                node.wait()
+            stop_node(node)
     result.update({'drive': str(drive_dir), 'drive_frames': sum(
         m[1] == image_topic for m in messages), 'frame_period_ms': period_ns / 1e6,
         'rate_hz': rate_hz, 'seconds': seconds, 'publisher_profile': publisher_profile,

@@ -13,6 +13,7 @@ Everything lands under ``--out`` (default ``out/demo``).
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 HELP = 'Run the whole pipeline end to end: synth/KITTI drive -> bag -> node -> report + PNGs.'
 
@@ -41,6 +42,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _tasks(choice: str) -> tuple:
     return _TASKS if choice == 'all' else (choice,)
+
+
+def stop_node(node: Any, timeout_s: float = 20.0) -> None:
+    """Stop an ``enhance_node`` process (a subprocess.Popen): SIGINT, then kill after a wait."""
+    import signal
+    import subprocess
+    node.send_signal(signal.SIGINT)
+    try:
+        node.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        node.kill()
+        node.wait()
 
 
 def node_command(task: str, python: str, velocity_model: 'str | None' = None) -> list:
@@ -165,7 +178,6 @@ def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace,
               velocity_model: 'str | None' = None) -> dict:
     """Start the node for one task, replay the bag through it, and collect the report."""
     import json
-    import signal
     import subprocess
     import sys
 
@@ -198,12 +210,7 @@ def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace,
                 raise SparseEnhanceError(f'enhance_node exited at start; see {log_path}')
             replay.run(replay_args)
         finally:
-            node.send_signal(signal.SIGINT)
-            try:
-                node.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                node.wait()
+            stop_node(node)
     report = json.loads(report_json.read_text())
     png = out_dir / f'{task}_side_by_side.png'
     stamp = _side_by_side(bag, recorded, task, png)

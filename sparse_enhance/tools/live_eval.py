@@ -666,7 +666,7 @@ def run_pass(frames: Sequence[Frame], drive: LiveDrive, task: str, *, velocity: 
         ConfigError: Bad arguments or a node that does not come up (its log's end in the
             message).
     """
-    import signal
+    from sparse_enhance.tools.demo import stop_node
 
     from sparse_enhance.errors import ConfigError
     from sparse_enhance.transport import apply_transport_profile, transport_env
@@ -705,12 +705,7 @@ def run_pass(frames: Sequence[Frame], drive: LiveDrive, task: str, *, velocity: 
         finally:
             if graph is not None:
                 graph.close()
-            node.send_signal(signal.SIGINT)
-            try:
-                node.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                node.wait()
+            stop_node(node)
         log_lines = log_path.read_text().splitlines()
     warnings = [line for line in log_lines if '[WARN]' in line or '[ERROR]' in line]
     return {'outputs': outputs, 'sent': sent, 'received': received,
