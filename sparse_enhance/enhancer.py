@@ -737,11 +737,13 @@ class Enhancer:
         if self._push('velocity', stamp_ns, linear) == ADDED and self._front is not None:
             self._front.add_velocity(int(stamp_ns), linear)
 
-    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray, *,
+                  register: bool = True) -> None:
         """Add one LiDAR sweep: (N, 3) float points in the LiDAR frame, metres.
 
         A sweep of more than MAX_SWEEP_POINTS points is thinned to at most that many (every
-        k-th point), with a throttled warning.
+        k-th point), with a throttled warning. ``register=False`` skips its LiDAR-odometry
+        registration (a caller that is behind: a newer sweep waits).
         """
         points = np.asarray(points_lidar, np.float32)
         if len(points) > MAX_SWEEP_POINTS:
@@ -750,8 +752,11 @@ class Enhancer:
                            f'{stride}th kept (at most {MAX_SWEEP_POINTS})')
             points = points[::stride]
         if self._push('points', stamp_ns, points) == ADDED and self._front is not None:
-            self._front.add_sweep(int(stamp_ns), points)
-            self._check_odometry()
+            if register:
+                self._front.add_sweep(int(stamp_ns), points)
+                self._check_odometry()
+            else:
+                self._front.add_sweep(int(stamp_ns), points, register=False)
 
     def _check_odometry(self) -> None:
         odometry = getattr(self._front, 'odometry', None)

@@ -337,6 +337,10 @@ class EnhanceNode(Node):
                     self._inbox_frames -= 1
                 # A frame still in the inbox may be the t+1 that a pending frame waits for.
                 frames_queued = self._inbox_frames > 0
+                # A newer sweep already waiting: the worker is behind, this one is buffered
+                # without its LiDAR-odometry registration (the newer one gives the velocity).
+                sweep_behind = item is not None and item[0] == 'points' and \
+                    any(queued[0] == 'points' for queued in self._inbox)
                 updates, self._updates = self._updates, {}
             try:
                 if updates:
@@ -346,7 +350,7 @@ class EnhanceNode(Node):
                     if kind == 'image':
                         self._feed_frame(msg, arrived)
                     else:
-                        self._feed_sensor(kind, msg)
+                        self._feed_sensor(kind, msg, register=not sweep_behind)
                 wait = None if frames_queued else self.lookahead_wait_s()
                 for result in self.enhancer.poll(timeout_s=wait):
                     self._publish(result)
@@ -357,7 +361,7 @@ class EnhanceNode(Node):
                     return  # shut down (Ctrl-C) while publishing
                 self.get_logger().error(f'enhancement failed: {exc!r}')
 
-    def _feed_sensor(self, kind: str, msg: Any) -> None:
+    def _feed_sensor(self, kind: str, msg: Any, *, register: bool = True) -> None:
         try:
             if kind == 'imu':
                 s = msgconv.imu_to_sample(msg)
@@ -367,7 +371,8 @@ class EnhanceNode(Node):
                 t0 = time.perf_counter()
                 points = msgconv.pointcloud2_to_numpy(msg)
                 t1 = time.perf_counter()
-                self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp), points)
+                self.enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp), points,
+                                        register=register)
                 self._stages.add('deserialize_points', (t1 - t0) * 1e3)
                 self._stages.add('sweep_add', (time.perf_counter() - t1) * 1e3)
             elif kind == 'odometry':

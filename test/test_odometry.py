@@ -121,3 +121,26 @@ def test_bad_config_is_refused():
         OdometryConfig(kernel_m=0.0)
     with pytest.raises(ConfigError, match='min_range_m'):
         OdometryConfig(min_range_m=90.0, max_range_m=80.0)
+
+
+def test_front_end_registers_every_second_sweep_once_its_track_runs():
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    K = np.array([[500.0, 0, 160], [0, 500.0, 48], [0, 0, 1]])
+    T_cam_lidar = np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    front = FlowFrontEnd(FrontEndConfig(egomotion='velocity'), K, (320, 96), T_cam_lidar,
+                         np.eye(4))
+    for ms in range(0, 1001, 10):
+        front.add_imu(ms * MS, np.zeros(3), np.array([0.0, 0.0, 9.80665]))
+    for stamp, points, _ in _drive(5.0, 8):
+        front.add_sweep(stamp, points)
+    # Sweeps 1-3 start the track; of sweeps 4-8 the even ones (4, 6, 8) are registered.
+    assert front.odometry.counters['registered'] == 6
+    assert front.velocity_status()['velocity_source'] == 'lidar'
+    # A caller that is behind skips the registration of a sweep (a newer one waits).
+    front.add_sweep(900 * MS, _drive(5.0, 1)[0][1], register=False)
+    front.add_sweep(1000 * MS, _drive(5.0, 1)[0][1], register=False)
+    assert front.odometry.counters['registered'] == 6
+    # Velocity mode covers every sweep's stamp (the velocity is held between registrations),
+    # and the motion between the unregistered sweep 7 and sweep 6 is the car's 0.5 m.
+    T = front.integrator.relative_pose(600 * MS, 700 * MS)
+    np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.5, atol=0.03)

@@ -65,6 +65,10 @@ class FrontEndConfig:
             that; the odometry then stops).
         drop_moving: Leave the points LiDAR odometry finds moving out of the merged sweeps
             (their static-world flow is wrong), wherever the odometry runs.
+        odometry_stride: LiDAR odometry registers every n-th sweep once its track has three
+            (the velocity fit spans the registered ones; a registration costs about half a
+            10 Hz frame period on this 2-core CPU, ``bench flow``); the sweeps between carry
+            no moving-point flags.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -99,6 +103,8 @@ class FrontEndConfig:
         choices=VELOCITY_SOURCES))
     drop_moving: bool = field(default=True, metadata=_meta(
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
+    odometry_stride: int = field(default=2, metadata=_meta(
+        'LiDAR odometry registers every n-th sweep', low=1, high=10))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
@@ -234,6 +240,8 @@ class FlowFrontEnd:
         # The velocity source in use: 'lidar' until a given velocity arrives in auto mode.
         self.velocity_in_use = 'topic' if self.odometry is None else 'lidar'
         self.ignored_velocities = 0
+        self._sweeps_seen = 0
+        self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
         #: Wall ms of the stages of the last process() call: egomotion, sweeps,
         #: projection_flow (projection, z-buffer and blocked fill, Eq. 1), remap (the
         #: per-pixel flows, depth and sampling maps, and the backward warps), confidence.
@@ -266,21 +274,31 @@ class FlowFrontEnd:
         """Add a pose of the IMU (pose mode); see :meth:`ImuIntegrator.add_pose`."""
         self.integrator.add_pose(stamp_ns, T_world_imu)
 
-    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> int:
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray, *,
+                  register: bool = True) -> int:
         """Add a LiDAR sweep (N x 3+ float, LiDAR frame); returns the points kept.
 
-        With LiDAR odometry the sweep is registered first: its velocities feed the
-        ego-motion (while LiDAR is the velocity source) and its moving points are left out of
-        the merged sweeps (``drop_moving``).
+        With LiDAR odometry the sweep is registered first (every ``odometry_stride``-th, and
+        only if ``register``): its velocities feed the ego-motion (while LiDAR is the
+        velocity source) and its moving points are left out of the merged sweeps
+        (``drop_moving``).
         """
         moving = None
-        if self.odometry is not None and self.velocity_in_use == 'lidar':
+        self._sweeps_seen += 1
+        lidar = self.odometry is not None and self.velocity_in_use == 'lidar'
+        if lidar and register and (self.odometry.track_length < 3
+                                   or self._sweeps_seen % self.config.odometry_stride == 0):
             step = self.odometry.register(stamp_ns, points_lidar)
-            if self.velocity_in_use == 'lidar':
-                for stamp, velocity in step.velocities:
-                    self.integrator.add_velocity(stamp, velocity)
+            for stamp, velocity in step.velocities:
+                self.integrator.add_velocity(stamp, velocity)
+                self._last_lidar_velocity = (stamp, velocity)
             if self.config.drop_moving and step.moving.any():
                 moving = step.moving
+        elif lidar and self._last_lidar_velocity is not None and \
+                stamp_ns > self._last_lidar_velocity[0]:
+            # A sweep between registrations: hold the latest velocity to its stamp, so
+            # velocity mode covers it (the next registrations' fits bracket it).
+            self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
         return self.sweeps.add(stamp_ns, points_lidar, moving=moving)
 
     def velocity_status(self) -> dict:

@@ -46,7 +46,8 @@ class OdometryConfig:
 
     Attributes:
         voxel_size_m: Map voxel (KISS-ICP's ``voxel_size``): the map keeps points
-            ``voxel_size_m / 2`` apart (KISS-ICP's default).
+            ``voxel_size_m / 2`` apart (KISS-ICP's default); 0.7 m costs about two thirds of
+            0.5 m's time on drive 0052 for a similar speed error.
         source_voxel_m: The registration uses one point per cell of this size (KISS-ICP:
             1.5 voxel_size_m = 0.75 m; larger cells cost proportionally less, and on drive
             0052 2.0 m gave about the speed error of 0.75 m at half the time; ``bench flow``
@@ -80,7 +81,7 @@ class OdometryConfig:
             the registration time).
     """
 
-    voxel_size_m: float = field(default=0.5, metadata=_meta('map voxel (m)', 0.05, 5.0))
+    voxel_size_m: float = field(default=0.7, metadata=_meta('map voxel (m)', 0.05, 5.0))
     source_voxel_m: float = field(default=2.0, metadata=_meta(
         'registration point spacing (m)', 0.05, 10.0))
     min_range_m: float = field(default=3.0, metadata=_meta('nearest point (m)', 0.0, 50.0))
@@ -187,6 +188,11 @@ class LidarOdometry:
         self._trees: deque = deque(maxlen=self.config.moving_lag)
         self.counters = {'registered': 0, 'failed': 0, 'tracks': 0}
         self.last_status = ''
+
+    @property
+    def track_length(self) -> int:
+        """Registered sweeps of the current track (0 before the first, after a reset)."""
+        return len(self._poses)
 
     def reset(self) -> None:
         """Forget the map and the track (the next sweep starts a new one)."""
