@@ -71,7 +71,9 @@ class OdometryConfig:
             sweep could not see, which would count as moving.
         window: Sweeps in the least-squares velocity fit (centred on the sweep once the
             newer sweeps are there; until then the ``window`` newest).
-        max_interval_ns: Sweeps further apart than this start a new track (map cleared).
+        max_interval_ns: Registered sweeps further apart than this start a new track (map
+            cleared); 1 s: the front-end registers every 2nd sweep, and a node that is behind
+            skips more.
         max_step_m: A registration that moves the pose more than this away from the
             constant-velocity prediction is rejected (the map is rebuilt), m.
         max_speed_m_s: Velocities above this are implausible and not emitted, m/s.
@@ -96,7 +98,7 @@ class OdometryConfig:
     moving_max_baseline_m: float = field(default=1.0, metadata=_meta(
         'farthest sweep origin moving points are compared with (m)', 0.0, 100.0))
     window: int = field(default=5, metadata=_meta('velocity fit window (sweeps)', 2, 20))
-    max_interval_ns: int = field(default=300_000_000, metadata=_meta(
+    max_interval_ns: int = field(default=1_000_000_000, metadata=_meta(
         'longest sweep interval of a track (ns)', 1, 10_000_000_000))
     max_step_m: float = field(default=1.0, metadata=_meta(
         'largest correction of the prediction (m)', 0.01, 100.0))
