@@ -143,3 +143,28 @@ class RunningMedians:
         with self._lock:
             kept = {name: list(values) for name, values in self._values.items()}
         return {name: statistics.median(values) for name, values in kept.items() if values}
+
+
+def release_free_memory() -> bool:
+    """Hand the C heap's free pages back to the OS (glibc ``malloc_trim``); False elsewhere.
+
+    The node's inbox briefly holds many sweeps when the worker falls behind; glibc keeps the
+    freed heap, so RSS would keep that high-water mark and read like a leak.
+
+    Returns:
+        Whether memory was trimmed (glibc), False where there is no malloc_trim.
+    """
+    import ctypes
+    import ctypes.util
+    global _LIBC
+    if _LIBC is None:
+        name = ctypes.util.find_library('c')
+        try:
+            _LIBC = ctypes.CDLL(name) if name else False
+        except OSError:
+            _LIBC = False
+    trim = getattr(_LIBC, 'malloc_trim', None) if _LIBC else None
+    return bool(trim is not None and trim(0) is not None)
+
+
+_LIBC = None

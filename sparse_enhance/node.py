@@ -44,7 +44,7 @@ from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, check_field, Enhanced,
                                      EnhancerConfig, flow_to_rgb, load_camera_model,
                                      shipped_weights)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
-from sparse_enhance.monitor import RunningMedians, StreamGaps
+from sparse_enhance.monitor import release_free_memory, RunningMedians, StreamGaps
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
 from sparse_enhance.timesync import Throttle
 from sparse_enhance.transport import apply_transport_profile
@@ -200,6 +200,7 @@ class EnhanceNode(Node):
         self.last_fallback = ''
         self._stages = RunningMedians(window=200)
         self._gaps = StreamGaps()
+        self._trimmed_at = time.monotonic()
         self._gaps_warned: set[str] = set()
         self.last_network = ''
 
@@ -438,6 +439,10 @@ class EnhanceNode(Node):
             self.last_network = result.network
 
     def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        if now - self._trimmed_at > 10.0:
+            self._trimmed_at = now
+            release_free_memory()
         with self._lock:
             snap = self._stats.snapshot()
             coverage = self._stats.coverage

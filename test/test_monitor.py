@@ -103,3 +103,11 @@ def test_running_medians_keep_the_last_window():
     medians.add_all({'fill': 5.0, 'net': 10.0})
     assert medians.medians() == {'net': 3.0, 'fill': 5.0}
     assert RunningMedians().medians() == {}
+
+
+def test_release_free_memory_gives_freed_heap_back():
+    import sys
+    from sparse_enhance.monitor import release_free_memory
+    trimmed = release_free_memory()
+    assert trimmed is (sys.platform.startswith('linux'))
+    assert release_free_memory() is trimmed      # the library lookup is cached
