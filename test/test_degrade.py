@@ -288,3 +288,173 @@ def test_default_config_matches_the_documented_parameters() -> None:
     assert config.noise_sigma_train == (5 / 255, 40 / 255)
     assert config.noise_sigma_eval == 20 / 255
     assert degrade.blur_kernel_size(config.blur_sigma_eval) == 13
+
+
+# --- degradation family (issue 9) ------------------------------------------------------------
+
+def test_sr_kernel_list_is_what_the_names_say() -> None:
+    assert degrade.SR_KERNELS == ('bicubic', 'bicubic_aa', 'area', 'bilinear', 'bilinear_aa',
+                                  'gauss')
+    grid = degrade.degradation_grid('sr')
+    assert [d.kernel for d in grid] == list(degrade.SR_KERNELS)
+    assert all(d.shift == (0.0, 0.0) for d in grid)
+    assert [d.kernel_sigma for d in grid] == [0.0] * 5 + [1.6]
+    for d in grid:
+        assert degrade.grid_degradation('sr', d.name) == d
+    with pytest.raises(ConfigError, match='no sr grid degradation'):
+        degrade.grid_degradation('sr', 'lanczos')
+
+
+@pytest.mark.parametrize('kernel', degrade.SR_KERNELS)
+def test_every_kernel_keeps_a_constant(kernel: str) -> None:
+    image = np.full((16, 24, 3), 91, np.uint8)
+    d = degrade.Degradation('sr', kernel=kernel, kernel_sigma=1.6 if kernel == 'gauss' else 0.0,
+                            shift=(0.3, -0.2))
+    small = degrade.apply_degradation(image, d)
+    assert small.shape == (4, 6, 3) and small.dtype == np.uint8
+    np.testing.assert_array_equal(small, 91)
+
+
+def test_area_is_the_block_mean_and_bilinear_the_centre_mean() -> None:
+    image = _random_image((16, 24, 3))
+    hr = image.astype(np.float64)
+    area = degrade.downscale(image, 'area')
+    np.testing.assert_allclose(area, hr.reshape(4, 4, 6, 4, 3).mean(axis=(1, 3)), atol=0.5)
+    # Without antialiasing, LR centre 4 i + 1.5 lies halfway between HR pixels 4 i + 1, + 2.
+    bilinear = degrade.downscale(image, 'bilinear')
+    centre = (hr[1::4, 1::4] + hr[1::4, 2::4] + hr[2::4, 1::4] + hr[2::4, 2::4]) / 4
+    np.testing.assert_allclose(bilinear, centre, atol=0.5)
+
+
+@pytest.mark.parametrize('axis', [0, 1])
+@pytest.mark.parametrize('kernel', degrade.SR_KERNELS)
+def test_every_kernel_keeps_the_pixel_centres(kernel: str, axis: int) -> None:
+    """On a ramp I = 2x every symmetric kernel gives 8 j + 3 (the LR centre 4 j + 1.5)."""
+    ramp = (2 * np.arange(96)).astype(np.uint8)
+    image = np.repeat(np.tile(ramp, (96, 1))[:, :, None], 3, axis=2)
+    if axis == 0:
+        image = np.ascontiguousarray(image.transpose(1, 0, 2))
+    small = degrade.downscale(image, kernel, kernel_sigma=1.0).astype(np.float64)
+    expected = 8.0 * np.arange(24) + 3.0
+    line = small[6:-6, 6:-6, 0].mean(axis=1 - axis)   # away from the borders
+    np.testing.assert_allclose(line, expected[6:-6], atol=0.51)
+
+
+def test_aliased_kernels_differ_from_antialiased_ones() -> None:
+    """Period-2 and period-3 stripes: antialiased kernels average them, aliased ones do not."""
+    def interior_std(image: np.ndarray, kernel: str) -> float:
+        return float(degrade.downscale(image, kernel)[2:-2, 2:-2].std())
+
+    stripes = np.repeat(((np.arange(96) % 2) * 255).astype(np.uint8)[None, :], 32, axis=0)
+    assert interior_std(stripes, 'area') < 1 and interior_std(stripes, 'bicubic_aa') < 1
+    # Period 3: plain bicubic samples it at 4 i + 1.5 and aliases it to a period of 3 LR px.
+    period3 = np.repeat((np.arange(96) % 3 == 0).astype(np.uint8)[None, :] * 255, 32, axis=0)
+    assert interior_std(period3, 'bicubic') > 5 * interior_std(period3, 'bicubic_aa')
+    assert interior_std(period3, 'bilinear') > 5 * interior_std(period3, 'bilinear_aa')
+
+
+def test_zero_shift_and_bicubic_aa_equal_the_fixed_protocol() -> None:
+    image = _random_image((40, 64, 3))
+    d = degrade.Degradation('sr', kernel='bicubic_aa')
+    np.testing.assert_array_equal(degrade.apply_degradation(image, d),
+                                  degrade.degrade(image, 'sr'))
+    np.testing.assert_array_equal(degrade.shift_image(image, (0.0, 0.0)), image)
+    np.testing.assert_array_equal(degrade.degradation_intrinsics(KITTI_K, d),
+                                  degrade.degraded_intrinsics(KITTI_K, 'sr'))
+
+
+def test_integer_shift_moves_the_image_and_the_principal_point() -> None:
+    image = _random_image((40, 64, 3))
+    shifted = degrade.shift_image(image, (4.0, -4.0))
+    # out(x, y) = image(x + 4, y - 4): an integer shift resamples nothing.
+    np.testing.assert_array_equal(shifted[4:, :-4], image[:-4, 4:])
+    d = degrade.Degradation('sr', kernel='area', shift=(4.0, -4.0))
+    small = degrade.apply_degradation(image, d)
+    plain = degrade.downscale(image, 'area')
+    # An LR pixel i of the shifted image is the plain LR pixel i + 1 (x), i - 1 (y).
+    np.testing.assert_array_equal(small[1:, :-1], plain[:-1, 1:])
+    K = degrade.degradation_intrinsics(KITTI_K, d)
+    K0 = degrade.degraded_intrinsics(KITTI_K, 'sr')
+    np.testing.assert_allclose(K[:, 2] - K0[:, 2], [-1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(K[:2, :2], K0[:2, :2])
+
+
+def test_sub_pixel_shift_intrinsics_project_a_point_where_the_image_has_it() -> None:
+    """A bright dot at HR (x, y) lands at the LR position K' predicts, for any shift."""
+    K = np.array([[100.0, 0.0, 40.3], [0.0, 100.0, 30.7], [0.0, 0.0, 1.0]])
+    image = np.zeros((64, 96), np.uint8)
+    yy, xx = np.mgrid[0:64, 0:96]
+    x0, y0 = 52.0, 21.0
+    image[:] = np.clip(250 * np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * 3.0 ** 2)),
+                       0, 255).astype(np.uint8)
+    point = np.linalg.solve(K, [x0, y0, 1.0])   # the ray of HR pixel (x0, y0)
+    for shift in [(0.0, 0.0), (0.5, -0.5), (-0.3, 0.2)]:
+        d = degrade.Degradation('sr', kernel='area', shift=shift)
+        small = degrade.apply_degradation(image, d).astype(np.float64)
+        w = small / small.sum()
+        ys, xs = np.mgrid[0:small.shape[0], 0:small.shape[1]]
+        uv = degrade.degradation_intrinsics(K, d) @ point
+        np.testing.assert_allclose([(w * xs).sum(), (w * ys).sum()], uv[:2], atol=0.03)
+
+
+def test_motion_kernel_is_a_normalised_centred_line() -> None:
+    k = degrade.motion_kernel(7.0, 0.0)
+    assert k.shape == (9, 9) and k.dtype == np.float32
+    np.testing.assert_allclose(k.sum(), 1.0, rtol=1e-6)
+    idx = np.indices(k.shape)
+    np.testing.assert_allclose([(k * idx[0]).sum(), (k * idx[1]).sum()], [4.0, 4.0], atol=1e-5)
+    assert k[4].sum() > 0.8                   # horizontal: (mostly) the middle row
+    vertical = degrade.motion_kernel(7.0, 90.0)
+    np.testing.assert_allclose(vertical, k.T, atol=0.005)   # cv2.line rasterisation
+    # The line spans the length: second moment of a uniform segment of length L is L^2 / 12.
+    var = (k * (idx[1] - 4.0) ** 2).sum()
+    assert 7.0 ** 2 / 12 - 1 < var < 7.0 ** 2 / 12 + 1
+
+
+def test_poisson_gaussian_noise_variance_follows_the_signal() -> None:
+    rng = np.random.default_rng(0)
+    dark, bright = np.full((200, 200), 40, np.uint8), np.full((200, 200), 150, np.uint8)
+    for image in (dark, bright):
+        noisy = degrade.add_poisson_gaussian_noise(image, 5 / 255, 0.02, rng)
+        var = (noisy.astype(np.float64) / 255 - image[0, 0] / 255).var()
+        expected = (5 / 255) ** 2 + 0.02 * image[0, 0] / 255
+        np.testing.assert_allclose(var, expected, rtol=0.05)
+    image = _random_image((8, 8, 3))
+    np.testing.assert_array_equal(
+        degrade.add_poisson_gaussian_noise(image, 0.1, 0.0, np.random.default_rng(3)),
+        degrade.add_noise(image, 0.1, np.random.default_rng(3)))
+
+
+@pytest.mark.parametrize('task', degrade.TASKS)
+def test_family_sampler_is_seeded_and_spans_its_ranges(task: str) -> None:
+    draws = [degrade.sample_degradations(task, np.random.default_rng(s), 3) for s in range(300)]
+    again = [degrade.sample_degradations(task, np.random.default_rng(s), 3) for s in range(300)]
+    assert draws == again
+    firsts = [d[0] for d in draws]
+    if task == 'sr':
+        assert {d.kernel for d in firsts} == set(degrade.SR_KERNELS)
+        assert all(d == f for d, f in zip((x[1] for x in draws), firsts))   # one per sample
+        shifts = np.array([d.shift for d in firsts])
+        assert np.abs(shifts).max() <= 0.5 and np.abs(shifts).max() > 0.45
+        sigmas = [d.kernel_sigma for d in firsts if d.kernel == 'gauss']
+        assert 0.8 <= min(sigmas) and max(sigmas) <= 2.4
+    elif task == 'deblur':
+        assert all(len({d.blur_sigma for d in x}) == 3 for x in draws)   # per frame
+        sigmas = [d.blur_sigma for x in draws for d in x]
+        assert 0.5 <= min(sigmas) < 0.6 and 2.9 < max(sigmas) <= 3.0
+        motion = np.mean([d.motion_length > 0 for x in draws for d in x])
+        assert 0.25 < motion < 0.42
+    else:
+        assert all(x[0] == x[1] == x[2] for x in draws)    # one sensor gain per sample
+        sigmas = [d.noise_sigma * 255 for d in firsts]
+        assert min(sigmas) < 2 and 48 < max(sigmas) <= 50
+        assert 0.4 < np.mean([d.noise_gain > 0 for d in firsts]) < 0.6
+
+
+def test_degradation_validation() -> None:
+    with pytest.raises(ConfigError, match='unknown SR kernel'):
+        degrade.Degradation('sr', kernel='lanczos')
+    with pytest.raises(ConfigError, match='needs kernel_sigma'):
+        degrade.Degradation('sr', kernel='gauss')
+    with pytest.raises(ConfigError, match='unknown task'):
+        degrade.Degradation('inpaint')

@@ -14,7 +14,8 @@ from sparse_enhance.data.kitti import KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, WeightsError
 from sparse_enhance.nets import build_net, save_weights
 from sparse_enhance.tools import cli
-from sparse_enhance.tools.evaluate import evaluate, figure_grid, format_table, parse_frames
+from sparse_enhance.tools.evaluate import (evaluate, figure_grid, format_table, parse_frames,
+                                           psnr_u8)
 import torch
 import torch.nn.functional as F
 
@@ -203,3 +204,52 @@ def test_bad_drive_and_frames(tmp_path, capsys):
     assert parse_frames('10:20') == (10, 20)
     assert cli.main(['eval', str(tmp_path), '--task', 'sr', '--no-progress']) == 1
     assert 'sparse-enhance eval: error:' in capsys.readouterr().err
+
+
+def test_degradation_grid_rows_kernels_and_cli(small_drive, no_weights, tmp_path, capsys):
+    from sparse_enhance.tools.evaluate import evaluate_grid, format_grid
+    grid = evaluate_grid([small_drive], 'sr', weights_dir=no_weights)
+    assert grid.degradations == [d.name for d in deg.degradation_grid('sr')]
+    drive = KittiDrive(small_drive)
+    for entry in deg.degradation_grid('sr'):
+        (result,) = grid.results[entry.name]
+        assert [r.method for r in result.rows] == ['input', 'input_pil', 'single', 'ours_m']
+        # Known answer: the PIL bicubic row is a direct PSNR of that kernel's LR input.
+        expected = []
+        for t in result.frames:
+            low = deg.apply_degradation(drive.image(t), entry)
+            target = deg.target_for(drive.image(t), 'sr')
+            expected.append(psnr_u8(deg.upscale_bicubic(low)[8:-8, 8:-8], target[8:-8, 8:-8]))
+        np.testing.assert_allclose(result.row('input_pil').psnr, expected, atol=1e-9)
+        # Untrained nets return the bicubic they add to.
+        np.testing.assert_allclose(result.row('ours_m').psnr, result.row('input').psnr,
+                                   atol=1e-6)
+    # Antialiasing changes the input: the kernels give different inputs.
+    means = {n: grid.mean_psnr(n, 'input') for n in grid.degradations}
+    assert len({round(v, 6) for v in means.values()}) == len(means)
+    table = format_grid(grid)
+    assert all(n in table for n in grid.degradations) and 'M-single' in table
+    out_json = tmp_path / 'grid.json'
+    assert cli.main(['eval', str(small_drive), '--task', 'sr', '--degradation-grid',
+                     '--weights-dir', str(no_weights), '--json', str(out_json),
+                     '--no-progress']) == 0
+    assert 'degradation grid' in capsys.readouterr().out
+    data = json.loads(out_json.read_text())
+    assert [d['name'] for d in data['degradations']] == grid.degradations
+    assert data['degradations'][2]['psnr_db']['input'] == pytest.approx(means['area'])
+    assert cli.main(['eval', str(small_drive), str(small_drive), '--task', 'sr',
+                     '--weights-dir', str(no_weights)]) == 1
+    assert 'only with --degradation-grid' in capsys.readouterr().err
+
+
+def test_trained_frames_tells_same_named_drives_apart(tmp_path):
+    from sparse_enhance.tools.evaluate import trained_frames
+    a, b = tmp_path / 'a' / 'drive_0052_sync', tmp_path / 'b' / 'drive_0052_sync'
+    config = {'drives': [str(a), str(b)], 'drive_frame_ranges': [[0, 10], [0, 28]]}
+    assert trained_frames(config, a) == [0, 10]
+    assert trained_frames(config, b) == [0, 28]
+    # Elsewhere: matched by name, the union of the ranges.
+    assert trained_frames(config, tmp_path / 'c' / 'drive_0052_sync') == [0, 28]
+    assert trained_frames(config, tmp_path / 'drive_0001_sync') is None
+    assert trained_frames({'drives': [str(a)]}, a) == []
+    assert trained_frames({'drives': [str(a)], 'drive_frames': [0, 4]}, a) == [0, 4]

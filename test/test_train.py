@@ -197,3 +197,98 @@ def test_evaluation_samples_use_the_fixed_degradation(small_drive, tmp_path):
     assert per_frame.key(small_drive) != spec.key(small_drive)
     # The protocol is no part of the other tasks' keys.
     assert SampleSpec('sr', blur='fixed').key(small_drive) == SampleSpec('sr').key(small_drive)
+
+
+def test_family_samples_copies_keys_and_intrinsics(small_drive, tmp_path):
+    from sparse_enhance.data import degrade
+    from sparse_enhance.data.kitti import KittiDrive
+    spec = SampleSpec('sr', flow='depth', num_sweeps=2, seed=3, degradation='family', copies=2)
+    files = cache_samples(small_drive, spec, tmp_path, frames=[1, 2])
+    assert [f.name for f in files] == ['frame_000001.npz', 'frame_000001_c1.npz',
+                                       'frame_000002.npz', 'frame_000002_c1.npz']
+    samples = [load_sample(f) for f in files]
+    assert [int(s['copy']) for s in samples] == [0, 1, 0, 1]
+    drive = KittiDrive(small_drive)
+    for sample in samples:
+        t, copy = int(sample['frame']), int(sample['copy'])
+        # The stored input is the drawn degradation of the clean frame (one draw per sample).
+        rng = np.random.default_rng([3, t] + ([copy] if copy else []))
+        chosen = degrade.sample_degradations('sr', rng, 3)[0]
+        assert str(sample['degradation']) == chosen.name
+        np.testing.assert_array_equal(sample['current'],
+                                      degrade.apply_degradation(drive.image(t), chosen))
+    assert len({str(s['degradation']) for s in samples}) > 1
+    # Keys: the family and its copies are part of the key; the fixed protocol's is unchanged.
+    fixed = SampleSpec('sr', flow='depth', num_sweeps=2, seed=3)
+    assert spec.key(small_drive) != fixed.key(small_drive)
+    assert spec.key(small_drive) != SampleSpec('sr', flow='depth', num_sweeps=2, seed=3,
+                                               degradation='family').key(small_drive)
+    assert fixed.key(small_drive) == SampleSpec('sr', flow='depth', num_sweeps=2, seed=3,
+                                                degradation='fixed').key(small_drive)
+    with pytest.raises(ConfigError, match='copies'):
+        SampleSpec('sr', copies=2)
+    with pytest.raises(ConfigError, match='no sr grid degradation'):
+        SampleSpec('sr', degradation='lanczos')
+
+
+def test_grid_samples_and_shifted_intrinsics_reach_the_front_end(small_drive, tmp_path,
+                                                                 monkeypatch):
+    from sparse_enhance.data import degrade, training
+    from sparse_enhance.data.kitti import KittiDrive
+    drive = KittiDrive(small_drive)
+    spec = SampleSpec('sr', flow='depth', num_sweeps=2, degradation='area')
+    sample = load_sample(cache_samples(small_drive, spec, tmp_path, frames=[2])[0])
+    np.testing.assert_array_equal(sample['current'],
+                                  degrade.downscale(degrade.crop_to_multiple(drive.image(2)),
+                                                    'area'))
+    # Every family sample projects with its own K (the shift moves the principal point).
+    seen = []
+    original = training._set_intrinsics
+    monkeypatch.setattr(training, '_set_intrinsics',
+                        lambda front, K: (seen.append(K.copy()), original(front, K)))
+    family = SampleSpec('sr', flow='depth', num_sweeps=2, degradation='family', seed=1)
+    samples = list(training.build_samples(drive, family, [1, 2]))
+    assert len(seen) == 2
+    for K, t in zip(seen, [1, 2]):
+        chosen = degrade.sample_degradations('sr', np.random.default_rng([1, t]), 3)[0]
+        np.testing.assert_allclose(K, degrade.degradation_intrinsics(drive.calib.K, chosen))
+        assert any(chosen.shift)
+    assert all(s['mask'].mean() > 0.2 for s in samples)
+
+
+def test_config_family_frame_ranges_and_validation_drives(small_drive, tmp_path):
+    from sparse_enhance.data import degrade
+    from sparse_enhance.tools.train import prepare_samples
+    config = load_config(_write(tmp_path / 'c.yaml', f"""
+task: sr
+variant: single
+drives: [{small_drive}, {small_drive}]
+drive_frame_ranges: [[0, 3], [0, 2]]
+val_drives: [{small_drive}]
+val_drive_frames: [[3, 4]]
+degradation: family
+degradations_per_frame: 2
+cache_dir: {tmp_path / 'cache'}
+"""))
+    train_files, val_files = prepare_samples(config, progress=False)
+    # Frames t 1..2 and t 1 (the same drive twice: the same cached files), 2 draws each.
+    assert [f.name for f in train_files] == ['frame_000001.npz', 'frame_000001_c1.npz',
+                                             'frame_000002.npz', 'frame_000002_c1.npz',
+                                             'frame_000001.npz', 'frame_000001_c1.npz']
+    # Validation: frame 3 under every grid degradation.
+    names = [str(load_sample(f)['degradation']) for f in val_files]
+    assert names == [d.name for d in degrade.degradation_grid('sr')]
+    assert all(int(load_sample(f)['frame']) == 3 for f in val_files)
+
+
+@pytest.mark.parametrize('text,match', [
+    ('degradation: mixed\n', "degradation must be 'fixed' or 'family'"),
+    ('degradations_per_frame: 3\n', 'degradations_per_frame must be'),
+    ('drive_frame_ranges: [[0, 3], [0, 2]]\n', 'one \\[start, stop\\] per drive'),
+    ('drive_frame_ranges: [[3, 1]]\n', 'frame range must be'),
+    ('val_drives: [a]\nval_drive_frames: [[0, 1], [1, 2]]\n', 'per val_drives entry'),
+])
+def test_bad_family_configs_raise(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(_write(tmp_path / 'c.yaml', 'task: sr\nvariant: single\ndrives: [a]\n'
+                           + text))

@@ -27,10 +27,37 @@ Randomness comes only from the ``rng`` argument. Training (``train=True``) draws
 (``rng.uniform(low, high)``) and then, for denoising, the noise (``rng.standard_normal``,
 float32). Evaluation uses the fixed sigmas; its noise comes from ``rng`` or, where none is
 given, from ``np.random.default_rng(0)`` so that every evaluation sees the same noise.
+
+The degradation *family* (issue 9: networks that hold up under degradations they were not
+tuned to) is a second, opt-in protocol: :func:`sample_degradation` draws a
+:class:`Degradation` from a seeded ``rng`` and :func:`apply_degradation` makes the input;
+:func:`degradation_intrinsics` gives its K. The fixed protocol above is unchanged.
+
+- ``sr``: one kernel per sample (a video comes from one camera and one resizer), uniform over
+  ``SR_KERNELS``: ``bicubic`` (``cv2.INTER_CUBIC`` without antialiasing: a = -0.75 sampled at
+  the LR pixel centres, aliased), ``bicubic_aa`` (the fixed protocol's PIL kernel),
+  ``area`` (``cv2.INTER_AREA``: the mean of each 4x4 block), ``bilinear`` (``cv2.INTER_LINEAR``
+  without antialiasing: the mean of the 2x2 HR pixels around each LR centre, aliased),
+  ``bilinear_aa`` (PIL ``BILINEAR``: a triangle 8 HR px wide) and ``gauss`` (Gaussian blur of
+  sigma U[0.8, 2.4] HR px, then ``cv2.INTER_LINEAR`` sampling at the LR pixel centres).
+  Every kernel keeps the pixel-centre convention of the fixed protocol (LR pixel i sits at
+  HR 4 i + 1.5). Before the kernel the crop is shifted by (dx, dy) ~ U[-0.5, 0.5] HR px
+  (``cv2.warpAffine``, bicubic, reflected border; no warp at all for a zero shift), so LR
+  pixel i sits at HR 4 i + 1.5 + dx and the LR intrinsics are the fixed protocol's with
+  ``cx' -= dx / 4``, ``cy' -= dy / 4``. The evaluation grid (``degradation_grid``) runs each
+  kernel without shift, ``gauss`` at sigma 1.6 HR px (the 'BD' protocol of VSR papers).
+- ``deblur``: each frame its own Gaussian sigma U[0.5, 3.0] px and, with probability 1/3, a
+  short linear motion blur (length U[3, 9] px, angle U[0, 180) degrees: a line kernel,
+  anti-aliased, normalised) applied after it.
+- ``denoise``: one noise level per sample (the frames of a video share a sensor and gain):
+  Gaussian sigma U[0, 50] / 255 and, with probability 1/2, a signal-dependent (Poisson-
+  Gaussian) part: the variance is ``sigma^2 + gain * x`` on the [0, 1] scale with gain
+  U[0, 0.03]; the noise itself is new in every frame.
 """
 
 from dataclasses import dataclass
 import math
+from typing import Optional
 
 import cv2
 import numpy as np
@@ -321,3 +348,325 @@ def target_for(image: np.ndarray, task: str, *,
     if task == 'sr':
         return crop_to_multiple(image, config.sr_scale)
     return image.copy()
+
+
+# --------------------------------------------------------------------------- family
+#: Downscaling kernels of the SR family (see the module docstring).
+SR_KERNELS = ('bicubic', 'bicubic_aa', 'area', 'bilinear', 'bilinear_aa', 'gauss')
+#: The ``gauss`` kernel's sigma range (training) and value (evaluation grid), HR px.
+SR_GAUSS_SIGMA_TRAIN = (0.8, 2.4)
+SR_GAUSS_SIGMA_EVAL = 1.6
+#: Largest sub-pixel shift of the SR family, HR px (per axis, uniform in [-s, s]).
+SR_MAX_SHIFT = 0.5
+BLUR_SIGMA_FAMILY = (0.5, 3.0)
+MOTION_PROBABILITY = 1.0 / 3.0
+MOTION_LENGTH = (3.0, 9.0)
+NOISE_SIGMA_FAMILY = (0.0, 50 / 255)
+NOISE_GAIN_FAMILY = (0.0, 0.03)
+POISSON_PROBABILITY = 0.5
+
+
+@dataclass(frozen=True)
+class Degradation:
+    """One frame's degradation drawn from the family (see the module docstring).
+
+    Attributes:
+        task: 'sr', 'deblur' or 'denoise'.
+        kernel: SR: one of ``SR_KERNELS``.
+        kernel_sigma: SR ``gauss``: the Gaussian's sigma, HR px (0 otherwise).
+        shift: SR: (dx, dy) HR px; LR pixel i sits at HR 4 i + 1.5 + dx.
+        blur_sigma: Deblur: Gaussian sigma, px (0: none).
+        motion_length: Deblur: length of the linear motion kernel, px (0: none).
+        motion_angle: Deblur: its direction, degrees from the image x axis (y down).
+        noise_sigma: Denoise: signal-independent std on the [0, 1] scale.
+        noise_gain: Denoise: signal-dependent variance per unit intensity (0: Gaussian only).
+    """
+
+    task: str
+    kernel: str = 'bicubic_aa'
+    kernel_sigma: float = 0.0
+    shift: tuple[float, float] = (0.0, 0.0)
+    blur_sigma: float = 0.0
+    motion_length: float = 0.0
+    motion_angle: float = 0.0
+    noise_sigma: float = 0.0
+    noise_gain: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_task(self.task)
+        if self.task == 'sr' and self.kernel not in SR_KERNELS:
+            raise ConfigError(f'unknown SR kernel {self.kernel!r}; expected one of '
+                              f'{", ".join(SR_KERNELS)}')
+        if self.kernel == 'gauss' and not self.kernel_sigma > 0:
+            raise ConfigError(f'the gauss kernel needs kernel_sigma > 0, got {self.kernel_sigma}')
+        if self.blur_sigma < 0 or self.motion_length < 0 or self.noise_sigma < 0 \
+                or self.noise_gain < 0:
+            raise ConfigError(f'degradation parameters must be >= 0: {self}')
+
+    @property
+    def name(self) -> str:
+        """A short label (the grid's row name)."""
+        if self.task == 'sr':
+            text = self.kernel + (f' s{self.kernel_sigma:g}' if self.kernel == 'gauss' else '')
+            return text + (f' shift{self.shift[0]:+.2f},{self.shift[1]:+.2f}'
+                           if any(self.shift) else '')
+        if self.task == 'deblur':
+            text = f'gauss s{self.blur_sigma:g}' if self.blur_sigma else 'sharp'
+            return text + (f' + motion {self.motion_length:g}px@{self.motion_angle:g}'
+                           if self.motion_length else '')
+        text = f'sigma {self.noise_sigma * 255:g}'
+        return text + (f' + poisson gain {self.noise_gain:g}' if self.noise_gain else '')
+
+
+def sample_degradation(task: str, rng: np.random.Generator) -> Degradation:
+    """Draw one degradation of the family (see the module docstring for the ranges).
+
+    Args:
+        task: One of ``TASKS``.
+        rng: Randomness: the draws come in a fixed order, so one seed gives one degradation.
+
+    Returns:
+        The :class:`Degradation`.
+
+    Raises:
+        ConfigError: On an unknown task.
+    """
+    _check_task(task)
+    if task == 'sr':
+        kernel = SR_KERNELS[int(rng.integers(len(SR_KERNELS)))]
+        sigma = float(rng.uniform(*SR_GAUSS_SIGMA_TRAIN))
+        shift = tuple(float(v) for v in rng.uniform(-SR_MAX_SHIFT, SR_MAX_SHIFT, 2))
+        return Degradation('sr', kernel=kernel, kernel_sigma=sigma if kernel == 'gauss' else 0.0,
+                           shift=shift)
+    if task == 'deblur':
+        sigma = float(rng.uniform(*BLUR_SIGMA_FAMILY))
+        motion = rng.random() < MOTION_PROBABILITY
+        length = float(rng.uniform(*MOTION_LENGTH))
+        angle = float(rng.uniform(0.0, 180.0))
+        return Degradation('deblur', blur_sigma=sigma, motion_length=length if motion else 0.0,
+                           motion_angle=angle if motion else 0.0)
+    sigma = float(rng.uniform(*NOISE_SIGMA_FAMILY))
+    poisson = rng.random() < POISSON_PROBABILITY
+    gain = float(rng.uniform(*NOISE_GAIN_FAMILY))
+    return Degradation('denoise', noise_sigma=sigma, noise_gain=gain if poisson else 0.0)
+
+
+def sample_degradations(task: str, rng: np.random.Generator,
+                        num_frames: int) -> list[Degradation]:
+    """Draw the degradations of the frames of one sample (frame t first).
+
+    SR and denoise: one degradation for every frame (one camera, one resizer, one sensor
+    gain; the noise itself is drawn anew per frame by :func:`apply_degradation`). Deblur: each
+    frame its own (a video's blur changes from frame to frame).
+
+    Args:
+        task: One of ``TASKS``.
+        rng: Randomness.
+        num_frames: Frames of the sample (>= 1).
+
+    Returns:
+        ``num_frames`` degradations.
+    """
+    first = sample_degradation(task, rng)
+    if task != 'deblur':
+        return [first] * num_frames
+    return [first] + [sample_degradation(task, rng) for _ in range(num_frames - 1)]
+
+
+def degradation_grid(task: str) -> list[Degradation]:
+    """Return the evaluation grid of a task: one fixed degradation per row.
+
+    SR: each of ``SR_KERNELS`` without shift (``gauss`` at ``SR_GAUSS_SIGMA_EVAL``). Deblur:
+    Gaussian sigma 1, 2 and 3 px, and sigma 1 px plus a 7 px motion blur at 30 degrees.
+    Denoise: sigma 10, 25 and 50 (of 255), and Poisson-Gaussian (sigma 5, gain 0.02).
+
+    Raises:
+        ConfigError: On an unknown task.
+    """
+    _check_task(task)
+    if task == 'sr':
+        return [Degradation('sr', kernel=k, kernel_sigma=SR_GAUSS_SIGMA_EVAL if k == 'gauss'
+                            else 0.0) for k in SR_KERNELS]
+    if task == 'deblur':
+        return [Degradation('deblur', blur_sigma=s) for s in (1.0, 2.0, 3.0)] + [
+            Degradation('deblur', blur_sigma=1.0, motion_length=7.0, motion_angle=30.0)]
+    return [Degradation('denoise', noise_sigma=s / 255) for s in (10.0, 25.0, 50.0)] + [
+        Degradation('denoise', noise_sigma=5 / 255, noise_gain=0.02)]
+
+
+def shift_image(image: np.ndarray, shift: tuple[float, float]) -> np.ndarray:
+    """Shift an image by a sub-pixel amount: ``out(x, y) = image(x + dx, y + dy)``.
+
+    Args:
+        image: H x W x 3 or H x W uint8.
+        shift: (dx, dy) px.
+
+    Returns:
+        uint8, same shape (bicubic, reflected border); a copy of ``image`` for a zero shift.
+    """
+    image = _check_image(image)
+    dx, dy = (float(v) for v in shift)
+    if dx == 0.0 and dy == 0.0:
+        return image.copy()
+    matrix = np.array([[1.0, 0.0, dx], [0.0, 1.0, dy]])
+    height, width = image.shape[:2]
+    return cv2.warpAffine(np.ascontiguousarray(image), matrix, (width, height),
+                          flags=cv2.INTER_CUBIC | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REFLECT)
+
+
+def downscale(image: np.ndarray, kernel: str, scale: int = 4,
+              kernel_sigma: float = 0.0) -> np.ndarray:
+    """Downscale by an integer factor with one of ``SR_KERNELS`` (see the module docstring).
+
+    Args:
+        image: H x W x 3 or H x W uint8, H and W multiples of ``scale``.
+        kernel: One of ``SR_KERNELS``.
+        scale: The factor.
+        kernel_sigma: ``gauss``: the blur sigma in HR px (> 0).
+
+    Returns:
+        H/scale x W/scale [x 3] uint8.
+
+    Raises:
+        ConfigError: On a bad image, sizes that are not multiples of ``scale``, an unknown
+            kernel or a bad sigma.
+    """
+    image = _check_image(image)
+    height, width = image.shape[:2]
+    if scale < 1 or height % scale or width % scale:
+        raise ConfigError(f'image {width}x{height} is not a multiple of the scale {scale}; '
+                          'crop it with crop_to_multiple() first')
+    size = (width // scale, height // scale)
+    if kernel == 'bicubic_aa':
+        return _resize(image, *size)
+    if kernel == 'bilinear_aa':
+        pil = Image.fromarray(np.ascontiguousarray(image))
+        return np.asarray(pil.resize(size, Image.Resampling.BILINEAR)).copy()
+    plain = {'bicubic': cv2.INTER_CUBIC, 'area': cv2.INTER_AREA, 'bilinear': cv2.INTER_LINEAR}
+    if kernel in plain:
+        return cv2.resize(np.ascontiguousarray(image), size, interpolation=plain[kernel])
+    if kernel == 'gauss':
+        blurred = gaussian_blur(image, kernel_sigma)
+        return cv2.resize(blurred, size, interpolation=cv2.INTER_LINEAR)
+    raise ConfigError(f'unknown SR kernel {kernel!r}; expected one of {", ".join(SR_KERNELS)}')
+
+
+def grid_degradation(task: str, name: str) -> Degradation:
+    """Return the entry of :func:`degradation_grid` called ``name`` (its ``Degradation.name``).
+
+    Raises:
+        ConfigError: No such entry.
+    """
+    grid = degradation_grid(task)
+    for entry in grid:
+        if entry.name == name:
+            return entry
+    raise ConfigError(f'no {task} grid degradation {name!r}; expected one of '
+                      f'{", ".join(repr(e.name) for e in grid)}')
+
+
+def motion_kernel(length: float, angle_deg: float) -> np.ndarray:
+    """Return a normalised linear motion-blur kernel.
+
+    Args:
+        length: Length of the line in px (>= 1).
+        angle_deg: Direction, degrees from the x axis (y pointing down).
+
+    Returns:
+        (n, n) float32, n odd >= length, summing to 1 and point-symmetric about the centre.
+    """
+    size = 2 * math.ceil(length / 2) + 1
+    canvas = np.zeros((size * 8, size * 8), np.uint8)
+    centre = size * 4 - 0.5
+    half = max(length - 1.0, 0.0) / 2 * 8   # the 1 px wide line's round caps add 1 px
+    dx, dy = math.cos(math.radians(angle_deg)) * half, math.sin(math.radians(angle_deg)) * half
+    shift = 4  # 1/16 px sub-pixel precision of cv2.line
+    points = [(int(round((centre + sx * dx) * 16)), int(round((centre + sx * dy) * 16)))
+              for sx in (-1, 1)]
+    cv2.line(canvas, points[0], points[1], 255, thickness=8, lineType=cv2.LINE_AA, shift=shift)
+    kernel = cv2.resize(canvas.astype(np.float32), (size, size), interpolation=cv2.INTER_AREA)
+    kernel = (kernel + kernel[::-1, ::-1]) / 2   # exact point symmetry: no net shift
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def add_poisson_gaussian_noise(image: np.ndarray, sigma: float, gain: float,
+                               rng: np.random.Generator) -> np.ndarray:
+    """Add noise of variance ``sigma^2 + gain * x`` (x on the [0, 1] scale), clip, round.
+
+    With ``gain = 0`` this is :func:`add_noise` (the same draws, the same result).
+
+    Args:
+        image: H x W x 3 or H x W uint8.
+        sigma: Signal-independent std, [0, 1] scale.
+        gain: Signal-dependent variance per unit intensity (>= 0).
+        rng: Source of the noise (``standard_normal``, float32).
+
+    Returns:
+        uint8, same shape.
+    """
+    if gain == 0:
+        return add_noise(image, sigma, rng)
+    image = _check_image(image)
+    if not 0 <= sigma <= 1 or gain < 0:
+        raise ConfigError(f'need 0 <= sigma <= 1 and gain >= 0, got {sigma}, {gain}')
+    noise = rng.standard_normal(image.shape, dtype=np.float32)
+    x = image.astype(np.float32) / np.float32(255.0)
+    std = np.sqrt(np.float32(sigma) ** 2 + np.float32(gain) * x)
+    noisy = image.astype(np.float32) + noise * std * np.float32(255.0)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+def apply_degradation(image: np.ndarray, degradation: Degradation, *,
+                      rng: Optional[np.random.Generator] = None,
+                      config: DegradeConfig = DegradeConfig()) -> np.ndarray:
+    """Make the degraded input of one frame under a :class:`Degradation`.
+
+    Args:
+        image: H x W x 3 or H x W uint8, the clean (HR) frame.
+        degradation: What to do.
+        rng: Noise source (denoise only; default ``np.random.default_rng(0)``).
+        config: Only its ``sr_scale`` is read.
+
+    Returns:
+        uint8: SR the ``sr_scale``-times downscaled (shifted) crop, else the input's size.
+    """
+    image = _check_image(image)
+    d = degradation
+    if d.task == 'sr':
+        hr = crop_to_multiple(image, config.sr_scale)
+        if any(d.shift):
+            hr = shift_image(hr, d.shift)
+        return downscale(hr, d.kernel, config.sr_scale, d.kernel_sigma)
+    if d.task == 'deblur':
+        out = gaussian_blur(image, d.blur_sigma) if d.blur_sigma > 0 else image.copy()
+        if d.motion_length > 0:
+            out = cv2.filter2D(out, -1, motion_kernel(d.motion_length, d.motion_angle),
+                               borderType=cv2.BORDER_REFLECT)
+        return out
+    return add_poisson_gaussian_noise(image, d.noise_sigma, d.noise_gain,
+                                      rng if rng is not None else np.random.default_rng(0))
+
+
+def degradation_intrinsics(K: np.ndarray, degradation: Degradation, *,
+                           config: DegradeConfig = DegradeConfig()) -> np.ndarray:
+    """Return the intrinsics of an image degraded by ``degradation`` (HR intrinsics ``K``).
+
+    SR: :func:`degraded_intrinsics` (``1 / sr_scale``, pixel-centre convention) with the
+    principal point moved by the shift: ``cx' -= dx / sr_scale``, ``cy' -= dy / sr_scale``
+    (LR pixel i sits at HR ``s i + (s - 1) / 2 + dx``). Every kernel keeps the pixel centres,
+    so the kernel itself does not change K. Deblur and denoise: an unchanged copy.
+
+    Args:
+        K: 3x3 intrinsics of the HR image.
+        degradation: The degradation.
+        config: Only its ``sr_scale`` is read.
+
+    Returns:
+        3x3 float64.
+    """
+    out = degraded_intrinsics(K, degradation.task, config=config)
+    if degradation.task == 'sr':
+        out[0, 2] -= degradation.shift[0] / config.sr_scale
+        out[1, 2] -= degradation.shift[1] / config.sr_scale
+    return out

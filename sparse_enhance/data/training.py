@@ -14,11 +14,19 @@ Flow sources: ``'depth'`` (the paper's depth flow, Ours-S / Ours-M, with ``num_s
 lands inside frame k), ``'none'`` (single-frame and VEFusion, which need no
 warp; the sparse depth of the merged sweeps is stored for VEFusion all the same).
 
+Degradations (``SampleSpec.degradation``): ``'fixed'`` (the fixed protocol of data/degrade.py,
+as before), ``'family'`` (each sample drawn from the degradation family by
+``degrade.sample_degradations``; ``copies`` samples per frame t, each its own draw) or the
+name of one entry of ``degrade.degradation_grid`` (every sample that degradation: ``eval
+--degradation-grid`` and validation). An SR shift moves the LR principal point
+(``degrade.degradation_intrinsics``): the front-end projects with each sample's own K.
+
 Arrays of a sample (h x w: the degraded input size; H x W: the target size)::
 
     current (h, w, 3) uint8, unwarped / warped (T, h, w, 3) uint8, mask (T, h, w) bool,
     confidence (T, h, w) uint8 (x 255), depth (h, w) float16 (metres / 80, 0 where none),
-    target (H, W, 3) uint8, frame () int (index of frame t in the drive)
+    target (H, W, 3) uint8, frame () int (index of frame t in the drive); not under the fixed
+    protocol also copy () int and degradation () str (the sample's ``Degradation.name``)
 """
 
 import dataclasses
@@ -51,6 +59,8 @@ FILL_VERSION = 1
 DEPTH_FLOW_VARIANTS = ('ours_s', 'ours_m')
 #: Deblurring protocols (data/degrade.py): each frame its own blur, or one for all.
 BLUR_PROTOCOLS = ('per-frame', 'fixed')
+#: Version of the degradation family (data/degrade.py), part of the cache key of its samples.
+FAMILY_VERSION = 1
 _KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
 
 
@@ -73,6 +83,10 @@ class SampleSpec:
         fill_confidence: Largest confidence of a filled pixel (``core.fill.densify``).
         blur: Deblurring only: ``'per-frame'`` (each frame its own blur sigma, the default)
             or ``'fixed'`` (one sigma for all frames; see data/degrade.py).
+        degradation: ``'fixed'`` (the fixed protocol; ``evaluation`` and ``blur`` apply),
+            ``'family'`` (drawn per sample from the family) or the name of a
+            ``degrade.degradation_grid`` entry of the task.
+        copies: Samples per frame t, each its own degradation draw (``'family'`` only).
     """
 
     task: str
@@ -86,9 +100,16 @@ class SampleSpec:
     fill: str = 'none'
     fill_confidence: float = 0.5
     blur: str = 'per-frame'
+    degradation: str = 'fixed'
+    copies: int = 1
 
     def __post_init__(self) -> None:
         from sparse_enhance.core.fill import FILL_MODES
+        if self.task in deg.TASKS and self.degradation not in ('fixed', 'family'):
+            deg.grid_degradation(self.task, self.degradation)   # raises on a bad name
+        if self.copies < 1 or (self.copies > 1 and self.degradation != 'family'):
+            raise ConfigError(f"copies must be >= 1, and 1 unless degradation is 'family'; "
+                              f'got {self.copies}')
         if self.fill not in FILL_MODES:
             raise ConfigError(f'fill must be one of {FILL_MODES}, got {self.fill!r}')
         if not 0.0 <= self.fill_confidence <= 1.0:
@@ -114,8 +135,14 @@ class SampleSpec:
     def key(self, drive_dir: Path) -> str:
         """Return a short stable hash of this spec and a drive folder (the cache folder name)."""
         fields = dataclasses.asdict(self)
-        if self.task != 'deblur':
+        if self.task != 'deblur' or self.degradation != 'fixed':
             del fields['blur']     # it changes nothing there
+        if self.degradation == 'fixed':
+            # Fixed-protocol samples keep the keys they had before the family existed.
+            del fields['degradation'], fields['copies']
+        else:
+            fields['family_version'] = FAMILY_VERSION
+            del fields['evaluation']
         if self.fill == 'none':
             # Samples without a fill keep the keys they had before the fill existed.
             del fields['fill'], fields['fill_confidence']
@@ -201,6 +228,20 @@ def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.n
     return flow, valid
 
 
+def _degrade_family(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
+                    degradation: str) -> Tuple[List[np.ndarray], 'deg.Degradation']:
+    """Degrade the frames of one sample by the family or one grid entry (data/degrade.py).
+
+    Returns:
+        The degraded frames (frame t first) and frame t's :class:`Degradation`.
+    """
+    if degradation == 'family':
+        chosen = deg.sample_degradations(task, rng, len(images))
+    else:
+        chosen = [deg.grid_degradation(task, degradation)] * len(images)
+    return [deg.apply_degradation(im, d, rng=rng) for im, d in zip(images, chosen)], chosen[0]
+
+
 def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
                     evaluation: bool = False, blur: str = 'per-frame') -> List[np.ndarray]:
     """Degrade the frames of one sample (see data/degrade.py).
@@ -250,15 +291,23 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
     K = deg.degraded_intrinsics(drive.calib.K, spec.task)
     front = make_front_end(drive, spec, K, (width, height))
     fed = -1
-    for t in wanted:
+    jobs = [(t, c) for t in wanted for c in range(spec.copies)]
+    for t, copy in jobs:
         last = t + max(max(offsets), 0)
         for i in range(fed + 1, last + 1):
             front.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
         fed = max(fed, last)
-        rng = np.random.default_rng([spec.seed, t])
+        rng = np.random.default_rng([spec.seed, t] + ([copy] if copy else []))
         indices = [t] + [t + o for o in offsets]
         clean = [drive.image(i) for i in indices]
-        degraded = _degrade_triple(clean, spec.task, rng, spec.evaluation, spec.blur)
+        name = 'fixed'
+        if spec.degradation == 'fixed':
+            degraded = _degrade_triple(clean, spec.task, rng, spec.evaluation, spec.blur)
+        else:
+            degraded, chosen = _degrade_family(clean, spec.task, rng, spec.degradation)
+            name = chosen.name
+            K = deg.degradation_intrinsics(drive.calib.K, chosen)
+            _set_intrinsics(front, K)
         current, temporal = degraded[0], degraded[1:]
         stamps = [int(drive.camera_stamps_ns[i]) for i in indices]
         try:
@@ -291,12 +340,30 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                 confidence[k] = mask[k]
         sparse = flows.sparse_depth if flows.sparse_depth is not None else np.zeros(
             (height, width), np.float32)
-        yield {
+        sample = {
             'current': current, 'unwarped': np.stack(temporal), 'warped': warped,
             'mask': mask, 'confidence': np.round(confidence * 255).astype(np.uint8),
             'depth': (sparse / DEPTH_SCALE_M).astype(np.float16),
             'target': deg.target_for(clean[0], spec.task), 'frame': np.array(t),
         }
+        if spec.degradation != 'fixed':
+            sample.update(copy=np.array(copy), degradation=np.array(name))
+        yield sample
+
+
+def _set_intrinsics(front: 'object', K: np.ndarray) -> None:
+    """Point the front-end's projection (and its sweep culling) at a sample's own K.
+
+    The sweeps already buffered were culled with the previous K; the cull's margin
+    (``frustum_margin`` of the image width) dwarfs a sub-pixel change of the principal point.
+    """
+    front.K = np.asarray(K, np.float64)
+    front.sweeps.K = front.K
+
+
+def sample_name(frame: int, copy: int = 0) -> str:
+    """Return the cache file name of a sample: ``frame_%06d.npz`` (copy 0) or ``_c%d``."""
+    return f'frame_{frame:06d}.npz' if copy == 0 else f'frame_{frame:06d}_c{copy}.npz'
 
 
 def _save_npz(path: Path, arrays: Dict[str, np.ndarray]) -> None:
@@ -339,19 +406,23 @@ def cache_samples(drive_dir: 'Path | str', spec: SampleSpec, cache_dir: 'Path | 
                         (f for f in frames if lo <= f < hi)))
     (folder / 'spec.json').write_text(json.dumps(
         {'drive': str(drive.drive_dir), **dataclasses.asdict(spec)}, indent=1))
-    missing = [t for t in wanted if not (folder / f'frame_{t:06d}.npz').is_file()]
+    names = [sample_name(t, c) for t in wanted for c in range(spec.copies)]
+    missing = sorted({t for t in wanted for c in range(spec.copies)
+                      if not (folder / sample_name(t, c)).is_file()})
     if missing:
         bar = None
         if progress:
             from tqdm import tqdm
-            bar = tqdm(total=len(missing), desc=f'samples {drive.drive_dir.name}', unit='frame')
+            bar = tqdm(total=len(missing) * spec.copies, desc=f'samples {drive.drive_dir.name}',
+                       unit='sample')
         for sample in build_samples(drive, spec, missing):
-            _save_npz(folder / f'frame_{int(sample["frame"]):06d}.npz', sample)
+            name = sample_name(int(sample['frame']), int(sample.get('copy', 0)))
+            _save_npz(folder / name, sample)
             if bar is not None:
                 bar.update(1)
         if bar is not None:
             bar.close()
-    return [p for p in (folder / f'frame_{t:06d}.npz' for t in wanted) if p.is_file()]
+    return [p for p in (folder / n for n in names) if p.is_file()]
 
 
 def load_sample(path: 'Path | str') -> Dict[str, np.ndarray]:

@@ -172,6 +172,31 @@ def parse_frames(text: str) -> Tuple[int, int]:
     return start, stop
 
 
+def trained_frames(config: Dict[str, Any], drive_dir: Path) -> Optional[List[int]]:
+    """Return the [start, stop) a training config took from a drive ([] : all; None: none).
+
+    A config drive is this drive when its resolved path is the drive's; where no config
+    drive matches by path (weights trained on another machine), by folder name (KITTI drive
+    names are unique within one copy of the data set).
+
+    Args:
+        config: A weights file's training config (``TrainConfig`` fields).
+        drive_dir: The evaluated drive.
+    """
+    drives = [Path(d) for d in config.get('drives') or []]
+    ranges = config.get('drive_frame_ranges') or [config.get('drive_frames') or []] * len(drives)
+    here = Path(drive_dir).resolve()
+    matches = [i for i, d in enumerate(drives) if d.resolve() == here]
+    if not matches:
+        matches = [i for i, d in enumerate(drives) if d.name == here.name]
+    if not matches:
+        return None
+    spans = [list(ranges[i]) for i in matches]
+    if any(len(span) != 2 for span in spans):
+        return []
+    return [min(s[0] for s in spans), max(s[1] for s in spans)]
+
+
 def _crop(image: np.ndarray, border: int) -> np.ndarray:
     return image[border:image.shape[0] - border, border:image.shape[1] - border]
 
@@ -195,7 +220,8 @@ def _figure_box(shape: Tuple[int, int], task: str) -> Tuple[int, int, int, int]:
 def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, int]] = None,
              sensitivity: bool = False, weights_dir: 'Path | str | None' = None,
              crop: Optional[int] = None, seed: int = 0, figure: bool = False,
-             progress: bool = False, blur: str = 'per-frame') -> EvalResult:
+             progress: bool = False, blur: str = 'per-frame', degradation: str = 'fixed',
+             methods: Optional[Sequence[str]] = None) -> EvalResult:
     """Evaluate every method of one task on one drive.
 
     Args:
@@ -209,6 +235,10 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
         seed: Degradation seed (noise of denoising, per-frame blur of deblurring).
         blur: Deblurring protocol: 'per-frame' (each frame its own sigma) or 'fixed'.
+        degradation: 'fixed' (the fixed evaluation protocol) or the name of one entry of
+            ``degrade.degradation_grid`` (every frame that degradation).
+        methods: Method keys of the main rows to run (default: all); the input rows always
+            run.
         figure: Keep a labelled crop of each method's output on the middle frame.
         progress: Show a tqdm bar on stderr.
 
@@ -276,11 +306,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     if frames is None:
         start = 0
         for _, meta, _, _ in nets.values():
-            config = meta.get('config') or {}
-            trained_here = any(Path(d).name == drive.drive_dir.name
-                               for d in config.get('drives') or [])
-            if trained_here:
-                span = config.get('drive_frames') or []
+            span = trained_frames(meta.get('config') or {}, drive.drive_dir)
+            if span is not None:
                 # Without a frame range the whole drive was trained on: nothing is held out.
                 start = max(start, int(span[1]) if len(span) == 2 else drive.num_frames)
         frames = (start, drive.num_frames)
@@ -295,7 +322,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         rows.append(Row('input_pil', 'Bicubic (PIL)'))
     plan: Dict[str, Tuple[str, Tuple[int, int]]] = {}  # method -> (net variant, setting)
     for method, variant, label in _MAIN_ROWS:
-        if variant not in nets:
+        if variant not in nets or (methods is not None and method not in methods):
             continue
         _, meta, path, trained = nets[variant]
         if method == 'ours_s':
@@ -415,7 +442,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     streams = []
     for used in settings:
         spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
-                          seed=seed, evaluation=True, blur=blur, **fill)
+                          seed=seed, evaluation=True, blur=blur, degradation=degradation,
+                          **fill)
         timings: List[float] = []
         streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():
@@ -448,6 +476,96 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         fig, fig_frame = {}, -1
     return EvalResult(str(drive.drive_dir), task, common, skipped, border, rows, warnings,
                       fig, fig_frame, blur)
+
+
+@dataclass
+class GridResult:
+    """The outcome of :func:`evaluate_grid`: one :class:`EvalResult` per (degradation, drive).
+
+    Attributes:
+        task: 'sr', 'deblur' or 'denoise'.
+        degradations: The grid's degradation names, in order.
+        results: ``results[name]``: one EvalResult per drive, in the drives' order.
+    """
+
+    task: str
+    degradations: List[str]
+    results: Dict[str, List[EvalResult]]
+
+    def mean_psnr(self, name: str, method: str) -> float:
+        """Frame-weighted mean PSNR (dB) of a method over every drive under one degradation."""
+        values = [p for r in self.results[name] for p in r.row(method).psnr]
+        return float(np.mean(values)) if values else math.nan
+
+
+#: Methods of the degradation grid: the input rows, single-frame and Ours-M.
+GRID_METHODS = ('single', 'ours_m')
+
+
+def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
+                  frames: Optional[Tuple[int, int]] = None,
+                  weights_dir: 'Path | str | None' = None, crop: Optional[int] = None,
+                  seed: int = 0, progress: bool = False) -> GridResult:
+    """Evaluate the input, single-frame and Ours-M under each degradation of the task's grid.
+
+    Each entry of ``degrade.degradation_grid(task)`` (SR: each downscaling kernel, no shift)
+    degrades every frame of every drive; the frames are :func:`evaluate`'s (default: after
+    the frames the weights trained on from each drive).
+
+    Args:
+        drive_dirs: KITTI-layout drive folders.
+        task: 'sr', 'deblur' or 'denoise'.
+        frames: (A, B) for every drive, or None.
+        weights_dir: Folder of the weights (default: the shipped ones).
+        crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
+        seed: Degradation seed (the noise).
+        progress: Show tqdm bars on stderr.
+
+    Returns:
+        The :class:`GridResult`.
+    """
+    from sparse_enhance.data import degrade as deg
+    names = [d.name for d in deg.degradation_grid(task)]
+    results = {name: [evaluate(d, task, frames=frames, weights_dir=weights_dir, crop=crop,
+                               seed=seed, progress=progress, degradation=name,
+                               methods=GRID_METHODS) for d in drive_dirs]
+               for name in names}
+    return GridResult(task, names, results)
+
+
+def format_grid(grid: GridResult) -> str:
+    """Return the printed degradation-grid table (PSNR dB, frame-weighted over the drives)."""
+    first = grid.results[grid.degradations[0]]
+    drives = ', '.join(f'{Path(r.drive).parent.parent.parent.name}/{Path(r.drive).name} '
+                       f't {r.frames[0]}..{r.frames[-1]}' for r in first)
+    methods = [r.method for r in first[0].rows]
+    labels = {'input': 'Bicubic' if grid.task == 'sr' else 'Input',
+              'input_pil': 'Bic.PIL', 'single': 'Single', 'ours_m': 'Ours-M'}
+    lines = [f'{grid.task} degradation grid, PSNR dB: {drives}']
+    header = f'{"degradation":<16}' + ''.join(f'{labels.get(m, m):>9}' for m in methods)
+    header += f'{"M-input":>9}{"M-single":>9}'
+    lines += [header, '-' * len(header)]
+    for name in grid.degradations:
+        values = {m: grid.mean_psnr(name, m) for m in methods}
+        line = f'{name:<16}' + ''.join(f'{values[m]:9.2f}' for m in methods)
+        line += f'{values["ours_m"] - values["input"]:+9.2f}' if 'ours_m' in values else ''
+        if 'ours_m' in values and 'single' in values:
+            line += f'{values["ours_m"] - values["single"]:+9.2f}'
+        lines.append(line)
+    return '\n'.join(lines)
+
+
+def grid_to_json(grid: GridResult) -> Dict[str, Any]:
+    """Return a degradation grid as a JSON-ready dict (per degradation: means and drives)."""
+    out = {'task': grid.task, 'degradations': []}
+    for name in grid.degradations:
+        methods = [r.method for r in grid.results[name][0].rows]
+        out['degradations'].append({
+            'name': name,
+            'psnr_db': {m: grid.mean_psnr(name, m) for m in methods},
+            'drives': [to_json(r) for r in grid.results[name]],
+        })
+    return out
 
 
 def format_table(result: EvalResult) -> str:
@@ -534,7 +652,8 @@ def figure_grid(result: EvalResult, columns: int = 4) -> np.ndarray:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``eval`` options."""
-    parser.add_argument('data', metavar='DATA', help='KITTI-layout drive folder')
+    parser.add_argument('data', metavar='DATA', nargs='+',
+                        help='KITTI-layout drive folder (several with --degradation-grid)')
     parser.add_argument('--task', required=True, choices=('sr', 'deblur', 'denoise'))
     parser.add_argument('--json', metavar='F', help='write every figure to this JSON file')
     parser.add_argument('--figure', metavar='F',
@@ -553,6 +672,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--blur', choices=('per-frame', 'fixed'), default='per-frame',
                         help='deblur: each frame its own blur sigma U[1.5, 2.5] (default) or '
                              'one 2.0 px blur for every frame (see data/degrade.py)')
+    parser.add_argument('--degradation-grid', action='store_true',
+                        help='evaluate input, single-frame and Ours-M under each degradation '
+                        "of the task's grid (SR: each downscaling kernel; data/degrade.py) "
+                        'over every DATA drive')
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
 
 
@@ -560,9 +683,26 @@ def run(args: argparse.Namespace) -> int:
     """Run the evaluation, print the table, write the JSON and figure files."""
     from PIL import Image
 
+    from sparse_enhance.errors import ConfigError
     frames = parse_frames(args.frames) if args.frames else None
     start = time.perf_counter()
-    result = evaluate(args.data, args.task, frames=frames, sensitivity=args.sensitivity,
+    if args.degradation_grid:
+        if args.figure or args.sensitivity:
+            raise ConfigError('--degradation-grid takes neither --figure nor --sensitivity')
+        grid = evaluate_grid(args.data, args.task, frames=frames, weights_dir=args.weights_dir,
+                             crop=args.crop, seed=args.seed, progress=not args.no_progress)
+        for line in sorted({w for rs in grid.results.values() for r in rs for w in r.warnings}):
+            print(f'warning: {line}')
+        print(format_grid(grid))
+        print(f'({time.perf_counter() - start:.1f} s)')
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(grid_to_json(grid), indent=1))
+            print(f'wrote {args.json}')
+        return 0
+    if len(args.data) != 1:
+        raise ConfigError('give one DATA drive (several only with --degradation-grid)')
+    result = evaluate(args.data[0], args.task, frames=frames, sensitivity=args.sensitivity,
                       weights_dir=args.weights_dir, crop=args.crop, seed=args.seed,
                       figure=bool(args.figure), progress=not args.no_progress,
                       blur=args.blur)

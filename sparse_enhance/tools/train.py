@@ -65,6 +65,11 @@ class TrainConfig:
         drives: KITTI-layout drive folders to train on (relative paths: to the YAML file).
         drive_frames: [start, stop) of the frames t taken from each of ``drives`` (empty: all),
             e.g. to keep the other frames of a real drive for evaluation.
+        drive_frame_ranges: One [start, stop) per entry of ``drives`` (overrides
+            ``drive_frames``; empty: ``drive_frames`` for every drive).
+        val_drives: Drive folders whose samples are the validation set (relative paths: to
+            the YAML file); empty: the last ``val_fraction`` of each training drive.
+        val_drive_frames: One [start, stop) per entry of ``val_drives`` (frames t).
         synth_seeds: Seeds of synthetic drives to generate and train on.
         synth_frames: Frames per synthetic drive.
         synth_moving: Moving vehicles per synthetic drive.
@@ -79,6 +84,10 @@ class TrainConfig:
             the weights' metadata.
         fill_confidence: Largest confidence of a filled pixel.
         blur: Deblurring: ``'per-frame'`` (each frame its own blur, default) or ``'fixed'``.
+        degradation: ``'fixed'`` (the fixed protocol of data/degrade.py, default) or
+            ``'family'`` (training samples drawn from the degradation family; validation
+            samples: every entry of ``degrade.degradation_grid`` on every validation frame).
+        degradations_per_frame: ``'family'``: training samples per frame t, each its own draw.
         arch_kwargs: Extra network arguments (e.g. ``{features: 24}``).
         steps: Optimisation steps.
         batch_size: Crops per step (per process).
@@ -98,6 +107,9 @@ class TrainConfig:
     variant: str
     drives: List[str] = field(default_factory=list)
     drive_frames: List[int] = field(default_factory=list)
+    drive_frame_ranges: List[List[int]] = field(default_factory=list)
+    val_drives: List[str] = field(default_factory=list)
+    val_drive_frames: List[List[int]] = field(default_factory=list)
     synth_seeds: List[int] = field(default_factory=list)
     synth_frames: int = 24
     synth_moving: int = 0
@@ -110,6 +122,8 @@ class TrainConfig:
     fill: str = 'none'
     fill_confidence: float = 0.5
     blur: str = 'per-frame'
+    degradation: str = 'fixed'
+    degradations_per_frame: int = 1
     arch_kwargs: Dict[str, Any] = field(default_factory=dict)
     steps: int = 2000
     batch_size: int = 8
@@ -137,6 +151,18 @@ class TrainConfig:
         need(bool(self.drives or self.synth_seeds), 'give drives and/or synth_seeds')
         need(self.synth_frames >= 3, 'synth_frames must be >= 3')
         need(len(self.drive_frames) in (0, 2), 'drive_frames must be [start, stop] or empty')
+        need(not self.drive_frame_ranges or len(self.drive_frame_ranges) == len(self.drives),
+             'drive_frame_ranges needs one [start, stop] per drive')
+        need(len(self.val_drive_frames) in (0, len(self.val_drives)),
+             'val_drive_frames needs one [start, stop] per val_drives entry')
+        need(all(len(r) == 2 and 0 <= r[0] < r[1]
+                 for r in self.drive_frame_ranges + self.val_drive_frames),
+             'a frame range must be [start, stop] with 0 <= start < stop')
+        need(self.degradation in ('fixed', 'family'),
+             f"degradation must be 'fixed' or 'family', got {self.degradation!r}")
+        need(self.degradations_per_frame >= 1 and (self.degradations_per_frame == 1
+                                                   or self.degradation == 'family'),
+             "degradations_per_frame must be >= 1, and 1 unless degradation is 'family'")
         need(0.0 <= self.val_fraction < 1.0, 'val_fraction must be in [0, 1)')
         need(self.egomotion in ('paper', 'velocity', 'pose'),
              f"egomotion must be 'paper', 'velocity' or 'pose', got {self.egomotion!r}")
@@ -199,6 +225,8 @@ def load_config(path: 'Path | str') -> TrainConfig:
         raise ConfigError(f'{path}: {exc}') from exc
     config.drives = [str((path.parent / d).resolve()) if not Path(d).is_absolute() else d
                      for d in config.drives]
+    config.val_drives = [str((path.parent / d).resolve()) if not Path(d).is_absolute() else d
+                         for d in config.val_drives]
     return config
 
 
@@ -257,7 +285,10 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
     from sparse_enhance.errors import ConfigError
     cache = Path(os.path.expanduser(config.cache_dir))
     drives = [Path(d) for d in config.drives]
-    ranges = {d: config.drive_frames for d in drives}
+    # One frame range per configured drive ([]: all frames; None: a synthetic drive).
+    ranges: List[Optional[List[int]]] = [
+        list(config.drive_frame_ranges[i]) if config.drive_frame_ranges else config.drive_frames
+        for i in range(len(drives))]
     for seed in config.synth_seeds:
         drive = cache / 'synth' / f'seed{seed}_f{config.synth_frames}_m{config.synth_moving}'
         if not (drive / 'image_02').is_dir():
@@ -265,15 +296,19 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
             generate_drive(drive, frames=config.synth_frames, seed=seed,
                            moving=config.synth_moving, progress=progress, force=True)
         drives.append(drive)
+        ranges.append(None)
     spec = SampleSpec(config.task, flow=_FLOW_OF_VARIANT[config.variant],
                       num_sweeps=config.num_sweeps, block_size=config.block_size,
                       egomotion=config.egomotion, mode=config.mode, seed=config.seed,
-                      blur=config.blur, **fill_settings(dataclasses.asdict(config)))
+                      blur=config.blur, degradation=config.degradation,
+                      copies=config.degradations_per_frame,
+                      **fill_settings(dataclasses.asdict(config)))
     train, val = [], []
-    for drive in drives:
+    split = not config.val_drives
+    for drive, span in zip(drives, ranges):
         frames = None
-        start, stop = ranges.get(drive) or (0, 1 << 30)
-        if config.max_samples_per_drive or drive in ranges:
+        start, stop = span or (0, 1 << 30)
+        if config.max_samples_per_drive or span is not None:
             from sparse_enhance.data.kitti import KittiDrive
             count = KittiDrive(drive).num_frames
             start, stop = max(start, 1), min(stop, count - 1)
@@ -282,14 +317,35 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
                 frames = sorted(set(np.linspace(start, stop - 1, config.max_samples_per_drive)
                                     .round().astype(int).tolist()))
         files = cache_samples(drive, spec, cache / 'samples', frames=frames, progress=progress)
-        num_val = int(round(len(files) * config.val_fraction))
-        if config.val_fraction > 0 and len(files) >= 2:
+        num_val = int(round(len(files) * config.val_fraction)) if split else 0
+        if split and config.val_fraction > 0 and len(files) >= 2:
             num_val = max(1, num_val)
         train += files[:len(files) - num_val]
         val += files[len(files) - num_val:]
     if not train:
         raise ConfigError('no training sample could be built from the configured drives')
-    return train, val
+    return train, val + _validation_samples(config, spec, cache, progress)
+
+
+def _validation_samples(config: TrainConfig, spec: Any, cache: Path,
+                        progress: bool) -> List[Path]:
+    """Cache the samples of ``val_drives``: every grid degradation under 'family'."""
+    from sparse_enhance.data import degrade as deg
+    from sparse_enhance.data.training import cache_samples
+    if not config.val_drives:
+        return []
+    names = (['fixed'] if config.degradation == 'fixed' else
+             [d.name for d in deg.degradation_grid(config.task)])
+    files = []
+    for i, drive in enumerate(config.val_drives):
+        frames = (list(range(*config.val_drive_frames[i])) if config.val_drive_frames
+                  else None)
+        for name in names:
+            val_spec = dataclasses.replace(spec, degradation=name, copies=1,
+                                           evaluation=True)
+            files += cache_samples(drive, val_spec, cache / 'samples', frames=frames,
+                                   progress=progress)
+    return files
 
 
 def _to_tensors(items: List[Dict[str, Any]], device: Any) -> Tuple[Dict[str, Any], Any]:
