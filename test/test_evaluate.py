@@ -240,6 +240,10 @@ def test_degradation_grid_rows_kernels_and_cli(small_drive, no_weights, tmp_path
     assert cli.main(['eval', str(small_drive), str(small_drive), '--task', 'sr',
                      '--weights-dir', str(no_weights)]) == 1
     assert 'only with --degradation-grid' in capsys.readouterr().err
+    assert cli.main(['eval', str(small_drive), '--task', 'sr', '--degradation-grid',
+                     '--frames', '1:3', '--frames', '1:2', '--weights-dir',
+                     str(no_weights)]) == 1
+    assert 'once per DATA drive' in capsys.readouterr().err
 
 
 def test_trained_frames_tells_same_named_drives_apart(tmp_path):

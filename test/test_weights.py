@@ -136,3 +136,18 @@ def test_weights_path_naming(tmp_path):
     assert weights_path('sr', 'ours_m', tmp_path) == tmp_path / 'sr_ours_m.pt'
     assert weights_path('deblur', 'single').name == 'deblur_single.pt'
     assert weights_path('deblur', 'single').parent.name == 'weights'
+
+
+def test_sr_num_blocks_roundtrips_and_one_block_keeps_the_old_keys(tmp_path):
+    one = build_net('sr', 'ours_m', features=8)
+    assert 'backend.reconstruct.conv1.weight' in one.state_dict()
+    net = _net('sr', 'ours_m', num_blocks=3)
+    assert 'backend.reconstruct.2.conv2.weight' in net.state_dict()
+    path = save_weights(tmp_path / 'sr_ours_m.pt', net, task='sr', variant='ours_m',
+                        block_size=3, num_sweeps=5, training_data=[], val_psnr=None)
+    loaded, _ = load_weights(path, expected_task='sr', expected_variant='ours_m')
+    assert loaded.num_blocks == 3
+    with torch.no_grad():
+        np.testing.assert_array_equal(net(**_inputs()).numpy(), loaded(**_inputs()).numpy())
+    with pytest.raises(ValueError, match='num_blocks must be >= 1'):
+        build_net('sr', 'single', num_blocks=0)

@@ -35,16 +35,20 @@ class ProjectionCell(nn.Module):
 
 
 class SRBackend(RecurrentBackend):
-    """Recurrent SR back-end: one shared ProjectionCell per temporal frame, then a ResBlock.
+    """Recurrent SR back-end: one shared ProjectionCell per temporal frame, then ResBlocks.
 
     Args:
         features: Feature channels.
+        num_blocks: ResBlocks of the reconstruction (1: the original layout and state keys).
     """
 
-    def __init__(self, features: int) -> None:
+    def __init__(self, features: int, num_blocks: int = 1) -> None:
         super().__init__()
+        if num_blocks < 1:
+            raise ValueError(f'num_blocks must be >= 1, got {num_blocks}')
         self.cell = ProjectionCell(features)
-        self.reconstruct = ResBlock(features)
+        self.reconstruct = (ResBlock(features) if num_blocks == 1 else
+                            nn.Sequential(*(ResBlock(features) for _ in range(num_blocks))))
 
 
 class SRNet(EnhancementNet):
@@ -54,9 +58,12 @@ class SRNet(EnhancementNet):
         inputs: 'flow' (ours, DIS-flow), 'depth' (VEFusion) or 'none' (single-frame).
         features: Feature channels (default 24).
         num_temporal: Temporal frames (default 2).
+        num_blocks: ResBlocks after the projections (default 1).
     """
 
-    def __init__(self, inputs: str = 'flow', features: int = 24, num_temporal: int = 2) -> None:
+    def __init__(self, inputs: str = 'flow', features: int = 24, num_temporal: int = 2,
+                 num_blocks: int = 1) -> None:
         super().__init__(inputs=inputs, features=features, scale=1, upscale=4,
                          num_temporal=num_temporal)
-        self.backend = SRBackend(features)
+        self.num_blocks = num_blocks
+        self.backend = SRBackend(features, num_blocks)

@@ -503,7 +503,7 @@ GRID_METHODS = ('single', 'ours_m')
 
 
 def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
-                  frames: Optional[Tuple[int, int]] = None,
+                  frames: 'Optional[Sequence[Optional[Tuple[int, int]]]]' = None,
                   weights_dir: 'Path | str | None' = None, crop: Optional[int] = None,
                   seed: int = 0, progress: bool = False) -> GridResult:
     """Evaluate the input, single-frame and Ours-M under each degradation of the task's grid.
@@ -515,7 +515,7 @@ def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
     Args:
         drive_dirs: KITTI-layout drive folders.
         task: 'sr', 'deblur' or 'denoise'.
-        frames: (A, B) for every drive, or None.
+        frames: One (A, B) or None per drive (None: :func:`evaluate`'s default), or None.
         weights_dir: Folder of the weights (default: the shipped ones).
         crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
         seed: Degradation seed (the noise).
@@ -525,10 +525,15 @@ def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
         The :class:`GridResult`.
     """
     from sparse_enhance.data import degrade as deg
+    from sparse_enhance.errors import ConfigError
     names = [d.name for d in deg.degradation_grid(task)]
-    results = {name: [evaluate(d, task, frames=frames, weights_dir=weights_dir, crop=crop,
+    frames = list(frames) if frames is not None else [None] * len(drive_dirs)
+    if len(frames) != len(drive_dirs):
+        raise ConfigError(f'give one frame range per drive: {len(frames)} for '
+                          f'{len(drive_dirs)} drives')
+    results = {name: [evaluate(d, task, frames=f, weights_dir=weights_dir, crop=crop,
                                seed=seed, progress=progress, degradation=name,
-                               methods=GRID_METHODS) for d in drive_dirs]
+                               methods=GRID_METHODS) for d, f in zip(drive_dirs, frames)]
                for name in names}
     return GridResult(task, names, results)
 
@@ -660,9 +665,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='write a PNG grid of one frame crop per method and ground truth')
     parser.add_argument('--sensitivity', action='store_true',
                         help='add Table 5: Ours-M with block size and sweeps 1/3/5/7')
-    parser.add_argument('--frames', metavar='A:B',
+    parser.add_argument('--frames', metavar='A:B', action='append',
                         help='evaluate frames A <= t < B (default: after the frames the '
-                        'weights trained on from this drive)')
+                        'weights trained on from this drive; once, or once per DATA drive)')
     parser.add_argument('--weights-dir', metavar='D',
                         help='folder of <task>_<variant>.pt (default: the shipped weights)')
     parser.add_argument('--crop', type=int, metavar='PX',
@@ -684,12 +689,16 @@ def run(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from sparse_enhance.errors import ConfigError
-    frames = parse_frames(args.frames) if args.frames else None
+    ranges = [parse_frames(text) for text in args.frames or []]
+    if len(ranges) > 1 and len(ranges) != len(args.data):
+        raise ConfigError(f'--frames: give it once, or once per DATA drive ({len(args.data)})')
+    frames = ranges[0] if ranges else None
     start = time.perf_counter()
     if args.degradation_grid:
         if args.figure or args.sensitivity:
             raise ConfigError('--degradation-grid takes neither --figure nor --sensitivity')
-        grid = evaluate_grid(args.data, args.task, frames=frames, weights_dir=args.weights_dir,
+        per_drive = ranges if len(ranges) > 1 else [frames] * len(args.data)
+        grid = evaluate_grid(args.data, args.task, frames=per_drive, weights_dir=args.weights_dir,
                              crop=args.crop, seed=args.seed, progress=not args.no_progress)
         for line in sorted({w for rs in grid.results.values() for r in rs for w in r.warnings}):
             print(f'warning: {line}')
