@@ -292,3 +292,28 @@ def test_bad_family_configs_raise(tmp_path, text, match):
     with pytest.raises(ConfigError, match=match):
         load_config(_write(tmp_path / 'c.yaml', 'task: sr\nvariant: single\ndrives: [a]\n'
                            + text))
+
+
+def test_init_weights_makes_ours_m_start_as_the_single_frame_net(tmp_path):
+    from sparse_enhance.errors import WeightsError
+    from sparse_enhance.nets import save_weights
+    from sparse_enhance.tools.train import init_from_weights
+    torch.manual_seed(0)
+    single = build_net('sr', 'single', features=8, num_blocks=2)
+    with torch.no_grad():
+        single.tail.weight.normal_(0.0, 0.1)
+    path = save_weights(tmp_path / 'sr_single.pt', single, task='sr', variant='single',
+                        block_size=3, num_sweeps=0, training_data=[], val_psnr=None)
+    ours = build_net('sr', 'ours_m', features=8, num_blocks=2)
+    assert init_from_weights(ours, path, 'sr') == ['front.frame.weight', 'front.frame.bias']
+    gen = torch.Generator().manual_seed(1)
+    inputs = {'current': torch.rand(1, 3, 12, 16, generator=gen),
+              'warped': torch.rand(1, 2, 3, 12, 16, generator=gen),
+              'unwarped': torch.rand(1, 2, 3, 12, 16, generator=gen),
+              'mask': torch.ones(1, 2, 1, 12, 16), 'confidence': torch.ones(1, 2, 1, 12, 16),
+              'depth': torch.rand(1, 1, 12, 16, generator=gen)}
+    with torch.no_grad():
+        np.testing.assert_array_equal(ours.eval()(**inputs).numpy(),
+                                      single.eval()(inputs['current']).numpy())
+    with pytest.raises(WeightsError, match="for task 'sr', not 'deblur'"):
+        init_from_weights(build_net('deblur', 'ours_m'), path, 'deblur')

@@ -41,6 +41,9 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--budget-ms', type=float, default=60.0,
                         help='real-time budget per frame in ms (default 60)')
     parser.add_argument('--json', type=str, default=None, help='also write the results here')
+    parser.add_argument('--weights-dir', default=None,
+                        help='time the architecture of <task>_<variant>.pt here (default: the '
+                        'shipped weights; the default architecture where none exists)')
 
 
 def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> Dict[str, 'object']:
@@ -116,7 +119,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from sparse_enhance.nets import build_net, count_parameters
+    from sparse_enhance.nets import build_net, count_parameters, load_weights, weights_path
 
     torch.set_num_threads(args.threads)
     results = []
@@ -128,7 +131,10 @@ def run_nets_bench(args: argparse.Namespace) -> int:
     for task in args.tasks:
         inputs = _inputs(task)
         for variant in args.variants:
-            net = build_net(task, variant).eval()
+            # The shipped architecture (its arch_kwargs, e.g. SR num_blocks) where weights exist.
+            path = weights_path(task, variant, getattr(args, 'weights_dir', None))
+            net = (load_weights(path, task, variant)[0] if path.is_file()
+                   else build_net(task, variant)).eval()
             params = count_parameters(net)
             size_mb = sum(t.numel() * t.element_size() for t in net.state_dict().values()) / 1e6
             for runtime in args.runtimes:

@@ -541,7 +541,7 @@ def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
 def format_grid(grid: GridResult) -> str:
     """Return the printed degradation-grid table (PSNR dB, frame-weighted over the drives)."""
     first = grid.results[grid.degradations[0]]
-    drives = ', '.join(f'{Path(r.drive).parent.parent.parent.name}/{Path(r.drive).name} '
+    drives = ', '.join(f'{Path(r.drive).parent.parent.name}/{Path(r.drive).name} '
                        f't {r.frames[0]}..{r.frames[-1]}' for r in first)
     methods = [r.method for r in first[0].rows]
     labels = {'input': 'Bicubic' if grid.task == 'sr' else 'Input',

@@ -89,6 +89,11 @@ class TrainConfig:
             samples: every entry of ``degrade.degradation_grid`` on every validation frame).
         degradations_per_frame: ``'family'``: training samples per frame t, each its own draw.
         arch_kwargs: Extra network arguments (e.g. ``{features: 24}``).
+        init_weights: Start from this weights file of the same task (relative: to the current
+            directory, like ``weights_out``): every tensor whose name and shape the file has
+            is copied, every other parameter starts at zero. Ours-M from the single-frame
+            weights then starts as the single-frame network (its temporal-frame convolution
+            is zero, so every temporal branch sees frame t only, as the single net's do).
         steps: Optimisation steps.
         batch_size: Crops per step (per process).
         crop: [height, width] of a crop in input pixels (SR: low-resolution pixels).
@@ -125,6 +130,7 @@ class TrainConfig:
     degradation: str = 'fixed'
     degradations_per_frame: int = 1
     arch_kwargs: Dict[str, Any] = field(default_factory=dict)
+    init_weights: str = ''
     steps: int = 2000
     batch_size: int = 8
     crop: List[int] = field(default_factory=lambda: [64, 64])
@@ -457,7 +463,10 @@ def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
             torch.cuda.set_device(dev)
     train_files, val_files = prepare_samples(config, progress=progress and rank == 0)
     torch.manual_seed(config.seed)
-    net = build_net(config.task, config.variant, **config.arch_kwargs).to(dev).train()
+    net = build_net(config.task, config.variant, **config.arch_kwargs)
+    if config.init_weights and not resume:
+        init_from_weights(net, config.init_weights, config.task)
+    net = net.to(dev).train()
     upscale = net.upscale
     model = net
     if world > 1:
@@ -543,6 +552,41 @@ def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
         import torch.distributed as dist
         dist.destroy_process_group()
     return summary
+
+
+def init_from_weights(net: Any, path: 'Path | str', task: str) -> List[str]:
+    """Copy the tensors of a weights file into ``net`` where names and shapes agree; zero the rest.
+
+    Args:
+        net: The freshly built network.
+        path: A weights file (nets/weights.py format) of ``task``.
+        task: The network's task.
+
+    Returns:
+        The names of the state tensors set to zero (those the file lacks or shapes differently).
+
+    Raises:
+        WeightsError: Unreadable file, or weights of another task.
+    """
+    import torch
+
+    from sparse_enhance.errors import WeightsError
+    from sparse_enhance.nets.weights import read_weights
+    payload = read_weights(path)
+    if payload['metadata'].get('task') != task:
+        raise WeightsError(f"{path}: init_weights are for task "
+                           f"{payload['metadata'].get('task')!r}, not {task!r}")
+    source = payload['state_dict']
+    state = net.state_dict()
+    zeroed = []
+    with torch.no_grad():
+        for name, tensor in state.items():
+            if name in source and tuple(source[name].shape) == tuple(tensor.shape):
+                tensor.copy_(source[name])
+            else:
+                tensor.zero_()
+                zeroed.append(name)
+    return zeroed
 
 
 def _save_checkpoint(path: Path, net: Any, optimiser: Any, scheduler: Any, step: int,
