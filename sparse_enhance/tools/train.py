@@ -573,9 +573,9 @@ def init_from_weights(net: Any, path: 'Path | str', task: str) -> List[str]:
     from sparse_enhance.errors import WeightsError
     from sparse_enhance.nets.weights import read_weights
     payload = read_weights(path)
-    if payload['metadata'].get('task') != task:
-        raise WeightsError(f"{path}: init_weights are for task "
-                           f"{payload['metadata'].get('task')!r}, not {task!r}")
+    source_task = payload['metadata'].get('task')
+    if source_task != task:
+        raise WeightsError(f'{path}: init_weights are for task {source_task!r}, not {task!r}')
     source = payload['state_dict']
     state = net.state_dict()
     zeroed = []
