@@ -25,7 +25,7 @@ degradations_per_frame: 3
 egomotion: paper
 mode: centered
 steps: 2000
-# 3 ResBlocks (issue 9): +0.1-0.2 dB on every grid kernel over 1 at 2000 steps, inside
+# 3 ResBlocks (issue 9): +0.1-0.3 dB on every grid kernel over 1 at 2000 steps, inside
 # the 60 ms budget (docs/results.md).
 arch_kwargs: {num_blocks: 3}
 batch_size: 8
