@@ -108,3 +108,32 @@ def test_pack_padded_of_the_graph_export_equals_the_buffer():
     with pytest.raises(RuntimeError), graph_export():
         raise RuntimeError
     assert pack_padded(parts, 4).stride()[1] == 1          # back to the channels_last buffer
+
+
+def test_a_fork_after_openvino_does_not_inherit_its_garbage():
+    import gc
+    import multiprocessing
+    from sparse_enhance.nets import build_net
+    from sparse_enhance.nets.runtime import wrap
+    net = build_net('denoise', 'single', features=8).eval()
+    ov = wrap(net, 'openvino')
+    x = torch.zeros((1, 3, 16, 16))
+    masks = torch.zeros((1, 2, 1, 16, 16))
+    frames = torch.zeros((1, 2, 3, 16, 16))
+    ov(x, warped=frames, unwarped=frames, mask=masks, confidence=masks,
+       depth=torch.zeros((1, 1, 16, 16)))
+    cycle = [ov]
+    cycle.append(cycle)          # unreachable garbage once dropped, holding a compiled model
+    del ov, cycle
+    gc.disable()                 # as between two automatic collections
+    try:
+        ctx = multiprocessing.get_context('fork')
+        child = ctx.Process(target=gc.collect)
+        child.start()
+        child.join(timeout=60)
+        hung = child.is_alive()
+        if hung:
+            child.kill()
+    finally:
+        gc.enable()
+    assert not hung and child.exitcode == 0

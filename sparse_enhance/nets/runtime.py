@@ -43,6 +43,23 @@ def trace(net: torch.nn.Module, args: Tuple[torch.Tensor, ...]) -> torch.nn.Modu
         return torch.jit.freeze(torch.jit.trace(net.eval(), args, check_trace=False))
 
 
+_FORK_HOOK = []
+
+
+def _collect_before_fork() -> None:
+    """Run once per process with OpenVINO: free unreachable models before any fork.
+
+    A forked child (flake8's checker pool, multiprocessing workers) that garbage-collects an
+    OpenVINO CompiledModel it inherited waits forever on the parent's executor threads, which
+    the child does not have (seen: the test suite hung in flake8's pool). Collecting in the
+    parent first leaves the child no such garbage.
+    """
+    if not _FORK_HOOK:
+        import gc
+        os.register_at_fork(before=gc.collect)
+        _FORK_HOOK.append(True)
+
+
 def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
                      threads: Optional[int] = None) -> Any:
     """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
@@ -56,6 +73,7 @@ def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
         The ``openvino.CompiledModel``: inputs named as ``INPUT_NAMES``, static shapes (those
         of ``args``), float32 throughout, one output (B, 3, H, W).
     """
+    _collect_before_fork()
     # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
     os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
     import openvino
