@@ -43,8 +43,16 @@ def test_rss_growth_after_warm_up():
     rss = [100 * mib, 400 * mib, 400 * mib, 404 * mib, 418 * mib, 410 * mib]
     g = bench_node.rss_growth(t, rss, warmup_s=2.0)   # the start-up climb is left out
     assert g['warmup_rss_mib'] == 400 and g['max_rss_mib'] == 418
-    assert g['growth'] == pytest.approx(0.045) and g['ok']
-    assert not bench_node.rss_growth(t, rss[:-2] + [421 * mib, 0], warmup_s=2.0)['ok']
+    assert g['growth'] == pytest.approx(0.045)
+    assert g['trend'] == pytest.approx(410 / 400 - 1) and g['ok']    # one sample a tenth here
+    assert g['slope_mib_per_min'] == pytest.approx(60 * 4.4)  # 22 / 5 MiB a second
+    # A leak: 1 % a sample, forever.
+    leak = [400 * mib * 1.01 ** i for i in range(40)]
+    assert not bench_node.rss_growth(list(range(40)), leak, warmup_s=0.0)['ok']
+    # A high-water mark after warm-up, then flat, with a sawtooth trim: not a leak.
+    saw = [400 * mib] * 5 + [440 * mib, 400 * mib] * 15 + [405 * mib] * 5
+    h = bench_node.rss_growth(list(range(40)), saw, warmup_s=0.0)
+    assert h['ok'] and h['growth'] == pytest.approx(0.10)
     assert bench_node.rss_growth(t, rss, warmup_s=10.0) == {}
     assert bench_node.warmup_seconds(60) == 6.0 and bench_node.warmup_seconds(600) == 60.0
     assert bench_node.warmup_seconds(5) == 2.0

@@ -144,18 +144,26 @@ def rss_growth(times_s: Sequence[float], rss_bytes: Sequence[int],
 
     Returns:
         ``warmup_rss_mib`` (the first sample at or after the warm-up), ``max_rss_mib`` (after
-        it), ``growth`` (max / warm-up - 1) and ``ok`` (growth <= 5 %); {} without a sample
-        after the warm-up.
+        it), ``growth`` (max / warm-up - 1: the peak against one sample, which the node's
+        periodic heap trim turns into a sawtooth), ``trend`` (median of the last tenth of the
+        samples after the warm-up / median of the first tenth - 1), ``slope_mib_per_min`` (a
+        least-squares line through them) and ``ok`` (trend <= 5 %: a leak keeps growing, a
+        high-water mark does not); {} without a sample after the warm-up.
     """
     t = np.asarray(times_s, np.float64)
     rss = np.asarray(rss_bytes, np.float64)
-    after = rss[t >= warmup_s]
-    if len(after) == 0:
+    after = t >= warmup_s
+    rss_after, t_after = rss[after], t[after]
+    if len(rss_after) == 0:
         return {}
-    growth = float(after.max() / after[0] - 1.0)
-    return {'warmup_s': warmup_s, 'warmup_rss_mib': after[0] / 2 ** 20,
-            'max_rss_mib': float(after.max()) / 2 ** 20, 'growth': growth,
-            'ok': bool(growth <= 0.05)}
+    growth = float(rss_after.max() / rss_after[0] - 1.0)
+    tenth = max(1, len(rss_after) // 10)
+    trend = float(np.median(rss_after[-tenth:]) / np.median(rss_after[:tenth]) - 1.0)
+    slope = (float(np.polyfit(t_after, rss_after, 1)[0]) * 60.0 / 2 ** 20
+             if len(rss_after) > 1 and np.ptp(t_after) > 0 else 0.0)
+    return {'warmup_s': warmup_s, 'warmup_rss_mib': rss_after[0] / 2 ** 20,
+            'max_rss_mib': float(rss_after.max()) / 2 ** 20, 'growth': growth,
+            'trend': trend, 'slope_mib_per_min': slope, 'ok': bool(trend <= 0.05)}
 
 
 def pair_latencies(sent_ns: dict[int, int], received: Sequence[tuple[int, int]]
@@ -515,9 +523,11 @@ def report_lines(r: dict[str, Any]) -> list[str]:
     rss = r['rss_growth']
     lines.append(f"  node CPU {r['node_cpu_per_wall']:.2f} s/s (1.0 = one core), peak RSS "
                  f"{r['node_peak_rss_mib']:.0f} MiB"
-                 + (f", RSS growth after {rss['warmup_s']:.0f} s warm-up "
-                    f"{100 * rss['growth']:+.1f} % ({rss['warmup_rss_mib']:.0f} -> "
-                    f"{rss['max_rss_mib']:.0f} MiB; <= 5 %: {'yes' if rss['ok'] else 'NO'})"
+                 + (f", RSS after {rss['warmup_s']:.0f} s warm-up: trend "
+                    f"{100 * rss['trend']:+.1f} % (last tenth vs first; <= 5 %: "
+                    f"{'yes' if rss['ok'] else 'NO'}), {rss['slope_mib_per_min']:+.2f} MiB/min, "
+                    f"peak {100 * rss['growth']:+.1f} % ({rss['warmup_rss_mib']:.0f} -> "
+                    f"{rss['max_rss_mib']:.0f} MiB)"
                     if rss else '')
                  + (' (RSS at 25/50/75/100 % of the run: ' + ' / '.join(
                      f'{q:.0f}' for q in r['rss_mib_quarters']) + ' MiB)'
