@@ -138,8 +138,10 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     from sparse_enhance.data.training import fill_settings, SAMPLE_VERSION, SampleSpec
     spec = SampleSpec('denoise')
     # 'blur' only enters deblur keys (SampleSpec.key drops it for the other tasks).
+    # 'degradation' and 'copies' came with the degradation family: fixed-protocol keys leave
+    # them out, as they leave the fill out.
     legacy = {k: v for k, v in dataclasses.asdict(spec).items()
-              if k not in ('fill', 'fill_confidence', 'blur')}
+              if k not in ('fill', 'fill_confidence', 'blur', 'degradation', 'copies')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
                       sort_keys=True)
     assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
