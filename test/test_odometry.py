@@ -127,8 +127,8 @@ def test_front_end_registers_every_second_sweep_once_its_track_runs():
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     K = np.array([[500.0, 0, 160], [0, 500.0, 48], [0, 0, 1]])
     T_cam_lidar = np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
-    front = FlowFrontEnd(FrontEndConfig(egomotion='velocity'), K, (320, 96), T_cam_lidar,
-                         np.eye(4))
+    front = FlowFrontEnd(FrontEndConfig(egomotion='velocity', odometry_stride=2), K, (320, 96),
+                         T_cam_lidar, np.eye(4))
     for ms in range(0, 1001, 10):
         front.add_imu(ms * MS, np.zeros(3), np.array([0.0, 0.0, 9.80665]))
     for stamp, points, _ in _drive(5.0, 8):

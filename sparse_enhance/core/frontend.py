@@ -66,9 +66,10 @@ class FrontEndConfig:
         drop_moving: Leave the points LiDAR odometry finds moving out of the merged sweeps
             (their static-world flow is wrong), wherever the odometry runs.
         odometry_stride: LiDAR odometry registers every n-th sweep once its track has three
-            (the velocity fit spans the registered ones; a registration costs about half a
-            10 Hz frame period on this 2-core CPU, ``bench flow``); the sweeps between carry
-            no moving-point flags.
+            (the velocity fit spans the registered ones; the sweeps between carry no
+            moving-point flags). Default 1: every 2nd cost the synthetic drive (11.6 m/s)
+            0.96 px of end-point error against 0.28 px (``flow-eval``); the node instead skips
+            a registration when it is behind (``add_sweep(register=False)``).
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -103,7 +104,7 @@ class FrontEndConfig:
         choices=VELOCITY_SOURCES))
     drop_moving: bool = field(default=True, metadata=_meta(
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
-    odometry_stride: int = field(default=2, metadata=_meta(
+    odometry_stride: int = field(default=1, metadata=_meta(
         'LiDAR odometry registers every n-th sweep', low=1, high=10))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
