@@ -1,4 +1,6 @@
-"""Small rclpy helpers: QoS profiles from parameter strings."""
+"""Small rclpy helpers: QoS profiles from parameter strings, a node spun in a thread."""
+
+from typing import Any
 
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
@@ -48,3 +50,30 @@ def latched_qos(depth: int = 1) -> QoSProfile:
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class NodeSpinner:
+    """Spin one node of a private context in a daemon thread (tools that watch a graph).
+
+    Args:
+        node: The rclpy node (created in ``context``).
+        context: Its rclpy Context; :meth:`close` shuts it down.
+    """
+
+    def __init__(self, node: Any, context: Any) -> None:
+        import threading
+
+        from rclpy.executors import SingleThreadedExecutor
+        self.node, self.context = node, context
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop spinning, destroy the node and shut its context down."""
+        import rclpy
+        self.executor.shutdown(timeout_sec=5.0)
+        self._thread.join(timeout=5.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)

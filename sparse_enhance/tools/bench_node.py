@@ -239,12 +239,12 @@ class _Graph:
 
     def __init__(self, bag: Path, topics: list[str], image_topic: str, out_topic: str) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import Image
         from diagnostic_msgs.msg import DiagnosticArray
 
         from sparse_enhance import player as pl
+        from sparse_enhance.rosutil import NodeSpinner
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context)
         self.node = rclpy.create_node('sparse_enhance_bench_node', context=self.context)
@@ -257,10 +257,7 @@ class _Graph:
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(Image, out_topic, self._on_output, qos, raw=True)
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, 10)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
-        self._spinner.start()
+        self._spinner = NodeSpinner(self.node, self.context)
 
     def _on_output(self, raw: bytes) -> None:
         from sparse_enhance.player import header_stamp_ns
@@ -276,11 +273,7 @@ class _Graph:
                     self.diagnostics_at = time.monotonic_ns()
 
     def close(self) -> None:
-        import rclpy
-        self.executor.shutdown(timeout_sec=5.0)
-        self._spinner.join(timeout=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        self._spinner.close()
 
 
 def _wait(predicate: Any, timeout_s: float, *, node: 'subprocess.Popen | None' = None) -> bool:

@@ -539,9 +539,10 @@ class _Graph:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import TwistStamped
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
+
+        from sparse_enhance.rosutil import NodeSpinner
         names = topics(task)
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context)
@@ -564,10 +565,7 @@ class _Graph:
         self.node.create_subscription(Image, self.out_topic, self._on_output, qos(50))
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics,
                                       qos(50))
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self._spinner = threading.Thread(target=self.executor.spin, daemon=True)
-        self._spinner.start()
+        self._spinner = NodeSpinner(self.node, self.context)
 
     def _on_output(self, msg: Any) -> None:
         now = time.monotonic_ns()
@@ -590,11 +588,7 @@ class _Graph:
                 and all(p.get_subscription_count() > 0 for p in self.publishers.values()))
 
     def close(self) -> None:
-        import rclpy
-        self.executor.shutdown(timeout_sec=5.0)
-        self._spinner.join(timeout=5.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+        self._spinner.close()
 
 
 def schedule(frames: Sequence[Frame], drive: LiveDrive, task: str, *, imu_rate: float,
