@@ -43,6 +43,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from sparse_enhance.tools.demo import wait_until as _wait
+
 HELP = 'Run the real node on a looped drive at 10 Hz over DDS: rate, latency, CPU, RSS, stages.'
 
 _TASKS = ('sr', 'deblur', 'denoise')
@@ -274,17 +276,6 @@ class _Graph:
 
     def close(self) -> None:
         self._spinner.close()
-
-
-def _wait(predicate: Any, timeout_s: float, *, node: 'subprocess.Popen | None' = None) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        if node is not None and node.poll() is not None:
-            return False
-        time.sleep(0.05)
-    return predicate()
 
 
 def _load_schedule(bag: Path, topics: list[str], image_topic: str) -> tuple[list, int]:

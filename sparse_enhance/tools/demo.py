@@ -44,6 +44,28 @@ def _tasks(choice: str) -> tuple:
     return _TASKS if choice == 'all' else (choice,)
 
 
+def wait_until(predicate: Any, timeout_s: float, *, node: Any = None) -> bool:
+    """Poll ``predicate()`` every 50 ms until it holds or ``timeout_s`` passes.
+
+    Args:
+        predicate: Callable returning a bool.
+        timeout_s: Longest wait, seconds.
+        node: A subprocess.Popen (the node): give up at once when it has exited.
+
+    Returns:
+        The predicate's last value.
+    """
+    import time
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        if node is not None and node.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return bool(predicate())
+
+
 def stop_node(node: Any, timeout_s: float = 20.0) -> None:
     """Stop an ``enhance_node`` process (a subprocess.Popen): SIGINT, then kill after a wait."""
     import signal

@@ -43,6 +43,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from sparse_enhance.tools.demo import wait_until as _wait
+
 HELP = ('Score the real node live over DDS on a KITTI drive with an independent publisher '
         '(own reader and degradations; issues 9, 10).')
 
@@ -617,18 +619,6 @@ def schedule(frames: Sequence[Frame], drive: LiveDrive, task: str, *, imu_rate: 
     return out
 
 
-def _wait(predicate: Callable[[], bool], timeout_s: float,
-          node: 'subprocess.Popen | None' = None) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        if node is not None and node.poll() is not None:
-            return False
-        time.sleep(0.05)
-    return predicate()
-
-
 def _play(graph: _Graph, messages: list, rate_hz: float) -> dict[int, int]:
     """Publish the schedule paced at ``rate_hz`` frames per wall second; image send times."""
     first = messages[0][0]
@@ -677,7 +667,7 @@ def run_pass(frames: Sequence[Frame], drive: LiveDrive, task: str, *, velocity: 
         graph = None
         try:
             graph = _Graph(task, velocity)
-            if not _wait(graph.ready, node_timeout, node):
+            if not _wait(graph.ready, node_timeout, node=node):
                 raise ConfigError(f'enhance_node did not come up in {node_timeout:g} s (exit '
                                   f'code {node.poll()}); its log ends:\n'
                                   f'{log_path.read_text()[-2000:]}')
