@@ -192,6 +192,7 @@ class EnhanceNode(Node):
         # back is what the enhancer's reset logic sees.
         self._inbox: collections.deque = collections.deque()
         self._inbox_frames = 0
+        self._inbox_sweeps = 0   # PointCloud2 messages in the inbox (the worker is behind)
         self._updates: dict[str, Any] = {}
         self._camera_info: 'Any | None' = None
         self._stop = False
@@ -311,8 +312,10 @@ class EnhanceNode(Node):
             with self._lock:
                 self._count_missing(kind, msg)
                 if len(self._inbox) > 100_000:
-                    self._inbox.popleft()  # nobody drains it: never grow without bound
+                    # Nobody drains it: never grow without bound.
+                    self._inbox_sweeps -= self._inbox.popleft()[0] == 'points'
                 self._inbox.append((kind, msg, 0.0))
+                self._inbox_sweeps += kind == 'points'
                 self._lock.notify()
         return callback
 
@@ -336,12 +339,14 @@ class EnhanceNode(Node):
                 item = self._inbox.popleft() if self._inbox else None
                 if item is not None and item[0] == 'image':
                     self._inbox_frames -= 1
+                elif item is not None and item[0] == 'points':
+                    self._inbox_sweeps -= 1
                 # A frame still in the inbox may be the t+1 that a pending frame waits for.
                 frames_queued = self._inbox_frames > 0
                 # A newer sweep already waiting: the worker is behind, this one is buffered
                 # without its LiDAR-odometry registration (the newer one gives the velocity).
                 sweep_behind = item is not None and item[0] == 'points' and \
-                    any(queued[0] == 'points' for queued in self._inbox)
+                    self._inbox_sweeps > 0
                 updates, self._updates = self._updates, {}
             try:
                 if updates:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Image, Imu
+from sensor_msgs.msg import Image, Imu, PointCloud2
 from sparse_enhance.errors import ConfigError, WeightsError
 from sparse_enhance.node import EnhanceNode
 
@@ -151,3 +151,14 @@ def test_lookahead_wait_parameters_and_the_fixed_override(make_node):
         node.enhancer._pending.clear()
     fixed = make_node(lookahead_factor=0.0, lookahead_timeout=0.7)
     assert fixed.lookahead_wait_s() == pytest.approx(0.7)
+
+
+def test_sweeps_waiting_in_the_inbox_are_counted(make_node):
+    node = make_node()
+    with node._lock:  # hold the worker off
+        for _ in range(3):
+            node._on_sensor('points')(PointCloud2())
+        node._on_sensor('imu')(Imu())
+        assert node._inbox_sweeps == 3
+        node._inbox.clear()
+        node._inbox_sweeps = 0

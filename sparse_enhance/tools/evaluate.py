@@ -684,6 +684,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
 
 
+def _write_json(path: str, data: dict) -> None:
+    """Write the JSON report (parent folders made) and say so."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(data, indent=1))
+    print(f'wrote {path}')
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation, print the table, write the JSON and figure files."""
     from PIL import Image
@@ -705,9 +712,7 @@ def run(args: argparse.Namespace) -> int:
         print(format_grid(grid))
         print(f'({time.perf_counter() - start:.1f} s)')
         if args.json:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(json.dumps(grid_to_json(grid), indent=1))
-            print(f'wrote {args.json}')
+            _write_json(args.json, grid_to_json(grid))
         return 0
     if len(args.data) != 1:
         raise ConfigError('give one DATA drive (several only with --degradation-grid)')
@@ -720,9 +725,7 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(result))
     print(f'({time.perf_counter() - start:.1f} s)')
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(to_json(result), indent=1))
-        print(f'wrote {args.json}')
+        _write_json(args.json, to_json(result))
     if args.figure:
         Path(args.figure).parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(figure_grid(result)).save(args.figure)
