@@ -23,6 +23,7 @@ import numpy as np
 
 from sparse_enhance import msgconv
 from sparse_enhance.errors import ConfigError, DataError
+from sparse_enhance.metrics import psnr_ssim
 
 _LOG = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -464,14 +465,6 @@ def _task_of(topic: str) -> 'str | None':
     return None
 
 
-def score_image(output: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    """PSNR (dB) and SSIM of an H x W x 3 uint8 image against a same-size target."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-    psnr = float(peak_signal_noise_ratio(target, output, data_range=255))
-    ssim = float(structural_similarity(target, output, channel_axis=2, data_range=255))
-    return psnr, ssim
-
-
 def build_report(bag: 'Path | str', played: Played, recorder: 'Recorder | None', *,
                  rate: float, quality: bool = True) -> dict[str, Any]:
     """Pair recorded frames with played ones by stamp and score them.
@@ -571,7 +564,7 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
         target = degrade.target_for(truth[stamp], t)
         if out.shape != target.shape:
             continue
-        psnr, ssim = score_image(out, target)
+        psnr, ssim = psnr_ssim(out, target)
         for frame in by_stamp[stamp]:
             frame.update(psnr=round(psnr, 3), ssim=round(ssim, 4))
         scores.append((psnr, ssim))
@@ -581,7 +574,7 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
                 scale = target.shape[1] // baseline.shape[1]
                 baseline = degrade.upscale_bicubic(baseline, scale)
             if baseline.shape == target.shape:
-                ip, iss = score_image(baseline, target)
+                ip, iss = psnr_ssim(baseline, target)
                 for frame in by_stamp[stamp]:
                     frame.update(input_psnr=round(ip, 3), input_ssim=round(iss, 4))
                 input_scores.append((ip, iss))

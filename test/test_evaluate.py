@@ -12,10 +12,10 @@ from sparse_enhance.data import degrade as deg
 from sparse_enhance.data import synthetic
 from sparse_enhance.data.kitti import KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, WeightsError
+from sparse_enhance.metrics import psnr
 from sparse_enhance.nets import build_net, save_weights
 from sparse_enhance.tools import cli
-from sparse_enhance.tools.evaluate import (evaluate, figure_grid, format_table, parse_frames,
-                                           psnr_u8)
+from sparse_enhance.tools.evaluate import evaluate, figure_grid, format_table, parse_frames
 import torch
 import torch.nn.functional as F
 
@@ -219,7 +219,7 @@ def test_degradation_grid_rows_kernels_and_cli(small_drive, no_weights, tmp_path
         for t in result.frames:
             low = deg.apply_degradation(drive.image(t), entry)
             target = deg.target_for(drive.image(t), 'sr')
-            expected.append(psnr_u8(deg.upscale_bicubic(low)[8:-8, 8:-8], target[8:-8, 8:-8]))
+            expected.append(psnr(deg.upscale_bicubic(low)[8:-8, 8:-8], target[8:-8, 8:-8]))
         np.testing.assert_allclose(result.row('input_pil').psnr, expected, atol=1e-9)
         # Untrained nets return the bicubic they add to.
         np.testing.assert_allclose(result.row('ours_m').psnr, result.row('input').psnr,

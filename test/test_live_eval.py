@@ -10,17 +10,6 @@ import pytest
 from sparse_enhance.tools import live_eval as le
 
 
-def test_psnr_known_answers():
-    a = np.zeros((4, 4, 3), np.uint8)
-    assert le.psnr(a, a) == math.inf
-    b = a.copy()
-    b[...] = 1   # MSE 1: 20 log10(255)
-    assert le.psnr(b, a) == pytest.approx(20 * math.log10(255.0), abs=1e-9)
-    c = a.copy()
-    c[0, 0, 0] = 255   # MSE 255^2 / 48
-    assert le.psnr(c, a) == pytest.approx(10 * math.log10(48.0), abs=1e-9)
-
-
 def test_noise_is_seeded_per_frame_and_has_sigma_25():
     image = np.full((200, 200, 3), 128, np.uint8)
     first, clean = le.degrade_frame('denoise', image, index=7, seed=3)

@@ -235,7 +235,7 @@ def test_degrade_scores_the_output_against_the_clean_frames(kitti2mcap_bag, tmp_
 
     from sparse_enhance.data import degrade
     from sparse_enhance.data.kitti import kitti_2011_09_26_calibration
-    from sparse_enhance.player import score_image
+    from sparse_enhance.metrics import psnr as score_psnr
     out = tmp_path / 'out'
     rc = _process(kitti2mcap_bag, out, '--degrade', 'sr', '--seed', '7', '--calibration',
                   KITTI_CAL, '--json', str(tmp_path / 'r.json'))
@@ -267,8 +267,8 @@ def test_degrade_scores_the_output_against_the_clean_frames(kitti2mcap_bag, tmp_
         assert size == (310, 93)
         np.testing.assert_allclose(K, degrade.degraded_intrinsics(cal.K, 'sr'), atol=1e-9)
         target = degrade.target_for(image, 'sr')
-        psnr.append(score_image(highs[stamp], target)[0])
-        input_psnr.append(score_image(degrade.upscale_bicubic(expected, 4), target)[0])
+        psnr.append(score_psnr(highs[stamp], target))
+        input_psnr.append(score_psnr(degrade.upscale_bicubic(expected, 4), target))
     np.testing.assert_allclose(report['psnr'], np.mean(psnr), rtol=1e-9)
     np.testing.assert_allclose(report['input_psnr'], np.mean(input_psnr), rtol=1e-9)
     assert 15.0 < report['input_psnr'] < 45.0 and np.isfinite(report['ssim'])

@@ -39,6 +39,8 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from sparse_enhance import metrics
+
 HELP = 'Evaluate the enhancement methods on a drive: PSNR, SSIM, time (Tables 1-3 and 5)'
 
 _LOG = logging.getLogger(__name__)
@@ -50,8 +52,6 @@ _MAIN_ROWS = (('single', 'single', 'Single-frame'), ('vefusion', 'vefusion', 'VE
               ('ours_s_own', 'ours_s', 'Ours-S (own weights)'), ('ours_m', 'ours_m', 'Ours-M'))
 #: Table 5 values.
 SENSITIVITY_VALUES = (1, 3, 5, 7)
-SSIM_KWARGS = {'channel_axis': 2, 'data_range': 255, 'gaussian_weights': True, 'sigma': 1.5,
-               'use_sample_covariance': False}
 
 
 @dataclass
@@ -133,26 +133,6 @@ class EvalResult:
             if r.method == method:
                 return r
         raise KeyError(method)
-
-
-def psnr_u8(output: np.ndarray, target: np.ndarray) -> float:
-    """Return the PSNR in dB of two uint8 images (peak 255, mean over all given values).
-
-    Args:
-        output: (H, W, 3) uint8.
-        target: (H, W, 3) uint8.
-
-    Returns:
-        PSNR in dB (inf for identical images).
-    """
-    mse = float(np.mean((output.astype(np.float64) - target.astype(np.float64)) ** 2))
-    return math.inf if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
-
-
-def ssim_u8(output: np.ndarray, target: np.ndarray) -> float:
-    """Return the SSIM of two (H, W, 3) uint8 images with the settings of Wang et al. 2004."""
-    from skimage.metrics import structural_similarity
-    return float(structural_similarity(target, output, **SSIM_KWARGS))
 
 
 def parse_frames(text: str) -> Tuple[int, int]:
@@ -371,7 +351,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         if t == fig_frame and not by_method[method].sensitivity:
             fig[by_method[method].label] = output[box[0]:box[1], box[2]:box[3]].copy()
         out_c, tgt_c = _crop(output, border), _crop(target, border)
-        return psnr_u8(out_c, tgt_c), ssim_u8(out_c, tgt_c), seconds
+        return metrics.psnr(out_c, tgt_c), metrics.ssim(out_c, tgt_c), seconds
 
     warm: set = set()
 
@@ -603,7 +583,7 @@ def to_json(result: EvalResult) -> Dict[str, Any]:
         'skipped_frames': result.skipped, 'crop_px': result.crop, 'blur': result.blur,
         'metrics': {'psnr': 'dB, 8-bit RGB, peak 255, mean over frames',
                     'ssim': {'function': 'skimage.metrics.structural_similarity',
-                             **SSIM_KWARGS},
+                             **metrics.SSIM_SETTINGS},
                     'time': 'median seconds per frame: front-end or DIS + network'},
         'warnings': result.warnings,
         'rows': [{

@@ -57,6 +57,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from sparse_enhance.metrics import psnr_from_mse
+
 HELP = 'Evaluate the depth flow front-end: warp PSNR, EPE, coverage and time vs image flow.'
 
 DEGRADES = ('none', 'sr', 'deblur', 'denoise')
@@ -103,7 +105,7 @@ class _Accumulator:
         if not self.count.get(name):
             return None
         mse = self.sse[name] / self.count[name]
-        return float('inf') if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
+        return psnr_from_mse(mse)
 
     def summary(self) -> dict:
         out: dict[str, Any] = {f'psnr_{m}': self.psnr(m) for m in self.sse}

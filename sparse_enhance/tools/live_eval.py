@@ -43,6 +43,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from sparse_enhance.metrics import psnr
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = ('Score the real node live over DDS on a KITTI drive with an independent publisher '
@@ -334,12 +335,6 @@ def scale_intrinsics(K: np.ndarray, scale: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- scores
-def psnr(output: np.ndarray, target: np.ndarray) -> float:
-    """PSNR in dB of two same-shape uint8 images (peak 255, mean over all values; inf if equal)."""
-    mse = float(np.mean((output.astype(np.float64) - target.astype(np.float64)) ** 2))
-    return math.inf if mse == 0 else 10.0 * math.log10(255.0 ** 2 / mse)
-
-
 def unsharp_mask(image: np.ndarray, amount: float, sigma: float) -> np.ndarray:
     """Sharpen: ``x + amount (x - G_sigma * x)`` (:func:`blur`'s Gaussian), rounded, uint8."""
     x = image.astype(np.float64)

@@ -299,7 +299,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from sparse_enhance.data import degrade as degrade_mod
     from sparse_enhance.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
-    from sparse_enhance.player import bag_topics, score_image
+    from sparse_enhance.metrics import psnr_ssim
+    from sparse_enhance.player import bag_topics
 
     bag, out_bag = Path(bag), Path(out_bag)
     if (out_bag.exists() or out_bag.is_symlink()) and not force:
@@ -370,11 +371,11 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 if stamp in truth:
                     target = degrade_mod.target_for(truth.pop(stamp), task)
                     if target.shape == r.image.shape and base is not None:
-                        scores.append(score_image(r.image, target))
+                        scores.append(psnr_ssim(r.image, target))
                         networks[r.network].append(scores[-1][0])
                         if base.shape != target.shape:
                             base = degrade_mod.upscale_bicubic(base, 4)
-                        input_scores.append(score_image(base, target))
+                        input_scores.append(psnr_ssim(base, target))
 
         frame_index = 0
         for conn, t_ns, raw in tqdm(reader.messages(), total=total, desc='process',

@@ -394,7 +394,8 @@ def _batch(files: List[Path], config: TrainConfig, upscale: int, rng: Any,
 def psnr(output: Any, target: Any) -> float:
     """Return the PSNR in dB of (..., 3, H, W) tensors in [0, 1] (all pixels, RGB)."""
     mse = float(((output.clamp(0, 1) - target) ** 2).mean())
-    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
+    from sparse_enhance.metrics import psnr_from_mse
+    return psnr_from_mse(max(mse, 1e-12), peak=1.0)
 
 
 def validate(net: Any, files: List[Path], device: Any) -> Tuple[float, float]:
