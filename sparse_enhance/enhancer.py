@@ -25,6 +25,8 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
+                                   field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE)
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
 from sparse_enhance.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s, RESET,
                                      STALE, Throttle, TimeSync)
@@ -60,15 +62,6 @@ FALLBACK_EGOMOTION = 'egomotion_error'
 FALLBACK_NO_FRAMES = 'no_temporal_frames'
 
 
-def _meta(description: str, *, choices: 'Sequence[str] | None' = None,
-          int_range: 'tuple[int, int, int] | None' = None,
-          float_range: 'tuple[float, float] | None' = None, live: bool = False,
-          task_defaults: 'dict[str, Any] | None' = None) -> dict[str, Any]:
-    return {'description': description, 'choices': tuple(choices) if choices else None,
-            'int_range': int_range, 'float_range': float_range, 'live': live,
-            'task_defaults': task_defaults or {}}
-
-
 @dataclass(frozen=True)
 class EnhancerConfig:
     """Everything the enhancement pipeline is configured by (ROS parameters come from this).
@@ -87,11 +80,11 @@ class EnhancerConfig:
         'Single-frame network (.pt) for frames without temporal data (no IMU / LiDAR / '
         'neighbour); empty: the shipped <task>_single.pt when weights is empty, else the '
         'weights network itself with frame t in every temporal slot'))
-    block_size: int = field(default=3, metadata=_meta(
+    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=_meta(
         'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
-        int_range=(1, 15, 2), live=True, task_defaults={'sr': 3, 'deblur': 7, 'denoise': 7}))
+        int_range=BLOCK_RANGE, live=True, task_defaults=DEFAULT_BLOCK_SIZE))
     num_sweeps: int = field(default=5, metadata=_meta(
-        'LiDAR sweeps registered into frame t (paper: 5)', int_range=(1, 10, 1), live=True))
+        'LiDAR sweeps registered into frame t (paper: 5)', int_range=SWEEPS_RANGE, live=True))
     mode: str = field(default='centered', metadata=_meta(
         'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
         choices=MODES))
@@ -159,46 +152,8 @@ class EnhancerConfig:
         Raises:
             ConfigError: Naming the first invalid field and why.
         """
-        for f in dataclasses.fields(self):
-            check_field(f.name, getattr(self, f.name))
+        check_fields(self)
         return self
-
-
-def check_field(name: str, value: Any) -> None:
-    """Validate one EnhancerConfig field value.
-
-    Args:
-        name: Field name.
-        value: Proposed value.
-
-    Raises:
-        ConfigError: Unknown field, wrong type, value outside choices or range (the message
-            is the reason a parameter change is rejected with).
-    """
-    fields = {f.name: f for f in dataclasses.fields(EnhancerConfig)}
-    if name not in fields:
-        raise ConfigError(f'unknown enhancer option {name!r}')
-    meta = fields[name].metadata
-    kind = getattr(fields[name].type, '__name__', fields[name].type)
-    if kind == 'int' and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ConfigError(f'{name} must be an integer, got {value!r}')
-    if kind == 'float' and (isinstance(value, bool) or not isinstance(value, (int, float))):
-        raise ConfigError(f'{name} must be a number, got {value!r}')
-    if kind == 'bool' and not isinstance(value, bool):
-        raise ConfigError(f'{name} must be a bool, got {value!r}')
-    if kind == 'str' and not isinstance(value, str):
-        raise ConfigError(f'{name} must be a string, got {value!r}')
-    if meta['choices'] and value not in meta['choices']:
-        raise ConfigError(f'{name} must be one of {", ".join(meta["choices"])}, got {value!r}')
-    if meta['int_range']:
-        lo, hi, step = meta['int_range']
-        if not lo <= value <= hi or (value - lo) % step:
-            what = 'an odd integer' if step == 2 and lo % 2 else 'an integer'
-            raise ConfigError(f'{name} must be {what} in {lo}..{hi}, got {value}')
-    if meta['float_range']:
-        lo, hi = meta['float_range']
-        if not lo <= value <= hi:
-            raise ConfigError(f'{name} must be in [{lo}, {hi}], got {value}')
 
 
 @dataclass(frozen=True)
@@ -578,7 +533,10 @@ class Enhancer:
         self.max_pending = max_pending
         self._front: 'FrontEnd | None' = None
         self._pending_config: 'EnhancerConfig | None' = None
-        capacities = {'frames': max_pending + 3, 'points': 12, 'imu': 4000, 'velocity': 4000}
+        # The sweeps a rebuilt front-end is replayed: the most merged, frame t+1's (centered)
+        # and one arriving.
+        capacities = {'frames': max_pending + 3, 'points': MAX_SWEEPS + 2, 'imu': 4000,
+                      'velocity': 4000}
         self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
                              on_reset=self._on_reset, before_reset=self._before_reset,
                              on_discard=self._on_discard,

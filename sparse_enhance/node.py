@@ -40,9 +40,9 @@ from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
 from sparse_enhance import msgconv
-from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, check_field, Enhanced, Enhancer,
-                                     EnhancerConfig, flow_to_rgb, load_camera_model,
-                                     shipped_weights)
+from sparse_enhance.config import check_field, check_fields, field_meta
+from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer, EnhancerConfig,
+                                     flow_to_rgb, load_camera_model, shipped_weights)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
 from sparse_enhance.monitor import release_free_memory, RunningMedians, StreamGaps
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
@@ -56,33 +56,29 @@ NODE_NAME = 'enhance_node'
 class NodeConfig:
     """The node's own (transport and scheduling) parameters; see EnhancerConfig for the rest."""
 
-    calibration: str = field(default=BUILTIN_CALIBRATION, metadata={
-        'description': 'KITTI calibration folder (calib_cam_to_cam.txt, calib_velo_to_cam.txt, '
-                       'calib_imu_to_velo.txt), a YAML with K, size, T_cam_lidar, T_cam_imu, '
-                       f'or {BUILTIN_CALIBRATION} (the KITTI date the sample drives are from)',
-        'choices': None, 'int_range': None, 'float_range': None, 'live': False})
-    image_qos: str = field(default='sensor_data', metadata={
-        'description': 'QoS of the image subscription (qos_overrides.* still apply on top)',
-        'choices': QOS_CHOICES, 'int_range': None, 'float_range': None, 'live': False})
-    queue_size: int = field(default=2, metadata={
-        'description': 'Frames waiting to be enhanced; beyond it the oldest is dropped',
-        'choices': None, 'int_range': (1, 100, 1), 'float_range': None, 'live': False})
-    lookahead_timeout: float = field(default=0.5, metadata={
-        'description': 'Shortest wall-clock wait in seconds of a frame for its t+1 '
-                       '(centered) or data before it is enhanced without them; the whole '
-                       'wait when lookahead_factor is 0',
-        'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
-    lookahead_factor: float = field(default=2.0, metadata={
-        'description': 'The wait is max(lookahead_timeout, lookahead_factor x the measured '
-                       'frame interval), at most lookahead_max; 0: a fixed lookahead_timeout',
-        'choices': None, 'int_range': None, 'float_range': (0.0, 10.0), 'live': False})
-    lookahead_max: float = field(default=5.0, metadata={
-        'description': 'Longest wait in seconds for t+1 (also the wait while the frame '
-                       'interval is unknown: the first frame)',
-        'choices': None, 'int_range': None, 'float_range': (0.0, 60.0), 'live': False})
-    diagnostics_period: float = field(default=1.0, metadata={
-        'description': 'Seconds between /diagnostics messages',
-        'choices': None, 'int_range': None, 'float_range': (0.05, 60.0), 'live': False})
+    calibration: str = field(default=BUILTIN_CALIBRATION, metadata=field_meta(
+        'KITTI calibration folder (calib_cam_to_cam.txt, calib_velo_to_cam.txt, '
+        'calib_imu_to_velo.txt), a YAML with K, size, T_cam_lidar, T_cam_imu, '
+        f'or {BUILTIN_CALIBRATION} (the KITTI date the sample drives are from)'))
+    image_qos: str = field(default='sensor_data', metadata=field_meta(
+        'QoS of the image subscription (qos_overrides.* still apply on top)',
+        choices=QOS_CHOICES))
+    queue_size: int = field(default=2, metadata=field_meta(
+        'Frames waiting to be enhanced; beyond it the oldest is dropped',
+        int_range=(1, 100, 1)))
+    lookahead_timeout: float = field(default=0.5, metadata=field_meta(
+        'Shortest wall-clock wait in seconds of a frame for its t+1 (centered) or data '
+        'before it is enhanced without them; the whole wait when lookahead_factor is 0',
+        float_range=(0.0, 10.0)))
+    lookahead_factor: float = field(default=2.0, metadata=field_meta(
+        'The wait is max(lookahead_timeout, lookahead_factor x the measured frame '
+        'interval), at most lookahead_max; 0: a fixed lookahead_timeout',
+        float_range=(0.0, 10.0)))
+    lookahead_max: float = field(default=5.0, metadata=field_meta(
+        'Longest wait in seconds for t+1 (also the wait while the frame interval is '
+        'unknown: the first frame)', float_range=(0.0, 60.0)))
+    diagnostics_period: float = field(default=1.0, metadata=field_meta(
+        'Seconds between /diagnostics messages', float_range=(0.05, 60.0)))
 
 
 _PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
@@ -112,17 +108,6 @@ def parameter_descriptor(f: 'dataclasses.Field') -> ParameterDescriptor:
         desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                         to_value=float(hi), step=0.0)]
     return desc
-
-
-def _check_node_field(name: str, value: Any) -> None:
-    meta = {f.name: f.metadata for f in dataclasses.fields(NodeConfig)}[name]
-    if meta['choices'] and value not in meta['choices']:
-        raise ConfigError(f'{name} must be one of {", ".join(meta["choices"])}, got {value!r}')
-    if meta['int_range'] and not meta['int_range'][0] <= value <= meta['int_range'][1]:
-        raise ConfigError(f'{name} must be in {meta["int_range"][0]}..{meta["int_range"][1]}')
-    if meta['float_range'] and not meta['float_range'][0] <= value <= meta['float_range'][1]:
-        raise ConfigError(f'{name} must be in [{meta["float_range"][0]}, '
-                          f'{meta["float_range"][1]}]')
 
 
 class _Stats:
@@ -166,15 +151,14 @@ class EnhanceNode(Node):
         super().__init__(node_name, **kwargs)
         task_field = dataclasses.fields(EnhancerConfig)[0]
         task = self._declare(task_field, task_field.default)
-        check_field('task', task)
+        check_field(EnhancerConfig, 'task', task)
         defaults = EnhancerConfig.for_task(task)
         values = {f.name: self._declare(f, getattr(defaults, f.name))
                   for f in dataclasses.fields(EnhancerConfig)[1:]}
         self.config = EnhancerConfig.for_task(task, **values)
         self.node_config = NodeConfig(**{f.name: self._declare(f, f.default)
                                          for f in dataclasses.fields(NodeConfig)})
-        for f in dataclasses.fields(NodeConfig):
-            _check_node_field(f.name, getattr(self.node_config, f.name))
+        check_fields(self.node_config)
         if not self.node_config.calibration:
             raise ConfigError('the calibration parameter is required (a KITTI calibration '
                               'folder or a YAML with K, size, T_cam_lidar, T_cam_imu)')
@@ -259,7 +243,7 @@ class EnhanceNode(Node):
         for p in params:
             try:
                 if p.name in enhancer_fields:
-                    check_field(p.name, p.value)
+                    check_field(EnhancerConfig, p.name, p.value)
                     changes[p.name] = p.value
             except ConfigError as exc:
                 return SetParametersResult(successful=False, reason=str(exc))

@@ -217,6 +217,19 @@ def test_front_end_gets_the_buffered_history_then_live_data():
     assert front.camera.size == (W, H)
 
 
+def test_a_rebuilt_front_end_gets_the_most_sweeps_a_centered_frame_merges():
+    from sparse_enhance.config import MAX_SWEEPS
+    enh, _ = make('centered', num_sweeps=MAX_SWEEPS)
+    n = MAX_SWEEPS + 6
+    for i in range(n):
+        feed(enh, i, frame=False)
+    for i in (n, n + 1):  # built at frame n, once its t+1 is there
+        feed(enh, i)
+    front = FakeFrontEnd.instances[-1]
+    # Frame n merges MAX_SWEEPS sweeps and needs frame n+1's: all replayed (and one more).
+    assert front.sweeps == [T0 + i * PERIOD + 2 * MS for i in range(n - MAX_SWEEPS, n + 2)]
+
+
 @pytest.mark.parametrize('change, match', [({'block_size': 4}, 'odd integer in 1..15'),
                                            ({'block_size': 17}, 'odd'),
                                            ({'num_sweeps': 0}, '1..10'),

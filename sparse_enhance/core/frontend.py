@@ -14,13 +14,15 @@ parameters from its fields (``metadata``: description, and range or choices).
 """
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 import time
 from typing import Sequence
 
 import cv2
 import numpy as np
 
+from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
+                                   MAX_BLOCK, MAX_SWEEPS)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -29,8 +31,8 @@ from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VEL
 from sparse_enhance.core.odometry import LidarOdometry, OdometryConfig
 from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
-from sparse_enhance.core.warp import MAX_BLOCK, warp_frame, winners_from_pixels
-from sparse_enhance.errors import ConfigError, EgoMotionError
+from sparse_enhance.core.warp import warp_frame, winners_from_pixels
+from sparse_enhance.errors import EgoMotionError
 
 FRONTEND_MODES = ('centered', 'causal')
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
@@ -39,8 +41,13 @@ NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
 
 
 def _meta(description: str, *, low: 'float | None' = None, high: 'float | None' = None,
-          choices: 'tuple[str, ...] | None' = None) -> dict:
-    return {'description': description, 'range': (low, high), 'choices': choices}
+          step: int = 1, choices: 'tuple[str, ...] | None' = None) -> dict:
+    """Return :func:`~sparse_enhance.config.field_meta` with a float range if low is a float."""
+    if low is None:
+        return field_meta(description, choices=choices)
+    if isinstance(low, float):
+        return field_meta(description, float_range=(low, high))
+    return field_meta(description, int_range=(low, high, step))
 
 
 @dataclass(frozen=True)
@@ -87,9 +94,9 @@ class FrontEndConfig:
     """
 
     num_sweeps: int = field(default=5, metadata=_meta('sweeps merged per frame', low=1,
-                                                      high=20))
-    block_size: int = field(default=3, metadata=_meta('blocked-warping block size (odd)',
-                                                      low=1, high=MAX_BLOCK))
+                                                      high=MAX_SWEEPS))
+    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=_meta(
+        'blocked-warping block size (odd)', low=1, high=MAX_BLOCK, step=2))
     mode: str = field(default='centered', metadata=_meta(
         'temporal frames: centered (t-1, t+1) or causal (t-1, t-2)', choices=FRONTEND_MODES))
     egomotion: str = field(default='paper', metadata=_meta(
@@ -132,16 +139,7 @@ class FrontEndConfig:
         'threads for the temporal frames (1: none)', low=1, high=8))
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            choices = f.metadata.get('choices')
-            low, high = f.metadata.get('range', (None, None))
-            if choices is not None and value not in choices:
-                raise ConfigError(f'{f.name} must be one of {choices}, got {value!r}')
-            if low is not None and not low <= value <= high:
-                raise ConfigError(f'{f.name} must be in [{low}, {high}], got {value!r}')
-        if self.block_size % 2 != 1:
-            raise ConfigError(f'block_size must be odd, got {self.block_size}')
+        check_fields(self)
 
     @property
     def neighbour_offsets(self) -> tuple[int, int]:
@@ -325,8 +323,7 @@ class FlowFrontEnd:
 
     @num_sweeps.setter
     def num_sweeps(self, value: int) -> None:
-        if not 1 <= int(value) <= 20:
-            raise ConfigError(f'num_sweeps must be in [1, 20], got {value}')
+        check_field(FrontEndConfig, 'num_sweeps', value)
         self._num_sweeps = int(value)
         self.sweeps.resize(self._buffer_capacity(self._num_sweeps))
 
@@ -337,8 +334,7 @@ class FlowFrontEnd:
 
     @block_size.setter
     def block_size(self, value: int) -> None:
-        if int(value) % 2 != 1 or not 1 <= int(value) <= MAX_BLOCK:
-            raise ConfigError(f'block_size must be odd and in 1..{MAX_BLOCK}, got {value}')
+        check_field(FrontEndConfig, 'block_size', value)
         self._block = int(value)
 
     # ------------------------------------------------------------------ outputs

@@ -43,6 +43,7 @@ from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from sparse_enhance.config import DEFAULT_BLOCK_SIZE
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
@@ -92,7 +93,7 @@ class SampleSpec:
     task: str
     flow: str = 'depth'
     num_sweeps: int = 5
-    block_size: int = 3
+    block_size: int = DEFAULT_BLOCK_SIZE['sr']
     egomotion: str = 'paper'
     mode: str = 'centered'
     seed: int = 0

@@ -22,9 +22,6 @@ TASK_ARCH: Dict[str, str] = {'sr': 'SRNet', 'deblur': 'DeblurNet', 'denoise': 'D
 #: The tasks, in the paper's order.
 TASKS = tuple(TASK_ARCH)
 
-#: Block size b of the blocked warp per task (Sec. 4 of the paper: 3 for SR, 7 otherwise).
-DEFAULT_BLOCK_SIZE: Dict[str, int] = {'sr': 3, 'deblur': 7, 'denoise': 7}
-
 #: LiDAR sweeps merged by the depth front-end per variant (0: the variant uses no LiDAR flow).
 DEFAULT_NUM_SWEEPS: Dict[str, int] = {'single': 0, 'vefusion': 5, 'dis': 0, 'ours_s': 1,
                                       'ours_m': 5}

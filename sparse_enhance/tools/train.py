@@ -145,6 +145,7 @@ class TrainConfig:
     weights_out: str = ''
 
     def __post_init__(self) -> None:
+        from sparse_enhance.config import DEFAULT_BLOCK_SIZE
         from sparse_enhance.errors import ConfigError
 
         def need(ok: bool, message: str) -> None:
@@ -186,7 +187,7 @@ class TrainConfig:
         if self.num_sweeps is None:
             self.num_sweeps = 1 if self.variant == 'ours_s' else 5
         if self.block_size is None:
-            self.block_size = 3 if self.task == 'sr' else 7
+            self.block_size = DEFAULT_BLOCK_SIZE[self.task]
         need(self.num_sweeps >= 1, 'num_sweeps must be >= 1')
         need(self.block_size >= 1 and self.block_size % 2 == 1, 'block_size must be odd')
         if not self.out_dir:
