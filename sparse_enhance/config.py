@@ -14,6 +14,8 @@ from typing import Any, Sequence
 
 from sparse_enhance.errors import ConfigError
 
+#: The enhancement tasks, in the paper's order: 4x super-resolution, deblurring, denoising.
+TASKS = ('sr', 'deblur', 'denoise')
 #: Most LiDAR sweeps merged into one frame (``num_sweeps``); sweep buffers are sized from it.
 MAX_SWEEPS = 10
 #: Largest block size b of the blocked warp (odd).

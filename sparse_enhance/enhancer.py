@@ -26,14 +26,13 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE)
+                                   field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE, TASKS)
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
 from sparse_enhance.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s, RESET,
                                      STALE, Throttle, TimeSync)
 
 _LOG = logging.getLogger(__name__)
 
-TASKS = ('sr', 'deblur', 'denoise')
 MODES = ('centered', 'causal')
 DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')

@@ -22,6 +22,7 @@ from typing import Any, Callable, Collection, Iterable, Sequence
 import numpy as np
 
 from sparse_enhance import msgconv
+from sparse_enhance.config import TASKS
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.metrics import psnr_ssim
 
@@ -459,7 +460,7 @@ def _stats_ms(values: Sequence[float]) -> dict[str, float]:
 
 
 def _task_of(topic: str) -> 'str | None':
-    for task in ('sr', 'deblur', 'denoise'):
+    for task in TASKS:
         if f'image_{task}_input' in topic:
             return task
     return None

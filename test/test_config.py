@@ -62,3 +62,14 @@ def test_block_size_defaults_are_written_once():
     assert FrontEndConfig().block_size == EnhancerConfig().block_size == defaults['sr']
     field = {f.name: f for f in dataclasses.fields(EnhancerConfig)}['block_size']
     assert field.metadata['int_range'] == (1, MAX_BLOCK, 2)
+
+
+def test_the_task_list_is_one_object():
+    from sparse_enhance import nets
+    from sparse_enhance.data import degrade
+    from sparse_enhance.tools import live_eval
+    assert config.TASKS == ('sr', 'deblur', 'denoise')
+    assert nets.TASKS is degrade.TASKS is live_eval.TASKS is config.TASKS
+    assert tuple(nets.TASK_ARCH) == config.TASKS
+    task = {f.name: f for f in dataclasses.fields(EnhancerConfig)}['task']
+    assert task.metadata['choices'] == config.TASKS

@@ -2,6 +2,7 @@
 
 from typing import Any, Dict, Type
 
+from sparse_enhance.config import TASKS
 from sparse_enhance.nets.baselines import VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
@@ -17,10 +18,7 @@ ARCHS: Dict[str, Type[EnhancementNet]] = {
 }
 
 #: Task -> architecture name.
-TASK_ARCH: Dict[str, str] = {'sr': 'SRNet', 'deblur': 'DeblurNet', 'denoise': 'DenoiseNet'}
-
-#: The tasks, in the paper's order.
-TASKS = tuple(TASK_ARCH)
+TASK_ARCH: Dict[str, str] = dict(zip(TASKS, ('SRNet', 'DeblurNet', 'DenoiseNet')))
 
 #: LiDAR sweeps merged by the depth front-end per variant (0: the variant uses no LiDAR flow).
 DEFAULT_NUM_SWEEPS: Dict[str, int] = {'single': 0, 'vefusion': 5, 'dis': 0, 'ours_s': 1,

@@ -17,6 +17,8 @@ import json
 import sys
 from typing import Callable, Dict, List, Sequence
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Time the enhancement networks on a KITTI-sized frame (median, p90 per runtime).'
 
 #: Output size of a KITTI colour frame (H, W); SR works on the 4x-downscaled crop.
@@ -30,8 +32,8 @@ RUNTIMES = ('eager', 'channels_last', 'jit', 'openvino')
 
 def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of the nets benchmark to a parser."""
-    parser.add_argument('--tasks', nargs='+', default=['sr', 'deblur', 'denoise'],
-                        choices=['sr', 'deblur', 'denoise'], help='tasks to time')
+    parser.add_argument('--tasks', nargs='+', default=list(TASKS),
+                        choices=TASKS, help='tasks to time')
     parser.add_argument('--variants', nargs='+', default=list(BENCH_VARIANTS),
                         choices=['single', 'vefusion', 'dis', 'ours_s', 'ours_m'],
                         help='methods to time (dis / ours_s have the ours_m architecture)')

@@ -43,11 +43,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from sparse_enhance.config import TASKS
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = 'Run the real node on a looped drive at 10 Hz over DDS: rate, latency, CPU, RSS, stages.'
 
-_TASKS = ('sr', 'deblur', 'denoise')
 _NS = 1_000_000_000
 _SENSORS = ('/kitti/velo/pointcloud', '/kitti/oxts/imu', '/kitti/oxts/gps/vel')
 _STREAMS = ('image', 'points', 'imu', 'velocity')
@@ -72,7 +72,7 @@ STAGES = (('deserialize', 'deserialize (Image -> numpy)'),
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``bench node``."""
-    parser.add_argument('--task', choices=_TASKS + ('all',), default='all',
+    parser.add_argument('--task', choices=TASKS + ('all',), default='all',
                         help='task to run (default: all three, one after the other)')
     parser.add_argument('--mode', choices=('centered', 'causal'), default=None,
                         help="temporal frames (default: the task config's)")
@@ -531,7 +531,7 @@ def run(args: argparse.Namespace) -> int:
     drive = args.data if args.data is not None else default_drive()
     if not drive.is_dir():
         raise ConfigError(f'drive {drive} not found')
-    tasks = _TASKS if args.task == 'all' else (args.task,)
+    tasks = TASKS if args.task == 'all' else (args.task,)
     results = []
     for task in tasks:
         print(f'== bench node: {task}, {args.seconds:g} s at {args.rate:g} Hz, {drive} ==',

@@ -15,15 +15,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Run the whole pipeline end to end: synth/KITTI drive -> bag -> node -> report + PNGs.'
 
-_TASKS = ('sr', 'deblur', 'denoise')
 _NS = '/kitti/camera_color_left'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo options to a parser."""
-    parser.add_argument('--task', choices=_TASKS + ('all',), default='all',
+    parser.add_argument('--task', choices=TASKS + ('all',), default='all',
                         help='task to run (default: all three)')
     parser.add_argument('--kitti', default=None, metavar='DRIVE',
                         help='use this real KITTI drive folder instead of a synthetic one')
@@ -41,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _tasks(choice: str) -> tuple:
-    return _TASKS if choice == 'all' else (choice,)
+    return TASKS if choice == 'all' else (choice,)
 
 
 def wait_until(predicate: Any, timeout_s: float, *, node: Any = None) -> bool:

@@ -40,6 +40,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from sparse_enhance import metrics
+from sparse_enhance.config import TASKS
 
 HELP = 'Evaluate the enhancement methods on a drive: PSNR, SSIM, time (Tables 1-3 and 5)'
 
@@ -238,7 +239,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     from sparse_enhance.data.training import build_samples, dis_flow, fill_settings, SampleSpec
     from sparse_enhance.errors import ConfigError, DataError
     from sparse_enhance.nets import (build_net, DEFAULT_BLOCK_SIZE, DEFAULT_NUM_SWEEPS,
-                                     load_weights, TASKS, weights_path)
+                                     load_weights, weights_path)
     from sparse_enhance.nets.blocks import BicubicPhases
     from sparse_enhance.tools.train import _to_tensors
 
@@ -639,7 +640,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``eval`` options."""
     parser.add_argument('data', metavar='DATA', nargs='+',
                         help='KITTI-layout drive folder (several with --degradation-grid)')
-    parser.add_argument('--task', required=True, choices=('sr', 'deblur', 'denoise'))
+    parser.add_argument('--task', required=True, choices=TASKS)
     parser.add_argument('--json', metavar='F', help='write every figure to this JSON file')
     parser.add_argument('--figure', metavar='F',
                         help='write a PNG grid of one frame crop per method and ground truth')

@@ -57,11 +57,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from sparse_enhance.config import TASKS
 from sparse_enhance.metrics import psnr_from_mse
 
 HELP = 'Evaluate the depth flow front-end: warp PSNR, EPE, coverage and time vs image flow.'
 
-DEGRADES = ('none', 'sr', 'deblur', 'denoise')
+DEGRADES = ('none',) + TASKS
 REFERENCE = {'num_sweeps': 5, 'block_size': 3}
 GROUND_BAND_M = (-2.3, -1.2)      # below the Velodyne (1.73 m above the road on KITTI)
 GROUND_TOL_M = 0.2

@@ -15,6 +15,8 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -32,10 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', help='input rosbag2 folder or bare .mcap file (e.g. from '
                         'sparse-enhance convert --degrade, or kitti2mcap)')
     parser.add_argument('out_bag', help='output rosbag2 folder (must not exist unless --force)')
-    parser.add_argument('--task', default=None, choices=('sr', 'deblur', 'denoise'),
+    parser.add_argument('--task', default=None, choices=TASKS,
                         help='required unless --degrade names it')
     parser.add_argument('--degrade', default=None, metavar='TASK',
-                        choices=('sr', 'deblur', 'denoise'),
+                        choices=TASKS,
                         help="degrade the bag's clean image_raw (or --input-topic) for TASK "
                              'on the fly and score the output against the clean frames')
     parser.add_argument('--seed', type=int, default=0,

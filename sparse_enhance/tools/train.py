@@ -41,12 +41,13 @@ import sys
 import typing
 from typing import Any, Dict, List, Optional, Tuple
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Train an enhancement network from a YAML config (checkpoints, resume, validation PSNR).'
 
 _LOG = logging.getLogger(__name__)
 _NONE = type(None)
 
-_TASKS = ('sr', 'deblur', 'denoise')
 _VARIANTS = ('single', 'vefusion', 'dis', 'ours_s', 'ours_m')
 #: Flow source of the samples per method.
 _FLOW_OF_VARIANT = {'single': 'none', 'vefusion': 'none', 'dis': 'dis', 'ours_s': 'depth',
@@ -152,7 +153,7 @@ class TrainConfig:
             if not ok:
                 raise ConfigError(message)
 
-        need(self.task in _TASKS, f'task must be one of {_TASKS}, got {self.task!r}')
+        need(self.task in TASKS, f'task must be one of {TASKS}, got {self.task!r}')
         need(self.variant in _VARIANTS,
              f'variant must be one of {_VARIANTS}, got {self.variant!r}')
         need(bool(self.drives or self.synth_seeds), 'give drives and/or synth_seeds')
