@@ -9,13 +9,18 @@ Fast DDS defaults on the publisher's side) the median interval is two periods an
 rule counts almost nothing, while the lower quartile stays at one period until three quarters
 of the intervals are gaps. :class:`StreamGaps` keeps one counter per stream.
 :class:`RunningMedians` keeps the last ``window`` values of named timings (milliseconds) and
-gives their medians.
+gives their medians. :class:`Throttle` lets a warning of each kind through at most once per
+period and counts the ones it holds back.
 """
 
 import collections
+import logging
 import statistics
 import threading
-from typing import Mapping
+import time
+from typing import Callable, Mapping
+
+_LOG = logging.getLogger(__name__)
 
 
 class GapCounter:
@@ -168,3 +173,41 @@ def release_free_memory() -> bool:
 
 
 _LIBC = None
+
+
+class Throttle:
+    """Let a message through at most once per period per key (throttled warnings).
+
+    Args:
+        period_s: Shortest interval in seconds between two messages of one key.
+        log: Called with each message that passes. Defaults to this module's logger.warning.
+        clock: Monotonic clock in seconds (injectable for tests).
+    """
+
+    def __init__(self, period_s: float, *, log: 'Callable[[str], None] | None' = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.period_s = period_s
+        self._log = log if log is not None else _LOG.warning
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self.suppressed: dict[str, int] = {}
+
+    def __call__(self, key: str, message: str) -> bool:
+        """Log message unless key was logged less than period_s ago.
+
+        Args:
+            key: What the message is about; each key is throttled on its own.
+            message: The text; a suppressed count since the last one is appended.
+
+        Returns:
+            True if the message was logged.
+        """
+        now = self._clock()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period_s:
+            self.suppressed[key] = self.suppressed.get(key, 0) + 1
+            return False
+        skipped = self.suppressed.pop(key, 0)
+        self._last[key] = now
+        self._log(message + (f' ({skipped} similar suppressed)' if skipped else ''))
+        return True

@@ -44,9 +44,8 @@ from sparse_enhance.config import check_field, check_fields, field_meta
 from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer, EnhancerConfig,
                                      flow_to_rgb, load_camera_model, shipped_weights)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
-from sparse_enhance.monitor import release_free_memory, RunningMedians, StreamGaps
+from sparse_enhance.monitor import release_free_memory, RunningMedians, StreamGaps, Throttle
 from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
-from sparse_enhance.timesync import Throttle
 from sparse_enhance.transport import apply_transport_profile
 
 NODE_NAME = 'enhance_node'

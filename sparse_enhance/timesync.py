@@ -20,6 +20,8 @@ import statistics
 import time
 from typing import Callable, Generic, Iterator, TypeVar
 
+from sparse_enhance.monitor import Throttle
+
 T = TypeVar('T')
 
 _LOG = logging.getLogger(__name__)
@@ -353,41 +355,3 @@ def lookahead_wait_s(interval_s: 'float | None', floor_s: float, factor: float,
     if interval_s is None:
         return cap_s
     return min(max(floor_s, factor * interval_s), cap_s)
-
-
-class Throttle:
-    """Let a message through at most once per period per key (throttled warnings).
-
-    Args:
-        period_s: Shortest interval in seconds between two messages of one key.
-        log: Called with each message that passes. Defaults to this module's logger.warning.
-        clock: Monotonic clock in seconds (injectable for tests).
-    """
-
-    def __init__(self, period_s: float, *, log: 'Callable[[str], None] | None' = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
-        self.period_s = period_s
-        self._log = log if log is not None else _LOG.warning
-        self._clock = clock
-        self._last: dict[str, float] = {}
-        self.suppressed: dict[str, int] = {}
-
-    def __call__(self, key: str, message: str) -> bool:
-        """Log message unless key was logged less than period_s ago.
-
-        Args:
-            key: What the message is about; each key is throttled on its own.
-            message: The text; a suppressed count since the last one is appended.
-
-        Returns:
-            True if the message was logged.
-        """
-        now = self._clock()
-        last = self._last.get(key)
-        if last is not None and now - last < self.period_s:
-            self.suppressed[key] = self.suppressed.get(key, 0) + 1
-            return False
-        skipped = self.suppressed.pop(key, 0)
-        self._last[key] = now
-        self._log(message + (f' ({skipped} similar suppressed)' if skipped else ''))
-        return True

@@ -1,9 +1,9 @@
-"""Tests of sparse_enhance/monitor.py: the stamp-gap counter and the running medians."""
+"""Tests of sparse_enhance/monitor.py: stamp-gap counter, running medians, throttle."""
 
 import numpy as np
 import pytest
 
-from sparse_enhance.monitor import GapCounter, RunningMedians, StreamGaps
+from sparse_enhance.monitor import GapCounter, RunningMedians, StreamGaps, Throttle
 
 MS = 1_000_000
 
@@ -111,3 +111,16 @@ def test_release_free_memory_gives_freed_heap_back():
     trimmed = release_free_memory()
     assert trimmed is (sys.platform.startswith('linux'))
     assert release_free_memory() is trimmed      # the library lookup is cached
+
+
+def test_throttle_per_key_and_suppressed_count():
+    logged, now = [], [0.0]
+    throttle = Throttle(5.0, log=logged.append, clock=lambda: now[0])
+    assert throttle('imu', 'no imu')
+    assert not throttle('imu', 'no imu')
+    assert throttle('lidar', 'no lidar')
+    now[0] = 4.9
+    assert not throttle('imu', 'no imu')
+    now[0] = 5.0
+    assert throttle('imu', 'no imu')
+    assert logged == ['no imu', 'no lidar', 'no imu (2 similar suppressed)']

@@ -1,9 +1,8 @@
-"""Tests of the stamp-keyed buffers, the resetting TimeSync and the Throttle."""
+"""Tests of the stamp-keyed buffers and the resetting TimeSync."""
 
 import pytest
 
-from sparse_enhance.timesync import (ADDED, HELD, RESET, STALE, StampBuffer, Throttle,
-                                     TimeSync)
+from sparse_enhance.timesync import ADDED, HELD, RESET, STALE, StampBuffer, TimeSync
 
 
 class FakeClock:
@@ -145,20 +144,6 @@ def test_duplicate_is_named():
     assert sync.push('imu', 8, 'c') == ADDED
     assert 'not newer than 7 ns' in warnings[0] and 'stray' in warnings[0]
     assert [i for _, i in sync['imu']] == ['a', 'c']
-
-
-def test_throttle_per_key_and_suppressed_count():
-    logged = []
-    clock = FakeClock()
-    throttle = Throttle(5.0, log=logged.append, clock=clock)
-    assert throttle('imu', 'no imu')
-    assert not throttle('imu', 'no imu')
-    assert throttle('lidar', 'no lidar')
-    clock.t = 4.9
-    assert not throttle('imu', 'no imu')
-    clock.t = 5.0
-    assert throttle('imu', 'no imu')
-    assert logged == ['no imu', 'no lidar', 'no imu (2 similar suppressed)']
 
 
 def test_stragglers_of_the_old_epoch_are_dropped_after_a_reset():

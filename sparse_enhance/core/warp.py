@@ -65,13 +65,6 @@ class BlockWinners:
         self._take(values, empty, out[self.row0:row1])
         return out
 
-    def gather_band(self, values: np.ndarray, empty: float = 0.0) -> np.ndarray:
-        """As :meth:`gather`, on the band only: (rows, W) or (rows, W, C)."""
-        values = np.asarray(values)
-        out = np.empty(self.index.shape + values.shape[1:], values.dtype)
-        self._take(values, empty, out)
-        return out
-
     def _take(self, values: np.ndarray, empty: float, out: np.ndarray) -> None:
         tail = np.full((1,) + values.shape[1:], empty, dtype=values.dtype)
         table = np.concatenate([values, tail])
