@@ -1,6 +1,6 @@
 """The explicit registry of task networks: task -> class, built from a name and keyword args."""
 
-from typing import Any, Dict, Type
+from typing import Any
 
 from sparse_enhance.config import TASKS
 from sparse_enhance.nets.baselines import VARIANTS
@@ -11,21 +11,21 @@ from sparse_enhance.nets.sr import SRNet
 import torch
 
 #: Architecture name (stored in weights files) -> class.
-ARCHS: Dict[str, Type[EnhancementNet]] = {
+ARCHS: dict[str, type[EnhancementNet]] = {
     'SRNet': SRNet,
     'DeblurNet': DeblurNet,
     'DenoiseNet': DenoiseNet,
 }
 
 #: Task -> architecture name.
-TASK_ARCH: Dict[str, str] = dict(zip(TASKS, ('SRNet', 'DeblurNet', 'DenoiseNet')))
+TASK_ARCH: dict[str, str] = dict(zip(TASKS, ('SRNet', 'DeblurNet', 'DenoiseNet')))
 
 #: LiDAR sweeps merged by the depth front-end per variant (0: the variant uses no LiDAR flow).
-DEFAULT_NUM_SWEEPS: Dict[str, int] = {'single': 0, 'vefusion': 5, 'dis': 0, 'ours_s': 1,
+DEFAULT_NUM_SWEEPS: dict[str, int] = {'single': 0, 'vefusion': 5, 'dis': 0, 'ours_s': 1,
                                       'ours_m': 5}
 
 
-def build_arch(arch: str, arch_kwargs: Dict[str, Any]) -> EnhancementNet:
+def build_arch(arch: str, arch_kwargs: dict[str, Any]) -> EnhancementNet:
     """Build a network from its architecture name and keyword arguments (as weights store them).
 
     Args:

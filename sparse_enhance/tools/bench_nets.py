@@ -15,7 +15,7 @@ from the torch network for this frame size (their one-off set-up time is printed
 import argparse
 import json
 import sys
-from typing import Callable, Dict, List, Sequence
+from typing import Callable, Sequence
 
 from sparse_enhance.config import TASKS
 
@@ -51,7 +51,7 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
                         'shipped weights; the default architecture where none exists)')
 
 
-def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> Dict[str, 'object']:
+def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> dict[str, 'object']:
     import torch
     height, width = SR_LR_HW if task == 'sr' else KITTI_HW
     gen = torch.Generator().manual_seed(0)
@@ -69,7 +69,7 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> Dict[str, 'obje
     }
 
 
-def prepare(net: 'object', inputs: Dict[str, 'object'], runtime: str,
+def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
             threads: int) -> 'Callable[[], object]':
     """Make a network callable under one runtime for one frame size.
 
@@ -102,8 +102,8 @@ def prepare(net: 'object', inputs: Dict[str, 'object'], runtime: str,
     return lambda: model(*args)
 
 
-def time_runtimes(runs: 'Dict[str, Callable[[], object]]', count: int,
-                  warmup: int) -> Dict[str, Dict[str, List[float]]]:
+def time_runtimes(runs: 'dict[str, Callable[[], object]]', count: int,
+                  warmup: int) -> dict[str, dict[str, list[float]]]:
     """Time several runtimes of one network, taking turns run by run.
 
     Args:
@@ -118,7 +118,7 @@ def time_runtimes(runs: 'Dict[str, Callable[[], object]]', count: int,
     import time
 
     import torch
-    times: Dict[str, Dict[str, List[float]]] = {k: {'wall': [], 'cpu': []} for k in runs}
+    times: dict[str, dict[str, list[float]]] = {k: {'wall': [], 'cpu': []} for k in runs}
     with torch.inference_mode():
         for i in range(warmup + count):
             for name, run in runs.items():

@@ -35,7 +35,7 @@ import math
 from pathlib import Path
 import sys
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -79,9 +79,9 @@ class Row:
     trained: bool = True
     num_sweeps: int = 0
     block_size: int = 0
-    psnr: List[float] = field(default_factory=list)
-    ssim: List[float] = field(default_factory=list)
-    time_s: List[float] = field(default_factory=list)
+    psnr: list[float] = field(default_factory=list)
+    ssim: list[float] = field(default_factory=list)
+    time_s: list[float] = field(default_factory=list)
     sensitivity: bool = False
 
     @property
@@ -119,12 +119,12 @@ class EvalResult:
 
     drive: str
     task: str
-    frames: List[int]
-    skipped: List[int]
+    frames: list[int]
+    skipped: list[int]
     crop: int
-    rows: List[Row]
-    warnings: List[str]
-    figure: Dict[str, np.ndarray] = field(default_factory=dict)
+    rows: list[Row]
+    warnings: list[str]
+    figure: dict[str, np.ndarray] = field(default_factory=dict)
     figure_frame: int = -1
     blur: str = 'per-frame'
 
@@ -136,7 +136,7 @@ class EvalResult:
         raise KeyError(method)
 
 
-def parse_frames(text: str) -> Tuple[int, int]:
+def parse_frames(text: str) -> tuple[int, int]:
     """Parse ``A:B`` (frames t with A <= t < B) into (A, B).
 
     Raises:
@@ -153,7 +153,7 @@ def parse_frames(text: str) -> Tuple[int, int]:
     return start, stop
 
 
-def trained_frames(config: Dict[str, Any], drive_dir: Path) -> Optional[List[int]]:
+def trained_frames(config: dict[str, Any], drive_dir: Path) -> Optional[list[int]]:
     """Return the [start, stop) a training config took from a drive ([] : all; None: none).
 
     A config drive is this drive when its resolved path is the drive's; where no config
@@ -189,7 +189,7 @@ def _to_u8(tensor: Any) -> np.ndarray:
     return np.ascontiguousarray(array.permute(1, 2, 0).cpu().numpy())
 
 
-def _figure_box(shape: Tuple[int, int], task: str) -> Tuple[int, int, int, int]:
+def _figure_box(shape: tuple[int, int], task: str) -> tuple[int, int, int, int]:
     # The lower middle of the frame: road, vehicles and the LiDAR-covered structure.
     height, width = shape
     ch, cw = min(height, 160), min(width, 320)
@@ -198,7 +198,7 @@ def _figure_box(shape: Tuple[int, int], task: str) -> Tuple[int, int, int, int]:
     return y0, y0 + ch, x0, x0 + cw
 
 
-def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, int]] = None,
+def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, int]] = None,
              sensitivity: bool = False, weights_dir: 'Path | str | None' = None,
              crop: Optional[int] = None, seed: int = 0, figure: bool = False,
              progress: bool = False, blur: str = 'per-frame', degradation: str = 'fixed',
@@ -252,10 +252,10 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     if not drive_dir.is_dir():
         raise DataError(drive_dir, 'no such drive folder')
     drive = KittiDrive(drive_dir)
-    warnings: List[str] = []
+    warnings: list[str] = []
 
     # Networks: one per weights variant (missing file: the zero-initialised net, its baseline).
-    nets: Dict[str, Tuple[Any, Dict[str, Any], str, bool]] = {}
+    nets: dict[str, tuple[Any, dict[str, Any], str, bool]] = {}
     for variant in ('single', 'vefusion', 'dis', 'ours_m', 'ours_s'):
         path = weights_path(task, variant, weights_dir)
         if path.is_file():
@@ -270,7 +270,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
             warnings.append(f'{path}: no separate Ours-S weights; Ours-S is the Ours-M '
                             'weights with a 1-sweep front-end')
 
-    def setting(variant: str, default_sweeps: int) -> Tuple[int, int]:
+    def setting(variant: str, default_sweeps: int) -> tuple[int, int]:
         meta = nets[variant][1]
         return (int(meta.get('num_sweeps') or default_sweeps),
                 int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
@@ -298,10 +298,10 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
                           f'temporal frames in a drive of {drive.num_frames} frames')
 
     # Rows and the front-end setting each needs.
-    rows: List[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
+    rows: list[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
     if task == 'sr':
         rows.append(Row('input_pil', 'Bicubic (PIL)'))
-    plan: Dict[str, Tuple[str, Tuple[int, int]]] = {}  # method -> (net variant, setting)
+    plan: dict[str, tuple[str, tuple[int, int]]] = {}  # method -> (net variant, setting)
     for method, variant, label in _MAIN_ROWS:
         if variant not in nets or (methods is not None and method not in methods):
             continue
@@ -341,14 +341,14 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
                    file=sys.stderr)
     phases = BicubicPhases(4) if task == 'sr' else None
     shuffle = torch.nn.PixelShuffle(4) if task == 'sr' else None
-    per_frame: Dict[str, Dict[int, Tuple[float, float, float]]] = {r.method: {} for r in rows}
-    memo: Dict[Tuple[str, Tuple[int, int], int], Tuple[float, float, float]] = {}
+    per_frame: dict[str, dict[int, tuple[float, float, float]]] = {r.method: {} for r in rows}
+    memo: dict[tuple[str, tuple[int, int], int], tuple[float, float, float]] = {}
     fig_frame = wanted[len(wanted) // 2] if figure else -1
-    fig: Dict[str, np.ndarray] = {}
+    fig: dict[str, np.ndarray] = {}
     box = None
 
     def score(method: str, t: int, output: np.ndarray, target: np.ndarray,
-              seconds: float) -> Tuple[float, float, float]:
+              seconds: float) -> tuple[float, float, float]:
         if t == fig_frame and not by_method[method].sensitivity:
             fig[by_method[method].label] = output[box[0]:box[1], box[2]:box[3]].copy()
         out_c, tgt_c = _crop(output, border), _crop(target, border)
@@ -356,7 +356,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
 
     warm: set = set()
 
-    def run_net(variant: str, inputs: Dict[str, Any]) -> Tuple[np.ndarray, float]:
+    def run_net(variant: str, inputs: dict[str, Any]) -> tuple[np.ndarray, float]:
         net = nets[variant][0]
         with torch.inference_mode():
             if variant not in warm:  # The first call allocates and picks kernels: untimed.
@@ -367,7 +367,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
             seconds = time.perf_counter() - start
         return _to_u8(out), seconds
 
-    def process(used: Tuple[int, int], sample: Dict[str, np.ndarray], front_s: float) -> None:
+    def process(used: tuple[int, int], sample: dict[str, np.ndarray], front_s: float) -> None:
         """Score every method of one front-end setting on one frame's sample."""
         nonlocal box
         t = int(sample['frame'])
@@ -425,7 +425,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
         spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
                           seed=seed, evaluation=True, blur=blur, degradation=degradation,
                           **fill)
-        timings: List[float] = []
+        timings: list[float] = []
         streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():
         while streams:
@@ -470,8 +470,8 @@ class GridResult:
     """
 
     task: str
-    degradations: List[str]
-    results: Dict[str, List[EvalResult]]
+    degradations: list[str]
+    results: dict[str, list[EvalResult]]
 
     def mean_psnr(self, name: str, method: str) -> float:
         """Frame-weighted mean PSNR (dB) of a method over every drive under one degradation."""
@@ -484,7 +484,7 @@ GRID_METHODS = ('single', 'ours_m')
 
 
 def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
-                  frames: 'Optional[Sequence[Optional[Tuple[int, int]]]]' = None,
+                  frames: 'Optional[Sequence[Optional[tuple[int, int]]]]' = None,
                   weights_dir: 'Path | str | None' = None, crop: Optional[int] = None,
                   seed: int = 0, progress: bool = False) -> GridResult:
     """Evaluate the input, single-frame and Ours-M under each degradation of the task's grid.
@@ -541,7 +541,7 @@ def format_grid(grid: GridResult) -> str:
     return '\n'.join(lines)
 
 
-def grid_to_json(grid: GridResult) -> Dict[str, Any]:
+def grid_to_json(grid: GridResult) -> dict[str, Any]:
     """Return a degradation grid as a JSON-ready dict (per degradation: means and drives)."""
     out = {'task': grid.task, 'degradations': []}
     for name in grid.degradations:
@@ -572,7 +572,7 @@ def format_table(result: EvalResult) -> str:
     return '\n'.join(lines)
 
 
-def to_json(result: EvalResult) -> Dict[str, Any]:
+def to_json(result: EvalResult) -> dict[str, Any]:
     """Return every figure of a result as a JSON-ready dict."""
     ours_m = result.row('ours_m').median_time_s
 
