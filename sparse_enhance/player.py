@@ -345,6 +345,7 @@ class Recorder:
                             for t, m in topics.items()}
         self.messages: dict[str, list[tuple[int, int, bytes]]] = {t: [] for t in topics}
         self._lock = threading.Condition()
+        self._stopped = False
         for topic, msgtype in topics.items():
             cls = rclpy_message_class(msgtype)
             if cls is None:
@@ -361,9 +362,16 @@ class Recorder:
                 except DataError:
                     pass
             with self._lock:
+                if self._stopped:
+                    return
                 self.messages[topic].append((stamp, now, bytes(raw)))
                 self._lock.notify_all()
         return on_message
+
+    def stop(self) -> None:
+        """Keep no further message, so that a report and a written bag hold the same ones."""
+        with self._lock:
+            self._stopped = True
 
     def count(self, topic: str) -> int:
         """Messages received on a topic so far."""

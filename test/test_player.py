@@ -192,6 +192,15 @@ def test_wait_idle_is_not_held_up_by_a_periodic_topic():
         thread.join()
 
 
+def test_a_stopped_recorder_keeps_no_further_message():
+    node = _FakeNode()
+    rec = pl.Recorder(node, {'/diagnostics': 'sensor_msgs/msg/Image'})
+    node.callback(_image_raw(10))
+    rec.stop()
+    node.callback(_image_raw(20))
+    assert [m[0] for m in rec.messages['/diagnostics']] == [10]
+
+
 def test_kitti2mcap_bag_latches_tf_static_without_stored_qos(kitti2mcap_bag, monkeypatch):
     from rclpy.qos import DurabilityPolicy
     info = pl.bag_topics(kitti2mcap_bag)

@@ -95,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
             if not drained:
                 _warn(f'outputs still arriving after --wait-timeout {args.wait_timeout:g} s; '
                       'the report may miss the last ones')
+            # A periodic topic goes on while the report is scored: keep what the report counts.
+            recorder.stop()
         report = pl.build_report(args.bag, player.played, recorder, rate=args.rate,
                                  quality=not args.no_quality)
         report['drained'] = drained
