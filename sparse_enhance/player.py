@@ -22,7 +22,9 @@ from typing import Any, Callable, Collection, Iterable, Sequence
 import numpy as np
 
 from sparse_enhance import msgconv
+from sparse_enhance.config import TASKS
 from sparse_enhance.errors import ConfigError, DataError
+from sparse_enhance.metrics import psnr_ssim
 
 _LOG = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -343,6 +345,7 @@ class Recorder:
                             for t, m in topics.items()}
         self.messages: dict[str, list[tuple[int, int, bytes]]] = {t: [] for t in topics}
         self._lock = threading.Condition()
+        self._stopped = False
         for topic, msgtype in topics.items():
             cls = rclpy_message_class(msgtype)
             if cls is None:
@@ -359,9 +362,16 @@ class Recorder:
                 except DataError:
                     pass
             with self._lock:
+                if self._stopped:
+                    return
                 self.messages[topic].append((stamp, now, bytes(raw)))
                 self._lock.notify_all()
         return on_message
+
+    def stop(self) -> None:
+        """Keep no further message, so that a report and a written bag hold the same ones."""
+        with self._lock:
+            self._stopped = True
 
     def count(self, topic: str) -> int:
         """Messages received on a topic so far."""
@@ -458,18 +468,10 @@ def _stats_ms(values: Sequence[float]) -> dict[str, float]:
 
 
 def _task_of(topic: str) -> 'str | None':
-    for task in ('sr', 'deblur', 'denoise'):
+    for task in TASKS:
         if f'image_{task}_input' in topic:
             return task
     return None
-
-
-def score_image(output: np.ndarray, target: np.ndarray) -> tuple[float, float]:
-    """PSNR (dB) and SSIM of an H x W x 3 uint8 image against a same-size target."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-    psnr = float(peak_signal_noise_ratio(target, output, data_range=255))
-    ssim = float(structural_similarity(target, output, channel_axis=2, data_range=255))
-    return psnr, ssim
 
 
 def build_report(bag: 'Path | str', played: Played, recorder: 'Recorder | None', *,
@@ -571,7 +573,7 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
         target = degrade.target_for(truth[stamp], t)
         if out.shape != target.shape:
             continue
-        psnr, ssim = score_image(out, target)
+        psnr, ssim = psnr_ssim(out, target)
         for frame in by_stamp[stamp]:
             frame.update(psnr=round(psnr, 3), ssim=round(ssim, 4))
         scores.append((psnr, ssim))
@@ -581,7 +583,7 @@ def _add_quality(entry: dict[str, Any], bag: 'Path | str', input_topic: str,
                 scale = target.shape[1] // baseline.shape[1]
                 baseline = degrade.upscale_bicubic(baseline, scale)
             if baseline.shape == target.shape:
-                ip, iss = score_image(baseline, target)
+                ip, iss = psnr_ssim(baseline, target)
                 for frame in by_stamp[stamp]:
                     frame.update(input_psnr=round(ip, 3), input_ssim=round(iss, 4))
                 input_scores.append((ip, iss))

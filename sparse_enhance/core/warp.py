@@ -19,10 +19,9 @@ import cv2
 import numba
 import numpy as np
 
+from sparse_enhance.config import MAX_BLOCK
 from sparse_enhance.core.projection import INDEX_BITS, MAX_POINTS, pixel_of
 from sparse_enhance.errors import ConfigError
-
-MAX_BLOCK = 15
 
 
 @dataclass(frozen=True)
@@ -64,13 +63,6 @@ class BlockWinners:
         out[row1:] = empty
         # The gather writes the band in place: no band-sized temporary, no second copy.
         self._take(values, empty, out[self.row0:row1])
-        return out
-
-    def gather_band(self, values: np.ndarray, empty: float = 0.0) -> np.ndarray:
-        """As :meth:`gather`, on the band only: (rows, W) or (rows, W, C)."""
-        values = np.asarray(values)
-        out = np.empty(self.index.shape + values.shape[1:], values.dtype)
-        self._take(values, empty, out)
         return out
 
     def _take(self, values: np.ndarray, empty: float, out: np.ndarray) -> None:

@@ -15,6 +15,8 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
 IMAGE = 'sensor_msgs/msg/Image'
@@ -32,10 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('bag', help='input rosbag2 folder or bare .mcap file (e.g. from '
                         'sparse-enhance convert --degrade, or kitti2mcap)')
     parser.add_argument('out_bag', help='output rosbag2 folder (must not exist unless --force)')
-    parser.add_argument('--task', default=None, choices=('sr', 'deblur', 'denoise'),
+    parser.add_argument('--task', default=None, choices=TASKS,
                         help='required unless --degrade names it')
     parser.add_argument('--degrade', default=None, metavar='TASK',
-                        choices=('sr', 'deblur', 'denoise'),
+                        choices=TASKS,
                         help="degrade the bag's clean image_raw (or --input-topic) for TASK "
                              'on the fly and score the output against the clean frames')
     parser.add_argument('--seed', type=int, default=0,
@@ -299,7 +301,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from sparse_enhance.data import degrade as degrade_mod
     from sparse_enhance.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
-    from sparse_enhance.player import bag_topics, score_image
+    from sparse_enhance.metrics import psnr_ssim
+    from sparse_enhance.player import bag_topics
 
     bag, out_bag = Path(bag), Path(out_bag)
     if (out_bag.exists() or out_bag.is_symlink()) and not force:
@@ -370,11 +373,11 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
                 if stamp in truth:
                     target = degrade_mod.target_for(truth.pop(stamp), task)
                     if target.shape == r.image.shape and base is not None:
-                        scores.append(score_image(r.image, target))
+                        scores.append(psnr_ssim(r.image, target))
                         networks[r.network].append(scores[-1][0])
                         if base.shape != target.shape:
                             base = degrade_mod.upscale_bicubic(base, 4)
-                        input_scores.append(score_image(base, target))
+                        input_scores.append(psnr_ssim(base, target))
 
         frame_index = 0
         for conn, t_ns, raw in tqdm(reader.messages(), total=total, desc='process',

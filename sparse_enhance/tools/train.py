@@ -41,12 +41,13 @@ import sys
 import typing
 from typing import Any, Dict, List, Optional, Tuple
 
+from sparse_enhance.config import TASKS
+
 HELP = 'Train an enhancement network from a YAML config (checkpoints, resume, validation PSNR).'
 
 _LOG = logging.getLogger(__name__)
 _NONE = type(None)
 
-_TASKS = ('sr', 'deblur', 'denoise')
 _VARIANTS = ('single', 'vefusion', 'dis', 'ours_s', 'ours_m')
 #: Flow source of the samples per method.
 _FLOW_OF_VARIANT = {'single': 'none', 'vefusion': 'none', 'dis': 'dis', 'ours_s': 'depth',
@@ -145,13 +146,14 @@ class TrainConfig:
     weights_out: str = ''
 
     def __post_init__(self) -> None:
+        from sparse_enhance.config import DEFAULT_BLOCK_SIZE
         from sparse_enhance.errors import ConfigError
 
         def need(ok: bool, message: str) -> None:
             if not ok:
                 raise ConfigError(message)
 
-        need(self.task in _TASKS, f'task must be one of {_TASKS}, got {self.task!r}')
+        need(self.task in TASKS, f'task must be one of {TASKS}, got {self.task!r}')
         need(self.variant in _VARIANTS,
              f'variant must be one of {_VARIANTS}, got {self.variant!r}')
         need(bool(self.drives or self.synth_seeds), 'give drives and/or synth_seeds')
@@ -186,7 +188,7 @@ class TrainConfig:
         if self.num_sweeps is None:
             self.num_sweeps = 1 if self.variant == 'ours_s' else 5
         if self.block_size is None:
-            self.block_size = 3 if self.task == 'sr' else 7
+            self.block_size = DEFAULT_BLOCK_SIZE[self.task]
         need(self.num_sweeps >= 1, 'num_sweeps must be >= 1')
         need(self.block_size >= 1 and self.block_size % 2 == 1, 'block_size must be odd')
         if not self.out_dir:
@@ -394,7 +396,8 @@ def _batch(files: List[Path], config: TrainConfig, upscale: int, rng: Any,
 def psnr(output: Any, target: Any) -> float:
     """Return the PSNR in dB of (..., 3, H, W) tensors in [0, 1] (all pixels, RGB)."""
     mse = float(((output.clamp(0, 1) - target) ** 2).mean())
-    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
+    from sparse_enhance.metrics import psnr_from_mse
+    return psnr_from_mse(max(mse, 1e-12), peak=1.0)
 
 
 def validate(net: Any, files: List[Path], device: Any) -> Tuple[float, float]:
