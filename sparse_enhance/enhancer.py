@@ -5,13 +5,13 @@ velocities, all keyed by header stamp), decides when a frame can be enhanced, an
 enhanced frame with its statistics. Per frame t it picks the temporal frames of the mode
 (``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
 the depth flow front-end for each one's flow, backward-warps them onto frame t, assembles the
-network's input tensors (sparse_enhance/nets/__init__.py) and runs the network. Without usable
-IMU or LiDAR data (missing, stale, or an EgoMotionError) or without any temporal frame, the frame
-is enhanced single-frame, with a throttled warning saying why: by the single-frame network
-loaded beside the task network (the shipped ``<task>_single.pt``, or ``fallback_weights``), so
-such a frame is never worse than single-frame enhancement; without one (a user ``weights`` file
-and no ``fallback_weights``) by the task network with frame t in every temporal slot and a zero
-mask.
+network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training samples are)
+and runs the network. Without usable IMU or LiDAR data (missing, stale, or an EgoMotionError) or
+without any temporal frame, the frame is enhanced single-frame, with a throttled warning saying
+why: by the single-frame network loaded beside the task network (the shipped
+``<task>_single.pt``, or ``fallback_weights``), so such a frame is never worse than single-frame
+enhancement; without one (a user ``weights`` file and no ``fallback_weights``) by the task
+network with frame t in every temporal slot and a zero mask.
 
 No ROS imports; the network and the front-end are injected (the real ones are the default).
 """
@@ -40,8 +40,6 @@ VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 RUNTIMES = ('eager', 'jit', 'openvino')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
-#: Depth normalisation of the network input contract (metres / 80).
-DEPTH_SCALE_M = 80.0
 _NS = 1_000_000_000
 #: Most points kept of one LiDAR sweep (an Ouster OS-128 gives 262144); a larger sweep is
 #: thinned with a stride, so one huge cloud cannot stall the frames behind it.
@@ -627,13 +625,15 @@ class Enhancer:
         runs = [(self._run_net, self.num_temporal)]
         if self._run_fallback is not None:
             runs.append((self._run_fallback, _temporal_slots(self.fallback_net)))
+        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+        black = np.zeros((h, w, 3), np.uint8)
         with torch.inference_mode():
-            current = torch.zeros((1, 3, h, w), device=self.device)
             for run, slots in runs:
-                frames = torch.zeros((1, slots, 3, h, w), device=self.device)
-                masks = torch.zeros((1, slots, 1, h, w), device=self.device)
-                run(current, warped=frames, unwarped=frames, mask=masks, confidence=masks,
-                    depth=torch.zeros((1, 1, h, w), device=self.device))
+                frames = np.zeros((slots, h, w, 3), np.uint8)
+                zeros = np.zeros((slots, h, w), np.float32)
+                kwargs = input_tensors(quantize_inputs(black, frames, frames, zeros, zeros, None),
+                                       self.device)
+                run(kwargs.pop('current'), **kwargs)
         return self._clock() - t0
 
     # ------------------------------------------------------------------ configuration
@@ -1036,22 +1036,12 @@ class Enhancer:
         timings['fill'] = fill_s * 1e3
         self._note_fallback(fallback, reason)
         t2 = self._clock()
-        dev = self.device
-
-        def tensor(a: np.ndarray) -> Any:
-            # Message buffers are read-only; torch wants a writeable array (copy only then).
-            return torch.from_numpy(np.require(a, requirements=['C', 'W'])).to(dev)
-
+        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
+        inputs = quantize_inputs(current, warped, unwarped, mask, confidence, depth)
         with torch.inference_mode():
-            cur = tensor(current).permute(2, 0, 1)[None].float() / 255.0
-            kwargs = {
-                'warped': tensor(warped).permute(0, 3, 1, 2)[None].float() / 255.0,
-                'unwarped': tensor(unwarped).permute(0, 3, 1, 2)[None].float() / 255.0,
-                'mask': tensor(mask)[None, :, None],
-                'confidence': tensor(confidence)[None, :, None],
-                'depth': tensor(np.zeros((h, w), np.float32) if depth is None
-                                else depth / DEPTH_SCALE_M)[None, None],
-            }
+            kwargs = input_tensors(inputs, self.device)
+            cur = kwargs.pop('current')
             out = run_net(cur, **kwargs)
             image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
             image = image.cpu().numpy()

@@ -141,8 +141,12 @@ def test_net_inputs_follow_the_contract():
     # Constant images: the warp of a valid pixel reads the same value; invalid ones are 0.
     np.testing.assert_allclose(x['warped'][0, 1, :, :, 2:W - 1].numpy(), 10 / 255, atol=1e-6)
     assert x['mask'][0, :, 0, :, :2].sum() == 0
-    np.testing.assert_allclose(x['confidence'][0, 1, 0, :, 2:W - 1].numpy(), 0.5)
-    np.testing.assert_allclose(x['depth'].numpy(), 8.0 / 80.0)
+    # Quantised as the training samples are (nets/inputs.py): round(0.5 x 255) / 255, and
+    # float16(8 m / 80).
+    np.testing.assert_allclose(x['confidence'][0, 1, 0, :, 2:W - 1].numpy(), 128 / 255,
+                               rtol=1e-6)
+    np.testing.assert_array_equal(x['depth'].numpy(), np.float32(np.float16(8.0 / 80.0)))
+    assert all(v.dtype == torch.float32 for v in x.values())
 
 
 @pytest.mark.parametrize('drop, expected', [('imu', FALLBACK_NO_IMU),

@@ -21,7 +21,8 @@ name of one entry of ``degrade.degradation_grid`` (every sample that degradation
 --degradation-grid`` and validation). An SR shift moves the LR principal point
 (``degrade.degradation_intrinsics``): the front-end projects with each sample's own K.
 
-Arrays of a sample (h x w: the degraded input size; H x W: the target size)::
+Arrays of a sample (h x w: the degraded input size; H x W: the target size), the network inputs
+quantised by ``nets.inputs.quantize_inputs`` as the Enhancer quantises them at inference::
 
     current (h, w, 3) uint8, unwarped / warped (T, h, w, 3) uint8, mask (T, h, w) bool,
     confidence (T, h, w) uint8 (x 255), depth (h, w) float16 (metres / 80, 0 where none),
@@ -50,8 +51,6 @@ from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
 _LOG = logging.getLogger(__name__)
 
 FLOW_SOURCES = ('depth', 'dis', 'none')
-#: Depth normalisation of the network input contract.
-DEPTH_SCALE_M = 80.0
 SAMPLE_VERSION = 2
 #: Version of core.fill's output, part of the cache key of filled samples.
 FILL_VERSION = 1
@@ -280,6 +279,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
     """
     from sparse_enhance.core.fill import densify
     from sparse_enhance.core.warp import backward_warp
+    from sparse_enhance.nets.inputs import quantize_inputs
     offsets = spec.offsets
     lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
     wanted = sorted(set(range(lo, hi) if frames is None else
@@ -338,14 +338,10 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                 flow, valid = dis_flow(current, image_k)
                 warped[k], mask[k] = backward_warp(image_k, flow, valid)
                 confidence[k] = mask[k]
-        sparse = flows.sparse_depth if flows.sparse_depth is not None else np.zeros(
-            (height, width), np.float32)
-        sample = {
-            'current': current, 'unwarped': np.stack(temporal), 'warped': warped,
-            'mask': mask, 'confidence': np.round(confidence * 255).astype(np.uint8),
-            'depth': (sparse / DEPTH_SCALE_M).astype(np.float16),
-            'target': deg.target_for(clean[0], spec.task), 'frame': np.array(t),
-        }
+        inputs = quantize_inputs(current, warped, np.stack(temporal), mask, confidence,
+                                 flows.sparse_depth)
+        sample = {**inputs.arrays(), 'target': deg.target_for(clean[0], spec.task),
+                  'frame': np.array(t)}
         if spec.degradation != 'fixed':
             sample.update(copy=np.array(copy), degradation=np.array(name))
         yield sample

@@ -260,7 +260,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
     from sparse_enhance.nets import (build_net, DEFAULT_BLOCK_SIZE, DEFAULT_NUM_SWEEPS,
                                      load_weights, TASKS, weights_path)
     from sparse_enhance.nets.blocks import BicubicPhases
-    from sparse_enhance.tools.train import _to_tensors
+    from sparse_enhance.nets.inputs import input_tensors, quantize_confidence
 
     if task not in TASKS:
         raise ConfigError(f'--task must be one of {list(TASKS)}, got {task!r}')
@@ -396,7 +396,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
             box = _figure_box(target.shape[:2], task)
         if t == fig_frame and 'Ground truth' not in fig:
             fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
-        inputs, _ = _to_tensors([sample], 'cpu')
+        inputs = input_tensors(sample, 'cpu')
         if used == main_setting:
             start = time.perf_counter()
             if task == 'sr':
@@ -423,8 +423,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[Tuple[int, 
                     warped[k], mask[k] = backward_warp(image_k, flow, valid)
                 flow_s = time.perf_counter() - start
                 dis_inputs.update(warped=warped, mask=mask,
-                                  confidence=mask.astype(np.uint8) * 255)
-                output, net_s = run_net(variant, _to_tensors([dis_inputs], 'cpu')[0])
+                                  confidence=quantize_confidence(mask))
+                output, net_s = run_net(variant, input_tensors(dis_inputs, 'cpu'))
                 per_frame[method][t] = score(method, t, output, target, flow_s + net_s)
                 continue
             # Main rows come first in plan, so a main row never reuses a Table 5

@@ -356,25 +356,10 @@ def _validation_samples(config: TrainConfig, spec: Any, cache: Path,
 
 def _to_tensors(items: List[Dict[str, Any]], device: Any) -> Tuple[Dict[str, Any], Any]:
     import numpy as np
-    import torch
 
-    def stack(key: str) -> np.ndarray:
-        return np.stack([item[key] for item in items])
-
-    def image(a: np.ndarray) -> torch.Tensor:
-        # (..., H, W, 3) uint8 -> (..., 3, H, W) float in [0, 1].
-        t = torch.from_numpy(np.ascontiguousarray(a)).to(device)
-        return t.movedim(-1, -3).float() / 255.0
-
-    inputs = {
-        'current': image(stack('current')),
-        'warped': image(stack('warped')),
-        'unwarped': image(stack('unwarped')),
-        'mask': torch.from_numpy(stack('mask')).to(device).float()[:, :, None],
-        'confidence': torch.from_numpy(stack('confidence')).to(device).float()[:, :, None] / 255,
-        'depth': torch.from_numpy(stack('depth').astype(np.float32)).to(device)[:, None],
-    }
-    return inputs, image(stack('target'))
+    from sparse_enhance.nets.inputs import image_tensor, input_tensors
+    return input_tensors(items, device), image_tensor(np.stack([i['target'] for i in items]),
+                                                      device)
 
 
 def _batch(files: List[Path], config: TrainConfig, upscale: int, rng: Any,
