@@ -1,7 +1,9 @@
 """Enhancement networks (SR, deblurring, denoising) and their baselines. No ROS.
 
 Input contract, shared by the ROS node, ``sparse-enhance eval`` and ``sparse-enhance train``
-(every network takes the same keyword arguments and ignores those its method does not use)::
+(every network takes the same keyword arguments and ignores those its method does not use; all
+of them build these tensors with ``nets.inputs``, confidence in steps of 1/255 and depth from
+float16, as the training samples store them)::
 
     current:    (B, 3, h, w) float32 in [0, 1]  degraded current frame t
                                                 (SR: the LR frame, h=93, w=310 for KITTI)

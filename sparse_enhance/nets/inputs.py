@@ -70,8 +70,9 @@ def quantize_confidence(confidence: np.ndarray) -> np.ndarray:
     Returns:
         (...) uint8.
     """
-    c = np.clip(np.asarray(confidence, np.float32), 0.0, 1.0)
-    return np.round(c * CONFIDENCE_SCALE).astype(np.uint8)
+    scaled = np.asarray(confidence, np.float32) * np.float32(CONFIDENCE_SCALE)
+    np.clip(scaled, 0.0, CONFIDENCE_SCALE, out=scaled)   # no uint8 wrap-around above 1
+    return np.round(scaled, out=scaled).astype(np.uint8)
 
 
 def quantize_depth(depth_m: Optional[np.ndarray], shape: Sequence[int]) -> np.ndarray:
