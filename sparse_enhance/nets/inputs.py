@@ -27,8 +27,6 @@ import torch
 DEPTH_SCALE_M = 80.0
 #: Confidence quantisation: stored as round(confidence x 255) in uint8.
 CONFIDENCE_SCALE = 255
-#: The keys of the network inputs, in the networks' positional order (nets/runtime.py).
-INPUT_KEYS = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
 
 
 @dataclass(frozen=True)
