@@ -2,11 +2,13 @@
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
 from sparse_enhance.tools import cli
-from sparse_enhance.tools.flow_eval import ground_mask, gt_flow, sunlit_mask
+from sparse_enhance.tools.flow_eval import (flow_difference, ground_mask, gt_flow,
+                                            reference_flow, sunlit_mask)
 
 K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
 # Velodyne x forward, y left, z up -> camera x right, y down, z forward.
@@ -78,6 +80,37 @@ def test_sunlit_mask_threshold_is_three_quarters_of_the_median():
 
 
 @pytest.mark.shared
+def test_reference_flow_recovers_a_shift_and_flags_the_disoccluded_border():
+    rng = np.random.default_rng(3)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (120, 200)).astype(np.uint8), (0, 0), 1.5)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    # Frame k sees the scene moved 3 px right and 1 px down: p in t is at p + (3, 1) in k.
+    M = np.float32([[1, 0, 3], [0, 1, 1]])
+    frame_k = cv2.warpAffine(texture, M, (200, 120), borderMode=cv2.BORDER_REFLECT)
+    flow, reliable = reference_flow(texture, frame_k)
+    inner = np.zeros_like(reliable)
+    inner[10:-10, 10:-10] = True
+    assert reliable[inner].mean() > 0.9
+    np.testing.assert_allclose(np.median(flow[inner & reliable], axis=0), [3.0, 1.0], atol=0.05)
+    # Matches beyond the right border of frame k are never reliable.
+    assert not reliable[:, -2:].any()
+
+
+def test_flow_difference_is_the_end_point_distance_on_the_masked_valid_pixels():
+    flow = np.zeros((4, 5, 2), np.float32)
+    flow[..., 0] = 3.0
+    reference = np.zeros_like(flow)
+    reference[..., 1] = 4.0
+    valid = np.ones((4, 5), bool)
+    valid[0] = False
+    mask = np.zeros((4, 5), bool)
+    mask[:2] = True
+    diff = flow_difference(flow, valid, reference, mask)
+    assert diff.shape == (5,)       # row 0 is masked in but invalid
+    np.testing.assert_allclose(diff, 5.0)
+    assert flow_difference(flow, valid, reference, np.zeros_like(mask)).size == 0
+
+
 def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path, capsys):
     out = tmp_path / 'flow.json'
     figure = tmp_path / 'fig3.png'
@@ -100,7 +133,12 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     errors = result['egomotion_errors']
     # Real KITTI: the nonholonomic velocity model by default, the measured one for comparison.
     assert set(errors) == {'paper', 'paper_first_v0', 'paper_zero_v0', 'velocity',
-                           'velocity_measured', 'velocity_lidar', 'paper_lidar'}
+                           'velocity_measured', 'velocity_lidar', 'paper_lidar',
+                           'velocity_lidar_nocarry', 'paper_lidar_nocarry'}
+    # The photometric reference: every row is compared with it on the sunlit static road.
+    assert 0.0 < fractions['sunlit_ref'] <= fractions['static_sunlit']
+    assert 0.0 < result['rows']['ours']['epe_refdiff_sunlit_median'] < 2.0
+    assert result['rows']['no warp']['epe_refdiff_sunlit_median'] > 2.0
     # OXTS velocities make the velocity mode good to a few centimetres per frame, and so does
     # LiDAR odometry without any velocity topic (0.23 m a frame here).
     assert errors['velocity']['1']['trans_m_median'] < 0.05

@@ -230,3 +230,21 @@ def test_euler_quaternion_matches_the_rotation_matrix():
         assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-12)
         np.testing.assert_allclose(quaternion_to_matrix(q), euler_to_matrix(roll, pitch, yaw),
                                    atol=1e-12)
+
+
+def test_velocity_change_is_the_integrated_acceleration_in_the_frame_at_b():
+    imu = ImuIntegrator('paper', initial_velocity='zero')
+    yaw_rate = 0.2
+    for i in range(101):
+        # Level, accelerating 0.5 m/s^2 along its own x while it turns (no centripetal term:
+        # it starts at rest, and the check is over 0.2 s).
+        imu.add_imu(i * 10 * MS, [0.0, 0.0, yaw_rate], [0.5, 0.0, GRAVITY_M_S2],
+                    [0.0, 0.0, 0.0, 1.0])
+    dv = imu.velocity_change(300 * MS, 500 * MS)
+    # 0.1 m/s gained, along the IMU x of the times in between: in the frame at b it points
+    # slightly to -y (the vehicle turned left by 0.02 rad on average since then).
+    np.testing.assert_allclose(np.linalg.norm(dv), 0.1, rtol=1e-3)
+    np.testing.assert_allclose(dv[1] / dv[0], -math.tan(0.5 * yaw_rate * 0.2), atol=2e-3)
+    np.testing.assert_allclose(imu.velocity_change(500 * MS, 500 * MS), 0.0, atol=1e-12)
+    with pytest.raises(EgoMotionError, match='paper mode'):
+        ImuIntegrator('velocity').velocity_change(0, MS)

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
-from sparse_enhance.core.odometry import fit_velocity, LidarOdometry, OdometryConfig
-from sparse_enhance.errors import ConfigError
+from sparse_enhance.core.geometry import rotation_exp
+from sparse_enhance.core.odometry import (carried_velocities, deskew, fit_velocity, LidarOdometry,
+                                          OdometryConfig, OdometryStep, point_times)
+from sparse_enhance.errors import ConfigError, EgoMotionError
 
 MS = 1_000_000
 
@@ -144,3 +146,77 @@ def test_front_end_registers_every_second_sweep_once_its_track_runs():
     # and the motion between the unregistered sweep 7 and sweep 6 is the car's 0.5 m.
     T = front.integrator.relative_pose(600 * MS, 700 * MS)
     np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.5, atol=0.03)
+
+
+def test_point_times_follow_the_clockwise_spin_from_behind():
+    points = np.array([[10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, -10.0, 0.0],
+                       [-10.0, 1e-6, 0.0], [-10.0, -1e-6, 0.0]])
+    times = point_times(points, 0.1)
+    # Forward at the stamp, left a quarter turn early, right a quarter late, behind +-half.
+    np.testing.assert_allclose(times, [0.0, -0.025, 0.025, -0.05, 0.05], atol=1e-6)
+
+
+def test_deskew_of_a_rotating_moving_sweep_gives_back_the_scene_at_the_stamp():
+    rng = np.random.default_rng(4)
+    rate = np.array([0.02, -0.01, 0.5])                          # rad/s, mostly yaw
+    velocity = np.array([12.0, 0.5, 0.1])                        # m/s
+    # The beam at time tau (from -50 to +50 ms) points at azimuth -2 pi tau / period in the
+    # sensor frame of that time, which has moved by R(w tau), v tau since the stamp.
+    tau = rng.uniform(-0.05, 0.05, 4000)
+    azimuth = -2.0 * np.pi * tau / 0.1
+    distance = rng.uniform(5.0, 40.0, 4000)
+    measured = np.column_stack([distance * np.cos(azimuth), distance * np.sin(azimuth),
+                                rng.uniform(-2.0, 3.0, 4000)])
+    scene = np.stack([rotation_exp(rate * t) @ p + velocity * t
+                      for p, t in zip(measured, tau)])           # LiDAR frame at the stamp
+    assert np.abs(measured - scene).max() > 0.5                  # 12 m/s x 50 ms skews it
+    np.testing.assert_allclose(point_times(measured, 0.1), tau, atol=1e-12)
+    np.testing.assert_allclose(deskew(measured, tau, rate, velocity), scene, atol=1e-9)
+    np.testing.assert_allclose(deskew(measured, tau, np.zeros(3), np.zeros(3)), measured)
+
+
+def test_deskew_option_undoes_the_track_motion_and_registers_a_skewed_drive():
+    # The synthetic street of these tests driven at 10 m/s by a spinning sensor: each point
+    # is seen when the spin passes it (skewed by up to 0.5 m behind the car).
+    speed = 10.0
+    rng = np.random.default_rng(5)
+    world = _scene(rng)
+    odometry = LidarOdometry(OdometryConfig(deskew=True))
+    velocities = {}
+    for i in range(8):
+        at_stamp = world[rng.random(len(world)) < 0.85] - np.array([speed * i * 0.1, 0.0, 0.0])
+        skewed = at_stamp - np.outer(point_times(at_stamp, 0.1), [speed, 0.0, 0.0])
+        if i >= 2:
+            # The track's last motion (registered) undoes the skew to about a centimetre
+            # (the times come from the skewed azimuths).
+            error = np.linalg.norm(odometry._deskew(i * 100 * MS, skewed) - at_stamp, axis=1)
+            assert np.median(error) < 0.01 < np.median(np.linalg.norm(skewed - at_stamp,
+                                                                       axis=1))
+        step = odometry.register(i * 100 * MS, skewed.astype(np.float32))
+        velocities.update(dict(step.velocities))
+    for stamp in sorted(velocities)[3:]:
+        np.testing.assert_allclose(velocities[stamp], [speed, 0.0, 0.0], atol=0.03 * speed)
+
+
+def test_fit_times_are_the_window_means_and_carrying_adds_the_velocity_change():
+    odometry = LidarOdometry(OdometryConfig(window=5))
+    steps = [odometry.register(stamp, points) for stamp, points, _ in _drive(5.0, 7)]
+    last = steps[-1]
+    stamps = [s for s, _ in last.velocities]
+    # Sweeps 0..6: the newest three estimates; sweep 4 is centred ([2, 6]), 5 and 6 take the
+    # five newest (mean stamp 400 ms).
+    assert stamps == [400 * MS, 500 * MS, 600 * MS]
+    assert last.fit_times_ns == [400 * MS, 400 * MS, 400 * MS]
+
+    def change(a: int, b: int) -> np.ndarray:
+        if b == 600 * MS:
+            raise EgoMotionError('no IMU data there')
+        return np.array([(b - a) * 1e-9, 0.0, 0.0])      # 1 m/s^2 forward
+
+    carried = dict(carried_velocities(last, change))
+    before = dict(last.velocities)
+    np.testing.assert_allclose(carried[400 * MS], before[400 * MS])       # centred: kept
+    np.testing.assert_allclose(carried[500 * MS], before[500 * MS] + [0.1, 0.0, 0.0])
+    np.testing.assert_allclose(carried[600 * MS], before[600 * MS])       # no IMU: kept
+    empty = OdometryStep(0, None, np.zeros(0, bool), [], 'failed')
+    assert carried_velocities(empty, change) == []

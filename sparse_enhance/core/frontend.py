@@ -26,7 +26,7 @@ from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_c
 from sparse_enhance.core.geometry import invert_transform
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
                                      VELOCITY_MODELS)
-from sparse_enhance.core.odometry import LidarOdometry, OdometryConfig
+from sparse_enhance.core.odometry import carried_velocities, LidarOdometry, OdometryConfig
 from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import MAX_BLOCK, warp_frame, winners_from_pixels
@@ -70,6 +70,12 @@ class FrontEndConfig:
             moving-point flags). Default 1: every 2nd cost the synthetic drive (11.6 m/s)
             0.96 px of end-point error against 0.28 px (``flow-eval``); the node instead skips
             a registration when it is behind (``add_sweep(register=False)``).
+        velocity_carry: Carry the LiDAR odometry's velocities of the newest sweeps (the
+            slope of a window that cannot be centred on them yet: the velocity up to two
+            sweeps earlier) to their stamps with the accelerometer
+            (:func:`~sparse_enhance.core.odometry.carried_velocities`). Synthetic drive
+            (seed 1003, 11.6 m/s): online ego-motion error 2.3 % -> 0.5 % of distance
+            (velocity mode), 1.6 % -> 0.5 % (paper mode); ``flow-eval``.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -106,6 +112,8 @@ class FrontEndConfig:
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
     odometry_stride: int = field(default=1, metadata=_meta(
         'LiDAR odometry registers every n-th sweep', low=1, high=10))
+    velocity_carry: bool = field(default=True, metadata=_meta(
+        'carry LiDAR velocities of the newest sweeps to their stamps with the accelerometer'))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
@@ -238,6 +246,13 @@ class FlowFrontEnd:
         if config.velocity_source != 'topic' and config.egomotion != 'pose':
             T_lidar_imu = invert_transform(self.T_cam_lidar) @ np.asarray(T_cam_imu, np.float64)
             self.odometry = LidarOdometry(OdometryConfig(), T_lidar_imu=T_lidar_imu)
+        # The accelerometer's velocity changes (velocity_carry): its own paper-mode
+        # integration of the IMU, a few seconds of it.
+        self._carrier = (ImuIntegrator('paper', initial_velocity='zero',
+                                       max_gap_ns=config.max_imu_gap_ns,
+                                       max_extrapolation_ns=config.max_extrapolation_ns,
+                                       history_ns=3_000_000_000)
+                         if self.odometry is not None and config.velocity_carry else None)
         # The velocity source in use: 'lidar' until a given velocity arrives in auto mode.
         self.velocity_in_use = 'topic' if self.odometry is None else 'lidar'
         self.ignored_velocities = 0
@@ -256,6 +271,8 @@ class FlowFrontEnd:
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
         """Add an IMU sample (IMU frame); see :meth:`ImuIntegrator.add_imu`."""
         self.integrator.add_imu(stamp_ns, gyro_rad_s, accel_m_s2, orientation_xyzw)
+        if self._carrier is not None and self.velocity_in_use == 'lidar':
+            self._carrier.add_imu(stamp_ns, gyro_rad_s, accel_m_s2, orientation_xyzw)
 
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
         """Add a given velocity (IMU frame, m/s); see :meth:`ImuIntegrator.add_velocity`.
@@ -290,7 +307,9 @@ class FlowFrontEnd:
         if lidar and register and (self.odometry.track_length < 3
                                    or self._sweeps_seen % self.config.odometry_stride == 0):
             step = self.odometry.register(stamp_ns, points_lidar)
-            for stamp, velocity in step.velocities:
+            velocities = (step.velocities if self._carrier is None
+                          else carried_velocities(step, self._carrier.velocity_change))
+            for stamp, velocity in velocities:
                 self.integrator.add_velocity(stamp, velocity)
                 self._last_lidar_velocity = (stamp, velocity)
             if self.config.drop_moving and step.moving.any():

@@ -267,6 +267,33 @@ class ImuIntegrator:
         measured = euler_to_matrix(angles[0], angles[1], angles[2]) @ self._vel[s]
         return s, measured - velocity
 
+    def velocity_change(self, stamp_a_ns: int, stamp_b_ns: int) -> np.ndarray:
+        """Return the accelerometer's velocity change from stamp a to b (paper mode only).
+
+        The integrated velocity state (accelerometer less gravity, in the gyro's attitude)
+        at b less that at a, in the IMU frame at b: add it to a velocity of time a expressed
+        in the frame at b to carry that velocity to b. Independent of the integration's
+        initial velocity (the change is linear in it).
+
+        Args:
+            stamp_a_ns: From, int ns.
+            stamp_b_ns: To, int ns.
+
+        Returns:
+            (3,) float64 velocity change in the IMU frame at b, m/s.
+
+        Raises:
+            EgoMotionError: Not in paper mode, or the IMU data do not cover a and b.
+        """
+        if self.mode != 'paper':
+            raise EgoMotionError(f'velocity_change needs paper mode, not {self.mode!r}')
+        a, b = int(stamp_a_ns), int(stamp_b_ns)
+        seg = self._segment_for(min(a, b), max(a, b))
+        _, _, state_a = self._interp(seg, *self._locate(seg, a))
+        angles_b, _, state_b = self._interp(seg, *self._locate(seg, b))
+        R_b = euler_to_matrix(angles_b[0], angles_b[1], angles_b[2])
+        return R_b.T @ (state_b - state_a)
+
     def relative_camera_pose(self, stamp_a_ns: int, stamp_b_ns: int) -> np.ndarray:
         """Return ``T_camB_camA = T_cam_imu @ T_imuB_imuA @ T_imu_cam`` (4, 4) float64.
 

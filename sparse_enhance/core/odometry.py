@@ -24,11 +24,12 @@ frame); velocities are of the IMU origin, in the IMU frame at the stamp.
 from collections import deque
 from dataclasses import dataclass, field, fields
 import logging
+from typing import Callable
 
 import numpy as np
 
-from sparse_enhance.core.geometry import invert_transform, rotation_angle_deg
-from sparse_enhance.errors import ConfigError
+from sparse_enhance.core.geometry import invert_transform, rotation_angle_deg, rotation_log
+from sparse_enhance.errors import ConfigError, EgoMotionError
 
 _LOG = logging.getLogger(__name__)
 
@@ -81,6 +82,10 @@ class OdometryConfig:
         second_pass: Register again without the moving points (off: the robust kernel
             already discounts them; on drive 0052 it did not lower the speed error, for twice
             the registration time).
+        deskew: Undo the motion during the sweep before registering it (:func:`deskew`),
+            with the track's constant-velocity motion: for spinning LiDARs whose driver
+            does not (KITTI raw; a synthetic drive's sweeps are instantaneous).
+        sweep_period_ns: Duration of one revolution (deskew), ns.
     """
 
     voxel_size_m: float = field(default=0.7, metadata=_meta('map voxel (m)', 0.05, 5.0))
@@ -106,6 +111,10 @@ class OdometryConfig:
     min_points: int = field(default=200, metadata=_meta('fewest points a sweep', 3, 1e6))
     second_pass: bool = field(default=False, metadata=_meta(
         'register again without the moving points', 0, 1))
+    deskew: bool = field(default=False, metadata=_meta(
+        'undo the motion during the sweep before registering it', 0, 1))
+    sweep_period_ns: int = field(default=100_000_000, metadata=_meta(
+        'LiDAR revolution (ns)', 1_000_000, 1_000_000_000))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -130,6 +139,10 @@ class OdometryStep:
         velocities: ``(stamp_ns, v_imu (3,) m/s)`` estimates to (re)feed the ego-motion; a
             stamp seen before replaces its earlier estimate.
         status: ``'ok'``, ``'first'`` (a new track starts here) or why it failed.
+        fit_times_ns: Per velocity estimate, the time it is the velocity of (its fit
+            window's mean stamp): the estimate of a stamp near the newest sweep, where the
+            window cannot be centred on it, lags by the difference (carry it forward with the
+            accelerometer, :meth:`~sparse_enhance.core.imu.ImuIntegrator.carry_velocity`).
     """
 
     stamp_ns: int
@@ -137,6 +150,7 @@ class OdometryStep:
     moving: np.ndarray
     velocities: list[tuple[int, np.ndarray]]
     status: str
+    fit_times_ns: list[int] = field(default_factory=list)
 
 
 def _kiss():
@@ -148,6 +162,88 @@ def _voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     """Return one int64 key per point's voxel (21 bits per axis, wraps far away)."""
     cells = np.floor(points / voxel).astype(np.int64) & 0x1FFFFF
     return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+
+
+def point_times(points: np.ndarray, period_s: float) -> np.ndarray:
+    """Return each point's time relative to the sweep stamp, from its azimuth.
+
+    The HDL-64E of KITTI spins clockwise seen from above (azimuth decreasing), starting and
+    ending behind the car; the sweep stamp is when it faces forward (+x, where the camera
+    looks). A point at azimuth ``a = atan2(y, x)`` was measured ``-a / (2 pi)`` revolutions
+    after the stamp: left (+y) half a period early, right half a period late, behind at
+    +-period / 2.
+
+    Args:
+        points: (N, 3+) float points in the LiDAR frame, m.
+        period_s: Revolution time, s.
+
+    Returns:
+        (N,) float64 times in [-period_s / 2, period_s / 2], s.
+    """
+    xyz = np.asarray(points)
+    return -np.arctan2(xyz[:, 1], xyz[:, 0]).astype(np.float64) / (2.0 * np.pi) * period_s
+
+
+def deskew(points: np.ndarray, times_s: np.ndarray, rotvec_rad_s: np.ndarray,
+           velocity_m_s: np.ndarray) -> np.ndarray:
+    """Move each point to where the sensor frame at the stamp sees it (constant twist).
+
+    The sensor moves with a constant twist (angular rate ``w``, linear velocity ``v``, both
+    in its own frame at the stamp): a point measured at time ``tau`` in the sensor frame of
+    that time is ``R(w tau) p + v tau`` in the frame of the stamp (first order in the
+    translation's coupling with the rotation, which is below a millimetre over a sweep).
+
+    Args:
+        points: (N, 3) float points in the LiDAR frame of their own times, m.
+        times_s: (N,) float times relative to the stamp, s (:func:`point_times`).
+        rotvec_rad_s: (3,) angular rate of the LiDAR in its frame, rad/s.
+        velocity_m_s: (3,) velocity of the LiDAR origin in its frame at the stamp, m/s.
+
+    Returns:
+        (N, 3) float64 points in the LiDAR frame at the stamp, m.
+    """
+    p = np.asarray(points, np.float64)[:, :3]
+    tau = np.asarray(times_s, np.float64)[:, None]
+    w = np.asarray(rotvec_rad_s, np.float64)
+    rate = float(np.linalg.norm(w))
+    out = p + tau * np.asarray(velocity_m_s, np.float64)
+    if rate > 0.0:
+        k = w / rate
+        angle = tau * rate
+        cos, sin = np.cos(angle), np.sin(angle)
+        # Rodrigues per point: p cos a + (k x p) sin a + k (k . p)(1 - cos a).
+        out += p * (cos - 1.0) + np.cross(k, p) * sin + np.outer(p @ k, k) * (1.0 - cos)
+    return out
+
+
+def carried_velocities(step: OdometryStep, velocity_change: Callable[[int, int], np.ndarray]
+                       ) -> list[tuple[int, np.ndarray]]:
+    """Return a step's velocity estimates, each carried from its fit time to its stamp.
+
+    An estimate near the newest sweep is the velocity of its window's mean time
+    (``step.fit_times_ns``), up to two sweeps earlier than its stamp: under acceleration it
+    lags. ``velocity_change(a, b)`` (the accelerometer's, e.g.
+    :meth:`~sparse_enhance.core.imu.ImuIntegrator.velocity_change` of a paper-mode
+    integrator fed the IMU) carries it forward; where that raises
+    :class:`~sparse_enhance.errors.EgoMotionError` (no IMU data there) the estimate is kept.
+
+    Args:
+        step: The :class:`OdometryStep`.
+        velocity_change: ``(stamp_a_ns, stamp_b_ns) -> (3,)`` velocity change from a to b in
+            the IMU frame at b, m/s.
+
+    Returns:
+        ``[(stamp_ns, v_imu (3,) m/s)]`` like ``step.velocities``.
+    """
+    out = []
+    for (stamp, velocity), fit_time in zip(step.velocities, step.fit_times_ns):
+        if fit_time != stamp:
+            try:
+                velocity = velocity + velocity_change(fit_time, stamp)
+            except EgoMotionError:
+                pass
+        out.append((stamp, velocity))
+    return out
 
 
 def fit_velocity(stamps_ns: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -234,6 +330,17 @@ class LidarOdometry:
         dist, _ = tree.query(points_odom, distance_upper_bound=4.0 * threshold.max())
         return dist / threshold
 
+    def _deskew(self, stamp_ns: int, points: np.ndarray) -> np.ndarray:
+        """Deskew a sweep with the track's last motion (constant velocity, LiDAR frame)."""
+        (s0, T0), (s1, T1) = self._poses[-2], self._poses[-1]
+        delta = invert_transform(T0) @ T1      # LiDAR at s0 <- LiDAR at s1
+        dt = max(s1 - s0, 1) * 1e-9
+        # The twist of the last interval, held: in the frame at the stamp as in that at s1.
+        rate = rotation_log(delta[:3, :3]) / dt
+        velocity = delta[:3, :3].T @ delta[:3, 3] / dt
+        return deskew(points, point_times(points, self.config.sweep_period_ns * 1e-9), rate,
+                      velocity)
+
     def _prediction(self, stamp_ns: int) -> np.ndarray:
         if len(self._poses) < 2:
             return self._poses[-1][1].copy()
@@ -275,6 +382,8 @@ class LidarOdometry:
             self.reset()
         voxel = self.config.voxel_size_m
         points = xyz[usable]
+        if self.config.deskew and len(self._poses) >= 2:
+            points = self._deskew(stamp_ns, points)
         frame = self._downsample(points, 0.5 * voxel)
         source = self._downsample(frame, self.config.source_voxel_m)
         status = 'ok'
@@ -317,7 +426,8 @@ class LidarOdometry:
         self._poses.append((stamp_ns, T))
         self.counters['registered'] += 1
         self.last_status = status
-        return OdometryStep(stamp_ns, T, moving, self._velocities(), status)
+        velocities, fit_times = self._velocities()
+        return OdometryStep(stamp_ns, T, moving, velocities, status, fit_times)
 
     def _fail(self, stamp_ns: int, moving: np.ndarray, reason: str) -> OdometryStep:
         self.counters['failed'] += 1
@@ -325,7 +435,7 @@ class LidarOdometry:
         return OdometryStep(stamp_ns, None, moving, [], reason)
 
     # ------------------------------------------------------------------ velocity
-    def _velocities(self) -> list[tuple[int, np.ndarray]]:
+    def _velocities(self) -> tuple[list[tuple[int, np.ndarray]], list[int]]:
         """Velocity estimates at the newest sweeps, each from the most centred window there is.
 
         The slope of a least-squares line is the velocity at the window's mean time (exact
@@ -333,24 +443,30 @@ class LidarOdometry:
         (``h = window // 2``); near the newest sweep, where the sweeps after j are missing, it
         takes the ``window`` newest ones (biased by the acceleration times the offset of their
         centre; replaced as later sweeps arrive, once j is ``h`` sweeps back).
+
+        Returns:
+            ``([(stamp_ns, v_imu (3,))], [fit time ns])``: the estimates, and per estimate the
+            mean stamp of its window (the time the slope is the velocity of).
         """
         poses = list(self._poses)
         n = len(poses)
         if n < 2:
-            return []
+            return [], []
         stamps = np.array([s for s, _ in poses], np.int64)
         T_odom_imu = [T @ self.T_lidar_imu for _, T in poses]
         positions = np.stack([T[:3, 3] for T in T_odom_imu])
         half = self.config.window // 2
-        out = []
+        out, fit_times = [], []
         for j in range(max(0, n - 1 - half), n):
             hi = min(n, j + half + 1)
             lo = max(0, min(j - half, hi - self.config.window))
             velocity_odom = fit_velocity(stamps[lo:hi], positions[lo:hi])
+            centre = int(stamps[lo] + np.round(np.mean(stamps[lo:hi] - stamps[lo])))
             velocity_imu = T_odom_imu[j][:3, :3].T @ velocity_odom
             if float(np.linalg.norm(velocity_imu)) > self.config.max_speed_m_s:
                 _LOG.debug('odometry velocity %.1f m/s at %d ns is implausible; dropped',
                            float(np.linalg.norm(velocity_imu)), stamps[j])
                 continue
             out.append((int(stamps[j]), velocity_imu))
-        return out
+            fit_times.append(centre)
+        return out, fit_times

@@ -210,18 +210,32 @@ class _ImuOnly:
         """Drop the velocity."""
 
 
-def lidar_velocities(drive: _Drive) -> list[list[tuple[int, np.ndarray]]]:
+def lidar_velocities(drive: _Drive, *, carry: bool = True) -> list[list[tuple[int, np.ndarray]]]:
     """Velocities of the IMU from LiDAR odometry over the drive's scans, as the node has them.
+
+    Args:
+        drive: The drive.
+        carry: Carry the newest sweeps' estimates to their stamps with the accelerometer, as
+            the front-end does (``FrontEndConfig.velocity_carry``).
 
     Returns:
         Per sweep, the ``(stamp_ns, v_imu (3,) m/s)`` estimates its registration gives (a
         later one of a stamp replaces it): what the node knows once that sweep is in.
     """
     from sparse_enhance.core.geometry import invert_transform
-    from sparse_enhance.core.odometry import LidarOdometry
+    from sparse_enhance.core.imu import ImuIntegrator
+    from sparse_enhance.core.odometry import carried_velocities, LidarOdometry
     odometry = LidarOdometry(T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
-    return [odometry.register(int(stamp), scan).velocities
-            for stamp, scan in zip(drive.velo_ns, drive.scans)]
+    carrier = None
+    if carry:
+        carrier = ImuIntegrator('paper', initial_velocity='zero')
+        feed_egomotion(_ImuOnly(carrier), replace(drive, pose_ns=np.zeros(0), T_world_imu=[]))
+    out = []
+    for stamp, scan in zip(drive.velo_ns, drive.scans):
+        step = odometry.register(int(stamp), scan)
+        out.append(step.velocities if carrier is None
+                   else carried_velocities(step, carrier.velocity_change))
+    return out
 
 
 def _pose_error(integrator: Any, ref: Any, a: int, b: int) -> 'tuple[float, float, float] | None':
@@ -257,8 +271,11 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
              'velocity': {'mode': 'velocity'},
              f'velocity_{other}': {'mode': 'velocity', 'velocity_model': other},
              'velocity_lidar': {'mode': 'velocity', 'lidar': True},
-             'paper_lidar': {'mode': 'paper', 'initial_velocity': 'latest', 'lidar': True}}
-    from_lidar = lidar_velocities(drive)
+             'paper_lidar': {'mode': 'paper', 'initial_velocity': 'latest', 'lidar': True},
+             'velocity_lidar_nocarry': {'mode': 'velocity', 'lidar': 'nocarry'},
+             'paper_lidar_nocarry': {'mode': 'paper', 'initial_velocity': 'latest',
+                                     'lidar': 'nocarry'}}
+    from_lidar = {True: lidar_velocities(drive), 'nocarry': lidar_velocities(drive, carry=False)}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
@@ -273,7 +290,7 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
         if lidar:
             # Online, as the node: pair (i - span, i) once sweep i (frame i's) is registered.
             feed_egomotion(_ImuOnly(integrator), no_poses)
-            for i, velocities in enumerate(from_lidar):
+            for i, velocities in enumerate(from_lidar[lidar]):
                 for stamp, velocity in velocities:
                     integrator.add_velocity(stamp, velocity)
                 for span in spans:
@@ -483,6 +500,63 @@ def _in_bounds(flow: np.ndarray) -> np.ndarray:
     return (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
 
 
+REFERENCE_FB_TOL_PX = 0.5     # forward-backward disagreement above this: reference unreliable
+
+
+def reference_flow(gray_t: np.ndarray, gray_k: np.ndarray, *,
+                   fb_tol_px: float = REFERENCE_FB_TOL_PX) -> tuple[np.ndarray, np.ndarray]:
+    """A careful photometric flow of t -> k and where it is reliable (forward-backward check).
+
+    OpenCV DIS at the medium preset down to the finest scale (``FinestScale`` 0, patch
+    stride 2, variational refinement on every scale), on the clean frames, both ways. A
+    pixel is reliable when the backward flow at its forward match returns to it within
+    ``fb_tol_px`` (``|f_tk(p) + f_kt(p + f_tk(p))|``, the backward flow sampled bilinearly)
+    and the match lands inside frame k.
+
+    Args:
+        gray_t: (H, W) uint8 grey frame t.
+        gray_k: (H, W) uint8 grey frame k.
+        fb_tol_px: Largest forward-backward disagreement of a reliable pixel, pixels.
+
+    Returns:
+        ``(flow, reliable)``: (H, W, 2) float32 flow of t -> k and (H, W) bool.
+    """
+    import cv2
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    dis.setFinestScale(0)
+    dis.setPatchStride(2)
+    dis.setVariationalRefinementIterations(10)
+    forward = dis.calc(gray_t, gray_k, None).astype(np.float32)
+    backward = dis.calc(gray_k, gray_t, None).astype(np.float32)
+    height, width = gray_t.shape
+    x = np.arange(width, dtype=np.float32)[None, :] + forward[..., 0]
+    y = np.arange(height, dtype=np.float32)[:, None] + forward[..., 1]
+    back = cv2.remap(backward, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=(np.nan, np.nan))
+    disagreement = np.linalg.norm(forward + back, axis=-1)
+    reliable = _in_bounds(forward) & (disagreement < fb_tol_px)   # NaN compares False
+    return forward, reliable
+
+
+def flow_difference(flow: np.ndarray, valid: np.ndarray, reference: np.ndarray,
+                    mask: np.ndarray) -> np.ndarray:
+    """Return ``|flow - reference|`` (pixels) on the pixels of ``mask`` where ``valid``.
+
+    Args:
+        flow: (H, W, 2) float flow of a row.
+        valid: (H, W) bool where the row has a flow.
+        reference: (H, W, 2) float reference flow.
+        mask: (H, W) bool pixels to compare on (the caller includes the reference's
+            reliability).
+
+    Returns:
+        (n,) float64 end-point differences, one per compared pixel.
+    """
+    keep = np.asarray(mask, bool) & np.asarray(valid, bool)
+    diff = np.asarray(flow, np.float64)[keep] - np.asarray(reference, np.float64)[keep]
+    return np.linalg.norm(diff, axis=-1)
+
+
 def _other_model(drive: _Drive) -> str:
     return 'measured' if drive.velocity_model == 'nonholonomic' else 'nonholonomic'
 
@@ -510,6 +584,11 @@ def _ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
     for mode in ('velocity', 'paper'):
         rows[f'ours ego={mode} v=lidar'] = {'egomotion': mode, 'velocity_source': 'lidar',
                                             **REFERENCE}
+    # ... without carrying the newest sweeps' velocities with the accelerometer.
+    for mode in ('velocity', 'paper'):
+        rows[f'ours ego={mode} v=lidar nocarry'] = {
+            'egomotion': mode, 'velocity_source': 'lidar', 'velocity_carry': False,
+            **REFERENCE}
     return rows
 
 
@@ -606,6 +685,11 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             masks[(t, k)]['static_lit'] = static & (gray > SHADOW_RATIO * level)
             masks[(t, k)]['static_sunlit'] = valid & sunlit_mask(
                 drive.clean[t], drive.clean[k], road, drive.scale)
+            # The photometric reference flow (clean frames) where it is reliable.
+            ref_flow, ref_ok = reference_flow(*(cv2.cvtColor(drive.clean[i], cv2.COLOR_RGB2GRAY)
+                                                for i in (t, k)))
+            masks[(t, k)]['ref_flow'] = ref_flow
+            masks[(t, k)]['sunlit_ref'] = masks[(t, k)]['static_sunlit'] & ref_ok
         if drive.gt is not None:
             flow, has = gt_flow(drive.gt.depth(t), _true_pose(drive, t, k), drive.K,
                                 drive.scale)
@@ -640,6 +724,9 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
             acc.extra.setdefault('_kept', []).append(
                 float((m['valid'] & sure).sum()) / max(int(m['valid'].sum()), 1))
         acc.coverage.append(float(np.mean(ok)))
+        if 'ref_flow' in m:
+            acc.epe.setdefault('refdiff_sunlit', []).append(
+                flow_difference(flow, ok, m['ref_flow'], m['sunlit_ref']))
         if 'gt_flow' in m:
             epe = np.linalg.norm(flow - m['gt_flow'], axis=-1)
             for mask_name in ('points', 'static'):
@@ -696,7 +783,7 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
         table[name] = summary
     mask_stats = {name: float(np.mean([masks[p][name].mean() for p in pairs]))
                   for name in ('valid', 'static', 'road', 'static_lit', 'static_sunlit',
-                               'points')
+                               'sunlit_ref', 'points')
                   if name in masks[pairs[0]]}
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
             'egomotion_reference': egomotion, 'velocity_model': drive.velocity_model,
@@ -775,16 +862,20 @@ _LEGEND_REAL = (
     f'  (shadow: grey < {SHADOW_RATIO:.2f} x the median grey of static in t). Why: the '
     "traffic's shadows move over",
     '  the road and no static-scene warp can follow them; sunlit keeps the road pixels whose',
-    '  appearance only the camera motion changes.')
+    '  appearance only the camera motion changes.',
+    'd ref = median |flow - reference flow| (px) on sunlit where the reference (DIS medium to',
+    f'  the finest scale, variational refinement, clean frames) passes a {REFERENCE_FB_TOL_PX} px '
+    'forward-backward check.')
 
 
 def format_table(result: dict) -> str:
     """Render the rows as a text table."""
     synthetic = result['synthetic']
     road = any('psnr_road' in row for row in result['rows'].values())
-    head = f'{"row":24s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
+    width = max(24, *(len(name) for name in result['rows']))
+    head = f'{"row":{width}s} {"PSNR valid":>10s} {"static":>8s} {"cover":>6s} {"ms/frame":>9s}'
     if road:
-        head += f' {"road":>8s} {"lit":>8s} {"sunlit":>8s}'
+        head += f' {"road":>8s} {"lit":>8s} {"sunlit":>8s} {"d ref":>6s}'
     if synthetic:
         head += f' {"EPE pts":>8s} {"EPE stat":>8s}'
     lines = [head]
@@ -793,13 +884,14 @@ def format_table(result: dict) -> str:
             if value is None:
                 return format('-', '>' + spec.split('.')[0] + 's')
             return format(value, spec)
-        line = (f'{name:24s} {fmt(row.get("psnr_valid"))} '
+        line = (f'{name:{width}s} {fmt(row.get("psnr_valid"))} '
                 f'{fmt(row.get("psnr_static"), "8.2f")} {fmt(row.get("coverage"), "6.3f")} '
                 f'{fmt(row.get("time_ms_median"), "9.2f")}')
         if road:
             line += (f' {fmt(row.get("psnr_road"), "8.2f")}'
                      f' {fmt(row.get("psnr_static_lit"), "8.2f")}'
-                     f' {fmt(row.get("psnr_static_sunlit"), "8.2f")}')
+                     f' {fmt(row.get("psnr_static_sunlit"), "8.2f")}'
+                     f' {fmt(row.get("epe_refdiff_sunlit_median"), "6.3f")}')
         if synthetic:
             line += (f' {fmt(row.get("epe_points_median"), "8.3f")}'
                      f' {fmt(row.get("epe_static_median"), "8.3f")}')
@@ -817,7 +909,7 @@ def format_table(result: dict) -> str:
     for mode, spans in result['egomotion_errors'].items():
         for span, e in spans.items():
             if e['pairs']:
-                lines.append(f'  {mode:14s} span {span}: rot {e["rot_deg_median"]:.3f} deg '
+                lines.append(f'  {mode:22s} span {span}: rot {e["rot_deg_median"]:.3f} deg '
                              f'(max {e["rot_deg_max"]:.3f}), trans {e["trans_m_median"]:.3f} m '
                              f'(max {e["trans_m_max"]:.3f}) = {e["trans_pct_median"]:.1f}% of '
                              f'{e["distance_m_median"]:.2f} m')
