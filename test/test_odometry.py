@@ -220,3 +220,38 @@ def test_fit_times_are_the_window_means_and_carrying_adds_the_velocity_change():
     np.testing.assert_allclose(carried[600 * MS], before[600 * MS])       # no IMU: kept
     empty = OdometryStep(0, None, np.zeros(0, bool), [], 'failed')
     assert carried_velocities(empty, change) == []
+
+
+def test_lidar_rotation_source_takes_the_registered_attitudes_not_the_gyro():
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    from sparse_enhance.core.geometry import rotation_angle_deg, rotation_exp
+    K = np.array([[500.0, 0, 160], [0, 500.0, 48], [0, 0, 1]])
+    T_cam_lidar = np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    rng = np.random.default_rng(6)
+    world = _scene(rng)
+    yaw_rate, speed = 0.3, 5.0
+    fronts = {source: FlowFrontEnd(FrontEndConfig(egomotion='velocity', rotation_source=source),
+                                   K, (320, 96), T_cam_lidar, np.eye(4))
+              for source in ('gyro', 'lidar')}
+    for front in fronts.values():
+        # A gyro that reads nothing while the car turns.
+        for ms in range(0, 1001, 10):
+            front.add_imu(ms * MS, np.zeros(3), np.array([0.0, 0.0, 9.80665]))
+    for i in range(8):
+        t = i * 0.1
+        R = rotation_exp(np.array([0.0, 0.0, yaw_rate * t]))
+        sweep = (world[rng.random(len(world)) < 0.85] - [speed * t, 0.0, 0.0]) @ R
+        for front in fronts.values():
+            front.add_sweep(i * 100 * MS, sweep.astype(np.float32))
+    truth = yaw_rate * 0.1 * 180.0 / np.pi        # 1.72 deg between sweeps 5 and 6
+    for source, expected in (('gyro', 0.0), ('lidar', truth)):
+        T = fronts[source].camera_pose(500 * MS, 600 * MS)
+        assert abs(rotation_angle_deg(T[:3, :3]) - expected) < 0.05 * truth, source
+    # Between sweeps the nearest sweep's attitude is moved by the (here: silent) gyro.
+    T = fronts['lidar'].camera_pose(500 * MS, 620 * MS)
+    assert abs(rotation_angle_deg(T[:3, :3]) - truth) < 0.05 * truth
+    assert fronts['lidar'].gyro_rotations == 0
+    # Stamps with no registered sweep near them keep the gyro's rotation (counted).
+    fronts['lidar'].integrator.add_velocity(900 * MS, np.array([speed, 0.0, 0.0]))
+    T = fronts['lidar'].camera_pose(700 * MS, 900 * MS)
+    assert rotation_angle_deg(T[:3, :3]) < 1e-6 and fronts['lidar'].gyro_rotations == 1

@@ -34,6 +34,7 @@ from sparse_enhance.errors import ConfigError, EgoMotionError
 
 FRONTEND_MODES = ('centered', 'causal')
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
+ROTATION_SOURCES = ('gyro', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
 NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
 
@@ -76,6 +77,13 @@ class FrontEndConfig:
             (:func:`~sparse_enhance.core.odometry.carried_velocities`). Synthetic drive
             (seed 1003, 11.6 m/s): online ego-motion error 2.3 % -> 0.5 % of distance
             (velocity mode), 1.6 % -> 0.5 % (paper mode); ``flow-eval``.
+        rotation_source: The rotation of the ego-motion: ``'gyro'`` (the IMU's, or the
+            poses' in pose mode) or ``'lidar'``: the LiDAR odometry's registered attitudes at
+            the sweep stamps (registering every sweep whatever the velocity source), the gyro
+            only from the nearest sweep to a stamp between them. On drive 0052, whose IMU
+            runs at 10 Hz, the depth flow then agrees better with a photometric reference
+            flow (``flow-eval``, ``d ref``); a stamp without a registered sweep of the track
+            keeps the gyro's rotation.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -114,6 +122,9 @@ class FrontEndConfig:
         'LiDAR odometry registers every n-th sweep', low=1, high=10))
     velocity_carry: bool = field(default=True, metadata=_meta(
         'carry LiDAR velocities of the newest sweeps to their stamps with the accelerometer'))
+    rotation_source: str = field(default='gyro', metadata=_meta(
+        'rotation of the ego-motion: gyro or lidar (registered sweep attitudes)',
+        choices=ROTATION_SOURCES))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
         'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
@@ -243,7 +254,8 @@ class FlowFrontEnd:
         self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
                       if config.threads > 1 else None)
         self.odometry: 'LidarOdometry | None' = None
-        if config.velocity_source != 'topic' and config.egomotion != 'pose':
+        if (config.velocity_source != 'topic' and config.egomotion != 'pose') or \
+                config.rotation_source == 'lidar':
             T_lidar_imu = invert_transform(self.T_cam_lidar) @ np.asarray(T_cam_imu, np.float64)
             self.odometry = LidarOdometry(OdometryConfig(), T_lidar_imu=T_lidar_imu)
         # The accelerometer's velocity changes (velocity_carry): its own paper-mode
@@ -254,7 +266,13 @@ class FlowFrontEnd:
                                        history_ns=3_000_000_000)
                          if self.odometry is not None and config.velocity_carry else None)
         # The velocity source in use: 'lidar' until a given velocity arrives in auto mode.
-        self.velocity_in_use = 'topic' if self.odometry is None else 'lidar'
+        self.velocity_in_use = ('topic' if self.odometry is None
+                                or (config.velocity_source == 'topic'
+                                    or config.egomotion == 'pose') else 'lidar')
+        # rotation_source 'lidar': registered LiDAR poses by sweep stamp, with their track.
+        self._lidar_poses: dict[int, tuple[int, np.ndarray]] = {}
+        self.T_lidar_imu = invert_transform(self.T_cam_lidar) @ np.asarray(T_cam_imu, np.float64)
+        self.gyro_rotations = 0    # lidar rotation_source: stamps that fell back to the gyro
         self.ignored_velocities = 0
         self._sweeps_seen = 0
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
@@ -304,16 +322,24 @@ class FlowFrontEnd:
         moving = None
         self._sweeps_seen += 1
         lidar = self.odometry is not None and self.velocity_in_use == 'lidar'
-        if lidar and register and (self.odometry.track_length < 3
-                                   or self._sweeps_seen % self.config.odometry_stride == 0):
+        rotation = self.config.rotation_source == 'lidar'
+        if (lidar or rotation) and register and (
+                rotation or self.odometry.track_length < 3
+                or self._sweeps_seen % self.config.odometry_stride == 0):
             step = self.odometry.register(stamp_ns, points_lidar)
-            velocities = (step.velocities if self._carrier is None
-                          else carried_velocities(step, self._carrier.velocity_change))
-            for stamp, velocity in velocities:
-                self.integrator.add_velocity(stamp, velocity)
-                self._last_lidar_velocity = (stamp, velocity)
+            if lidar:
+                velocities = (step.velocities if self._carrier is None
+                              else carried_velocities(step, self._carrier.velocity_change))
+                for stamp, velocity in velocities:
+                    self.integrator.add_velocity(stamp, velocity)
+                    self._last_lidar_velocity = (stamp, velocity)
             if self.config.drop_moving and step.moving.any():
                 moving = step.moving
+            if rotation and step.T_odom_lidar is not None:
+                self._lidar_poses[int(stamp_ns)] = (self.odometry.counters['tracks'],
+                                                    step.T_odom_lidar)
+                while len(self._lidar_poses) > 64:
+                    del self._lidar_poses[min(self._lidar_poses)]
         elif lidar and self._last_lidar_velocity is not None and \
                 stamp_ns > self._last_lidar_velocity[0]:
             # A sweep between registrations: hold the latest velocity to its stamp, so
@@ -367,7 +393,40 @@ class FlowFrontEnd:
         Raises:
             EgoMotionError: Where the ego-motion does not cover the stamps.
         """
-        return self.integrator.relative_camera_pose(stamp_from_ns, stamp_to_ns)
+        T = self.integrator.relative_camera_pose(stamp_from_ns, stamp_to_ns)
+        if self.config.rotation_source == 'lidar':
+            T = self._with_lidar_rotation(T, int(stamp_from_ns), int(stamp_to_ns))
+        return T
+
+    def _lidar_pose_at(self, stamp: int) -> 'tuple[int, np.ndarray] | None':
+        """Return (track, T_odom_lidar) at a stamp: the nearest registered sweep's pose,
+        moved to the stamp by the ego-motion (None without one within the extrapolation)."""
+        if not self._lidar_poses:
+            return None
+        nearest = min(self._lidar_poses, key=lambda s: abs(s - stamp))
+        if abs(nearest - stamp) > self.config.max_extrapolation_ns:
+            return None
+        track, T = self._lidar_poses[nearest]
+        if nearest != stamp:
+            # T_lidar(s) <- lidar(stamp) from the IMU ego-motion.
+            try:
+                T = T @ self.T_lidar_imu @ self.integrator.relative_pose(stamp, nearest) \
+                    @ invert_transform(self.T_lidar_imu)
+            except EgoMotionError:
+                return None
+        return track, T
+
+    def _with_lidar_rotation(self, T_camb_cama: np.ndarray, a: int, b: int) -> np.ndarray:
+        """Replace the rotation of an ego-motion by the LiDAR odometry's (same track)."""
+        pose_a, pose_b = self._lidar_pose_at(a), self._lidar_pose_at(b)
+        if pose_a is None or pose_b is None or pose_a[0] != pose_b[0]:
+            self.gyro_rotations += 1
+            return T_camb_cama
+        T_lidarb_lidara = invert_transform(pose_b[1]) @ pose_a[1]
+        R = (self.T_cam_lidar[:3, :3] @ T_lidarb_lidara[:3, :3] @ self.T_cam_lidar[:3, :3].T)
+        out = T_camb_cama.copy()
+        out[:3, :3] = R
+        return out
 
     def merged(self, stamp_t_ns: int) -> MergedSweeps:
         """Return the registered sweeps in camera frame t (the nearest ``num_sweeps``)."""

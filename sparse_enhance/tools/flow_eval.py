@@ -584,6 +584,12 @@ def _ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
     for mode in ('velocity', 'paper'):
         rows[f'ours ego={mode} v=lidar'] = {'egomotion': mode, 'velocity_source': 'lidar',
                                             **REFERENCE}
+    # The rotation from the registered LiDAR attitudes instead of the gyro.
+    rows['ours rot=lidar'] = {'egomotion': ego, 'rotation_source': 'lidar', **REFERENCE}
+    for mode in ('velocity', 'paper'):
+        rows[f'ours ego={mode} v=lidar rot=lidar'] = {
+            'egomotion': mode, 'velocity_source': 'lidar', 'rotation_source': 'lidar',
+            **REFERENCE}
     # ... without carrying the newest sweeps' velocities with the accelerometer.
     for mode in ('velocity', 'paper'):
         rows[f'ours ego={mode} v=lidar nocarry'] = {
