@@ -190,8 +190,8 @@ def test_deskew_option_undoes_the_track_motion_and_registers_a_skewed_drive():
             # The track's last motion (registered) undoes the skew to about a centimetre
             # (the times come from the skewed azimuths).
             error = np.linalg.norm(odometry._deskew(i * 100 * MS, skewed) - at_stamp, axis=1)
-            assert np.median(error) < 0.01 < np.median(np.linalg.norm(skewed - at_stamp,
-                                                                       axis=1))
+            skew = np.linalg.norm(skewed - at_stamp, axis=1)
+            assert np.median(error) < 0.01 < np.median(skew)
         step = odometry.register(i * 100 * MS, skewed.astype(np.float32))
         velocities.update(dict(step.velocities))
     for stamp in sorted(velocities)[3:]:

@@ -74,9 +74,11 @@ class FrontEndConfig:
         velocity_carry: Carry the LiDAR odometry's velocities of the newest sweeps (the
             slope of a window that cannot be centred on them yet: the velocity up to two
             sweeps earlier) to their stamps with the accelerometer
-            (:func:`~sparse_enhance.core.odometry.carried_velocities`). Synthetic drive
-            (seed 1003, 11.6 m/s): online ego-motion error 2.3 % -> 0.5 % of distance
-            (velocity mode), 1.6 % -> 0.5 % (paper mode); ``flow-eval``.
+            (:func:`~sparse_enhance.core.odometry.carried_velocities`). Off by default: it
+            helps where the IMU runs at 100 Hz (synthetic drive seed 1003: online ego-motion
+            error 2.3 % -> 0.5 % of distance) and on drive 0052's second part (kitti_raw_more),
+            but not on its first (kitti_raw_sample, a 10 Hz IMU); ``flow-eval`` rows
+            ``... carry`` (docs/results.md).
         rotation_source: The rotation of the ego-motion: ``'gyro'`` (the IMU's, or the
             poses' in pose mode) or ``'lidar'``: the LiDAR odometry's registered attitudes at
             the sweep stamps (registering every sweep whatever the velocity source), the gyro
@@ -120,7 +122,7 @@ class FrontEndConfig:
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
     odometry_stride: int = field(default=1, metadata=_meta(
         'LiDAR odometry registers every n-th sweep', low=1, high=10))
-    velocity_carry: bool = field(default=True, metadata=_meta(
+    velocity_carry: bool = field(default=False, metadata=_meta(
         'carry LiDAR velocities of the newest sweeps to their stamps with the accelerometer'))
     rotation_source: str = field(default='gyro', metadata=_meta(
         'rotation of the ego-motion: gyro or lidar (registered sweep attitudes)',
@@ -399,8 +401,11 @@ class FlowFrontEnd:
         return T
 
     def _lidar_pose_at(self, stamp: int) -> 'tuple[int, np.ndarray] | None':
-        """Return (track, T_odom_lidar) at a stamp: the nearest registered sweep's pose,
-        moved to the stamp by the ego-motion (None without one within the extrapolation)."""
+        """Return (track, T_odom_lidar) at a stamp, or None.
+
+        The nearest registered sweep's pose, moved to the stamp by the ego-motion; None
+        without a sweep within ``max_extrapolation_ns`` (or an ego-motion to move it by).
+        """
         if not self._lidar_poses:
             return None
         nearest = min(self._lidar_poses, key=lambda s: abs(s - stamp))

@@ -38,7 +38,12 @@ pairs, on the same pixel masks for every row:
   0052 at the SR resolution let moving shadow into three frame pairs), and the mask is the
   same for every row;
 * synthetic drives also give the end-point error (EPE) against the ground-truth flow, on
-  ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``.
+  ``points`` (static pixels where the reference has a LiDAR point, b = 1) and on ``static``;
+* real drives give each row's median ``|flow - reference flow|`` (``d ref``,
+  ``epe_refdiff_sunlit_median``) on ``sunlit_ref``: the ``static_sunlit`` pixels where a
+  careful photometric flow of the clean frames (:func:`reference_flow`: DIS to the finest
+  scale with variational refinement) passes a forward-backward check. The road has no
+  ground truth; this says how close the depth flow comes to what the images show there.
 
 The working resolution is the degraded one: 1/4 for ``--degrade sr`` (ours then uses the
 scaled intrinsics), full for the others. "Clean" is the frame before blur or noise at that
@@ -210,13 +215,14 @@ class _ImuOnly:
         """Drop the velocity."""
 
 
-def lidar_velocities(drive: _Drive, *, carry: bool = True) -> list[list[tuple[int, np.ndarray]]]:
+def lidar_velocities(drive: _Drive, *, carry: bool = False
+                     ) -> list[list[tuple[int, np.ndarray]]]:
     """Velocities of the IMU from LiDAR odometry over the drive's scans, as the node has them.
 
     Args:
         drive: The drive.
         carry: Carry the newest sweeps' estimates to their stamps with the accelerometer, as
-            the front-end does (``FrontEndConfig.velocity_carry``).
+            the front-end's ``FrontEndConfig.velocity_carry`` does.
 
     Returns:
         Per sweep, the ``(stamp_ns, v_imu (3,) m/s)`` estimates its registration gives (a
@@ -272,10 +278,10 @@ def egomotion_errors(drive: _Drive, spans: Sequence[int] = (1, 5)) -> dict:
              f'velocity_{other}': {'mode': 'velocity', 'velocity_model': other},
              'velocity_lidar': {'mode': 'velocity', 'lidar': True},
              'paper_lidar': {'mode': 'paper', 'initial_velocity': 'latest', 'lidar': True},
-             'velocity_lidar_nocarry': {'mode': 'velocity', 'lidar': 'nocarry'},
-             'paper_lidar_nocarry': {'mode': 'paper', 'initial_velocity': 'latest',
-                                     'lidar': 'nocarry'}}
-    from_lidar = {True: lidar_velocities(drive), 'nocarry': lidar_velocities(drive, carry=False)}
+             'velocity_lidar_carry': {'mode': 'velocity', 'lidar': 'carry'},
+             'paper_lidar_carry': {'mode': 'paper', 'initial_velocity': 'latest',
+                                   'lidar': 'carry'}}
+    from_lidar = {True: lidar_velocities(drive), 'carry': lidar_velocities(drive, carry=True)}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
     for stamp, T in zip(drive.pose_ns, drive.T_world_imu):
@@ -505,7 +511,7 @@ REFERENCE_FB_TOL_PX = 0.5     # forward-backward disagreement above this: refere
 
 def reference_flow(gray_t: np.ndarray, gray_k: np.ndarray, *,
                    fb_tol_px: float = REFERENCE_FB_TOL_PX) -> tuple[np.ndarray, np.ndarray]:
-    """A careful photometric flow of t -> k and where it is reliable (forward-backward check).
+    """Return a careful photometric flow of t -> k and where it is reliable (fwd-bwd check).
 
     OpenCV DIS at the medium preset down to the finest scale (``FinestScale`` 0, patch
     stride 2, variational refinement on every scale), on the clean frames, both ways. A
@@ -590,10 +596,10 @@ def _ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
         rows[f'ours ego={mode} v=lidar rot=lidar'] = {
             'egomotion': mode, 'velocity_source': 'lidar', 'rotation_source': 'lidar',
             **REFERENCE}
-    # ... without carrying the newest sweeps' velocities with the accelerometer.
+    # ... carrying the newest sweeps' velocities to their stamps with the accelerometer.
     for mode in ('velocity', 'paper'):
-        rows[f'ours ego={mode} v=lidar nocarry'] = {
-            'egomotion': mode, 'velocity_source': 'lidar', 'velocity_carry': False,
+        rows[f'ours ego={mode} v=lidar carry'] = {
+            'egomotion': mode, 'velocity_source': 'lidar', 'velocity_carry': True,
             **REFERENCE}
     return rows
 
