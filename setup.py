@@ -25,7 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sparse-enhance = sparse_enhance.tools.cli:main',
-            'enhance_node = sparse_enhance.node:main',
+            'enhance_node = sparse_enhance.ros.node:main',
         ],
     },
 )

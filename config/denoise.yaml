@@ -1,8 +1,8 @@
 # enhance_node parameters for the denoise task:
 #   ros2 run sparse_enhance enhance_node --ros-args --params-file config/denoise.yaml \
 #     -p calibration:=/path/to/kitti/2011_09_26 -r image:=/kitti/camera_color_left/image_denoise_input ...
-# Every parameter, its range and its meaning: sparse_enhance/enhancer.py (EnhancerConfig) and
-# sparse_enhance/node.py (NodeConfig). block_size and num_sweeps can be changed live
+# Every parameter, its range and its meaning: sparse_enhance/pipeline/enhancer.py (EnhancerConfig) and
+# sparse_enhance/ros/node.py (NodeConfig). block_size and num_sweeps can be changed live
 # (ros2 param set /enhance_node block_size 5).
 # weights and calibration are not set here: an entry for enhance_node in a params file
 # beats a -p override given before --params-file (the ROS rule), so pass them with -p:

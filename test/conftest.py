@@ -46,8 +46,8 @@ def write_kitti2mcap_bag(drive_dir: Path, out: Path, *, frames: 'int | None' = N
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import get_typestore, Stores
 
-    from sparse_enhance import msgconv
-    from sparse_enhance.bag import oxts_to_imu_sample
+    from sparse_enhance.ros import msgconv
+    from sparse_enhance.ros.bagio import oxts_to_imu_sample
     from sparse_enhance.data import kitti
 
     store = get_typestore(Stores.ROS2_JAZZY)

@@ -1,4 +1,4 @@
-"""Tests of the KITTI -> rosbag2 converter (sparse_enhance.bag, ``sparse-enhance convert``)."""
+"""Tests of the KITTI -> rosbag2 converter (ros/bagio.py, ``sparse-enhance convert``)."""
 
 import math
 from pathlib import Path
@@ -11,9 +11,9 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import get_typestore, Stores
 
-from sparse_enhance import bag, msgconv
 from sparse_enhance.data import degrade, kitti
 from sparse_enhance.errors import ConfigError, DataError
+from sparse_enhance.ros import bagio as bag, msgconv
 from sparse_enhance.tools import cli
 import yaml
 

@@ -12,10 +12,11 @@ from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
 from sensor_msgs.msg import Image, Imu
-from sparse_enhance import msgconv
 from sparse_enhance.core.flow import sweep_confidence
-from sparse_enhance.enhancer import (CameraModel, Enhancer, EnhancerConfig, MAX_SWEEP_POINTS)
 from sparse_enhance.errors import ConfigError, MessageError
+from sparse_enhance.pipeline.enhancer import (CameraModel, Enhancer, EnhancerConfig,
+                                              MAX_SWEEP_POINTS)
+from sparse_enhance.ros import msgconv
 import torch
 
 MS = 1_000_000

@@ -58,7 +58,7 @@ def _wait_until(predicate, timeout_s):
 
 def _stream(rng, factory):
     """(topic, msg) in publishing order, the stamps of the valid frames, and the bad kinds."""
-    from sparse_enhance import msgconv
+    from sparse_enhance.ros import msgconv
     from sensor_msgs.msg import Image
 
     def image(stamp, w=W, h=H, encoding='rgb8', channels=3):
@@ -114,9 +114,9 @@ def _stream(rng, factory):
 def test_a_mixed_malformed_stream_costs_no_valid_frame_and_logs_no_error(tmp_path, capfd):
     from geometry_msgs.msg import TwistStamped
     from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
-    from sparse_enhance import msgconv
-    from sparse_enhance.node import EnhanceNode
-    from sparse_enhance.transport import apply_transport_profile
+    from sparse_enhance.ros import msgconv
+    from sparse_enhance.ros.node import EnhanceNode
+    from sparse_enhance.ros.transport import apply_transport_profile
     apply_transport_profile()
     contexts = []
     for _ in range(2):

@@ -14,9 +14,9 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from sparse_enhance.bag import iter_bag_messages
+from sparse_enhance.ros.bagio import iter_bag_messages
+from sparse_enhance.ros.transport import apply_transport_profile
 from sparse_enhance.tools import cli
-from sparse_enhance.transport import apply_transport_profile
 import yaml
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
@@ -34,7 +34,7 @@ DOMAIN_ID = int(os.environ.get('ROS_DOMAIN_ID') or 1 + os.getpid() % 100)
 @pytest.fixture
 def deblur_node():
     """Spin the real enhance_node (deblur of the clean camera) in its own context."""
-    from sparse_enhance.node import EnhanceNode
+    from sparse_enhance.ros.node import EnhanceNode
     apply_transport_profile()
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=DOMAIN_ID)

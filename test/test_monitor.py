@@ -1,9 +1,9 @@
-"""Tests of sparse_enhance/monitor.py: stamp-gap counter, running medians, throttle."""
+"""Tests of sparse_enhance/pipeline/monitor.py: stamp-gap counter, running medians, throttle."""
 
 import numpy as np
 import pytest
 
-from sparse_enhance.monitor import GapCounter, RunningMedians, StreamGaps, Throttle
+from sparse_enhance.pipeline.monitor import GapCounter, RunningMedians, StreamGaps, Throttle
 
 MS = 1_000_000
 
@@ -107,7 +107,7 @@ def test_running_medians_keep_the_last_window():
 
 def test_release_free_memory_gives_freed_heap_back():
     import sys
-    from sparse_enhance.monitor import release_free_memory
+    from sparse_enhance.pipeline.monitor import release_free_memory
     trimmed = release_free_memory()
     assert trimmed is (sys.platform.startswith('linux'))
     assert release_free_memory() is trimmed      # the library lookup is cached

@@ -1,4 +1,4 @@
-"""Tests of sparse_enhance.msgconv on rclpy and rosbags messages, and across the two."""
+"""Tests of sparse_enhance.ros.msgconv on rclpy and rosbags messages, and across the two."""
 
 from types import SimpleNamespace
 
@@ -7,8 +7,8 @@ import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.typesys import get_typestore, Stores
 
-from sparse_enhance import msgconv
 from sparse_enhance.errors import MessageError
+from sparse_enhance.ros import msgconv
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 FACTORIES = {'rclpy': msgconv.RclpyFactory(), 'rosbags': msgconv.RosbagsFactory(TYPESTORE)}

@@ -9,7 +9,7 @@ import rclpy
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, Imu, PointCloud2
 from sparse_enhance.errors import ConfigError, WeightsError
-from sparse_enhance.node import EnhanceNode
+from sparse_enhance.ros.node import EnhanceNode
 
 
 @pytest.fixture

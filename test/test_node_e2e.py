@@ -15,10 +15,10 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
-from sparse_enhance import msgconv
-from sparse_enhance import player as pl
-from sparse_enhance.bag import convert_drive
-from sparse_enhance.transport import apply_transport_profile
+from sparse_enhance.ros import msgconv
+from sparse_enhance.ros import player as pl
+from sparse_enhance.ros.bagio import convert_drive
+from sparse_enhance.ros.transport import apply_transport_profile
 
 pytestmark = [pytest.mark.slow, pytest.mark.shared, pytest.mark.timeout(300)]
 
@@ -55,7 +55,7 @@ class Graph:
     """The node under test and a player/recorder, each in its own context and executor."""
 
     def __init__(self, calib_dir, overrides=(), topics=(OUTPUT, OUTPUT_INFO)):
-        from sparse_enhance.node import EnhanceNode
+        from sparse_enhance.ros.node import EnhanceNode
         apply_transport_profile()
         self.contexts, self.executors, self.threads = [], [], []
         params = [Parameter('task', value='sr'), Parameter('calibration', value=str(calib_dir)),
@@ -280,6 +280,6 @@ def test_replay_cli_drives_the_node_records_and_reports(sr_bag, graph_factory, t
     assert entry['ratio'] == 1.0 and entry['matched'] == 6 and 'psnr' in entry
     assert report['recorded'] == {OUTPUT: 6, OUTPUT_INFO: 6}
     assert 'PSNR' in capsys.readouterr().out
-    from sparse_enhance.bag import summarize_bag
+    from sparse_enhance.ros.bagio import summarize_bag
     assert {t: s.count for t, s in summarize_bag(out).topics.items()} == {OUTPUT: 6,
                                                                           OUTPUT_INFO: 6}

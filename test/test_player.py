@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from sparse_enhance import msgconv
-from sparse_enhance import player as pl
 from sparse_enhance.errors import ConfigError, DataError
+from sparse_enhance.ros import msgconv
+from sparse_enhance.ros import player as pl
 
 
 def _image_raw(stamp_ns, value=0, size=(4, 3)):
@@ -52,7 +52,7 @@ def test_rclpy_message_class():
 
 
 def test_recorder_bag_roundtrip_and_report(tmp_path):
-    from sparse_enhance.bag import iter_bag_messages
+    from sparse_enhance.ros.bagio import iter_bag_messages
 
     class FakeNode:
         def create_subscription(self, *args, **kwargs):

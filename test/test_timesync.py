@@ -2,7 +2,7 @@
 
 import pytest
 
-from sparse_enhance.timesync import ADDED, HELD, RESET, STALE, StampBuffer, TimeSync
+from sparse_enhance.pipeline.timesync import ADDED, HELD, RESET, STALE, StampBuffer, TimeSync
 
 
 class FakeClock:
@@ -169,7 +169,7 @@ def test_stragglers_of_the_old_epoch_are_dropped_after_a_reset():
 
 
 def test_interval_estimator_is_the_median_and_ignores_a_stall_and_a_jump_back():
-    from sparse_enhance.timesync import IntervalEstimator
+    from sparse_enhance.pipeline.timesync import IntervalEstimator
     est = IntervalEstimator(window=5)
     assert est.interval_s is None
     est.add(10.0)
@@ -192,6 +192,6 @@ def test_interval_estimator_is_the_median_and_ignores_a_stall_and_a_jump_back():
     (0.6, 0.0, 0.5),     # factor 0: the fixed floor
 ])
 def test_lookahead_wait_follows_the_interval_between_floor_and_cap(interval, factor, expected):
-    from sparse_enhance.timesync import lookahead_wait_s
+    from sparse_enhance.pipeline.timesync import lookahead_wait_s
     assert lookahead_wait_s(interval, 0.5, factor, 5.0) == pytest.approx(expected)
     assert lookahead_wait_s(interval, 0.5, factor, 0.1) == pytest.approx(0.5)  # cap < floor

@@ -5,8 +5,8 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from sparse_enhance.errors import ConfigError
-from sparse_enhance.transport import (apply_transport_profile, PROFILES_ENV, transport_env,
-                                      transport_profile_path)
+from sparse_enhance.ros.transport import (apply_transport_profile, PROFILES_ENV, transport_env,
+                                          transport_profile_path)
 
 _NS = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
 
@@ -53,7 +53,7 @@ def test_qos_from_xml_warns(caplog):
 def test_qos_from_string(name, reliable):
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
-    from sparse_enhance.rosutil import qos_from_string
+    from sparse_enhance.ros.rosutil import qos_from_string
     qos = qos_from_string(name, depth=3)
     assert qos.depth == 3
     assert qos.durability == DurabilityPolicy.VOLATILE
@@ -63,7 +63,7 @@ def test_qos_from_string(name, reliable):
 @pytest.mark.parametrize('name, depth, match', [('fast', 1, 'unknown QoS'), ('reliable', 0,
                                                                              'depth')])
 def test_qos_from_string_rejects(name, depth, match):
-    from sparse_enhance.rosutil import qos_from_string
+    from sparse_enhance.ros.rosutil import qos_from_string
     with pytest.raises(ConfigError, match=match):
         qos_from_string(name, depth)
 
@@ -71,5 +71,5 @@ def test_qos_from_string_rejects(name, depth, match):
 def test_latched_qos():
     from rclpy.qos import DurabilityPolicy
 
-    from sparse_enhance.rosutil import latched_qos
+    from sparse_enhance.ros.rosutil import latched_qos
     assert latched_qos().durability == DurabilityPolicy.TRANSIENT_LOCAL

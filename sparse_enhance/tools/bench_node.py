@@ -43,7 +43,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.pipeline.config import TASKS
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = 'Run the real node on a looped drive at 10 Hz over DDS: rate, latency, CPU, RSS, stages.'
@@ -245,8 +245,8 @@ class _Graph:
         from sensor_msgs.msg import Image
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from sparse_enhance import player as pl
-        from sparse_enhance.rosutil import NodeSpinner
+        from sparse_enhance.ros import player as pl
+        from sparse_enhance.ros.rosutil import NodeSpinner
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context)
         self.node = rclpy.create_node('sparse_enhance_bench_node', context=self.context)
@@ -262,7 +262,7 @@ class _Graph:
         self._spinner = NodeSpinner(self.node, self.context)
 
     def _on_output(self, raw: bytes) -> None:
-        from sparse_enhance.player import header_stamp_ns
+        from sparse_enhance.ros.player import header_stamp_ns
         now = time.monotonic_ns()
         with self._lock:
             self.received.append((header_stamp_ns(raw), now))
@@ -280,7 +280,7 @@ class _Graph:
 
 def _load_schedule(bag: Path, topics: list[str], image_topic: str) -> tuple[list, int]:
     """Read the played messages once: [(bag_ns, topic, raw, stamp_ns)], and the frame period."""
-    from sparse_enhance.player import header_stamp_ns, iter_raw
+    from sparse_enhance.ros.player import header_stamp_ns, iter_raw
     messages = [(bag_ns, topic, raw, header_stamp_ns(raw))
                 for topic, _, bag_ns, raw in iter_raw(bag, topics)]
     frames = [m[3] for m in messages if m[1] == image_topic]
@@ -297,7 +297,7 @@ def _play(graph: _Graph, messages: list, period_ns: int, rate_hz: float,
     Returns:
         (image stamp -> send time ns, start and end on time.monotonic()).
     """
-    from sparse_enhance.player import restamp
+    from sparse_enhance.ros.player import restamp
     first = messages[0][0]
     span = messages[-1][0] - first + period_ns
     speed = rate_hz * period_ns / _NS     # bag seconds per wall second
@@ -348,12 +348,12 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
             message).
         DataError: A drive that cannot be converted.
     """
-    from sparse_enhance.bag import convert_drive
+    from sparse_enhance.ros.bagio import convert_drive
     from sparse_enhance.data.kitti import KittiDrive
     from sparse_enhance.errors import ConfigError
     from sparse_enhance.tools.demo import node_command, stop_node
     from sparse_enhance.tools.process import enhanced_topic
-    from sparse_enhance.transport import apply_transport_profile, transport_env
+    from sparse_enhance.ros.transport import apply_transport_profile, transport_env
 
     if not seconds > 0 or not rate_hz > 0:
         raise ConfigError(f'--seconds and --rate must be > 0, got {seconds}, {rate_hz}')

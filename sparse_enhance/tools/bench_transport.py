@@ -36,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the configured measurements in child processes and print one line per result."""
-    from sparse_enhance.transport import transport_env
+    from sparse_enhance.ros.transport import transport_env
     results = []
     for enabled in {'on': [True], 'off': [False], 'both': [False, True]}[args.profile]:
         # Child processes start from a copy of this environment, with or without the profile.
@@ -63,7 +63,7 @@ def measure(*, enabled: bool, frames: int, width: int, height: int, rate: float,
         width: Image width in pixels.
         height: Image height in pixels.
         rate: Send rate in Hz.
-        qos: QoS name of the echo subscriber (sparse_enhance.rosutil.QOS_CHOICES).
+        qos: QoS name of the echo subscriber (sparse_enhance.ros.rosutil.QOS_CHOICES).
         env: Environment of both processes.
         timeout_s: Wall-clock limit of the pair.
 
@@ -107,7 +107,7 @@ def _role_echo(qos: str) -> int:
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
 
-    from sparse_enhance.rosutil import qos_from_string
+    from sparse_enhance.ros.rosutil import qos_from_string
     rclpy.init(args=[])
     node = rclpy.create_node('bench_transport_echo')
     pub = node.create_publisher(String, _PONG, qos_from_string('reliable', 50))
@@ -141,7 +141,7 @@ def _role_ping(frames: int, width: int, height: int, rate: float, qos: str) -> i
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
 
-    from sparse_enhance.rosutil import qos_from_string
+    from sparse_enhance.ros.rosutil import qos_from_string
     echo = subprocess.Popen([sys.executable, '-m', 'sparse_enhance.tools.bench_transport',
                              '--role', 'echo', '--qos', qos])
     rclpy.init(args=[])

@@ -1,6 +1,6 @@
 """``sparse-enhance convert DRIVE OUT_BAG``: a KITTI raw drive (real or synthetic) -> rosbag2.
 
-Topics, frames, QoS and stamps are documented in :mod:`sparse_enhance.bag`. Example::
+Topics, frames, QoS and stamps are documented in :mod:`sparse_enhance.ros.bagio`. Example::
 
     sparse-enhance convert DATE/2011_09_26_drive_0052_sync /tmp/drive_0052 --degrade sr,deblur
 """
@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Convert the drive and print a summary of the bag; returns 0."""
-    from sparse_enhance.bag import convert_drive
+    from sparse_enhance.ros.bagio import convert_drive
 
     tasks = [task for group in args.degrade for task in group]
     summary = convert_drive(args.drive, args.out_bag, storage=args.storage, degrade=tasks,

@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.pipeline.config import TASKS
 
 HELP = 'Run the whole pipeline end to end: synth/KITTI drive -> bag -> node -> report + PNGs.'
 
@@ -93,7 +93,7 @@ def node_command(task: str, python: str, velocity_model: 'str | None' = None) ->
     """
     from sparse_enhance.tools.process import enhanced_topic
     params = Path(__file__).resolve().parents[2] / 'config' / f'{task}.yaml'
-    args = [python, '-m', 'sparse_enhance.node', '--ros-args']
+    args = [python, '-m', 'sparse_enhance.ros.node', '--ros-args']
     if params.is_file():
         args += ['--params-file', str(params)]
     args += ['-p', f'task:={task}']
@@ -160,8 +160,8 @@ def _side_by_side(bag: Path, recorded: Path, task: str, out_png: Path) -> 'int |
     import cv2
     import numpy as np
 
-    from sparse_enhance import msgconv
-    from sparse_enhance.bag import iter_bag_messages
+    from sparse_enhance.ros import msgconv
+    from sparse_enhance.ros.bagio import iter_bag_messages
     from sparse_enhance.data import degrade
     from sparse_enhance.tools.process import enhanced_topic
 
@@ -207,7 +207,7 @@ def _run_task(task: str, bag: Path, out_dir: Path, args: argparse.Namespace,
     from sparse_enhance.errors import SparseEnhanceError
     from sparse_enhance.tools import replay
     from sparse_enhance.tools.process import enhanced_topic
-    from sparse_enhance.transport import transport_env
+    from sparse_enhance.ros.transport import transport_env
 
     out_topic = enhanced_topic(f'{_NS}/image_{task}_input', task)
     recorded = out_dir / f'{task}_enhanced'
@@ -253,7 +253,7 @@ def _played_topics(task: str) -> list:
 
 def run(args: argparse.Namespace) -> int:
     """Synthesize or take a drive, convert it, run the node on it per task, report."""
-    from sparse_enhance.bag import convert_drive
+    from sparse_enhance.ros.bagio import convert_drive
     from sparse_enhance.errors import ConfigError
 
     if args.frames < 3:

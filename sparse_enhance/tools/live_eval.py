@@ -43,8 +43,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from sparse_enhance.config import TASKS
 from sparse_enhance.metrics import psnr
+from sparse_enhance.pipeline.config import TASKS
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = ('Score the real node live over DDS on a KITTI drive with an independent publisher '
@@ -517,7 +517,7 @@ def node_command(task: str, drive: LiveDrive, params: Sequence[str]) -> list[str
         params: ``K:=V`` overrides, after the params file (so they win).
     """
     config = Path(__file__).resolve().parents[2] / 'config' / f'{task}.yaml'
-    args = [sys.executable, '-m', 'sparse_enhance.node', '--ros-args',
+    args = [sys.executable, '-m', 'sparse_enhance.ros.node', '--ros-args',
             '--params-file', str(config), '-p', f'task:={task}',
             '-p', f'calibration:={drive.calib_dir}', '-p', 'diagnostics_period:=0.1']
     if drive.synthetic:
@@ -539,7 +539,7 @@ class _Graph:
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
-        from sparse_enhance.rosutil import NodeSpinner
+        from sparse_enhance.ros.rosutil import NodeSpinner
         names = topics(task)
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context)
@@ -648,7 +648,7 @@ def run_pass(frames: Sequence[Frame], drive: LiveDrive, task: str, *, velocity: 
     from sparse_enhance.tools.demo import stop_node
 
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.transport import apply_transport_profile, transport_env
+    from sparse_enhance.ros.transport import apply_transport_profile, transport_env
     if not rate_hz > 0 or not imu_rate > 0:
         raise ConfigError(f'--rate and --imu-rate must be > 0, got {rate_hz}, {imu_rate}')
     messages = schedule(frames, drive, task, imu_rate=imu_rate, velocity=velocity)

@@ -1,9 +1,10 @@
 """``sparse-enhance process BAG OUT_BAG --task T``: the node's enhancement offline, bag to bag.
 
-Reads every message in record order, feeds the same :class:`~sparse_enhance.enhancer.Enhancer`
-the node uses (no DDS, as fast as the CPU/GPU allows), and writes a new bag holding all input
-messages plus ``<ns>/image_<task>_enhanced`` (``<input>_enhanced`` for an input topic of
-another name) and its ``/camera_info``. BAG is a rosbag2 folder or a bare ``.mcap`` file (as
+Reads every message in record order, feeds the same
+:class:`~sparse_enhance.pipeline.enhancer.Enhancer` the node uses (no DDS, as fast as the
+CPU/GPU allows), and writes a new bag holding all input messages
+plus ``<ns>/image_<task>_enhanced`` (``<input>_enhanced`` for an input topic of another
+name) and its ``/camera_info``. BAG is a rosbag2 folder or a bare ``.mcap`` file (as
 kitti2mcap writes). The calibration comes from ``--calibration`` or, by default, from the bag
 itself (``/tf_static`` and the input's ``camera_info``). ``--degrade TASK`` takes a clean
 camera (the bag's ``image_raw``), degrades each frame on the fly as ``convert --degrade`` does
@@ -15,7 +16,7 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.pipeline.config import TASKS
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
@@ -81,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Process the bag and print a report."""
-    from sparse_enhance.enhancer import EnhancerConfig
+    from sparse_enhance.pipeline.enhancer import EnhancerConfig
     from sparse_enhance.errors import ConfigError
     task = args.task or args.degrade
     if task is None:
@@ -208,10 +209,10 @@ def _topics(info: dict, task: str, given: dict, degrade: bool = False) -> dict:
 def _camera_from_bag(bag, topics: dict):
     from rosbags.typesys import get_typestore, Stores
 
-    from sparse_enhance import msgconv
-    from sparse_enhance.enhancer import CameraModel
+    from sparse_enhance.ros import msgconv
+    from sparse_enhance.pipeline.enhancer import CameraModel
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.player import bag_topics, iter_raw
+    from sparse_enhance.ros.player import bag_topics, iter_raw
     store = get_typestore(Stores.ROS2_JAZZY)
     info = bag_topics(bag)
     info_topic = topics['input'] + '/camera_info'
@@ -296,13 +297,13 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from rosbags.typesys import get_typestore, Stores
     from tqdm import tqdm
 
-    from sparse_enhance import msgconv
-    from sparse_enhance.bag import offered_qos, staged_bag
+    from sparse_enhance.ros import msgconv
+    from sparse_enhance.ros.bagio import offered_qos, staged_bag
     from sparse_enhance.data import degrade as degrade_mod
-    from sparse_enhance.enhancer import Enhancer, load_camera_model
+    from sparse_enhance.pipeline.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
     from sparse_enhance.metrics import psnr_ssim
-    from sparse_enhance.player import bag_topics
+    from sparse_enhance.ros.player import bag_topics
 
     bag, out_bag = Path(bag), Path(out_bag)
     if (out_bag.exists() or out_bag.is_symlink()) and not force:

@@ -42,9 +42,9 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from sparse_enhance import player as pl
+    from sparse_enhance.ros import player as pl
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.transport import apply_transport_profile
+    from sparse_enhance.ros.transport import apply_transport_profile
 
     if args.out and not (args.record or args.wait_for):
         raise ConfigError('--out needs --record TOPIC... (or --wait-for)')

@@ -21,10 +21,10 @@ from typing import Any, Callable, Collection, Iterable, Sequence
 
 import numpy as np
 
-from sparse_enhance import msgconv
-from sparse_enhance.config import TASKS
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.metrics import psnr_ssim
+from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.ros import msgconv
 
 _LOG = logging.getLogger(__name__)
 _NS = 1_000_000_000
@@ -438,7 +438,7 @@ class Recorder:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import get_typestore, Stores
 
-        from sparse_enhance.bag import staged_bag
+        from sparse_enhance.ros.bagio import staged_bag
         out = Path(out)
         if out.exists():
             raise DataError(out, 'already exists')

@@ -1,10 +1,10 @@
 """Config-field metadata and the one validator of the config dataclasses.
 
-:class:`~sparse_enhance.enhancer.EnhancerConfig`, the node's ``NodeConfig`` and
+:class:`~sparse_enhance.pipeline.enhancer.EnhancerConfig`, the node's ``NodeConfig`` and
 :class:`~sparse_enhance.core.frontend.FrontEndConfig` describe each field in its metadata
 (:func:`field_meta`: description, choices, an int range with a step or a float range, whether
 it may change while running, per-task defaults); :func:`check_field` validates a value
-against it, so a limit is written once and the ROS parameter descriptors (node.py) show the
+against it, so a limit is written once and the ROS parameter descriptors (ros/node.py) show the
 same one. The limits that other code sizes itself by (the sweep buffers by
 :data:`MAX_SWEEPS`) live here too. No ROS or torch imports.
 """

@@ -20,7 +20,7 @@ import statistics
 import time
 from typing import Callable, Generic, Iterator, TypeVar
 
-from sparse_enhance.monitor import Throttle
+from sparse_enhance.pipeline.monitor import Throttle
 
 T = TypeVar('T')
 

@@ -1,4 +1,4 @@
-"""``enhance_node``: the ROS 2 adapter around :class:`sparse_enhance.enhancer.Enhancer`.
+"""``enhance_node``: the ROS 2 adapter around :class:`sparse_enhance.pipeline.enhancer.Enhancer`.
 
 Subscribes (relative names, remap them): ``image`` (sensor_msgs/Image), ``points``
 (PointCloud2), ``imu`` (Imu), and optional ``camera_info``, ``velocity`` (TwistStamped) and
@@ -13,7 +13,7 @@ the ego-motion's velocity comes from LiDAR odometry (``velocity_source``). All w
 Callbacks only store messages; a worker thread converts them, runs the enhancer and publishes.
 Frames wait in a bounded queue (``queue_size``); when it is full the oldest pending frame is
 dropped and counted (latest-frame policy). Messages lost in transit are counted from the gaps
-in each stream's header stamps (:mod:`sparse_enhance.monitor`), warned once per stream and
+in each stream's header stamps (:mod:`sparse_enhance.pipeline.monitor`), warned once per stream and
 reported in ``/diagnostics`` (``missing_<stream>``), as are the running medians of the
 stages' times (``stage_<name>_ms``; docs/node.md).
 """
@@ -39,14 +39,16 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
-from sparse_enhance import msgconv
-from sparse_enhance.config import check_field, check_fields, field_meta
-from sparse_enhance.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer, EnhancerConfig,
-                                     flow_to_rgb, load_camera_model, shipped_weights)
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
-from sparse_enhance.monitor import release_free_memory, RunningMedians, StreamGaps, Throttle
-from sparse_enhance.rosutil import QOS_CHOICES, qos_from_string
-from sparse_enhance.transport import apply_transport_profile
+from sparse_enhance.pipeline.config import check_field, check_fields, field_meta
+from sparse_enhance.pipeline.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer,
+                                              EnhancerConfig, flow_to_rgb, load_camera_model,
+                                              shipped_weights)
+from sparse_enhance.pipeline.monitor import (release_free_memory, RunningMedians, StreamGaps,
+                                             Throttle)
+from sparse_enhance.ros import msgconv
+from sparse_enhance.ros.rosutil import QOS_CHOICES, qos_from_string
+from sparse_enhance.ros.transport import apply_transport_profile
 
 NODE_NAME = 'enhance_node'
 

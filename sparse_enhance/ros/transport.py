@@ -31,7 +31,7 @@ def transport_profile_path() -> Path:
     Raises:
         ConfigError: If neither the source tree nor an installed share folder has it.
     """
-    candidates = [Path(__file__).resolve().parents[1] / 'config' / PROFILE_FILE_NAME]
+    candidates = [Path(__file__).resolve().parents[2] / 'config' / PROFILE_FILE_NAME]
     try:
         from ament_index_python.packages import get_package_share_directory
         candidates.append(

@@ -41,12 +41,12 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from sparse_enhance import msgconv
 from sparse_enhance.core.geometry import euler_to_matrix
 from sparse_enhance.data import degrade as degrade_mod
 from sparse_enhance.data import kitti
 from sparse_enhance.data.kitti import oxts_body_velocity  # noqa: F401 - re-exported
 from sparse_enhance.errors import DataError, SparseEnhanceError
+from sparse_enhance.ros import msgconv
 
 TOPIC_IMAGE = '/kitti/camera_color_left/image_raw'
 TOPIC_CAMERA_INFO = '/kitti/camera_color_left/camera_info'
@@ -467,7 +467,7 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
 def iter_bag_messages(path: 'Path | str', topics: 'Iterable[str] | None' = None) -> Iterable:
     """Yield ``(topic, msgtype, stamp_ns, message)`` from a bag in record-time order.
 
-    Messages are rosbags objects (read them with :mod:`sparse_enhance.msgconv`).
+    Messages are rosbags objects (read them with :mod:`sparse_enhance.ros.msgconv`).
 
     Args:
         path: The bag folder.
