@@ -47,3 +47,22 @@ def test_colcon_installs_scripts_where_ros2_run_finds_them(colcon_install):
                               env=env, cwd=site, capture_output=True, text=True, timeout=120)
     assert help_out.returncode == 0, help_out.stderr
     assert 'usage: sparse-enhance' in help_out.stdout
+
+
+def test_colcon_installs_every_subpackage(colcon_install):
+    site = next((colcon_install / 'lib').glob('python3*/site-packages'))
+    source = {p.relative_to(REPO_ROOT).as_posix()
+              for p in (REPO_ROOT / 'sparse_enhance').rglob('*.py')}
+    installed = {p.relative_to(site).as_posix() for p in (site / 'sparse_enhance').rglob('*.py')}
+    assert source - installed == set()
+    # The enhance_node entry point (of the installed distribution, first on the path) resolves
+    # to the installed ros/ subpackage.
+    env = dict(os.environ, PYTHONPATH=str(site))
+    code = ('import importlib.metadata as m, sparse_enhance.ros.node as n; '
+            'ep = list(m.entry_points(group="console_scripts", name="enhance_node")); '
+            'print(ep[0].value, n.__file__)')
+    out = subprocess.run([sys.executable, '-c', code], env=env, cwd=site,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    value, path = out.stdout.split()
+    assert value == 'sparse_enhance.ros.node:main' and path.startswith(str(site))
