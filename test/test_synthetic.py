@@ -10,6 +10,11 @@ import pytest
 
 from sparse_enhance.core.geometry import euler_to_matrix
 from sparse_enhance.data import kitti, synthetic
+from sparse_enhance.data.synthetic.raycast import _camera_rects, _cast_grid, _ground, _lidar_rects
+from sparse_enhance.data.synthetic.render import _cull, _Renderer
+from sparse_enhance.data.synthetic.scene import _Scene
+from sparse_enhance.data.synthetic.trajectory import _tilt, _Trajectory
+from sparse_enhance.data.synthetic.writer import _streams
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.tools import cli
 
@@ -181,7 +186,7 @@ def test_oxts_fields_are_consistent(drive: Path) -> None:
     heading = np.angle(np.exp(1j * (np.arctan2(f['vn'], f['ve']) - f['yaw'])))
     np.testing.assert_allclose(heading, 0.0, atol=1e-9)
     assert np.all((f['vf'] >= 5.0) & (f['vf'] <= 15.0))
-    tilt = synthetic._tilt(f['roll'], f['pitch'])
+    tilt = _tilt(f['roll'], f['pitch'])
     body_acc = np.stack([f['ax'], f['ay'], f['az']], axis=1)
     body_rate = np.stack([f['wx'], f['wy'], f['wz']], axis=1)
     np.testing.assert_allclose(np.einsum('nij,nj->ni', tilt, body_acc),
@@ -228,7 +233,7 @@ def test_integrating_100hz_imu_reproduces_gt_motion(drive: Path) -> None:
 
 def test_trajectory_is_smooth_with_turns() -> None:
     cfg = synthetic.SynthConfig()
-    traj = synthetic._Trajectory(np.random.default_rng(0), 9.9, cfg)
+    traj = _Trajectory(np.random.default_rng(0), 9.9, cfg)
     drive = slice(int(traj.index(0.0)), int(traj.index(9.9)) + 1)
     assert traj.speed[drive].min() >= 5.0 and traj.speed[drive].max() <= 15.0
     assert np.abs(traj.yaw_rate[drive]).max() > 0.05
@@ -286,8 +291,8 @@ def test_same_seed_gives_identical_bytes_with_any_workers(tmp_path: Path) -> Non
 def test_other_seed_gives_other_drive(drive: Path) -> None:
     cfg = synthetic.SynthConfig()
     duration = (FRAMES - 1) / cfg.frame_rate_hz
-    same = synthetic._Trajectory(synthetic._streams(3)[0], duration, cfg)
-    other = synthetic._Trajectory(synthetic._streams(4)[0], duration, cfg)
+    same = _Trajectory(_streams(3)[0], duration, cfg)
+    other = _Trajectory(_streams(4)[0], duration, cfg)
     poses = synthetic.load_ground_truth(drive).poses_cam2
     T_imu_cam2 = np.linalg.inv(kitti.kitti_2011_09_26_calibration().T_cam2_imu)
     for traj, close in ((same, True), (other, False)):
@@ -336,18 +341,18 @@ def test_load_ground_truth_names_the_bad_file(tmp_path: Path) -> None:
 
 def test_culled_ray_casting_matches_brute_force() -> None:
     cfg = synthetic.SynthConfig(lidar_columns=720)
-    streams = synthetic._streams(2)
-    traj = synthetic._Trajectory(streams[0], 1.0, cfg)
-    scene = synthetic._Scene(streams[1], traj, 2, 1.0)  # geometry only
+    streams = _streams(2)
+    traj = _Trajectory(streams[0], 1.0, cfg)
+    scene = _Scene(streams[1], traj, 2, 1.0)  # geometry only
     calib = kitti.kitti_2011_09_26_calibration()
-    renderer = synthetic._Renderer(scene, calib, cfg)
+    renderer = _Renderer(scene, calib, cfg)
     T_enu_imu = traj.T_enu_imu(int(traj.index(0.5)))
     prims = scene.prims_at(0.5)
     # The LiDAR sees all around (the azimuth seam is behind the car) ...
     T = T_enu_imu @ renderer.T_imu_velo
-    near = prims.take(synthetic._cull(prims, T[:3, 3], cfg.lidar_range_m))
+    near = prims.take(_cull(prims, T[:3, 3], cfg.lidar_range_m))
     corners = (near.corners() - T[:3, 3]) @ T[:3, :3]
-    rects = synthetic._lidar_rects(corners, renderer.elevations, cfg.lidar_columns)
+    rects = _lidar_rects(corners, renderer.elevations, cfg.lidar_columns)
     dirs = renderer.lidar_dirs @ T[:3, :3].T
     # ... and a quarter-resolution camera sees ahead.
     K = calib.K.copy()
@@ -355,9 +360,9 @@ def test_culled_ray_casting_matches_brute_force() -> None:
     T_cam = T_enu_imu @ renderer.T_imu_cam2
     u, v = np.meshgrid(np.arange(310.0), np.arange(93.0))
     cam_dirs = np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(K).T @ T_cam[:3, :3].T
-    near_cam = prims.take(synthetic._cull(prims, T_cam[:3, 3], cfg.camera_far_m))
+    near_cam = prims.take(_cull(prims, T_cam[:3, 3], cfg.camera_far_m))
     corners_cam = (near_cam.corners() - T_cam[:3, 3]) @ T_cam[:3, :3]
-    cam_rects = synthetic._camera_rects(near_cam, corners_cam, K, 310, 93)
+    cam_rects = _camera_rects(near_cam, corners_cam, K, 310, 93)
     for origin, d, sub, culled in ((T[:3, 3], dirs, near, rects),
                                    (T_cam[:3, 3], cam_dirs, near_cam, cam_rects)):
         planes = tuple(np.ascontiguousarray(d[..., k], dtype=np.float32) for k in range(3))
@@ -365,8 +370,8 @@ def test_culled_ray_casting_matches_brute_force() -> None:
         brute = np.array([(p, 0, shape[0], 0, shape[1]) for p in range(len(sub))])
         results = []
         for rect_set in (culled, brute):
-            hits = synthetic._ground(origin[2], planes[2], 4000.0)
-            synthetic._cast_grid(planes, sub, sub.centre - origin, rect_set, hits)
+            hits = _ground(origin[2], planes[2], 4000.0)
+            _cast_grid(planes, sub, sub.centre - origin, rect_set, hits)
             results.append(hits)
         area = [np.sum((r[:, 2] - r[:, 1]) * (r[:, 4] - r[:, 3])) for r in (culled, brute)]
         assert area[0] < 0.2 * area[1]  # the culling does cull
