@@ -231,17 +231,9 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
         DataError: The drive cannot be read or gives no usable frame.
         WeightsError: A weights file exists but is corrupt or does not fit.
     """
-    import torch
-
-    from sparse_enhance.core.warp import backward_warp
-    from sparse_enhance.data import degrade as deg
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.data.training import build_samples, dis_flow, fill_settings, SampleSpec
+    from sparse_enhance.data.training import fill_settings
     from sparse_enhance.errors import ConfigError, DataError
-    from sparse_enhance.nets import (build_net, DEFAULT_BLOCK_SIZE, DEFAULT_NUM_SWEEPS,
-                                     load_weights, weights_path)
-    from sparse_enhance.nets.blocks import BicubicPhases
-    from sparse_enhance.nets.inputs import input_tensors, quantize_confidence
 
     if task not in TASKS:
         raise ConfigError(f'--task must be one of {list(TASKS)}, got {task!r}')
@@ -253,9 +245,38 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
         raise DataError(drive_dir, 'no such drive folder')
     drive = KittiDrive(drive_dir)
     warnings: list[str] = []
+    nets = _load_nets(task, weights_dir, warnings)
+    plan = _plan_rows(task, nets, methods, sensitivity)
+    wanted = _eval_frames(frames, nets, drive)
+    # The depth-flow fill Ours-M was trained with (none for older weights); it changes only
+    # the warp inputs, which single-frame, VEFusion and DIS-flow do not read from the samples.
+    fill = fill_settings({'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})})
+    scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)
+    specs = {used: dict(num_sweeps=used[0], block_size=used[1], seed=seed, blur=blur,
+                        degradation=degradation, **fill) for used in plan.settings()}
+    _run_settings(drive, task, wanted, specs, scorer, progress)
+    common, skipped = _common_frames(drive, wanted, plan.rows, scorer.per_frame)
+    if skipped:
+        warnings.append(f'frames {skipped} skipped (no ego-motion for every setting)')
+    fig, fig_frame = scorer.fig, scorer.fig_frame
+    if fig_frame not in common:
+        fig, fig_frame = {}, -1
+    return EvalResult(str(drive.drive_dir), task, common, skipped, border, plan.rows, warnings,
+                      fig, fig_frame, blur)
 
-    # Networks: one per weights variant (missing file: the zero-initialised net, its baseline).
-    nets: dict[str, tuple[Any, dict[str, Any], str, bool]] = {}
+
+#: A loaded network: (module, weights metadata, weights path, trained).
+_Net = tuple[Any, dict[str, Any], str, bool]
+#: A front-end setting: (num_sweeps, block_size).
+_Setting = tuple[int, int]
+
+
+def _load_nets(task: str, weights_dir: 'Path | str | None',
+               warnings: list[str]) -> dict[str, _Net]:
+    """Load one network per weights variant (missing file: the zero-initialised net)."""
+    from sparse_enhance.nets import build_net, load_weights, weights_path
+
+    nets: dict[str, _Net] = {}
     for variant in ('single', 'vefusion', 'dis', 'ours_m', 'ours_s'):
         path = weights_path(task, variant, weights_dir)
         if path.is_file():
@@ -269,21 +290,29 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
         else:
             warnings.append(f'{path}: no separate Ours-S weights; Ours-S is the Ours-M '
                             'weights with a 1-sweep front-end')
+    return nets
 
-    def setting(variant: str, default_sweeps: int) -> tuple[int, int]:
-        meta = nets[variant][1]
-        return (int(meta.get('num_sweeps') or default_sweeps),
-                int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
 
-    sweeps_m, block_m = setting('ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
-    # The depth-flow fill Ours-M was trained with (none for older weights); it changes only
-    # the warp inputs, which single-frame, VEFusion and DIS-flow do not read from the samples.
-    fill = fill_settings({'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})})
-    vef_setting = (setting('vefusion', DEFAULT_NUM_SWEEPS['vefusion'])[0], block_m)
-    main_setting = (sweeps_m, block_m)
+def _net_setting(nets: dict[str, _Net], task: str, variant: str,
+                 default_sweeps: int) -> _Setting:
+    """Return the front-end setting a variant's weights were trained with (or the defaults)."""
+    from sparse_enhance.nets import DEFAULT_BLOCK_SIZE
 
-    # Frames: default after the frames any loaded weights trained on from this drive (KITTI
-    # drive folder names are unique; config paths are relative to their YAML file).
+    meta = nets[variant][1]
+    return (int(meta.get('num_sweeps') or default_sweeps),
+            int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
+
+
+def _eval_frames(frames: Optional[tuple[int, int]], nets: dict[str, _Net],
+                 drive: Any) -> list[int]:
+    """Return the frames t to evaluate (default: after any loaded weights' training frames).
+
+    Raises:
+        ConfigError: No frame t with both temporal frames is left.
+    """
+    from sparse_enhance.errors import ConfigError
+
+    # KITTI drive folder names are unique; config paths are relative to their YAML file.
     if frames is None:
         start = 0
         for _, meta, _, _ in nets.values():
@@ -296,26 +325,51 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     if not wanted:
         raise ConfigError(f'--frames {frames[0]}:{frames[1]} leaves no frame t with both '
                           f'temporal frames in a drive of {drive.num_frames} frames')
+    return wanted
 
-    # Rows and the front-end setting each needs.
+
+@dataclass
+class _Plan:
+    """The rows of one evaluation and the network and front-end setting of each method.
+
+    Attributes:
+        rows: Input rows, main rows, then the Table 5 rows.
+        methods: Method key -> (weights variant, front-end setting), main rows first.
+        main_setting: Ours-M's setting (the input rows are scored on its samples).
+    """
+
+    rows: list[Row]
+    methods: dict[str, tuple[str, _Setting]]
+    main_setting: _Setting
+
+    def settings(self) -> list[_Setting]:
+        """Return every setting a method needs, Ours-M's first."""
+        used = {s for _, s in self.methods.values()} | {self.main_setting}
+        return sorted(used, key=lambda s: (s != self.main_setting, s))
+
+
+def _plan_rows(task: str, nets: dict[str, _Net], methods: Optional[Sequence[str]],
+               sensitivity: bool) -> _Plan:
+    """Plan the rows: which network and front-end setting each method runs."""
+    from sparse_enhance.nets import DEFAULT_NUM_SWEEPS
+
+    sweeps_m, block_m = _net_setting(nets, task, 'ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
+    main_setting = (sweeps_m, block_m)
+    used_by = {'ours_s': (1, block_m),
+               'ours_s_own': (_net_setting(nets, task, 'ours_s', 1) if 'ours_s' in nets
+                              else (0, 0)),
+               'vefusion': (_net_setting(nets, task, 'vefusion',
+                                         DEFAULT_NUM_SWEEPS['vefusion'])[0], block_m),
+               'ours_m': main_setting}
     rows: list[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
     if task == 'sr':
         rows.append(Row('input_pil', 'Bicubic (PIL)'))
-    plan: dict[str, tuple[str, tuple[int, int]]] = {}  # method -> (net variant, setting)
+    plan: dict[str, tuple[str, _Setting]] = {}
     for method, variant, label in _MAIN_ROWS:
         if variant not in nets or (methods is not None and method not in methods):
             continue
-        _, meta, path, trained = nets[variant]
-        if method == 'ours_s':
-            used = (1, block_m)
-        elif method == 'ours_s_own':
-            used = setting('ours_s', 1)
-        elif method == 'vefusion':
-            used = vef_setting
-        elif method == 'ours_m':
-            used = main_setting
-        else:
-            used = (0, 0)
+        _, _, path, trained = nets[variant]
+        used = used_by.get(method, (0, 0))
         plan[method] = (variant, used if used != (0, 0) else main_setting)
         rows.append(Row(method, label + ('' if trained else ' [untrained (no weights)]'),
                         path, trained, *used))
@@ -330,101 +384,148 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
             plan[f'ours_m_s{s}'] = ('ours_m', (s, block_m))
             rows.append(Row(f'ours_m_s{s}', f'Ours-M {s} sweeps, b={block_m}{tag}', path,
                             trained, s, block_m, sensitivity=True))
-    by_method = {r.method: r for r in rows}
-    settings = sorted({used for _, used in plan.values()} | {main_setting},
-                      key=lambda s: (s != main_setting, s))
+    return _Plan(rows, plan, main_setting)
 
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(settings) * len(wanted), desc=f'eval {task}', unit='frame',
-                   file=sys.stderr)
-    phases = BicubicPhases(4) if task == 'sr' else None
-    shuffle = torch.nn.PixelShuffle(4) if task == 'sr' else None
-    per_frame: dict[str, dict[int, tuple[float, float, float]]] = {r.method: {} for r in rows}
-    memo: dict[tuple[str, tuple[int, int], int], tuple[float, float, float]] = {}
-    fig_frame = wanted[len(wanted) // 2] if figure else -1
-    fig: dict[str, np.ndarray] = {}
-    box = None
 
-    def score(method: str, t: int, output: np.ndarray, target: np.ndarray,
-              seconds: float) -> tuple[float, float, float]:
-        if t == fig_frame and not by_method[method].sensitivity:
-            fig[by_method[method].label] = output[box[0]:box[1], box[2]:box[3]].copy()
-        out_c, tgt_c = _crop(output, border), _crop(target, border)
-        return metrics.psnr(out_c, tgt_c), metrics.ssim(out_c, tgt_c), seconds
+class _Scorer:
+    """Scores every method of a plan on the samples of each front-end setting, frame by frame.
 
-    warm: set = set()
+    Attributes:
+        per_frame: Method key -> frame t -> (PSNR dB, SSIM, pipeline seconds).
+        fig: Method label -> (h, w, 3) uint8 crop of frame ``fig_frame``, plus 'Ground truth'.
+        fig_frame: The frame of the figure crops (-1: none).
+    """
 
-    def run_net(variant: str, inputs: dict[str, Any]) -> tuple[np.ndarray, float]:
-        net = nets[variant][0]
+    def __init__(self, task: str, border: int, nets: dict[str, _Net], plan: _Plan,
+                 fig_frame: int) -> None:
+        import torch
+
+        from sparse_enhance.nets.blocks import BicubicPhases
+
+        self.task, self.border, self.nets, self.plan = task, border, nets, plan
+        self.by_method = {r.method: r for r in plan.rows}
+        self.phases = BicubicPhases(4) if task == 'sr' else None
+        self.shuffle = torch.nn.PixelShuffle(4) if task == 'sr' else None
+        self.per_frame: dict[str, dict[int, tuple[float, float, float]]] = {
+            r.method: {} for r in plan.rows}
+        self.memo: dict[tuple[str, _Setting, int], tuple[float, float, float]] = {}
+        self.fig_frame = fig_frame
+        self.fig: dict[str, np.ndarray] = {}
+        self.box: Optional[tuple[int, int, int, int]] = None
+        self.warm: set = set()
+
+    def process(self, used: _Setting, sample: dict[str, np.ndarray], front_s: float) -> None:
+        """Score every method of one front-end setting on one frame's sample."""
+        from sparse_enhance.nets.inputs import input_tensors
+
+        t = int(sample['frame'])
+        target = sample['target']
+        if self.box is None:
+            self.box = _figure_box(target.shape[:2], self.task)
+        box = self.box
+        if t == self.fig_frame and 'Ground truth' not in self.fig:
+            self.fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
+        inputs = input_tensors(sample, 'cpu')
+        if used == self.plan.main_setting:
+            self._score_inputs(t, sample, inputs)
+        for method in [m for m, (_, s) in self.plan.methods.items() if s == used]:
+            variant = self.plan.methods[method][0]
+            if method == 'dis':
+                self.per_frame[method][t] = self._run_dis(variant, t, sample)
+                continue
+            # Main rows come first in the plan, so a main row never reuses a Table 5
+            # row's result (which keeps no figure crop).
+            key = (variant, used, t)
+            if key in self.memo:
+                self.per_frame[method][t] = self.memo[key]
+                continue
+            output, net_s = self._run_net(variant, inputs)
+            extra = 0.0 if method == 'single' else front_s
+            self.memo[key] = self.per_frame[method][t] = self._score(
+                method, t, output, target, net_s + extra)
+
+    def _score_inputs(self, t: int, sample: dict[str, np.ndarray],
+                      inputs: dict[str, Any]) -> None:
+        """Score the input rows (for SR: the nets' bicubic and PIL's)."""
+        from sparse_enhance.data import degrade as deg
+
+        target = sample['target']
+        if self.task != 'sr':
+            self.per_frame['input'][t] = self._score('input', t, sample['current'], target,
+                                                     0.0)
+            return
+        start = time.perf_counter()
+        base = _to_u8(self.shuffle(self.phases(inputs['current'])))
+        base_s = time.perf_counter() - start
+        self.per_frame['input'][t] = self._score('input', t, base, target, base_s)
+        start = time.perf_counter()
+        pil = deg.upscale_bicubic(sample['current'])
+        self.per_frame['input_pil'][t] = self._score('input_pil', t, pil, target,
+                                                     time.perf_counter() - start)
+
+    def _run_dis(self, variant: str, t: int,
+                 sample: dict[str, np.ndarray]) -> tuple[float, float, float]:
+        """Run DIS-flow: DIS flows + backward warps replace the sample's depth warps."""
+        from sparse_enhance.core.warp import backward_warp
+        from sparse_enhance.data.training import dis_flow
+        from sparse_enhance.nets.inputs import input_tensors, quantize_confidence
+
+        start = time.perf_counter()
+        dis_inputs = dict(sample)
+        warped = np.zeros_like(sample['warped'])
+        mask = np.zeros_like(sample['mask'])
+        for k, image_k in enumerate(sample['unwarped']):
+            flow, valid = dis_flow(sample['current'], image_k)
+            warped[k], mask[k] = backward_warp(image_k, flow, valid)
+        flow_s = time.perf_counter() - start
+        dis_inputs.update(warped=warped, mask=mask, confidence=quantize_confidence(mask))
+        output, net_s = self._run_net(variant, input_tensors(dis_inputs, 'cpu'))
+        return self._score('dis', t, output, sample['target'], flow_s + net_s)
+
+    def _run_net(self, variant: str, inputs: dict[str, Any]) -> tuple[np.ndarray, float]:
+        """Run one network: (output (H, W, 3) uint8, forward seconds of a warm call)."""
+        import torch
+
+        net = self.nets[variant][0]
         with torch.inference_mode():
-            if variant not in warm:  # The first call allocates and picks kernels: untimed.
+            if variant not in self.warm:  # The first call allocates and picks kernels: untimed.
                 net(**inputs)
-                warm.add(variant)
+                self.warm.add(variant)
             start = time.perf_counter()
             out = net(**inputs)
             seconds = time.perf_counter() - start
         return _to_u8(out), seconds
 
-    def process(used: tuple[int, int], sample: dict[str, np.ndarray], front_s: float) -> None:
-        """Score every method of one front-end setting on one frame's sample."""
-        nonlocal box
-        t = int(sample['frame'])
-        methods = [m for m, (_, s) in plan.items() if s == used]
-        target = sample['target']
-        if box is None:
-            box = _figure_box(target.shape[:2], task)
-        if t == fig_frame and 'Ground truth' not in fig:
-            fig['Ground truth'] = target[box[0]:box[1], box[2]:box[3]].copy()
-        inputs = input_tensors(sample, 'cpu')
-        if used == main_setting:
-            start = time.perf_counter()
-            if task == 'sr':
-                base = _to_u8(shuffle(phases(inputs['current'])))
-                base_s = time.perf_counter() - start
-                per_frame['input'][t] = score('input', t, base, target, base_s)
-                start = time.perf_counter()
-                pil = deg.upscale_bicubic(sample['current'])
-                per_frame['input_pil'][t] = score(
-                    'input_pil', t, pil, target, time.perf_counter() - start)
-            else:
-                per_frame['input'][t] = score('input', t, sample['current'], target,
-                                              0.0)
-        for method in methods:
-            variant = plan[method][0]
-            key = (variant, used, t)
-            if method == 'dis':
-                start = time.perf_counter()
-                dis_inputs = dict(sample)
-                warped = np.zeros_like(sample['warped'])
-                mask = np.zeros_like(sample['mask'])
-                for k, image_k in enumerate(sample['unwarped']):
-                    flow, valid = dis_flow(sample['current'], image_k)
-                    warped[k], mask[k] = backward_warp(image_k, flow, valid)
-                flow_s = time.perf_counter() - start
-                dis_inputs.update(warped=warped, mask=mask,
-                                  confidence=quantize_confidence(mask))
-                output, net_s = run_net(variant, input_tensors(dis_inputs, 'cpu'))
-                per_frame[method][t] = score(method, t, output, target, flow_s + net_s)
-                continue
-            # Main rows come first in plan, so a main row never reuses a Table 5
-            # row's result (which keeps no figure crop).
-            if key in memo:
-                per_frame[method][t] = memo[key]
-                continue
-            output, net_s = run_net(variant, inputs)
-            extra = 0.0 if method == 'single' else front_s
-            memo[key] = per_frame[method][t] = score(method, t, output, target,
-                                                     net_s + extra)
+    def _score(self, method: str, t: int, output: np.ndarray, target: np.ndarray,
+               seconds: float) -> tuple[float, float, float]:
+        """Return (PSNR, SSIM, seconds) of one output; keep its figure crop on the figure frame."""
+        row = self.by_method[method]
+        if t == self.fig_frame and not row.sensitivity:
+            box = self.box
+            self.fig[row.label] = output[box[0]:box[1], box[2]:box[3]].copy()
+        out_c, tgt_c = _crop(output, self.border), _crop(target, self.border)
+        return metrics.psnr(out_c, tgt_c), metrics.ssim(out_c, tgt_c), seconds
 
-    # The settings' front-ends advance round-robin, frame by frame, so that every method's
-    # time is measured under the same load of this (shared) machine.
+
+def _run_settings(drive: Any, task: str, wanted: list[int], specs: dict[_Setting, dict],
+                  scorer: _Scorer, progress: bool) -> None:
+    """Build each setting's samples and score them.
+
+    The settings' front-ends advance round-robin, frame by frame, so that every method's time
+    is measured under the same load of this (shared) machine.
+    """
+    import torch
+
+    from sparse_enhance.data.training import build_samples, SampleSpec
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(specs) * len(wanted), desc=f'eval {task}', unit='frame',
+                   file=sys.stderr)
     streams = []
-    for used in settings:
-        spec = SampleSpec(task, flow='depth', num_sweeps=used[0], block_size=used[1],
-                          seed=seed, evaluation=True, blur=blur, degradation=degradation,
-                          **fill)
+    for used, options in specs.items():
+        spec = SampleSpec(task, flow='depth', evaluation=True, **options)
         timings: list[float] = []
         streams.append((used, build_samples(drive, spec, wanted, timings=timings), timings))
     with torch.inference_mode():
@@ -435,28 +536,32 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
                 if sample is None:
                     streams.remove(stream)
                     continue
-                process(used, sample, timings[-1])
+                scorer.process(used, sample, timings[-1])
                 if bar is not None:
                     bar.update(1)
     if bar is not None:
         bar.close()
 
-    # Same frames for every row: those every setting could process.
+
+def _common_frames(drive: Any, wanted: list[int], rows: list[Row],
+                   per_frame: dict[str, dict[int, tuple[float, float, float]]]
+                   ) -> tuple[list[int], list[int]]:
+    """Fill the rows with the frames every setting could process: (common, skipped).
+
+    Raises:
+        DataError: No frame could be evaluated.
+    """
+    from sparse_enhance.errors import DataError
+
     common = sorted(set.intersection(*(set(v) for v in per_frame.values())))
     if not common:
         raise DataError(drive.drive_dir, f'no frame of {wanted[0]}..{wanted[-1]} could be '
                         'evaluated (no ego-motion or LiDAR data)')
-    skipped = [t for t in wanted if t not in common]
-    if skipped:
-        warnings.append(f'frames {skipped} skipped (no ego-motion for every setting)')
     for r in rows:
         r.psnr = [per_frame[r.method][t][0] for t in common]
         r.ssim = [per_frame[r.method][t][1] for t in common]
         r.time_s = [per_frame[r.method][t][2] for t in common]
-    if fig_frame not in common:
-        fig, fig_frame = {}, -1
-    return EvalResult(str(drive.drive_dir), task, common, skipped, border, rows, warnings,
-                      fig, fig_frame, blur)
+    return common, [t for t in wanted if t not in common]
 
 
 @dataclass
