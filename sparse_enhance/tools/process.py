@@ -290,18 +290,16 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from pathlib import Path
     import time
 
-    import numpy as np
     from rosbags.highlevel import AnyReader
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import get_typestore, Stores
     from tqdm import tqdm
 
     from sparse_enhance import msgconv
-    from sparse_enhance.bag import offered_qos, staged_bag
+    from sparse_enhance.bag import staged_bag
     from sparse_enhance.data import degrade as degrade_mod
     from sparse_enhance.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
-    from sparse_enhance.metrics import psnr_ssim
     from sparse_enhance.player import bag_topics
 
     bag, out_bag = Path(bag), Path(out_bag)
@@ -322,123 +320,197 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     # Ground truth: the clean frames the input was made from, never the input itself.
     raw_topic = None if degrade else next(
         (t for t in info if t.endswith('/image_raw') and t != topics['input']), None)
-    truth: dict[int, np.ndarray] = {}
-    inputs: dict[int, np.ndarray] = {}
-    scores, input_scores, timings, fallbacks = [], [], [], 0
-    networks: dict[str, list[float]] = {}
     start = time.perf_counter()
     total = sum(i.count for i in info.values())
     with staged_bag(out_bag, force=force) as staging, \
             AnyReader([bag], default_typestore=store) as reader, \
             Writer(staging, version=9, storage_plugin=StoragePlugin[storage.upper()]) as w:
-        conns = {}
-        for c in reader.connections:
-            if c.topic not in conns:
-                qos = list(getattr(c.ext, 'offered_qos_profiles', None) or [])
-                if not qos and info[c.topic].latched:
-                    qos = [offered_qos('transient_local')]  # /tf_static of a QoS-less bag
-                conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=store,
-                                                  offered_qos_profiles=qos)
-
-        def image_writer(topic: str):
-            image_conn = w.add_connection(topic, IMAGE, typestore=store)
-            info_conn = w.add_connection(topic + '/camera_info', 'sensor_msgs/msg/CameraInfo',
-                                         typestore=store)
-
-            def write(image, K, stamp: int, frame_id: str, t_ns: int) -> None:
-                img = msgconv.numpy_to_image(image, 'rgb8', stamp_ns=stamp, frame_id=frame_id,
-                                             factory=factory)
-                ci = msgconv.make_camera_info(K, (image.shape[1], image.shape[0]),
-                                              stamp_ns=stamp, frame_id=frame_id,
-                                              factory=factory)
-                w.write(image_conn, t_ns, store.serialize_cdr(img, IMAGE))
-                w.write(info_conn, t_ns, store.serialize_cdr(ci, 'sensor_msgs/msg/CameraInfo'))
-            return write
-
-        write_low = image_writer(low_topic) if degrade else None
+        conns = _copy_connections(reader, w, store, info)
+        low = _ImageWriter(w, store, factory, low_topic) if degrade else None
         K_low = degrade_mod.degraded_intrinsics(camera.K, task) if degrade else None
-        write_out = image_writer(out_topic)
-        frame_ids: dict[int, str] = {}
-        clock = [0]
-
-        def write_results(results) -> None:
-            nonlocal fallbacks
-            for r in results:
-                stamp = r.stamp_ns
-                write_out(r.image, r.K, stamp, frame_ids.get(stamp, ''), clock[0])
-                timings.append(r.timings_ms.get('total', 0.0))
-                fallbacks += bool(r.fallback)
-                networks.setdefault(r.network, [])
-                base = inputs.pop(stamp, None)
-                if stamp in truth:
-                    target = degrade_mod.target_for(truth.pop(stamp), task)
-                    if target.shape == r.image.shape and base is not None:
-                        scores.append(psnr_ssim(r.image, target))
-                        networks[r.network].append(scores[-1][0])
-                        if base.shape != target.shape:
-                            base = degrade_mod.upscale_bicubic(base, 4)
-                        input_scores.append(psnr_ssim(base, target))
-
-        frame_index = 0
+        sink = _Results(task, _ImageWriter(w, store, factory, out_topic))
+        feeder = _Feeder(enhancer, topics, fed, raw_topic, sink, seed=seed, low=low,
+                         K_low=K_low)
         for conn, t_ns, raw in tqdm(reader.messages(), total=total, desc='process',
                                     unit='msg', disable=not progress):
-            clock[0] = max(clock[0], int(t_ns))
+            sink.clock = max(sink.clock, int(t_ns))
             w.write(conns[conn.topic], int(t_ns), raw)
-            topic = conn.topic
-            if topic not in topics.values() and topic != raw_topic:
-                continue
-            msg = reader.deserialize(raw, conn.msgtype)
-            if topic == topics['input']:
-                stamp = msgconv.stamp_to_ns(msg.header.stamp)
-                frame_ids[stamp] = msg.header.frame_id
-                image = msgconv.image_to_rgb(msg)
-                if degrade:
-                    truth[stamp] = image
-                    image = degrade_mod.degrade(image, task,
-                                                rng=np.random.default_rng(seed + frame_index))
-                    write_low(image, K_low, stamp, msg.header.frame_id, int(t_ns))
-                frame_index += 1
-                inputs[stamp] = image
-                enhancer.add_frame(stamp, image)
-            elif topic == raw_topic:
-                truth[msgconv.stamp_to_ns(msg.header.stamp)] = msgconv.image_to_rgb(msg)
-                continue
-            elif topic == fed['points']:
-                enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
-                                   msgconv.pointcloud2_to_numpy(msg))
-            elif topic == fed['imu']:
-                s = msgconv.imu_to_sample(msg)
-                enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
-                                 s.orientation_xyzw)
-            elif topic == fed['velocity']:
-                stamp, linear, _ = msgconv.twist_to_velocity(msg)
-                enhancer.add_velocity(stamp, linear)
-            write_results(enhancer.poll())
-        write_results(enhancer.flush())
+            if conn.topic in topics.values() or conn.topic == raw_topic:
+                if feeder.feed(conn.topic, reader.deserialize(raw, conn.msgtype), int(t_ns)):
+                    sink.write(enhancer.poll())
+        sink.write(enhancer.flush())
         c = enhancer.counters
         if c['frames_out'] == 0:
             raise DataError(bag, f'no frame enhanced, nothing written: {topics["input"]} '
                             + (f'gave {c["frames_in"]} frames and none came out'
                                if c['frames_in'] else 'holds no message'))
-    wall = time.perf_counter() - start
-    report = {'bag': str(bag), 'out_bag': str(out_bag), 'task': task,
-              'input_topic': topics['input'], 'degraded_topic': low_topic,
-              'output_topic': out_topic, 'ground_truth_topic': topics['input'] if degrade
-              else raw_topic, 'topics': topics,
+    names = {'input_topic': topics['input'], 'degraded_topic': low_topic,
+             'output_topic': out_topic,
+             'ground_truth_topic': topics['input'] if degrade else raw_topic, 'topics': topics}
+    return _report(bag, out_bag, task, names, enhancer, sink, time.perf_counter() - start)
+
+
+def _copy_connections(reader, writer, store, info: dict) -> dict:
+    """Add every input topic to the output bag with its offered QoS: {topic: connection}."""
+    from sparse_enhance.bag import offered_qos
+
+    conns = {}
+    for c in reader.connections:
+        if c.topic not in conns:
+            qos = list(getattr(c.ext, 'offered_qos_profiles', None) or [])
+            if not qos and info[c.topic].latched:
+                qos = [offered_qos('transient_local')]  # /tf_static of a QoS-less bag
+            conns[c.topic] = writer.add_connection(c.topic, c.msgtype, typestore=store,
+                                                   offered_qos_profiles=qos)
+    return conns
+
+
+class _ImageWriter:
+    """Writes one image topic and its ``/camera_info`` into an output bag."""
+
+    def __init__(self, writer, store, factory, topic: str) -> None:
+        self.writer, self.store, self.factory = writer, store, factory
+        self.image_conn = writer.add_connection(topic, IMAGE, typestore=store)
+        self.info_conn = writer.add_connection(topic + '/camera_info',
+                                               'sensor_msgs/msg/CameraInfo', typestore=store)
+
+    def write(self, image, K, stamp: int, frame_id: str, t_ns: int) -> None:
+        """Write an (H, W, 3) uint8 RGB image and its camera_info (3x3 ``K``) at ``t_ns``."""
+        from sparse_enhance import msgconv
+
+        img = msgconv.numpy_to_image(image, 'rgb8', stamp_ns=stamp, frame_id=frame_id,
+                                     factory=self.factory)
+        ci = msgconv.make_camera_info(K, (image.shape[1], image.shape[0]), stamp_ns=stamp,
+                                      frame_id=frame_id, factory=self.factory)
+        self.writer.write(self.image_conn, t_ns, self.store.serialize_cdr(img, IMAGE))
+        self.writer.write(self.info_conn, t_ns,
+                          self.store.serialize_cdr(ci, 'sensor_msgs/msg/CameraInfo'))
+
+
+class _Results:
+    """Writes the enhanced frames and scores them against the clean frames they came from.
+
+    Attributes:
+        truth: Stamp (ns) -> clean (H, W, 3) uint8 frame, until its result is scored.
+        inputs: Stamp (ns) -> the enhancer's input frame, until its result is written.
+        frame_ids: Stamp (ns) -> frame_id of the input image.
+        clock: Latest bag time (ns) read so far: the results' bag time.
+        scores: (PSNR, SSIM) per scored output; ``input_scores`` those of its input.
+        timings: Total enhance milliseconds per output.
+        fallbacks: Outputs of the single-frame fallback.
+        networks: Network name -> PSNR of each of its scored outputs.
+    """
+
+    def __init__(self, task: str, out: _ImageWriter) -> None:
+        self.task, self.out = task, out
+        self.truth: dict = {}
+        self.inputs: dict = {}
+        self.frame_ids: dict[int, str] = {}
+        self.clock = 0
+        self.scores: list = []
+        self.input_scores: list = []
+        self.timings: list[float] = []
+        self.fallbacks = 0
+        self.networks: dict[str, list[float]] = {}
+
+    def write(self, results) -> None:
+        """Write and score the Enhancer's results."""
+        from sparse_enhance.data import degrade as degrade_mod
+        from sparse_enhance.metrics import psnr_ssim
+
+        for r in results:
+            stamp = r.stamp_ns
+            self.out.write(r.image, r.K, stamp, self.frame_ids.get(stamp, ''), self.clock)
+            self.timings.append(r.timings_ms.get('total', 0.0))
+            self.fallbacks += bool(r.fallback)
+            self.networks.setdefault(r.network, [])
+            base = self.inputs.pop(stamp, None)
+            if stamp in self.truth:
+                target = degrade_mod.target_for(self.truth.pop(stamp), self.task)
+                if target.shape == r.image.shape and base is not None:
+                    self.scores.append(psnr_ssim(r.image, target))
+                    self.networks[r.network].append(self.scores[-1][0])
+                    if base.shape != target.shape:
+                        base = degrade_mod.upscale_bicubic(base, 4)
+                    self.input_scores.append(psnr_ssim(base, target))
+
+
+class _Feeder:
+    """Feeds a bag's sensor messages to the Enhancer (degrading the camera with ``low``)."""
+
+    def __init__(self, enhancer, topics: dict, fed: dict, raw_topic: 'str | None',
+                 results: _Results, *, seed: int, low: '_ImageWriter | None',
+                 K_low) -> None:
+        self.enhancer, self.topics, self.fed = enhancer, topics, fed
+        self.raw_topic, self.results = raw_topic, results
+        self.seed, self.low, self.K_low = seed, low, K_low
+        self.frame_index = 0
+
+    def feed(self, topic: str, msg, t_ns: int) -> bool:
+        """Feed one message; False for a clean frame (ground truth only: nothing to poll)."""
+        from sparse_enhance import msgconv
+
+        enhancer, fed = self.enhancer, self.fed
+        if topic == self.topics['input']:
+            self._add_frame(msg, t_ns)
+        elif topic == self.raw_topic:
+            self.results.truth[msgconv.stamp_to_ns(msg.header.stamp)] = \
+                msgconv.image_to_rgb(msg)
+            return False
+        elif topic == fed['points']:
+            enhancer.add_sweep(msgconv.stamp_to_ns(msg.header.stamp),
+                               msgconv.pointcloud2_to_numpy(msg))
+        elif topic == fed['imu']:
+            s = msgconv.imu_to_sample(msg)
+            enhancer.add_imu(s.stamp_ns, s.angular_velocity, s.linear_acceleration,
+                             s.orientation_xyzw)
+        elif topic == fed['velocity']:
+            stamp, linear, _ = msgconv.twist_to_velocity(msg)
+            enhancer.add_velocity(stamp, linear)
+        return True
+
+    def _add_frame(self, msg, t_ns: int) -> None:
+        import numpy as np
+
+        from sparse_enhance import msgconv
+        from sparse_enhance.data import degrade as degrade_mod
+
+        stamp = msgconv.stamp_to_ns(msg.header.stamp)
+        self.results.frame_ids[stamp] = msg.header.frame_id
+        image = msgconv.image_to_rgb(msg)
+        if self.low is not None:
+            self.results.truth[stamp] = image
+            image = degrade_mod.degrade(image, self.results.task,
+                                        rng=np.random.default_rng(self.seed + self.frame_index))
+            self.low.write(image, self.K_low, stamp, msg.header.frame_id, t_ns)
+        self.frame_index += 1
+        self.results.inputs[stamp] = image
+        self.enhancer.add_frame(stamp, image)
+
+
+def _report(bag, out_bag, task: str, names: dict, enhancer, results: _Results,
+            wall: float) -> dict:
+    """Build the report of :func:`process_bag` (``names``: its topic entries)."""
+    import numpy as np
+
+    c = enhancer.counters
+    report = {'bag': str(bag), 'out_bag': str(out_bag), 'task': task, **names,
               'frames_in': c['frames_in'], 'frames_out': c['frames_out'],
-              'dropped': c['dropped'], 'fallback_frames': fallbacks, 'resets': c['resets'],
-              'networks': {name: len(p) for name, p in networks.items()},
+              'dropped': c['dropped'], 'fallback_frames': results.fallbacks,
+              'resets': c['resets'],
+              'networks': {name: len(p) for name, p in results.networks.items()},
               'wall_s': wall, 'fps': c['frames_out'] / wall if wall > 0 else 0.0,
-              'enhance_ms_mean': float(np.mean(timings)) if timings else 0.0,
+              'enhance_ms_mean': float(np.mean(results.timings)) if results.timings else 0.0,
               'device': enhancer.device,
               'untrained': bool(enhancer.weights_metadata.get('untrained'))}
+    scores, input_scores = results.scores, results.input_scores
     if scores:
         report['psnr'] = float(np.mean([s[0] for s in scores]))
         report['ssim'] = float(np.mean([s[1] for s in scores]))
         report['input_psnr'] = float(np.mean([s[0] for s in input_scores]))
         report['input_ssim'] = float(np.mean([s[1] for s in input_scores]))
-        report['psnr_by_network'] = {name: float(np.mean(p)) for name, p in networks.items()
-                                     if p}
+        report['psnr_by_network'] = {name: float(np.mean(p))
+                                     for name, p in results.networks.items() if p}
     return report
 
 
