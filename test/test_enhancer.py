@@ -223,7 +223,7 @@ def test_front_end_gets_the_buffered_history_then_live_data():
 
 
 def test_a_rebuilt_front_end_gets_the_most_sweeps_a_centered_frame_merges():
-    from sparse_enhance.pipeline.config import MAX_SWEEPS
+    from sparse_enhance.config import MAX_SWEEPS
     enh, _ = make('centered', num_sweeps=MAX_SWEEPS)
     n = MAX_SWEEPS + 6
     for i in range(n):

@@ -3,7 +3,9 @@
 Only ``ros/`` and ``tools/`` import rclpy, ``*_msgs`` or rosbags: every other module of the
 package (found by walking the tree, so a new top-level module or subpackage is covered without
 editing this file) imports in a fresh interpreter without any of them in ``sys.modules``. And
-``pipeline``, ``core``, ``nets`` and ``data`` never import ``ros/`` or ``tools/``.
+``pipeline``, ``core``, ``nets`` and ``data`` never import ``ros/`` or ``tools/``, and ``core``,
+``nets`` and ``data`` never import ``pipeline/`` (what they share with it, the task list, limits
+and field validator, is the top-level ``config``, beside ``errors`` and ``metrics``).
 """
 
 import pkgutil
@@ -14,6 +16,7 @@ import sparse_enhance
 
 _ROS_SIDE = ('sparse_enhance.ros', 'sparse_enhance.tools')
 _BELOW_ROS = ('pipeline', 'core', 'nets', 'data')
+_BELOW_PIPELINE = ('core', 'nets', 'data')
 _FORBIDDEN = ('rclpy', 'rosbags', 'builtin_interfaces', 'rosidl_runtime_py', 'rosidl_parser')
 
 
@@ -80,3 +83,12 @@ def test_pipeline_core_nets_data_never_import_ros_or_tools():
     loaded = _imported_after(below)
     bad = sorted(m for m in loaded if _under(m, _ROS_SIDE))
     assert bad == [], f'pipeline / core / nets / data import ros/ or tools/: {bad}'
+
+
+def test_core_nets_data_never_import_pipeline():
+    below = [m for m in _all_modules() if _under(m, tuple(f'sparse_enhance.{p}'
+                                                          for p in _BELOW_PIPELINE))]
+    assert below
+    loaded = _imported_after(below)
+    bad = sorted(m for m in loaded if _under(m, ('sparse_enhance.pipeline',)))
+    assert bad == [], f'core / nets / data import pipeline/: {bad}'

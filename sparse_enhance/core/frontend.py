@@ -31,7 +31,7 @@ from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
-from sparse_enhance.pipeline.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE,
+from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE,
                                             field_meta, MAX_BLOCK, MAX_SWEEPS)
 
 FRONTEND_MODES = ('centered', 'causal')
@@ -43,7 +43,7 @@ NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
 
 def _meta(description: str, *, low: 'float | None' = None, high: 'float | None' = None,
           step: int = 1, choices: 'tuple[str, ...] | None' = None) -> dict:
-    """Return :func:`~sparse_enhance.pipeline.config.field_meta`, float range if low is float."""
+    """Return :func:`~sparse_enhance.config.field_meta`, float range if low is float."""
     if low is None:
         return field_meta(description, choices=choices)
     if isinstance(low, float):

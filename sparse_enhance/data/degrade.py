@@ -64,7 +64,7 @@ import numpy as np
 from PIL import Image
 
 from sparse_enhance.errors import ConfigError
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 
 @dataclass(frozen=True)

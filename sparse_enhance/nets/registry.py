@@ -7,7 +7,7 @@ from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
 from sparse_enhance.nets.denoise import DenoiseNet
 from sparse_enhance.nets.sr import SRNet
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 import torch
 
 #: Architecture name (stored in weights files) -> class.

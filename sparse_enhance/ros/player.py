@@ -23,7 +23,7 @@ import numpy as np
 
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.metrics import psnr_ssim
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 from sparse_enhance.ros import msgconv
 
 _LOG = logging.getLogger(__name__)

@@ -17,7 +17,7 @@ import json
 import sys
 from typing import Callable, Sequence
 
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Time the enhancement networks on a KITTI-sized frame (median, p90 per runtime).'
 

@@ -43,7 +43,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = 'Run the real node on a looped drive at 10 Hz over DDS: rate, latency, CPU, RSS, stages.'

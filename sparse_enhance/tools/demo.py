@@ -15,7 +15,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Run the whole pipeline end to end: synth/KITTI drive -> bag -> node -> report + PNGs.'
 

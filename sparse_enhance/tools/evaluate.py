@@ -40,7 +40,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from sparse_enhance import metrics
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Evaluate the enhancement methods on a drive: PSNR, SSIM, time (Tables 1-3 and 5)'
 

@@ -63,7 +63,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from sparse_enhance.metrics import psnr_from_mse
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Evaluate the depth flow front-end: warp PSNR, EPE, coverage and time vs image flow.'
 

@@ -16,7 +16,7 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 

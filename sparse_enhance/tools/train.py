@@ -41,7 +41,7 @@ import sys
 import typing
 from typing import Any, Dict, List, Optional, Tuple
 
-from sparse_enhance.pipeline.config import TASKS
+from sparse_enhance.config import TASKS
 
 HELP = 'Train an enhancement network from a YAML config (checkpoints, resume, validation PSNR).'
 
@@ -146,7 +146,7 @@ class TrainConfig:
     weights_out: str = ''
 
     def __post_init__(self) -> None:
-        from sparse_enhance.pipeline.config import DEFAULT_BLOCK_SIZE
+        from sparse_enhance.config import DEFAULT_BLOCK_SIZE
         from sparse_enhance.errors import ConfigError
 
         def need(ok: bool, message: str) -> None:
