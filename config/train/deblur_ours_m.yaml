@@ -27,7 +27,7 @@ mode: centered
 # Ours-M starts as the single-frame network (train config/train/deblur_single.yaml first):
 # its temporal-frame convolution at zero (tools/train.py init_weights).
 init_weights: sparse_enhance/weights/deblur_single.pt
-steps: 1200
+steps: 3000
 batch_size: 8
 crop: [96, 96]
 lr: 0.0003

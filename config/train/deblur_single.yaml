@@ -24,7 +24,7 @@ degradation: family
 degradations_per_frame: 3
 egomotion: paper
 mode: centered
-steps: 2000
+steps: 6000
 batch_size: 8
 crop: [96, 96]
 lr: 0.001
