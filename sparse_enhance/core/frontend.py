@@ -21,6 +21,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
+                                   MAX_BLOCK, MAX_SWEEPS)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -31,8 +33,6 @@ from sparse_enhance.core.projection import project_rows
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
-from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE,
-                                            field_meta, MAX_BLOCK, MAX_SWEEPS)
 
 FRONTEND_MODES = ('centered', 'causal')
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')

@@ -19,9 +19,9 @@ import cv2
 import numba
 import numpy as np
 
+from sparse_enhance.config import MAX_BLOCK
 from sparse_enhance.core.projection import INDEX_BITS, MAX_POINTS, pixel_of
 from sparse_enhance.errors import ConfigError
-from sparse_enhance.config import MAX_BLOCK
 
 
 @dataclass(frozen=True)

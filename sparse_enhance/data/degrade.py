@@ -63,8 +63,8 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from sparse_enhance.errors import ConfigError
 from sparse_enhance.config import TASKS
+from sparse_enhance.errors import ConfigError
 
 
 @dataclass(frozen=True)

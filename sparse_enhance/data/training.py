@@ -44,10 +44,10 @@ from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 import cv2
 import numpy as np
 
+from sparse_enhance.config import DEFAULT_BLOCK_SIZE
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
-from sparse_enhance.config import DEFAULT_BLOCK_SIZE
 
 _LOG = logging.getLogger(__name__)
 

@@ -25,12 +25,12 @@ residual with a zero-initialised last layer: untrained, it returns the current f
 denoise) or its bicubic 4x upscale (SR).
 """
 
+from sparse_enhance.config import DEFAULT_BLOCK_SIZE
 from sparse_enhance.nets.baselines import INPUT_MODES, VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.registry import (ARCHS, build_arch, build_net, count_parameters,
                                           DEFAULT_NUM_SWEEPS, TASK_ARCH, TASKS)
 from sparse_enhance.nets.weights import load_weights, save_weights, weights_path
-from sparse_enhance.config import DEFAULT_BLOCK_SIZE
 
 __all__ = ['ARCHS', 'DEFAULT_BLOCK_SIZE', 'DEFAULT_NUM_SWEEPS', 'EnhancementNet', 'INPUT_MODES',
            'TASK_ARCH', 'TASKS', 'VARIANTS', 'build_arch', 'build_net', 'count_parameters',

@@ -2,12 +2,12 @@
 
 from typing import Any
 
+from sparse_enhance.config import TASKS
 from sparse_enhance.nets.baselines import VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
 from sparse_enhance.nets.denoise import DenoiseNet
 from sparse_enhance.nets.sr import SRNet
-from sparse_enhance.config import TASKS
 import torch
 
 #: Architecture name (stored in weights files) -> class.

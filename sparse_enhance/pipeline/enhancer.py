@@ -25,9 +25,9 @@ from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
-from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
 from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                            field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE, TASKS)
+                                   field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE, TASKS)
+from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
 from sparse_enhance.pipeline.monitor import Throttle
 from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s,
                                               RESET, STALE, TimeSync)

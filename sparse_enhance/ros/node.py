@@ -39,8 +39,8 @@ from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
-from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
 from sparse_enhance.config import check_field, check_fields, field_meta
+from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
 from sparse_enhance.pipeline.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer,
                                               EnhancerConfig, flow_to_rgb, load_camera_model,
                                               shipped_weights)

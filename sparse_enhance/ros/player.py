@@ -21,9 +21,9 @@ from typing import Any, Callable, Collection, Iterable, Sequence
 
 import numpy as np
 
+from sparse_enhance.config import TASKS
 from sparse_enhance.errors import ConfigError, DataError
 from sparse_enhance.metrics import psnr_ssim
-from sparse_enhance.config import TASKS
 from sparse_enhance.ros import msgconv
 
 _LOG = logging.getLogger(__name__)

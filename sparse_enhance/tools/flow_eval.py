@@ -62,8 +62,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from sparse_enhance.metrics import psnr_from_mse
 from sparse_enhance.config import TASKS
+from sparse_enhance.metrics import psnr_from_mse
 
 HELP = 'Evaluate the depth flow front-end: warp PSNR, EPE, coverage and time vs image flow.'
 

@@ -43,8 +43,8 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from sparse_enhance.metrics import psnr
 from sparse_enhance.config import TASKS
+from sparse_enhance.metrics import psnr
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = ('Score the real node live over DDS on a KITTI drive with an independent publisher '

@@ -90,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
                                       player.played.sent_ns)
                     or _quiet_for(recorder.messages.get(args.wait_for, []), 10.0, since),
                     args.wait_timeout)
+                # The frames' companions (camera_info) follow their image: let them land.
+                recorder.wait_idle(0.5, 5.0, stamps=sent)
             else:
                 drained = recorder.wait_idle(1.0, args.wait_timeout, stamps=sent)
             if not drained:
