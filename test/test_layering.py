@@ -76,19 +76,19 @@ def test_no_ros_outside_ros_and_tools():
     assert bad == [], f'modules outside ros/ and tools/ pulled in ROS modules: {bad}'
 
 
-def test_pipeline_core_nets_data_never_import_ros_or_tools():
+def _imports_from(packages: tuple, upper: tuple) -> list:
+    """Return the modules under ``upper`` that importing everything under ``packages`` loads."""
     below = [m for m in _all_modules() if _under(m, tuple(f'sparse_enhance.{p}'
-                                                          for p in _BELOW_ROS))]
+                                                          for p in packages))]
     assert below
-    loaded = _imported_after(below)
-    bad = sorted(m for m in loaded if _under(m, _ROS_SIDE))
+    return sorted(m for m in _imported_after(below) if _under(m, upper))
+
+
+def test_pipeline_core_nets_data_never_import_ros_or_tools():
+    bad = _imports_from(_BELOW_ROS, _ROS_SIDE)
     assert bad == [], f'pipeline / core / nets / data import ros/ or tools/: {bad}'
 
 
 def test_core_nets_data_never_import_pipeline():
-    below = [m for m in _all_modules() if _under(m, tuple(f'sparse_enhance.{p}'
-                                                          for p in _BELOW_PIPELINE))]
-    assert below
-    loaded = _imported_after(below)
-    bad = sorted(m for m in loaded if _under(m, ('sparse_enhance.pipeline',)))
+    bad = _imports_from(_BELOW_PIPELINE, ('sparse_enhance.pipeline',))
     assert bad == [], f'core / nets / data import pipeline/: {bad}'
