@@ -16,6 +16,10 @@ from sparse_enhance.errors import ConfigError
 
 #: The enhancement tasks, in the paper's order: 4x super-resolution, deblurring, denoising.
 TASKS = ('sr', 'deblur', 'denoise')
+#: Temporal frames: centered (t-1, t+1) or causal (t-2, t-1); the enhancer's and front-end's.
+MODES = ('centered', 'causal')
+#: Where the ego-motion's velocity comes from (enhancer and front-end).
+VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 #: Most LiDAR sweeps merged into one frame (``num_sweeps``); sweep buffers are sized from it.
 MAX_SWEEPS = 10
 #: Largest block size b of the blocked warp (odd).

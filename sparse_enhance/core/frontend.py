@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
-                                   MAX_BLOCK, MAX_SWEEPS)
+                                   MAX_BLOCK, MAX_SWEEPS, MODES, VELOCITY_SOURCES)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -34,8 +34,7 @@ from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
 
-FRONTEND_MODES = ('centered', 'causal')
-VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
+FRONTEND_MODES = MODES
 ROTATION_SOURCES = ('gyro', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
 NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}

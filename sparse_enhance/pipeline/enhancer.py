@@ -26,7 +26,8 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta as _meta, MAX_SWEEPS, SWEEPS_RANGE, TASKS)
+                                   field_meta as _meta, MAX_SWEEPS, MODES, SWEEPS_RANGE, TASKS,
+                                   VELOCITY_SOURCES)
 from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
 from sparse_enhance.pipeline.monitor import Throttle
 from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s,
@@ -34,11 +35,9 @@ from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lo
 
 _LOG = logging.getLogger(__name__)
 
-MODES = ('centered', 'causal')
 DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = ('paper', 'velocity')
 VELOCITY_MODELS = ('measured', 'nonholonomic')
-VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 RUNTIMES = ('eager', 'jit', 'openvino')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}

@@ -502,10 +502,16 @@ def _image_flow(method: str) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         gray_t, gray_k, None, 0.5, 3, 15, 3, 5, 1.2, 0)
 
 
+def _targets(flow: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return the (H, W) float32 x and y each pixel's flow points at."""
+    height, width = flow.shape[:2]
+    return (np.arange(width, dtype=np.float32)[None, :] + flow[..., 0],
+            np.arange(height, dtype=np.float32)[:, None] + flow[..., 1])
+
+
 def _in_bounds(flow: np.ndarray) -> np.ndarray:
     height, width = flow.shape[:2]
-    x = np.arange(width, dtype=np.float32)[None, :] + flow[..., 0]
-    y = np.arange(height, dtype=np.float32)[:, None] + flow[..., 1]
+    x, y = _targets(flow)
     return (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
 
 
@@ -537,9 +543,7 @@ def reference_flow(gray_t: np.ndarray, gray_k: np.ndarray, *,
     dis.setVariationalRefinementIterations(10)
     forward = dis.calc(gray_t, gray_k, None).astype(np.float32)
     backward = dis.calc(gray_k, gray_t, None).astype(np.float32)
-    height, width = gray_t.shape
-    x = np.arange(width, dtype=np.float32)[None, :] + forward[..., 0]
-    y = np.arange(height, dtype=np.float32)[:, None] + forward[..., 1]
+    x, y = _targets(forward)
     back = cv2.remap(backward, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                      borderValue=(np.nan, np.nan))
     disagreement = np.linalg.norm(forward + back, axis=-1)
