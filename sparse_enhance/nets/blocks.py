@@ -194,6 +194,56 @@ class BicubicPhases(nn.Module):
         return F.conv2d(x, self.weight, groups=self.channels)
 
 
+def patch_embed(parts: List[torch.Tensor], weight: torch.Tensor, bias: Optional[torch.Tensor],
+                scale: int) -> torch.Tensor:
+    """Convolve concat(parts) with a scale x scale kernel at stride scale, reflect-padded.
+
+    Equals ``F.conv2d(F.pad(torch.cat(parts, 1), (0, pw, 0, ph), mode='reflect'), weight,
+    bias, stride=scale)`` with H and W padded up to a multiple of ``scale``, within float32
+    rounding, without the full-resolution concatenation and padding: the convolution is linear
+    in its input channels, so each part is convolved with its slice of the weight and the
+    results summed, the full blocks straight from the (contiguous) part, and only the last
+    partial block row and column from small reflect-padded strips.
+
+    Args:
+        parts: Tensors (N, c_i, H, W) of one dtype and device.
+        weight: (F, sum c_i, scale, scale) kernel.
+        bias: (F,) bias or None.
+        scale: Kernel size and stride (> 1).
+
+    Returns:
+        (N, F, ceil(H / scale), ceil(W / scale)) features.
+    """
+    height, width = parts[0].shape[-2], parts[0].shape[-1]
+    pad_h, pad_w = (-height) % scale, (-width) % scale
+    rows, cols = height // scale, width // scale
+    out = bottom = right = None
+    start = 0
+    for part in parts:
+        w = weight[:, start:start + part.shape[1]]
+        start += part.shape[1]
+        y = F.conv2d(part, w, stride=scale)
+        out = y if out is None else out + y
+        if pad_h:
+            # The last block row: its real rows and the block above (the reflection's source).
+            strip = F.pad(part[..., max(rows - 1, 0) * scale:, :], (0, pad_w, 0, pad_h),
+                          mode='reflect')
+            y = F.conv2d(strip, w, stride=scale)[..., -1:, :]
+            bottom = y if bottom is None else bottom + y
+        if pad_w:
+            strip = F.pad(part[..., :rows * scale, max(cols - 1, 0) * scale:],
+                          (0, pad_w, 0, 0), mode='reflect')
+            y = F.conv2d(strip, w, stride=scale)[..., -1:]
+            right = y if right is None else right + y
+    if right is not None:
+        out = torch.cat([out, right], dim=3)
+    if bottom is not None:
+        out = torch.cat([out, bottom], dim=2)
+    if bias is not None:
+        out = out + bias[:, None, None]
+    return out
+
+
 class TemporalFrontEnd(nn.Module):
     """The shared front-end: one convolution per temporal branch, shared over temporal frames.
 
@@ -201,7 +251,8 @@ class TemporalFrontEnd(nn.Module):
     convolution of each part (the same linear map), so the frame-t part is computed once. With
     ``scale`` > 1 the convolutions are scale x scale patch embeddings at stride ``scale`` (a
     pixel-unshuffle followed by a 1x1 convolution, without the slow unshuffle copy), so that the
-    whole network runs at 1/scale resolution.
+    whole network runs at 1/scale resolution; they take the input parts unconcatenated and
+    unpadded (:func:`patch_embed`).
 
     Args:
         shared_channels: Channels of frame t in every branch input.
@@ -226,26 +277,31 @@ class TemporalFrontEnd(nn.Module):
                               padding=padding)
         self.frame = make(frame_channels) if frame_channels else None
 
-    def forward(self, shared: torch.Tensor, frames: Optional[torch.Tensor],
+    def _conv(self, conv: nn.Conv2d, parts: List[torch.Tensor]) -> torch.Tensor:
+        if self.scale == 1 or _GRAPH_EXPORT[0]:
+            return conv(pack_padded(parts, self.scale))
+        return patch_embed(parts, conv.weight, conv.bias, self.scale)
+
+    def forward(self, shared: List[torch.Tensor], frames: Optional[List[torch.Tensor]],
                 num_temporal: int) -> Tuple[torch.Tensor, List[torch.Tensor]]:
         """Extract current-frame and temporal features.
 
         Args:
-            shared: (B, Cs, H, W) frame t (the current frame, plus depth for VEFusion), H and W
-                divisible by ``scale``; gives the current features and the frame-t part of
-                every branch.
-            frames: (B * T, Cf, H, W) per-temporal-frame parts, or None.
+            shared: Parts (B, c_i, H, W) of frame t (the current frame, plus depth for
+                VEFusion); give the current features and the frame-t part of every branch.
+            frames: Parts (B * T, c_i, H, W) of the per-temporal-frame input, or None.
             num_temporal: T.
 
         Returns:
-            (B, F, H/scale, W/scale) current features and T temporal features of that shape.
+            (B, F, ceil(H/scale), ceil(W/scale)) current features and T temporal features of
+            that shape.
         """
-        head = self.head(shared)
+        head = self._conv(self.head, shared)
         current_feat = F.relu(head[:, :self.features])
         shared_feat = head[:, self.features:]
         if self.frame is None or frames is None:
             return current_feat, [F.relu(shared_feat)] * num_temporal
-        frame_feat = self.frame(frames)
+        frame_feat = self._conv(self.frame, frames)
         frame_feat = frame_feat.reshape(-1, num_temporal, *frame_feat.shape[1:])
         return current_feat, [F.relu(frame_feat[:, k] + shared_feat)
                               for k in range(num_temporal)]
@@ -339,24 +395,47 @@ class EnhancementNet(nn.Module):
         height, width = current.shape[-2], current.shape[-1]
         shared, frames = split_inputs(self.inputs, self.num_temporal, current, warped, unwarped,
                                       mask, confidence, depth)
-        shared_p = pack_padded(shared, self.scale)
-        frames_p = None if frames is None else pack_padded(frames, self.scale)
-        current_feat, temporal = self.front(shared_p, frames_p, self.num_temporal)
+        current_feat, temporal = self.front(shared, frames, self.num_temporal)
         residual = self.tail(self.backend(current_feat, temporal))
         if self.phases is not None:
             # SR: the bicubic baseline is added in phase form, so one pixel shuffle makes both.
-            out = self.shuffle(self.phases(shared_p[:, :3]) + residual)
+            out = self.shuffle(self.phases(current) + residual)
         else:
-            out = current + self.shuffle(residual[:, :3 * self.scale ** 2])[..., :height, :width]
-            if self.temporal_blend:
-                # One weight per block and frame, smoothly upsampled: the mask and the
-                # confidence-aware weights still switch the blend per pixel.
-                weights = F.interpolate(residual[:, 3 * self.scale ** 2:],
-                                        scale_factor=self.scale, mode='bilinear',
-                                        align_corners=False)[..., :height, :width]
-                switch = confidence if self.blend_gate == 'confidence' else mask
-                gate = weights[:, :, None] * switch.to(current.dtype)  # (B, T, 1, h, w)
-                out = out + (gate * (warped - current[:, None])).sum(dim=1)
+            out = self._restore(current, warped, mask, confidence, residual)
         if not self.training:
             out = out.clamp(0.0, 1.0)
         return out
+
+    def _restore(self, current: torch.Tensor, warped: Optional[torch.Tensor],
+                 mask: Optional[torch.Tensor], confidence: Optional[torch.Tensor],
+                 residual: torch.Tensor) -> torch.Tensor:
+        """current + the pixel-shuffled residual (+ the temporal blend), at full resolution.
+
+        The full-resolution sums run on channels-innermost views (B, h, w, 3): the frames come
+        that way from uint8 images (nets/inputs.py), and broadcasting the one-channel gates
+        over the image channels there is several times cheaper than over NCHW strides; the
+        values are those of the NCHW expression, the result a (B, 3, h, w) view.
+        """
+        height, width = current.shape[-2], current.shape[-1]
+        phases = 3 * self.scale ** 2
+        base = self.shuffle(residual[:, :phases])[..., :height, :width]
+        gate = None
+        if self.temporal_blend:
+            # One weight per block and frame, smoothly upsampled: the mask and the
+            # confidence-aware weights still switch the blend per pixel.
+            weights = F.interpolate(residual[:, phases:].contiguous(), scale_factor=self.scale,
+                                    mode='bilinear', align_corners=False)[..., :height, :width]
+            switch = confidence if self.blend_gate == 'confidence' else mask
+            gate = weights[:, :, None] * switch.to(current.dtype)  # (B, T, 1, h, w)
+        if _GRAPH_EXPORT[0]:
+            # The NCHW expression (the reference): a graph compiler picks its own layouts.
+            out = current + base
+            if gate is not None:
+                out = out + (gate * (warped - current[:, None])).sum(dim=1)
+            return out
+        current_hwc = current.permute(0, 2, 3, 1)
+        out = current_hwc + base.permute(0, 2, 3, 1)
+        if gate is not None:
+            diff = warped.permute(0, 1, 3, 4, 2) - current_hwc[:, None]
+            out = out + (gate.permute(0, 1, 3, 4, 2) * diff).sum(dim=1)
+        return out.permute(0, 3, 1, 2)

@@ -52,21 +52,27 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> dict[str, 'object']:
-    import torch
+    """Random network inputs of a KITTI frame, assembled as the Enhancer assembles them.
+
+    Through ``nets.inputs.input_tensors`` from uint8 frames and a quantised confidence, so the
+    tensors have the node's dtypes and memory layout (image channels innermost, as the frames
+    come), which is what the first convolutions' speed depends on.
+    """
+    import numpy as np
+
+    from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
     height, width = SR_LR_HW if task == 'sr' else KITTI_HW
-    gen = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
 
-    def rand(*shape: int) -> 'torch.Tensor':
-        return torch.rand(*shape, generator=gen)
+    def frames(*shape: int) -> np.ndarray:
+        return rng.integers(0, 256, size=(*shape, height, width, 3), dtype=np.uint8)
 
-    return {
-        'current': rand(batch, 3, height, width),
-        'warped': rand(batch, num_temporal, 3, height, width),
-        'unwarped': rand(batch, num_temporal, 3, height, width),
-        'mask': (rand(batch, num_temporal, 1, height, width) > 0.3).float(),
-        'confidence': rand(batch, num_temporal, 1, height, width),
-        'depth': rand(batch, 1, height, width),
-    }
+    items = [quantize_inputs(frames(1)[0], frames(num_temporal),
+                             frames(num_temporal), rng.random((num_temporal, height, width)) > 0.3,
+                             rng.random((num_temporal, height, width)),
+                             rng.random((height, width)).astype(np.float32) * 80.0)
+             for _ in range(batch)]
+    return input_tensors(items)
 
 
 def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
