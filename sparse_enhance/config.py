@@ -20,6 +20,9 @@ TASKS = ('sr', 'deblur', 'denoise')
 MODES = ('centered', 'causal')
 #: Where the ego-motion's velocity comes from (enhancer and front-end).
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
+#: CPU runtimes of the networks (nets/runtime.py): eager PyTorch, a frozen jit trace, OpenVINO
+#: in float32 or with its bfloat16 arithmetic.
+RUNTIMES = ('eager', 'jit', 'openvino', 'openvino_bf16')
 #: Most LiDAR sweeps merged into one frame (``num_sweeps``); sweep buffers are sized from it.
 MAX_SWEEPS = 10
 #: Largest block size b of the blocked warp (odd).

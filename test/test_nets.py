@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, count_parameters, VARIANTS
 from sparse_enhance.nets.baselines import split_inputs
-from sparse_enhance.nets.blocks import BicubicPhases, pack_padded
+from sparse_enhance.nets.blocks import BicubicPhases, graph_export, pack_padded, patch_embed
 import torch
 import torch.nn.functional as F
 
@@ -127,6 +127,41 @@ def test_pack_padded_equals_cat_and_reflect_pad():
     ref = F.pad(torch.cat([a, b], dim=1), (0, 3, 0, 1), mode='reflect')
     np.testing.assert_array_equal(packed.numpy(), ref.numpy())
     assert packed.is_contiguous(memory_format=torch.channels_last)
+
+
+@pytest.mark.parametrize('height, width', [(7, 9), (8, 12), (22, 37), (3, 5), (4, 4)])
+def test_patch_embed_equals_the_strided_conv_of_the_padded_concatenation(height, width):
+    gen = torch.Generator().manual_seed(1)
+    parts = [torch.rand(2, c, height, width, generator=gen) for c in (3, 1, 2)]
+    weight, bias = torch.randn(5, 6, 4, 4, generator=gen), torch.randn(5, generator=gen)
+    pad = ((-width) % 4, (-height) % 4)
+    ref = F.conv2d(F.pad(torch.cat(parts, 1), (0, pad[0], 0, pad[1]), mode='reflect'),
+                   weight, bias, stride=4)
+    out = patch_embed(parts, weight, bias, 4)
+    assert out.shape == ref.shape == (2, 5, -(-height // 4), -(-width // 4))
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize('task', ['deblur', 'denoise'])
+@pytest.mark.parametrize('layout', ['frames', 'nchw'])
+def test_the_fast_full_resolution_path_gives_the_reference_expressions_output(task, layout):
+    # Eager torch sums on channels-innermost views and embeds the parts unconcatenated; the
+    # graph export keeps cat + pad + the NCHW blend. Both inputs' layouts give the same output.
+    torch.manual_seed(0)
+    net = build_net(task, 'ours_m', **TINY).eval()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    inputs = _inputs(height=22, width=37)
+    if layout == 'frames':     # as nets.inputs.image_tensor gives them: channels innermost
+        for key in ('current', 'warped', 'unwarped'):
+            inputs[key] = inputs[key].movedim(-3, -1).contiguous().movedim(-1, -3)
+    with torch.inference_mode():
+        fast = net(**inputs)
+        with graph_export():
+            ref = net(**inputs)
+    np.testing.assert_allclose(fast.numpy(), ref.numpy(), atol=1e-6, rtol=0)
+    assert float((fast - inputs['current']).abs().max()) > 1e-3     # the blend did something
 
 
 def test_missing_or_misshaped_inputs_raise():

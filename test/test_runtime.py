@@ -78,10 +78,28 @@ def test_openvino_gives_the_eager_output_of_shipped_weights():
     _assert_equal(net, wrap(net, 'openvino'), _inputs(4, h=64, w=96))
 
 
+@pytest.mark.parametrize('task', ['deblur', 'denoise', 'sr'])
+def test_openvino_bf16_stays_within_a_few_levels_of_the_shipped_weights_eager_output(task):
+    # bfloat16 keeps 8 bits of mantissa: not equal, but close (exact on a CPU without it).
+    net, _ = load_weights(weights_path(task, 'ours_m'), task, 'ours_m')
+    run = wrap(net, 'openvino_bf16')
+    assert isinstance(run, OpenVINONet) and run.precision == 'bf16'
+    inputs = _inputs(4, h=64, w=96)
+    with torch.inference_mode():
+        diff = (run(**inputs) - net(**inputs)).abs()
+    assert float(diff.max()) < 8 / 255 and float(diff.mean()) < 0.5 / 255
+
+
+def test_openvino_rejects_an_unknown_precision():
+    with pytest.raises(ValueError, match='precision must be one of'):
+        OpenVINONet(_perturbed('sr', 'single'), precision='int8')
+
+
 def test_wrap_picks_the_runtime():
     net = _perturbed('sr', 'single')
     assert wrap(net, 'eager') is net
     assert isinstance(wrap(net, 'jit'), TracedNet)
+    assert wrap(net, 'openvino').precision == 'f32'
     with pytest.raises(ValueError, match='runtime must be one of'):
         wrap(net, 'onnx')
     assert INPUT_NAMES[0] == 'current'

@@ -217,6 +217,9 @@ def patch_embed(parts: List[torch.Tensor], weight: torch.Tensor, bias: Optional[
     height, width = parts[0].shape[-2], parts[0].shape[-1]
     pad_h, pad_w = (-height) % scale, (-width) % scale
     rows, cols = height // scale, width // scale
+    if not rows or not cols:    # smaller than one block: the plain expression
+        return F.conv2d(F.pad(torch.cat(parts, dim=1), (0, pad_w, 0, pad_h), mode='reflect'),
+                        weight, bias, stride=scale)
     out = bottom = right = None
     start = 0
     for part in parts:
@@ -226,13 +229,13 @@ def patch_embed(parts: List[torch.Tensor], weight: torch.Tensor, bias: Optional[
         out = y if out is None else out + y
         if pad_h:
             # The last block row: its real rows and the block above (the reflection's source).
-            strip = F.pad(part[..., max(rows - 1, 0) * scale:, :], (0, pad_w, 0, pad_h),
+            strip = F.pad(part[..., (rows - 1) * scale:, :], (0, pad_w, 0, pad_h),
                           mode='reflect')
             y = F.conv2d(strip, w, stride=scale)[..., -1:, :]
             bottom = y if bottom is None else bottom + y
         if pad_w:
-            strip = F.pad(part[..., :rows * scale, max(cols - 1, 0) * scale:],
-                          (0, pad_w, 0, 0), mode='reflect')
+            strip = F.pad(part[..., :rows * scale, (cols - 1) * scale:], (0, pad_w, 0, 0),
+                          mode='reflect')
             y = F.conv2d(strip, w, stride=scale)[..., -1:]
             right = y if right is None else right + y
     if right is not None:
@@ -392,7 +395,6 @@ class EnhancementNet(nn.Module):
         Raises:
             ValueError: An input this network's mode needs is missing or has the wrong shape.
         """
-        height, width = current.shape[-2], current.shape[-1]
         shared, frames = split_inputs(self.inputs, self.num_temporal, current, warped, unwarped,
                                       mask, confidence, depth)
         current_feat, temporal = self.front(shared, frames, self.num_temporal)
@@ -409,7 +411,7 @@ class EnhancementNet(nn.Module):
     def _restore(self, current: torch.Tensor, warped: Optional[torch.Tensor],
                  mask: Optional[torch.Tensor], confidence: Optional[torch.Tensor],
                  residual: torch.Tensor) -> torch.Tensor:
-        """current + the pixel-shuffled residual (+ the temporal blend), at full resolution.
+        """Return current + the pixel-shuffled residual (+ the temporal blend), full size.
 
         The full-resolution sums run on channels-innermost views (B, h, w, 3): the frames come
         that way from uint8 images (nets/inputs.py), and broadcasting the one-channel gates

@@ -7,6 +7,9 @@ network itself, per input shape, on first use (the node's warm-up), and kept in 
 (a TorchScript trace, no ONNX file) into a static-shape graph that its CPU plugin compiles with
 fused convolutions and in-place concatenations, in float32 (``INFERENCE_PRECISION_HINT``: on
 CPUs with AMX or AVX512-BF16 its default would be bfloat16, which changes the output).
+``openvino_bf16`` asks for that bfloat16 arithmetic on purpose: outputs within a few 8-bit
+levels of float32's (PSNR on held-out real frames within 0.003 dB, docs/results.md) for about
+0.6x the CPU time on such a CPU; elsewhere it runs float32.
 
 No runtime keeps state between calls: the recurrent back-ends (SR, deblur) carry their hidden
 state over the T temporal frames within one call (blocks.RecurrentBackend), so one trace or
@@ -19,10 +22,12 @@ from typing import Any, Dict, Optional, Tuple
 import warnings
 
 import numpy as np
+from sparse_enhance.config import RUNTIMES
 from sparse_enhance.nets.blocks import graph_export
 import torch
 
-RUNTIMES = ('eager', 'jit', 'openvino')
+#: Inference precisions of the OpenVINO runtimes.
+OPENVINO_PRECISIONS = ('f32', 'bf16')
 #: The networks' inputs in their positional order (see sparse_enhance.nets).
 INPUT_NAMES = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
 
@@ -61,18 +66,26 @@ def _collect_before_fork() -> None:
 
 
 def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
-                     threads: Optional[int] = None) -> Any:
+                     threads: Optional[int] = None, precision: str = 'f32') -> Any:
     """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
 
     Args:
         net: An EnhancementNet in eval mode on the CPU (not modified).
         args: One float32 CPU tensor per name of ``INPUT_NAMES``, in that order.
         threads: Inference threads (default: torch's intra-op threads, the machine's cores).
+        precision: OpenVINO's inference precision: ``'f32'`` (outputs equal eager's within
+            float32 rounding) or ``'bf16'`` (bfloat16 arithmetic where the CPU has it, AVX-512
+            BF16 or AMX, float32 elsewhere; float32 inputs and output).
 
     Returns:
         The ``openvino.CompiledModel``: inputs named as ``INPUT_NAMES``, static shapes (those
-        of ``args``), float32 throughout, one output (B, 3, H, W).
+        of ``args``), float32 in and out, one output (B, 3, H, W).
+
+    Raises:
+        ValueError: Unknown precision.
     """
+    if precision not in OPENVINO_PRECISIONS:
+        raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
     _collect_before_fork()
     # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
     os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
@@ -85,7 +98,7 @@ def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
                                        input=[tuple(a.shape) for a in args])
     for port, name in zip(model.inputs, INPUT_NAMES):
         port.get_tensor().set_names({name})
-    config = {'INFERENCE_PRECISION_HINT': 'f32', 'PERFORMANCE_HINT': 'LATENCY',
+    config = {'INFERENCE_PRECISION_HINT': precision, 'PERFORMANCE_HINT': 'LATENCY',
               'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads)}
     return openvino.Core().compile_model(model, 'CPU', config)
 
@@ -148,23 +161,27 @@ class OpenVINONet(_PerShapeNet):
     """Call a network through OpenVINO's CPU plugin, one compiled model per input shape.
 
     Inputs are float32 CPU tensors (B, ...) as the torch network takes them; the output is a
-    new float32 CPU tensor, the network's output (equal to eager's within float32 rounding,
-    see test_runtime.py). Calls are serialised (one infer request per shape).
+    new float32 CPU tensor, the network's output (at precision 'f32' equal to eager's within
+    float32 rounding, see test_runtime.py). Calls are serialised (one infer request per shape).
 
     Args:
         net: An EnhancementNet in eval mode on the CPU.
         max_shapes: Compiled models kept (the oldest is dropped beyond it).
         threads: Inference threads (default: torch's intra-op threads at compile time).
+        precision: ``'f32'`` or ``'bf16'`` (see :func:`compile_openvino`).
     """
 
     def __init__(self, net: torch.nn.Module, max_shapes: int = 4,
-                 threads: Optional[int] = None) -> None:
+                 threads: Optional[int] = None, precision: str = 'f32') -> None:
         super().__init__(net, max_shapes)
+        if precision not in OPENVINO_PRECISIONS:
+            raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
         self.threads = threads
+        self.precision = precision
         self._lock = threading.Lock()
 
     def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
-        compiled = compile_openvino(self.net, args, self.threads)
+        compiled = compile_openvino(self.net, args, self.threads, self.precision)
         return compiled, compiled.create_infer_request()
 
     def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -184,8 +201,9 @@ def wrap(net: torch.nn.Module, runtime: str) -> Any:
         runtime: One of ``RUNTIMES``.
 
     Returns:
-        ``net`` itself ('eager'), a TracedNet ('jit') or an OpenVINONet ('openvino'); each is
-        called as the network is, with the inputs of ``INPUT_NAMES`` as keywords.
+        ``net`` itself ('eager'), a TracedNet ('jit') or an OpenVINONet ('openvino' float32,
+        'openvino_bf16' bfloat16 arithmetic where the CPU has it); each is called as the
+        network is, with the inputs of ``INPUT_NAMES`` as keywords.
 
     Raises:
         ValueError: Unknown runtime.
@@ -196,8 +214,10 @@ def wrap(net: torch.nn.Module, runtime: str) -> Any:
         return TracedNet(net)
     if runtime == 'openvino':
         return OpenVINONet(net)
+    if runtime == 'openvino_bf16':
+        return OpenVINONet(net, precision='bf16')
     raise ValueError(f'runtime must be one of {RUNTIMES}, got {runtime!r}')
 
 
-__all__ = ['INPUT_NAMES', 'OpenVINONet', 'RUNTIMES', 'TracedNet', 'compile_openvino', 'trace',
-           'wrap']
+__all__ = ['INPUT_NAMES', 'OPENVINO_PRECISIONS', 'OpenVINONet', 'RUNTIMES', 'TracedNet',
+           'compile_openvino', 'trace', 'wrap']

@@ -17,7 +17,7 @@ import json
 import sys
 from typing import Callable, Sequence
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import RUNTIMES as CONFIG_RUNTIMES, TASKS
 
 HELP = 'Time the enhancement networks on a KITTI-sized frame (median, p90 per runtime).'
 
@@ -27,7 +27,8 @@ SR_LR_HW = (93, 310)
 
 #: Methods timed: DIS-flow and Ours-S share Ours-M's architecture (only weights differ).
 BENCH_VARIANTS = ('single', 'vefusion', 'ours_m')
-RUNTIMES = ('eager', 'channels_last', 'jit', 'openvino')
+#: The node's runtimes (config.RUNTIMES) and plain channels_last torch, for comparison.
+RUNTIMES = ('eager', 'channels_last') + CONFIG_RUNTIMES[1:]
 
 
 def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
@@ -83,7 +84,8 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
         net: An EnhancementNet in eval mode (copied, not modified).
         inputs: Keyword inputs of the network (see sparse_enhance.nets).
         runtime: 'eager' (NCHW), 'channels_last' (what build_net gives), 'jit'
-            (torch.jit.trace + freeze on channels_last) or 'openvino' (OpenVINO CPU, float32).
+            (torch.jit.trace + freeze on channels_last), 'openvino' (OpenVINO CPU, float32) or
+            'openvino_bf16' (its bfloat16 arithmetic).
         threads: Inference threads of OpenVINO (torch's are set globally).
 
     Returns:
@@ -101,8 +103,9 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
     model = model.to(memory_format=layout)
     if runtime == 'jit':
         model = trace(model, args)    # for this one frame size
-    elif runtime == 'openvino':
-        wrapped = OpenVINONet(model, threads=threads)
+    elif runtime in ('openvino', 'openvino_bf16'):
+        wrapped = OpenVINONet(model, threads=threads,
+                              precision='bf16' if runtime == 'openvino_bf16' else 'f32')
         wrapped(**inputs)             # converts and compiles for this frame size
         return lambda: wrapped(**inputs)
     return lambda: model(*args)

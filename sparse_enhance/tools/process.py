@@ -16,7 +16,7 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import RUNTIMES, TASKS
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
@@ -63,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         choices=('points', 'imu', 'velocity'),
                         help='leave a sensor stream out (repeatable; e.g. --ignore imu: every '
                              'frame takes the single-frame fallback)')
-    parser.add_argument('--runtime', default='eager', choices=('eager', 'jit', 'openvino'))
+    parser.add_argument('--runtime', default='eager', choices=RUNTIMES)
     parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
