@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from sparse_enhance.tools import cli
-from sparse_enhance.tools.flow_eval import (flow_difference, ground_mask, gt_flow,
-                                            reference_flow, sunlit_mask)
+from sparse_enhance.tools.flow_eval.masks import ground_mask, sunlit_mask
+from sparse_enhance.tools.flow_eval.reference import gt_flow, reference_flow
+from sparse_enhance.tools.flow_eval.scoring import flow_difference
 
 K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
 # Velodyne x forward, y left, z up -> camera x right, y down, z forward.

@@ -107,7 +107,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     import cv2
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     from sparse_enhance.core.warp import backward_warp
-    from sparse_enhance.tools.flow_eval import feed_egomotion, load_drive
+    from sparse_enhance.tools.flow_eval.drive import feed_egomotion, load_drive
     drive = load_drive(data, 'none')
     n = len(drive.camera_ns)
     if frames is not None:
