@@ -22,16 +22,19 @@ class Accumulator:
     extra: dict = field(default_factory=dict)
 
     def add_psnr(self, name: str, error: np.ndarray, mask: np.ndarray) -> None:
+        """Pool the squared (H, W, C) errors on the (H, W) mask into the mask ``name``."""
         self.sse[name] = self.sse.get(name, 0.0) + float(np.square(error[mask]).sum())
         self.count[name] = self.count.get(name, 0) + int(mask.sum()) * error.shape[-1]
 
     def psnr(self, name: str) -> 'float | None':
+        """Return the pooled PSNR (dB) on a mask, None when it had no pixel."""
         if not self.count.get(name):
             return None
         mse = self.sse[name] / self.count[name]
         return psnr_from_mse(mse)
 
     def summary(self) -> dict:
+        """Return the row's figures: PSNR per mask, EPE median / mean, coverage, times."""
         out: dict[str, Any] = {f'psnr_{m}': self.psnr(m) for m in self.sse}
         for name, values in self.epe.items():
             values = np.concatenate(values) if values else np.zeros(0)
