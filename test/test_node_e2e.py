@@ -16,8 +16,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from sparse_enhance.ros import msgconv
-from sparse_enhance.ros import player as pl
 from sparse_enhance.ros.bagio import convert_drive
+from sparse_enhance.ros.player import Player
+from sparse_enhance.ros.recorder import Recorder
+from sparse_enhance.ros.replay_report import build_report
 from sparse_enhance.ros.transport import apply_transport_profile
 
 pytestmark = [pytest.mark.slow, pytest.mark.shared, pytest.mark.timeout(300)]
@@ -72,7 +74,7 @@ class Graph:
         types = {t: 'sensor_msgs/msg/CameraInfo' if t.endswith('camera_info')
                  else 'sensor_msgs/msg/Image' for t in topics}
         types['/diagnostics'] = 'diagnostic_msgs/msg/DiagnosticArray'
-        self.recorder = pl.Recorder(self.peer, types)
+        self.recorder = Recorder(self.peer, types)
         self._spin(self.peer)
 
     def _context(self):
@@ -90,7 +92,7 @@ class Graph:
         self.threads.append(thread)
 
     def play(self, bag, topics, loops=1, rate=1.0):
-        player = pl.Player(self.peer, bag, topics=topics, rate=rate)
+        player = Player(self.peer, bag, topics=topics, rate=rate)
         listened = [t for t in topics if not t.endswith('/image_raw')]  # the node's inputs
         assert player.wait_for_subscribers(listened, DEADLINE_S) == len(listened)
         assert self.recorder.wait_for(lambda: self.node.count_subscribers(OUTPUT) > 0,
@@ -172,7 +174,7 @@ def test_every_frame_is_enhanced_with_its_stamp_size_and_camera_info(sr_bag_full
     np.testing.assert_allclose(np.reshape(info.k, (3, 3)), cal.K, atol=1e-9)
     assert g.node.dropped == 0 and g.node.enhancer.counters['dropped'] == 0
     assert g.node.enhancer.counters['fallback_frames'] == 0
-    report = pl.build_report(sr_bag, played, g.recorder, rate=1.0)
+    report = build_report(sr_bag, played, g.recorder, rate=1.0)
     entry = report['outputs'][OUTPUT]
     assert entry['input_topic'] == INPUT and entry['ratio'] == 1.0
     assert len(entry['frames']) == len(sent) and all(

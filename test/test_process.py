@@ -58,7 +58,7 @@ def test_degraded_topic_is_the_converted_input_name():
 
 
 def test_camera_from_bag_equals_the_kitti_calibration(bag4, kitti_drive_dir):
-    from sparse_enhance.ros.player import bag_topics
+    from sparse_enhance.ros.baginfo import bag_topics
     topics = _topics(bag_topics(bag4), 'sr', dict.fromkeys(('input', 'points', 'imu',
                                                             'velocity')))
     assert topics == {'input': f'{CAM}/image_sr_input', 'points': '/kitti/velo/pointcloud',
@@ -72,7 +72,7 @@ def test_camera_from_bag_equals_the_kitti_calibration(bag4, kitti_drive_dir):
 
 
 def test_missing_input_topic_is_named(bag4):
-    from sparse_enhance.ros.player import bag_topics
+    from sparse_enhance.ros.baginfo import bag_topics
     with pytest.raises(ConfigError, match='image_denoise_input'):
         _topics(bag_topics(bag4), 'denoise', dict.fromkeys(('input', 'points', 'imu',
                                                             'velocity')))
@@ -172,7 +172,7 @@ def test_process_enhances_an_image_raw_input_topic(kitti2mcap_bag, tmp_path, cap
     # The data file is named after the bag, as convert names it (not .out.partial.mcap).
     assert _bag_files(out) == (['metadata.yaml', 'out.mcap'], ['out.mcap'])
     assert sorted(p.name for p in tmp_path.iterdir()) == ['out', 'r.json']
-    from sparse_enhance.ros.player import bag_topics
+    from sparse_enhance.ros.baginfo import bag_topics
     assert bag_topics(out)['/tf_static'].latched  # written with the latched QoS it lacked
 
 

@@ -245,12 +245,12 @@ class _Graph:
         from sensor_msgs.msg import Image
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from sparse_enhance.ros import player as pl
+        from sparse_enhance.ros.player import Player
         from sparse_enhance.ros.rosutil import NodeSpinner
         self.context = rclpy.Context()
         rclpy.init(args=[], context=self.context)
         self.node = rclpy.create_node('sparse_enhance_bench_node', context=self.context)
-        self.player = pl.Player(self.node, bag, topics=topics)
+        self.player = Player(self.node, bag, topics=topics)
         self.image_topic, self.out_topic = image_topic, out_topic
         self.received: list[tuple[int, int]] = []
         self.diagnostics: dict[str, str] = {}
@@ -262,7 +262,7 @@ class _Graph:
         self._spinner = NodeSpinner(self.node, self.context)
 
     def _on_output(self, raw: bytes) -> None:
-        from sparse_enhance.ros.player import header_stamp_ns
+        from sparse_enhance.ros.baginfo import header_stamp_ns
         now = time.monotonic_ns()
         with self._lock:
             self.received.append((header_stamp_ns(raw), now))
@@ -280,7 +280,7 @@ class _Graph:
 
 def _load_schedule(bag: Path, topics: list[str], image_topic: str) -> tuple[list, int]:
     """Read the played messages once: [(bag_ns, topic, raw, stamp_ns)], and the frame period."""
-    from sparse_enhance.ros.player import header_stamp_ns, iter_raw
+    from sparse_enhance.ros.baginfo import header_stamp_ns, iter_raw
     messages = [(bag_ns, topic, raw, header_stamp_ns(raw))
                 for topic, _, bag_ns, raw in iter_raw(bag, topics)]
     frames = [m[3] for m in messages if m[1] == image_topic]
@@ -297,7 +297,7 @@ def _play(graph: _Graph, messages: list, period_ns: int, rate_hz: float,
     Returns:
         (image stamp -> send time ns, start and end on time.monotonic()).
     """
-    from sparse_enhance.ros.player import restamp
+    from sparse_enhance.ros.baginfo import restamp
     first = messages[0][0]
     span = messages[-1][0] - first + period_ns
     speed = rate_hz * period_ns / _NS     # bag seconds per wall second

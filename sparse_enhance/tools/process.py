@@ -212,7 +212,7 @@ def _camera_from_bag(bag, topics: dict):
     from sparse_enhance.ros import msgconv
     from sparse_enhance.pipeline.enhancer import CameraModel
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.ros.player import bag_topics, iter_raw
+    from sparse_enhance.ros.baginfo import bag_topics, iter_raw
     store = get_typestore(Stores.ROS2_JAZZY)
     info = bag_topics(bag)
     info_topic = topics['input'] + '/camera_info'
@@ -301,7 +301,7 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from sparse_enhance.data import degrade as degrade_mod
     from sparse_enhance.pipeline.enhancer import Enhancer, load_camera_model
     from sparse_enhance.errors import DataError
-    from sparse_enhance.ros.player import bag_topics
+    from sparse_enhance.ros.baginfo import bag_topics
 
     bag, out_bag = Path(bag), Path(out_bag)
     if (out_bag.exists() or out_bag.is_symlink()) and not force:

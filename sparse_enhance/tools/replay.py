@@ -42,14 +42,16 @@ def run(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from sparse_enhance.ros import player as pl
+    from sparse_enhance.ros.player import parse_remaps, Player
+    from sparse_enhance.ros.recorder import Recorder
+    from sparse_enhance.ros.replay_report import build_report, report_lines
     from sparse_enhance.errors import ConfigError
     from sparse_enhance.ros.transport import apply_transport_profile
 
     if args.out and not (args.record or args.wait_for):
         raise ConfigError('--out needs --record TOPIC... (or --wait-for)')
     record = list(dict.fromkeys(args.record + ([args.wait_for] if args.wait_for else [])))
-    remap = pl.parse_remaps(args.remap)
+    remap = parse_remaps(args.remap)
     loops = args.loops if args.loops is not None else (None if args.loop else 1)
     apply_transport_profile()
     context = rclpy.Context()
@@ -61,12 +63,12 @@ def run(args: argparse.Namespace) -> int:
     spinner.start()
     stop = threading.Event()
     try:
-        player = pl.Player(node, args.bag, topics=args.topics, remap=remap, rate=args.rate,
-                           start_offset=args.start_offset, clock=args.clock, warn=_warn)
+        player = Player(node, args.bag, topics=args.topics, remap=remap, rate=args.rate,
+                        start_offset=args.start_offset, clock=args.clock, warn=_warn)
         recorder = None
         if record:
             types = _record_types(node, player.info, record, args.wait_timeout)
-            recorder = pl.Recorder(node, types)
+            recorder = Recorder(node, types)
         if args.wait_for:
             if not _wait(lambda: node.count_publishers(args.wait_for) > 0, args.wait_timeout):
                 raise ConfigError(f'no publisher on {args.wait_for} after {args.wait_timeout} s')
@@ -99,10 +101,10 @@ def run(args: argparse.Namespace) -> int:
                       'the report may miss the last ones')
             # A periodic topic goes on while the report is scored: keep what the report counts.
             recorder.stop()
-        report = pl.build_report(args.bag, player.played, recorder, rate=args.rate,
-                                 quality=not args.no_quality)
+        report = build_report(args.bag, player.played, recorder, rate=args.rate,
+                              quality=not args.no_quality)
         report['drained'] = drained
-        for line in pl.report_lines(report):
+        for line in report_lines(report):
             print(line)
         if args.out and recorder is not None:
             recorder.write_bag(args.out, storage=args.storage)
