@@ -26,7 +26,7 @@ denoise) or its bicubic 4x upscale (SR).
 """
 
 from sparse_enhance.config import DEFAULT_BLOCK_SIZE
-from sparse_enhance.nets.baselines import INPUT_MODES, VARIANTS
+from sparse_enhance.nets.input_modes import INPUT_MODES, VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.registry import (ARCHS, build_arch, build_net, count_parameters,
                                           DEFAULT_NUM_SWEEPS, TASK_ARCH, TASKS)

@@ -11,7 +11,7 @@ import contextlib
 from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
-from sparse_enhance.nets.baselines import input_channels, INPUT_MODES, split_inputs
+from sparse_enhance.nets.input_modes import input_channels, INPUT_MODES, split_inputs
 import torch
 from torch import nn
 import torch.nn.functional as F

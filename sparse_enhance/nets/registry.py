@@ -3,7 +3,7 @@
 from typing import Any
 
 from sparse_enhance.config import TASKS
-from sparse_enhance.nets.baselines import VARIANTS
+from sparse_enhance.nets.input_modes import VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
 from sparse_enhance.nets.denoise import DenoiseNet
