@@ -317,10 +317,25 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
             existing ``out_bag`` without ``force``, or a failure while writing.
         ConfigError: Unknown storage or task, or ``frames < 1``.
     """
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import get_typestore, Stores
-    from tqdm import tqdm
+    tasks = _checked_tasks(storage, degrade, frames)
+    out_bag = Path(out_bag)
+    if (out_bag.exists() or out_bag.is_symlink()) and not force:
+        raise DataError(out_bag, 'already exists (use --force to replace it)')
+    streams = _read_streams(kitti.KittiDrive(Path(drive_dir)), frames)
+    try:
+        with staged_bag(out_bag, force=force) as tmp_bag:
+            _write_bag(tmp_bag, storage, streams, tasks, seed, progress)
+    except SparseEnhanceError:
+        raise
+    except Exception as exc:
+        # Whatever fails while writing (disk full, a rosbags error) surfaces as one DataError.
+        raise DataError(out_bag, f'writing the bag failed: {type(exc).__name__}: {exc}') \
+            from exc
+    return summarize_bag(out_bag)
 
+
+def _checked_tasks(storage: str, degrade: Sequence[str], frames: 'int | None') -> list[str]:
+    """Return the degradation tasks, once each; ConfigError on a bad option."""
     from sparse_enhance.errors import ConfigError
 
     if storage not in STORAGES:
@@ -331,13 +346,28 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
             raise ConfigError(f'unknown degradation {task!r} (choose from {degrade_mod.TASKS})')
     if frames is not None and frames < 1:
         raise ConfigError(f'frames must be >= 1, got {frames}')
-    out_bag = Path(out_bag)
-    if (out_bag.exists() or out_bag.is_symlink()) and not force:
-        raise DataError(out_bag, 'already exists (use --force to replace it)')
+    return tasks
 
-    drive = kitti.KittiDrive(Path(drive_dir))
+
+@dataclass
+class _Streams:
+    """A drive's streams cut to the converted frames, stamps checked (int ns)."""
+
+    drive: kitti.KittiDrive
+    count: int
+    camera_ns: np.ndarray
+    velo_ns: np.ndarray
+    oxts_ns: np.ndarray
+    records: list
+    poses: np.ndarray           # (count, 4, 4) world <- base_link (IMU)
+    imu_ns: np.ndarray
+    imu_records: list
+    first_ns: int
+
+
+def _read_streams(drive: kitti.KittiDrive, frames: 'int | None') -> _Streams:
+    """Read the stamps, OXTS records and poses of the first ``frames`` frames (None: all)."""
     count = drive.num_frames if frames is None else min(frames, drive.num_frames)
-    calib = drive.calib
     camera_ns = drive.camera_stamps_ns[:count]
     velo_ns = drive.velodyne_stamps_ns[:count]
     oxts_ns = drive.oxts_stamps_ns[:count]
@@ -358,110 +388,139 @@ def convert_drive(drive_dir: 'Path | str', out_bag: 'Path | str', *, storage: st
         imu_ns, imu_records = oxts_ns, records
     first_ns = int(min(camera_ns[0], velo_ns[0], oxts_ns[0],
                        imu_ns[0] if len(imu_ns) else oxts_ns[0]))
+    return _Streams(drive, count, camera_ns, velo_ns, oxts_ns, records, poses, imu_ns,
+                    imu_records, first_ns)
 
-    typestore = get_typestore(Stores.ROS2_JAZZY)
-    factory = msgconv.RosbagsFactory(typestore)
-    K_lr = {task: degrade_mod.degraded_intrinsics(calib.K, task) for task in tasks}
-    # The SR resize maps pixels by the affine A (K' = A K), which applies to P alike.
-    P_lr = {task: degrade_mod.degraded_intrinsics(np.eye(3), task) @ calib.P_rect_02
-            for task in tasks}
 
-    out_bag.parent.mkdir(parents=True, exist_ok=True)
-    staging = _unique_sibling(out_bag)
-    tmp_bag = staging / out_bag.name
+def _write_bag(tmp_bag: Path, storage: str, streams: _Streams, tasks: list[str], seed: int,
+               progress: bool) -> None:
+    """Write every topic of the drive into a new bag at ``tmp_bag``, frame by frame."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from tqdm import tqdm
+
+    writer = Writer(tmp_bag, version=9, storage_plugin=StoragePlugin[storage.upper()])
+    writer.open()
     try:
-        writer = Writer(tmp_bag, version=9, storage_plugin=StoragePlugin[storage.upper()])
-        writer.open()
-        try:
-            def connection(topic: str, msgtype: str, durability: str = 'volatile') -> Any:
-                return writer.add_connection(topic, msgtype, typestore=typestore,
-                                             offered_qos_profiles=[offered_qos(durability)])
-
-            def writer_for(topic: str, msgtype: str,
-                           durability: str = 'volatile') -> Callable[[Any, int], None]:
-                conn = connection(topic, msgtype, durability)
-
-                def write(msg: Any, stamp_ns: int) -> None:
-                    writer.write(conn, int(stamp_ns), typestore.serialize_cdr(msg, msgtype))
-                return write
-
-            write_tf_static = writer_for(TOPIC_TF_STATIC, 'tf2_msgs/msg/TFMessage',
-                                         'transient_local')
-            write_tf = writer_for(TOPIC_TF, 'tf2_msgs/msg/TFMessage')
-            write_image = writer_for(TOPIC_IMAGE, 'sensor_msgs/msg/Image')
-            write_info = writer_for(TOPIC_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo')
-            write_points = writer_for(TOPIC_POINTS, 'sensor_msgs/msg/PointCloud2')
-            write_imu = writer_for(TOPIC_IMU, 'sensor_msgs/msg/Imu')
-            write_vel = writer_for(TOPIC_GPS_VEL, 'geometry_msgs/msg/TwistStamped')
-            write_degraded = {task: (writer_for(degraded_image_topic(task),
-                                                'sensor_msgs/msg/Image'),
-                                     writer_for(degraded_camera_info_topic(task),
-                                                'sensor_msgs/msg/CameraInfo'))
-                              for task in tasks}
-
-            static = [
-                (FRAME_BASE, FRAME_IMU, np.eye(4)),
-                (FRAME_IMU, FRAME_VELO, np.linalg.inv(calib.T_velo_imu)),
-                (FRAME_VELO, FRAME_CAMERA, np.linalg.inv(calib.T_cam2_velo)),
-            ]
-            write_tf_static(msgconv.make_tf_message(
-                [msgconv.make_transform_stamped(T, stamp_ns=first_ns, parent_frame=parent,
-                                                child_frame=child, factory=factory)
-                 for parent, child, T in static], factory), first_ns)
-
-            imu_start = 0
-            for i in tqdm(range(count), desc='convert', unit='frame', disable=not progress):
-                image = drive.image(i)
-                write_image(msgconv.numpy_to_image(image, 'rgb8', stamp_ns=camera_ns[i],
-                                                   frame_id=FRAME_CAMERA, factory=factory),
-                            camera_ns[i])
-                write_info(msgconv.make_camera_info(
-                    calib.K, calib.image_size, stamp_ns=camera_ns[i], frame_id=FRAME_CAMERA,
-                    factory=factory, P=calib.P_rect_02, R=calib.R_rect_00), camera_ns[i])
-                for task in tasks:
-                    low = degrade_mod.degrade(image, task, rng=np.random.default_rng(seed + i))
-                    write_low, write_low_info = write_degraded[task]
-                    write_low(msgconv.numpy_to_image(low, 'rgb8', stamp_ns=camera_ns[i],
-                                                     frame_id=FRAME_CAMERA, factory=factory),
-                              camera_ns[i])
-                    write_low_info(msgconv.make_camera_info(
-                        K_lr[task], (low.shape[1], low.shape[0]), stamp_ns=camera_ns[i],
-                        frame_id=FRAME_CAMERA, factory=factory, P=P_lr[task],
-                        R=calib.R_rect_00), camera_ns[i])
-                write_points(msgconv.numpy_to_pointcloud2(
-                    drive.scan(i), ('x', 'y', 'z', 'intensity'), stamp_ns=velo_ns[i],
-                    frame_id=FRAME_VELO, factory=factory), velo_ns[i])
-                imu_end = len(imu_ns) if i == count - 1 else int(
-                    np.searchsorted(imu_ns, oxts_ns[i], side='right'))
-                for j in range(imu_start, imu_end):
-                    write_imu(msgconv.sample_to_imu(
-                        oxts_to_imu_sample(imu_records[j], imu_ns[j]), frame_id=FRAME_IMU,
-                        factory=factory, orientation_covariance=ORIENTATION_VARIANCE,
-                        angular_velocity_covariance=ANGULAR_VELOCITY_VARIANCE,
-                        linear_acceleration_covariance=LINEAR_ACCELERATION_VARIANCE),
-                        imu_ns[j])
-                imu_start = max(imu_start, imu_end)
-                linear, angular = oxts_body_velocity(records[i])
-                write_vel(msgconv.make_twist_stamped(linear, angular, stamp_ns=oxts_ns[i],
-                                                     frame_id=FRAME_IMU, factory=factory),
-                          oxts_ns[i])
-                write_tf(msgconv.make_tf_message([msgconv.make_transform_stamped(
-                    poses[i], stamp_ns=oxts_ns[i], parent_frame=FRAME_WORLD,
-                    child_frame=FRAME_BASE, factory=factory)], factory), oxts_ns[i])
-        finally:
-            writer.close()
-        if out_bag.exists() or out_bag.is_symlink():
-            os.rename(out_bag, staging / 'replaced')
-        os.rename(tmp_bag, out_bag)
-    except SparseEnhanceError:
-        raise
-    except Exception as exc:
-        # Whatever fails while writing (disk full, a rosbags error) surfaces as one DataError.
-        raise DataError(out_bag, f'writing the bag failed: {type(exc).__name__}: {exc}') \
-            from exc
+        out = _DriveWriter(writer, streams, tasks, seed)
+        out.write_static_tf()
+        for i in tqdm(range(streams.count), desc='convert', unit='frame', disable=not progress):
+            out.write_camera(i)
+            out.write_points(i)
+            out.write_imu(i)
+            out.write_oxts(i)
     finally:
-        shutil.rmtree(staging, ignore_errors=True)
-    return summarize_bag(out_bag)
+        writer.close()
+
+
+class _DriveWriter:
+    """The bag's topics (connections created in a fixed order) and one writer per stream.
+
+    Args:
+        writer: An open rosbags ``Writer``.
+        streams: The drive's streams.
+        tasks: Degradation tasks with an input stream of their own.
+        seed: Base seed of the degradations (frame i: ``seed + i``).
+    """
+
+    def __init__(self, writer: Any, streams: _Streams, tasks: list[str], seed: int) -> None:
+        from rosbags.typesys import get_typestore, Stores
+
+        self._writer = writer
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.factory = msgconv.RosbagsFactory(self._typestore)
+        self.streams = streams
+        self.tasks = tasks
+        self.seed = seed
+        self.imu_start = 0
+        calib = streams.drive.calib
+        self.K_lr = {task: degrade_mod.degraded_intrinsics(calib.K, task) for task in tasks}
+        # The SR resize maps pixels by the affine A (K' = A K), which applies to P alike.
+        self.P_lr = {task: degrade_mod.degraded_intrinsics(np.eye(3), task) @ calib.P_rect_02
+                     for task in tasks}
+        self.tf_static = self._topic(TOPIC_TF_STATIC, 'tf2_msgs/msg/TFMessage',
+                                     'transient_local')
+        self.tf = self._topic(TOPIC_TF, 'tf2_msgs/msg/TFMessage')
+        self.image = self._topic(TOPIC_IMAGE, 'sensor_msgs/msg/Image')
+        self.info = self._topic(TOPIC_CAMERA_INFO, 'sensor_msgs/msg/CameraInfo')
+        self.points = self._topic(TOPIC_POINTS, 'sensor_msgs/msg/PointCloud2')
+        self.imu = self._topic(TOPIC_IMU, 'sensor_msgs/msg/Imu')
+        self.vel = self._topic(TOPIC_GPS_VEL, 'geometry_msgs/msg/TwistStamped')
+        self.degraded = {task: (self._topic(degraded_image_topic(task), 'sensor_msgs/msg/Image'),
+                                self._topic(degraded_camera_info_topic(task),
+                                            'sensor_msgs/msg/CameraInfo'))
+                         for task in tasks}
+
+    def _topic(self, topic: str, msgtype: str,
+               durability: str = 'volatile') -> Callable[[Any, int], None]:
+        conn = self._writer.add_connection(topic, msgtype, typestore=self._typestore,
+                                           offered_qos_profiles=[offered_qos(durability)])
+
+        def write(msg: Any, stamp_ns: int) -> None:
+            self._writer.write(conn, int(stamp_ns), self._typestore.serialize_cdr(msg, msgtype))
+        return write
+
+    def write_static_tf(self) -> None:
+        """Write base_link -> imu_link -> velo_link -> camera_color_left once, latched."""
+        calib, first_ns, factory = self.streams.drive.calib, self.streams.first_ns, self.factory
+        static = [
+            (FRAME_BASE, FRAME_IMU, np.eye(4)),
+            (FRAME_IMU, FRAME_VELO, np.linalg.inv(calib.T_velo_imu)),
+            (FRAME_VELO, FRAME_CAMERA, np.linalg.inv(calib.T_cam2_velo)),
+        ]
+        self.tf_static(msgconv.make_tf_message(
+            [msgconv.make_transform_stamped(T, stamp_ns=first_ns, parent_frame=parent,
+                                            child_frame=child, factory=factory)
+             for parent, child, T in static], factory), first_ns)
+
+    def write_camera(self, i: int) -> None:
+        """Write frame i's image and camera_info, and each task's degraded pair."""
+        drive, calib, factory = self.streams.drive, self.streams.drive.calib, self.factory
+        stamp_ns = self.streams.camera_ns[i]
+        image = drive.image(i)
+        self.image(msgconv.numpy_to_image(image, 'rgb8', stamp_ns=stamp_ns,
+                                          frame_id=FRAME_CAMERA, factory=factory), stamp_ns)
+        self.info(msgconv.make_camera_info(
+            calib.K, calib.image_size, stamp_ns=stamp_ns, frame_id=FRAME_CAMERA,
+            factory=factory, P=calib.P_rect_02, R=calib.R_rect_00), stamp_ns)
+        for task in self.tasks:
+            low = degrade_mod.degrade(image, task, rng=np.random.default_rng(self.seed + i))
+            write_low, write_low_info = self.degraded[task]
+            write_low(msgconv.numpy_to_image(low, 'rgb8', stamp_ns=stamp_ns,
+                                             frame_id=FRAME_CAMERA, factory=factory), stamp_ns)
+            write_low_info(msgconv.make_camera_info(
+                self.K_lr[task], (low.shape[1], low.shape[0]), stamp_ns=stamp_ns,
+                frame_id=FRAME_CAMERA, factory=factory, P=self.P_lr[task],
+                R=calib.R_rect_00), stamp_ns)
+
+    def write_points(self, i: int) -> None:
+        """Write sweep i as a PointCloud2 (x, y, z, intensity) in velo_link."""
+        stamp_ns = self.streams.velo_ns[i]
+        self.points(msgconv.numpy_to_pointcloud2(
+            self.streams.drive.scan(i), ('x', 'y', 'z', 'intensity'), stamp_ns=stamp_ns,
+            frame_id=FRAME_VELO, factory=self.factory), stamp_ns)
+
+    def write_imu(self, i: int) -> None:
+        """Write the IMU samples up to OXTS frame i's stamp (the last frame: all the rest)."""
+        s = self.streams
+        imu_end = len(s.imu_ns) if i == s.count - 1 else int(
+            np.searchsorted(s.imu_ns, s.oxts_ns[i], side='right'))
+        for j in range(self.imu_start, imu_end):
+            self.imu(msgconv.sample_to_imu(
+                oxts_to_imu_sample(s.imu_records[j], s.imu_ns[j]), frame_id=FRAME_IMU,
+                factory=self.factory, orientation_covariance=ORIENTATION_VARIANCE,
+                angular_velocity_covariance=ANGULAR_VELOCITY_VARIANCE,
+                linear_acceleration_covariance=LINEAR_ACCELERATION_VARIANCE), s.imu_ns[j])
+        self.imu_start = max(self.imu_start, imu_end)
+
+    def write_oxts(self, i: int) -> None:
+        """Write OXTS frame i's body velocity and its world -> base_link pose (/tf)."""
+        stamp_ns, factory = self.streams.oxts_ns[i], self.factory
+        linear, angular = oxts_body_velocity(self.streams.records[i])
+        self.vel(msgconv.make_twist_stamped(linear, angular, stamp_ns=stamp_ns,
+                                            frame_id=FRAME_IMU, factory=factory), stamp_ns)
+        self.tf(msgconv.make_tf_message([msgconv.make_transform_stamped(
+            self.streams.poses[i], stamp_ns=stamp_ns, parent_frame=FRAME_WORLD,
+            child_frame=FRAME_BASE, factory=factory)], factory), stamp_ns)
 
 
 def iter_bag_messages(path: 'Path | str', topics: 'Iterable[str] | None' = None) -> Iterable:
