@@ -26,8 +26,8 @@ denoise) or its bicubic 4x upscale (SR).
 """
 
 from sparse_enhance.config import DEFAULT_BLOCK_SIZE
-from sparse_enhance.nets.input_modes import INPUT_MODES, VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
+from sparse_enhance.nets.input_modes import INPUT_MODES, VARIANTS
 from sparse_enhance.nets.registry import (ARCHS, build_arch, build_net, count_parameters,
                                           DEFAULT_NUM_SWEEPS, TASK_ARCH, TASKS)
 from sparse_enhance.nets.weights import load_weights, save_weights, weights_path

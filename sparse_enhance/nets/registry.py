@@ -3,10 +3,10 @@
 from typing import Any
 
 from sparse_enhance.config import TASKS
-from sparse_enhance.nets.input_modes import VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
 from sparse_enhance.nets.denoise import DenoiseNet
+from sparse_enhance.nets.input_modes import VARIANTS
 from sparse_enhance.nets.sr import SRNet
 import torch
 
