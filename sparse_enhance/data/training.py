@@ -39,7 +39,7 @@ import os
 from pathlib import Path
 import tempfile
 import time
-from typing import Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Iterator, Optional, Sequence
 
 import cv2
 import numpy as np
@@ -128,7 +128,7 @@ class SampleSpec:
             raise ConfigError(f'num_sweeps must be >= 1, got {self.num_sweeps}')
 
     @property
-    def offsets(self) -> Tuple[int, int]:
+    def offsets(self) -> tuple[int, int]:
         """Frame offsets of the temporal frames."""
         return (-1, 1) if self.mode == 'centered' else (-1, -2)
 
@@ -153,7 +153,7 @@ class SampleSpec:
         return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
-def fill_settings(config: Dict) -> Dict:
+def fill_settings(config: dict) -> dict:
     """Return the :class:`SampleSpec` fill arguments of a training config.
 
     Only the depth-flow variants (``ours_s``, ``ours_m``) fill; other variants, and configs
@@ -176,7 +176,7 @@ def fill_settings(config: Dict) -> Dict:
 
 
 def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
-                   size: Tuple[int, int]) -> 'object':
+                   size: tuple[int, int]) -> 'object':
     """Build the depth front-end of a drive and feed it every IMU / velocity / pose record.
 
     The drive's densest OXTS stream (100 Hz on synthetic drives) feeds it as the bag's Imu and
@@ -206,7 +206,7 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
     return front
 
 
-def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Compute the OpenCV DIS optical flow of frame t towards frame k (the DIS-flow baseline).
 
     Args:
@@ -229,7 +229,7 @@ def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> Tuple[np.ndarray, np.n
 
 
 def _degrade_family(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
-                    degradation: str) -> Tuple[List[np.ndarray], 'deg.Degradation']:
+                    degradation: str) -> tuple[list[np.ndarray], 'deg.Degradation']:
     """Degrade the frames of one sample by the family or one grid entry (data/degrade.py).
 
     Returns:
@@ -243,7 +243,7 @@ def _degrade_family(images: Sequence[np.ndarray], task: str, rng: np.random.Gene
 
 
 def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
-                    evaluation: bool = False, blur: str = 'per-frame') -> List[np.ndarray]:
+                    evaluation: bool = False, blur: str = 'per-frame') -> list[np.ndarray]:
     """Degrade the frames of one sample (see data/degrade.py).
 
     Noise: one drawn strength for the sample, the noise itself per frame. Blur: each frame its
@@ -263,7 +263,7 @@ def _degrade_triple(images: Sequence[np.ndarray], task: str, rng: np.random.Gene
 
 def build_samples(drive: KittiDrive, spec: SampleSpec,
                   frames: Optional[Sequence[int]] = None,
-                  timings: Optional[List[float]] = None) -> Iterator[Dict[str, np.ndarray]]:
+                  timings: Optional[list[float]] = None) -> Iterator[dict[str, np.ndarray]]:
     """Build the samples of a drive, in increasing frame order.
 
     Args:
@@ -363,7 +363,7 @@ def sample_name(frame: int, copy: int = 0) -> str:
     return f'frame_{frame:06d}.npz' if copy == 0 else f'frame_{frame:06d}_c{copy}.npz'
 
 
-def _save_npz(path: Path, arrays: Dict[str, np.ndarray]) -> None:
+def _save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
     try:
         with os.fdopen(fd, 'wb') as f:
@@ -375,7 +375,7 @@ def _save_npz(path: Path, arrays: Dict[str, np.ndarray]) -> None:
 
 
 def cache_samples(drive_dir: 'Path | str', spec: SampleSpec, cache_dir: 'Path | str', *,
-                  frames: Optional[Sequence[int]] = None, progress: bool = False) -> List[Path]:
+                  frames: Optional[Sequence[int]] = None, progress: bool = False) -> list[Path]:
     """Build (or reuse) the cached samples of one drive.
 
     Samples live in ``cache_dir / <spec.key(drive)> / frame_%06d.npz``; existing files are
@@ -422,7 +422,7 @@ def cache_samples(drive_dir: 'Path | str', spec: SampleSpec, cache_dir: 'Path | 
     return [p for p in (folder / n for n in names) if p.is_file()]
 
 
-def load_sample(path: 'Path | str') -> Dict[str, np.ndarray]:
+def load_sample(path: 'Path | str') -> dict[str, np.ndarray]:
     """Read one cached sample.
 
     Args:
@@ -446,8 +446,8 @@ def load_sample(path: 'Path | str') -> Dict[str, np.ndarray]:
     return arrays
 
 
-def random_crop(sample: Dict[str, np.ndarray], crop_hw: Tuple[int, int], upscale: int,
-                rng: np.random.Generator) -> Dict[str, np.ndarray]:
+def random_crop(sample: dict[str, np.ndarray], crop_hw: tuple[int, int], upscale: int,
+                rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Crop a sample at a random position (input coordinates; the target follows x upscale).
 
     Args:

@@ -6,7 +6,6 @@ concatenated, fused by a 1x1 convolution and sent through residual blocks, all a
 after a pixel-unshuffle (lossless space-to-depth).
 """
 
-from typing import List
 
 from sparse_enhance.nets.blocks import EnhancementNet, ResBlock
 import torch
@@ -27,7 +26,7 @@ class DenoiseBackend(nn.Module):
         self.fuse = nn.Conv2d((num_temporal + 1) * features, features, 1)
         self.stack = nn.Sequential(*(ResBlock(features) for _ in range(num_blocks)))
 
-    def forward(self, current: torch.Tensor, temporal: List[torch.Tensor]) -> torch.Tensor:
+    def forward(self, current: torch.Tensor, temporal: list[torch.Tensor]) -> torch.Tensor:
         """Fuse (B, F, h, w) current and T temporal features; returns (B, F, h, w)."""
         fused = torch.relu(self.fuse(torch.cat([current] + list(temporal), dim=1)))
         return self.stack(fused) + current

@@ -13,7 +13,7 @@ count, see Sec. 4 of Feng et al.); only the per-temporal-frame branch input diff
   same amount of work but never sees a temporal frame.
 """
 
-from typing import Dict, List, Optional, Tuple
+from typing import Optional
 
 import torch
 
@@ -21,7 +21,7 @@ import torch
 INPUT_MODES = ('flow', 'depth', 'none')
 
 #: Method (weights-file variant) -> input mode.
-VARIANTS: Dict[str, str] = {
+VARIANTS: dict[str, str] = {
     'single': 'none',
     'vefusion': 'depth',
     'dis': 'flow',
@@ -33,7 +33,7 @@ VARIANTS: Dict[str, str] = {
 _CHANNELS = {'flow': (3, 8), 'depth': (4, 3), 'none': (3, 0)}
 
 
-def input_channels(mode: str) -> Tuple[int, int]:
+def input_channels(mode: str) -> tuple[int, int]:
     """Return the (shared, per-temporal-frame) channels of one branch input for an input mode.
 
     A branch input is concat(per-frame channels of frame k, shared channels of frame t); the
@@ -66,7 +66,7 @@ def split_inputs(mode: str, num_temporal: int, current: torch.Tensor,
                  warped: Optional[torch.Tensor], unwarped: Optional[torch.Tensor],
                  mask: Optional[torch.Tensor], confidence: Optional[torch.Tensor],
                  depth: Optional[torch.Tensor]
-                 ) -> Tuple[List[torch.Tensor], Optional[List[torch.Tensor]]]:
+                 ) -> tuple[list[torch.Tensor], Optional[list[torch.Tensor]]]:
     """Build the shared (frame t) and per-temporal-frame parts of the branch inputs.
 
     Args:

@@ -15,7 +15,7 @@ compiled graph per shape reproduces the network exactly.
 
 import os
 import threading
-from typing import Any, Dict, Optional, Tuple
+from typing import Any, Optional
 import warnings
 
 import numpy as np
@@ -27,7 +27,7 @@ RUNTIMES = ('eager', 'jit', 'openvino')
 INPUT_NAMES = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
 
 
-def trace(net: torch.nn.Module, args: Tuple[torch.Tensor, ...]) -> torch.nn.Module:
+def trace(net: torch.nn.Module, args: tuple[torch.Tensor, ...]) -> torch.nn.Module:
     """Return a frozen torch.jit trace of ``net`` for inputs shaped like ``args``.
 
     Args:
@@ -60,7 +60,7 @@ def _collect_before_fork() -> None:
         _FORK_HOOK.append(True)
 
 
-def compile_openvino(net: torch.nn.Module, args: Tuple[torch.Tensor, ...],
+def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
                      threads: Optional[int] = None) -> Any:
     """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
 
@@ -101,7 +101,7 @@ class _PerShapeNet:
     def __init__(self, net: torch.nn.Module, max_shapes: int = 4) -> None:
         self.net = net
         self.max_shapes = max_shapes
-        self._traces: Dict[Tuple, Any] = {}
+        self._traces: dict[tuple, Any] = {}
 
     def __getattr__(self, name: str) -> Any:
         # inputs, num_temporal, upscale, ...: the wrapped network's attributes (only names
@@ -111,10 +111,10 @@ class _PerShapeNet:
             raise AttributeError(name)
         return getattr(net, name)
 
-    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+    def _compile(self, args: tuple[torch.Tensor, ...]) -> Any:
         raise NotImplementedError
 
-    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def _run(self, compiled: Any, args: tuple[torch.Tensor, ...]) -> torch.Tensor:
         raise NotImplementedError
 
     def __call__(self, current: torch.Tensor, **inputs: torch.Tensor) -> torch.Tensor:
@@ -137,10 +137,10 @@ class TracedNet(_PerShapeNet):
         max_shapes: Traces kept (the oldest is dropped beyond it).
     """
 
-    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+    def _compile(self, args: tuple[torch.Tensor, ...]) -> Any:
         return trace(self.net, args)
 
-    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def _run(self, compiled: Any, args: tuple[torch.Tensor, ...]) -> torch.Tensor:
         return compiled(*args)
 
 
@@ -163,11 +163,11 @@ class OpenVINONet(_PerShapeNet):
         self.threads = threads
         self._lock = threading.Lock()
 
-    def _compile(self, args: Tuple[torch.Tensor, ...]) -> Any:
+    def _compile(self, args: tuple[torch.Tensor, ...]) -> Any:
         compiled = compile_openvino(self.net, args, self.threads)
         return compiled, compiled.create_infer_request()
 
-    def _run(self, compiled: Any, args: Tuple[torch.Tensor, ...]) -> torch.Tensor:
+    def _run(self, compiled: Any, args: tuple[torch.Tensor, ...]) -> torch.Tensor:
         _, request = compiled
         arrays = [np.ascontiguousarray(a.detach().numpy(), dtype=np.float32) for a in args]
         with self._lock:

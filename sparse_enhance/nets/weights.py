@@ -14,7 +14,7 @@ Shipped files live in ``sparse_enhance/weights/<task>_<variant>.pt``.
 import os
 from pathlib import Path
 import tempfile
-from typing import Any, Dict, Optional, Sequence, Tuple
+from typing import Any, Optional, Sequence
 
 from sparse_enhance.errors import WeightsError
 from sparse_enhance.nets.blocks import EnhancementNet
@@ -60,8 +60,8 @@ def _plain(value: Any) -> Any:
 
 def save_weights(path: 'Path | str', net: EnhancementNet, *, task: str, variant: str,
                  block_size: int, num_sweeps: int, training_data: Sequence[str],
-                 val_psnr: Optional[float], config: Optional[Dict[str, Any]] = None,
-                 extra: Optional[Dict[str, Any]] = None) -> Path:
+                 val_psnr: Optional[float], config: Optional[dict[str, Any]] = None,
+                 extra: Optional[dict[str, Any]] = None) -> Path:
     """Write a network's weights and metadata atomically (temporary file + os.replace).
 
     Args:
@@ -110,7 +110,7 @@ def save_weights(path: 'Path | str', net: EnhancementNet, *, task: str, variant:
     return path
 
 
-def read_weights(path: 'Path | str') -> Dict[str, Any]:
+def read_weights(path: 'Path | str') -> dict[str, Any]:
     """Read and check the envelope of a weights file, without building a network.
 
     Args:
@@ -140,7 +140,7 @@ def read_weights(path: 'Path | str') -> Dict[str, Any]:
     return payload
 
 
-def check_state_dict(net: EnhancementNet, state_dict: Dict[str, torch.Tensor],
+def check_state_dict(net: EnhancementNet, state_dict: dict[str, torch.Tensor],
                      source: str = 'weights') -> None:
     """Check that a state dict has exactly the keys and shapes of a network.
 
@@ -166,7 +166,7 @@ def check_state_dict(net: EnhancementNet, state_dict: Dict[str, torch.Tensor],
 
 def load_weights(path: 'Path | str', expected_task: Optional[str] = None,
                  expected_variant: Optional[str] = None, *, net: Optional[EnhancementNet] = None,
-                 device: 'str | torch.device' = 'cpu') -> Tuple[EnhancementNet, Dict[str, Any]]:
+                 device: 'str | torch.device' = 'cpu') -> tuple[EnhancementNet, dict[str, Any]]:
     """Load a weights file into a network (built from the file, or the one given) in eval mode.
 
     Args:
