@@ -416,7 +416,7 @@ def validate(net: Any, files: List[Path], device: Any) -> Tuple[float, float]:
 
 # --------------------------------------------------------------------------- training
 def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
-          progress: bool = True, log: Any = print) -> Dict[str, Any]:
+          progress: bool = True, log: Any = print) -> dict[str, Any]:
     """Train one network; write checkpoints and the final weights file.
 
     Args:
@@ -433,11 +433,43 @@ def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
         ConfigError: CUDA asked for but unavailable, or no samples.
         SparseEnhanceError: From the data or weights layers.
     """
-    import numpy as np
+    world, rank, dev = _start_processes(device)
+    train_files, val_files = prepare_samples(config, progress=progress and rank == 0)
+    trainer = _Trainer(config, dev, world, rank, resume=resume, log=log)
+    if rank == 0:
+        from sparse_enhance.nets import count_parameters
+        log(f'{config.task}/{config.variant}: {count_parameters(trainer.net)} parameters, '
+            f'{len(train_files)} training / {len(val_files)} validation samples, device {dev}'
+            + (f', {world} processes' if world > 1 else ''))
+    bar = None
+    if progress and rank == 0:
+        from tqdm import tqdm
+        bar = tqdm(total=config.steps, initial=trainer.step,
+                   desc=f'train {config.task}_{config.variant}', unit='step')
+    while trainer.step < config.steps:
+        trainer.optimise_step(train_files)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f'{trainer.loss:.4f}')
+        if rank == 0:
+            trainer.validate_and_checkpoint(val_files)
+    if bar is not None:
+        bar.close()
+    summary = {'steps': trainer.step, 'loss': trainer.loss, 'val_psnr': trainer.best,
+               'base_psnr': trainer.base_psnr, 'weights': None}
+    if rank == 0:
+        summary['weights'] = str(trainer.write_weights())
+    if world > 1:
+        import torch.distributed as dist
+        dist.destroy_process_group()
+    return summary
+
+
+def _start_processes(device: str) -> tuple[int, int, Any]:
+    """Return (world size, rank, torch device); joins the process group under torchrun."""
     import torch
 
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.nets import build_net, count_parameters, save_weights
     if device == 'cuda' and not torch.cuda.is_available():
         raise ConfigError('--device cuda but torch sees no CUDA device')
     world = int(os.environ.get('WORLD_SIZE', '1'))
@@ -449,97 +481,122 @@ def train(config: TrainConfig, *, device: str = 'cpu', resume: bool = False,
         if device == 'cuda':
             dev = torch.device('cuda', int(os.environ.get('LOCAL_RANK', '0')))
             torch.cuda.set_device(dev)
-    train_files, val_files = prepare_samples(config, progress=progress and rank == 0)
-    torch.manual_seed(config.seed)
-    net = build_net(config.task, config.variant, **config.arch_kwargs)
-    if config.init_weights and not resume:
-        init_from_weights(net, config.init_weights, config.task)
-    net = net.to(dev).train()
-    upscale = net.upscale
-    model = net
-    if world > 1:
-        from torch.nn.parallel import DistributedDataParallel
-        model = DistributedDataParallel(
-            net, device_ids=[dev.index] if dev.type == 'cuda' else None)
-    optimiser = torch.optim.Adam(net.parameters(), lr=config.lr)
-    scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, config.steps,
-                                                           eta_min=config.lr_min)
-    out_dir = Path(config.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / 'checkpoint.pt'
-    rng = np.random.default_rng([config.seed, rank])
-    step, best, best_state, base_psnr = 0, -math.inf, None, float('nan')
-    if resume:
-        if not ckpt_path.is_file():
-            raise ConfigError(f'--resume but no checkpoint at {ckpt_path}')
-        ckpt = torch.load(ckpt_path, map_location=dev, weights_only=True)
-        net.load_state_dict(ckpt['net'])
-        optimiser.load_state_dict(ckpt['optimiser'])
-        scheduler.load_state_dict(ckpt['scheduler'])
-        step, best, base_psnr = ckpt['step'], ckpt['best_psnr'], ckpt['base_psnr']
-        best_state = ckpt['best_state']
-        rng.bit_generator.state = ckpt['rng']
+    return world, rank, dev
+
+
+class _Trainer:
+    """The network, its optimiser and where the run stands (what a checkpoint holds).
+
+    Args:
+        config: The validated config.
+        dev: Torch device.
+        world: Number of processes.
+        rank: This process's rank (0 validates and writes).
+        resume: Continue from the checkpoint (else start from ``init_weights``, if any).
+        log: Function taking one line of text.
+    """
+
+    def __init__(self, config: TrainConfig, dev: Any, world: int, rank: int, *, resume: bool,
+                 log: Any) -> None:
+        import numpy as np
+        import torch
+
+        from sparse_enhance.nets import build_net
+        self.config, self.dev, self.log = config, dev, log
+        torch.manual_seed(config.seed)
+        net = build_net(config.task, config.variant, **config.arch_kwargs)
+        if config.init_weights and not resume:
+            init_from_weights(net, config.init_weights, config.task)
+        self.net = net.to(dev).train()
+        self.model = self.net
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+            self.model = DistributedDataParallel(
+                self.net, device_ids=[dev.index] if dev.type == 'cuda' else None)
+        self.optimiser = torch.optim.Adam(self.net.parameters(), lr=config.lr)
+        self.scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(
+            self.optimiser, config.steps, eta_min=config.lr_min)
+        out_dir = Path(config.out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.ckpt_path = out_dir / 'checkpoint.pt'
+        self.rng = np.random.default_rng([config.seed, rank])
+        self.step, self.best, self.best_state = 0, -math.inf, None
+        self.base_psnr = self.loss = float('nan')
+        if resume:
+            self._load_checkpoint()
+
+    def _load_checkpoint(self) -> None:
+        import torch
+
+        from sparse_enhance.errors import ConfigError
+        if not self.ckpt_path.is_file():
+            raise ConfigError(f'--resume but no checkpoint at {self.ckpt_path}')
+        ckpt = torch.load(self.ckpt_path, map_location=self.dev, weights_only=True)
+        self.net.load_state_dict(ckpt['net'])
+        self.optimiser.load_state_dict(ckpt['optimiser'])
+        self.scheduler.load_state_dict(ckpt['scheduler'])
+        self.step, self.best, self.base_psnr = ckpt['step'], ckpt['best_psnr'], ckpt['base_psnr']
+        self.best_state = ckpt['best_state']
+        self.rng.bit_generator.state = ckpt['rng']
         torch.set_rng_state(ckpt['torch_rng'])
-    if rank == 0:
-        log(f'{config.task}/{config.variant}: {count_parameters(net)} parameters, '
-            f'{len(train_files)} training / {len(val_files)} validation samples, device {dev}'
-            + (f', {world} processes' if world > 1 else ''))
-    charbonnier = config.loss == 'charbonnier'
-    bar = None
-    if progress and rank == 0:
-        from tqdm import tqdm
-        bar = tqdm(total=config.steps, initial=step, desc=f'train {config.task}_{config.variant}',
-                   unit='step')
-    loss_value = float('nan')
-    while step < config.steps:
-        inputs, target = _batch(train_files, config, upscale, rng, dev)
-        output = model(**inputs)
+
+    def optimise_step(self, files: list[Path]) -> None:
+        """Run one optimisation step on a random batch of the training samples."""
+        import torch
+        inputs, target = _batch(files, self.config, self.net.upscale, self.rng, self.dev)
+        output = self.model(**inputs)
         diff = output - target
-        loss = (torch.sqrt(diff * diff + 1e-6).mean() if charbonnier else diff.abs().mean())
-        optimiser.zero_grad(set_to_none=True)
+        loss = (torch.sqrt(diff * diff + 1e-6).mean() if self.config.loss == 'charbonnier'
+                else diff.abs().mean())
+        self.optimiser.zero_grad(set_to_none=True)
         loss.backward()
-        optimiser.step()
-        scheduler.step()
-        step += 1
-        loss_value = float(loss.detach())
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix(loss=f'{loss_value:.4f}')
-        if rank != 0:
-            continue
+        self.optimiser.step()
+        self.scheduler.step()
+        self.step += 1
+        self.loss = float(loss.detach())
+
+    def validate_and_checkpoint(self, files: list[Path]) -> None:
+        """Validate every ``val_every`` steps (keep the best state), checkpoint likewise."""
+        config, step = self.config, self.step
         if step % config.val_every == 0 or step == config.steps:
-            val_psnr, base_psnr = validate(net, val_files, dev)
-            if math.isnan(val_psnr) or val_psnr > best:
-                best = val_psnr if not math.isnan(val_psnr) else best
-                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-            log(f'step {step}: loss {loss_value:.4f}, validation PSNR {val_psnr:.2f} dB '
-                f'(input {base_psnr:.2f} dB, best {best:.2f} dB)')
+            val_psnr, self.base_psnr = validate(self.net, files, self.dev)
+            if math.isnan(val_psnr) or val_psnr > self.best:
+                self.best = val_psnr if not math.isnan(val_psnr) else self.best
+                self.best_state = {k: v.detach().clone()
+                                   for k, v in self.net.state_dict().items()}
+            self.log(f'step {step}: loss {self.loss:.4f}, validation PSNR {val_psnr:.2f} dB '
+                     f'(input {self.base_psnr:.2f} dB, best {self.best:.2f} dB)')
         if step % config.checkpoint_every == 0 or step == config.steps:
-            _save_checkpoint(ckpt_path, net, optimiser, scheduler, step, best, base_psnr,
-                             best_state, rng, torch)
-    if bar is not None:
-        bar.close()
-    summary = {'steps': step, 'loss': loss_value, 'val_psnr': best, 'base_psnr': base_psnr,
-               'weights': None}
-    if rank == 0:
-        if best_state is not None:
-            net.load_state_dict(best_state)
+            self._save_checkpoint()
+
+    def _save_checkpoint(self) -> None:
+        import torch
+        tmp = self.ckpt_path.with_suffix('.tmp')
+        torch.save({'net': self.net.state_dict(), 'optimiser': self.optimiser.state_dict(),
+                    'scheduler': self.scheduler.state_dict(), 'step': self.step,
+                    'best_psnr': self.best, 'base_psnr': self.base_psnr,
+                    'best_state': self.best_state, 'rng': self.rng.bit_generator.state,
+                    'torch_rng': torch.get_rng_state()}, tmp)
+        os.replace(tmp, self.ckpt_path)
+
+    def write_weights(self) -> Path:
+        """Write the weights file of the best validated state; return its path."""
+        from sparse_enhance.nets import save_weights
+        config, best = self.config, self.best
+        if self.best_state is not None:
+            self.net.load_state_dict(self.best_state)
         training_data = [str(d) for d in config.drives] + [
             f'synthetic seed {s} ({config.synth_frames} frames, {config.synth_moving} moving)'
             for s in config.synth_seeds]
         path = save_weights(
-            config.weights_out, net.cpu(), task=config.task, variant=config.variant,
+            config.weights_out, self.net.cpu(), task=config.task, variant=config.variant,
             block_size=config.block_size, num_sweeps=config.num_sweeps,
             training_data=training_data, val_psnr=None if math.isinf(best) else best,
             config=dataclasses.asdict(config),
-            extra={'steps': step, 'val_input_psnr': base_psnr, 'egomotion': config.egomotion,
-                   'mode': config.mode})
-        summary['weights'] = str(path)
-        log(f'wrote {path} (validation PSNR {best:.2f} dB, input {base_psnr:.2f} dB)')
-    if world > 1:
-        import torch.distributed as dist
-        dist.destroy_process_group()
-    return summary
+            extra={'steps': self.step, 'val_input_psnr': self.base_psnr,
+                   'egomotion': config.egomotion, 'mode': config.mode})
+        self.log(f'wrote {path} (validation PSNR {best:.2f} dB, input {self.base_psnr:.2f} dB)')
+        return path
 
 
 def init_from_weights(net: Any, path: 'Path | str', task: str) -> List[str]:
@@ -575,17 +632,6 @@ def init_from_weights(net: Any, path: 'Path | str', task: str) -> List[str]:
                 tensor.zero_()
                 zeroed.append(name)
     return zeroed
-
-
-def _save_checkpoint(path: Path, net: Any, optimiser: Any, scheduler: Any, step: int,
-                     best: float, base_psnr: float, best_state: Any, rng: Any,
-                     torch: Any) -> None:
-    tmp = path.with_suffix('.tmp')
-    torch.save({'net': net.state_dict(), 'optimiser': optimiser.state_dict(),
-                'scheduler': scheduler.state_dict(), 'step': step, 'best_psnr': best,
-                'base_psnr': base_psnr, 'best_state': best_state,
-                'rng': rng.bit_generator.state, 'torch_rng': torch.get_rng_state()}, tmp)
-    os.replace(tmp, path)
 
 
 def run(args: argparse.Namespace) -> int:
