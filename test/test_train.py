@@ -32,7 +32,7 @@ def _write(path: Path, text: str) -> Path:
     ('task: sr\nvariant: ours_m\ndrives: [a]\nlearning_rate: 1\n',
      "unknown keys \\['learning_rate'\\]"),
     ('task: sr\nvariant: ours_m\ndrives: [a]\nsteps: many\n', 'steps must be of type int'),
-    ('task: sr\nvariant: ours_m\ndrives: a\n', 'drives must be of type List'),
+    ('task: sr\nvariant: ours_m\ndrives: a\n', 'drives must be of type list'),
     ('task: inpaint\nvariant: ours_m\ndrives: [a]\n', 'task must be one of'),
     ('task: sr\nvariant: rbpn\ndrives: [a]\n', 'variant must be one of'),
     ('task: sr\nvariant: ours_m\n', 'give drives and/or synth_seeds'),

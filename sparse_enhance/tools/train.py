@@ -39,7 +39,7 @@ import os
 from pathlib import Path
 import sys
 import typing
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Optional
 
 from sparse_enhance.config import TASKS
 
@@ -111,12 +111,12 @@ class TrainConfig:
 
     task: str
     variant: str
-    drives: List[str] = field(default_factory=list)
-    drive_frames: List[int] = field(default_factory=list)
-    drive_frame_ranges: List[List[int]] = field(default_factory=list)
-    val_drives: List[str] = field(default_factory=list)
-    val_drive_frames: List[List[int]] = field(default_factory=list)
-    synth_seeds: List[int] = field(default_factory=list)
+    drives: list[str] = field(default_factory=list)
+    drive_frames: list[int] = field(default_factory=list)
+    drive_frame_ranges: list[list[int]] = field(default_factory=list)
+    val_drives: list[str] = field(default_factory=list)
+    val_drive_frames: list[list[int]] = field(default_factory=list)
+    synth_seeds: list[int] = field(default_factory=list)
     synth_frames: int = 24
     synth_moving: int = 0
     val_fraction: float = 0.15
@@ -130,11 +130,11 @@ class TrainConfig:
     blur: str = 'per-frame'
     degradation: str = 'fixed'
     degradations_per_frame: int = 1
-    arch_kwargs: Dict[str, Any] = field(default_factory=dict)
+    arch_kwargs: dict[str, Any] = field(default_factory=dict)
     init_weights: str = ''
     steps: int = 2000
     batch_size: int = 8
-    crop: List[int] = field(default_factory=lambda: [64, 64])
+    crop: list[int] = field(default_factory=lambda: [64, 64])
     lr: float = 1e-3
     lr_min: float = 1e-5
     loss: str = 'l1'
@@ -273,7 +273,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 # --------------------------------------------------------------------------- data
-def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Path], List[Path]]:
+def prepare_samples(config: TrainConfig, progress: bool = True) -> tuple[list[Path], list[Path]]:
     """Generate the synthetic drives and cache every sample; split train / validation.
 
     Args:
@@ -294,7 +294,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
     cache = Path(os.path.expanduser(config.cache_dir))
     drives = [Path(d) for d in config.drives]
     # One frame range per configured drive ([]: all frames; None: a synthetic drive).
-    ranges: List[Optional[List[int]]] = [
+    ranges: list[Optional[list[int]]] = [
         list(config.drive_frame_ranges[i]) if config.drive_frame_ranges else config.drive_frames
         for i in range(len(drives))]
     for seed in config.synth_seeds:
@@ -336,7 +336,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> Tuple[List[Pa
 
 
 def _validation_samples(config: TrainConfig, spec: Any, cache: Path,
-                        progress: bool) -> List[Path]:
+                        progress: bool) -> list[Path]:
     """Cache the samples of ``val_drives``: every grid degradation under 'family'."""
     from sparse_enhance.data import degrade as deg
     from sparse_enhance.data.training import cache_samples
@@ -356,7 +356,7 @@ def _validation_samples(config: TrainConfig, spec: Any, cache: Path,
     return files
 
 
-def _to_tensors(items: List[Dict[str, Any]], device: Any) -> Tuple[Dict[str, Any], Any]:
+def _to_tensors(items: list[dict[str, Any]], device: Any) -> tuple[dict[str, Any], Any]:
     import numpy as np
 
     from sparse_enhance.nets.inputs import image_tensor, input_tensors
@@ -364,8 +364,8 @@ def _to_tensors(items: List[Dict[str, Any]], device: Any) -> Tuple[Dict[str, Any
                                                       device)
 
 
-def _batch(files: List[Path], config: TrainConfig, upscale: int, rng: Any,
-           device: Any) -> Tuple[Dict[str, Any], Any]:
+def _batch(files: list[Path], config: TrainConfig, upscale: int, rng: Any,
+           device: Any) -> tuple[dict[str, Any], Any]:
     import numpy as np
 
     from sparse_enhance.data.training import load_sample, random_crop
@@ -385,7 +385,7 @@ def psnr(output: Any, target: Any) -> float:
     return psnr_from_mse(max(mse, 1e-12), peak=1.0)
 
 
-def validate(net: Any, files: List[Path], device: Any) -> Tuple[float, float]:
+def validate(net: Any, files: list[Path], device: Any) -> tuple[float, float]:
     """Return the mean (network, input baseline) PSNR over full validation frames.
 
     Args:
@@ -599,7 +599,7 @@ class _Trainer:
         return path
 
 
-def init_from_weights(net: Any, path: 'Path | str', task: str) -> List[str]:
+def init_from_weights(net: Any, path: 'Path | str', task: str) -> list[str]:
     """Copy the tensors of a weights file into ``net`` where names and shapes agree; zero the rest.
 
     Args:
