@@ -35,7 +35,7 @@ def transform_rows(T: np.ndarray, rows: np.ndarray, out: 'np.ndarray | None' = N
     """Apply a rigid transform to points stored as rows x, y, z.
 
     Row-wise multiply-adds instead of a matrix product: numpy's ``(N, 3) @ (3, 3)`` takes a
-    slow path for such thin matrices (measured 88 ms for 370k points here, against ~1 ms).
+    slow path for such thin matrices, many times slower than the multiply-adds.
 
     Args:
         T: (4, 4) float64 transform ``T_b_a``.

@@ -54,7 +54,8 @@ class DeblurNet(EnhancementNet):
         features: Feature channels (default 32).
         scale: Pixel-unshuffle factor (default 4).
         growth: RDB growth (default 16).
-        num_layers: RDB dense layers (default 2: 3 costs ~40 % more and missed the 60 ms budget).
+        num_layers: RDB dense layers (default 2: with 3 the node missed its latency budget;
+            docs/results.md).
         num_temporal: Temporal frames (default 2).
         temporal_blend: Add the per-pixel blend of the warped frames (default True; used by
             'flow' inputs only, see EnhancementNet).

@@ -33,7 +33,7 @@ def build_arch(arch: str, arch_kwargs: dict[str, Any]) -> EnhancementNet:
         arch_kwargs: Constructor keyword arguments of that class.
 
     Returns:
-        The freshly initialised network in channels_last memory format (2-3x faster on a CPU,
+        The freshly initialised network in channels_last memory format (faster on a CPU,
         for inference and training, and the layout cuDNN prefers); ``net.arch`` and
         ``net.arch_kwargs`` record how it was built.
 
