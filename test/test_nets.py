@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, count_parameters, VARIANTS
-from sparse_enhance.nets.input_modes import split_inputs
 from sparse_enhance.nets.blocks import BicubicPhases, pack_padded
+from sparse_enhance.nets.input_modes import split_inputs
 import torch
 import torch.nn.functional as F
 
