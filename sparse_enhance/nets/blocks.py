@@ -11,7 +11,7 @@ import contextlib
 from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
-from sparse_enhance.nets.baselines import input_channels, INPUT_MODES, split_inputs
+from sparse_enhance.nets.input_modes import input_channels, INPUT_MODES, split_inputs
 import torch
 from torch import nn
 import torch.nn.functional as F
@@ -324,7 +324,7 @@ class EnhancementNet(nn.Module):
 
     Args:
         inputs: Input mode: 'flow' (ours and DIS-flow), 'depth' (VEFusion) or 'none'
-            (single-frame); see baselines.py.
+            (single-frame); see input_modes.py.
         features: Feature channels of the back-end.
         scale: Space-to-depth factor of the front-end (1 or a power of 2).
         upscale: Output / input size ratio (4 for SR, 1 otherwise).

@@ -3,10 +3,10 @@
 from typing import Any
 
 from sparse_enhance.config import TASKS
-from sparse_enhance.nets.baselines import VARIANTS
 from sparse_enhance.nets.blocks import EnhancementNet
 from sparse_enhance.nets.deblur import DeblurNet
 from sparse_enhance.nets.denoise import DenoiseNet
+from sparse_enhance.nets.input_modes import VARIANTS
 from sparse_enhance.nets.sr import SRNet
 import torch
 
@@ -33,7 +33,7 @@ def build_arch(arch: str, arch_kwargs: dict[str, Any]) -> EnhancementNet:
         arch_kwargs: Constructor keyword arguments of that class.
 
     Returns:
-        The freshly initialised network in channels_last memory format (2-3x faster on a CPU,
+        The freshly initialised network in channels_last memory format (faster on a CPU,
         for inference and training, and the layout cuDNN prefers); ``net.arch`` and
         ``net.arch_kwargs`` record how it was built.
 
