@@ -18,7 +18,9 @@ import time
 
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import get_typestore, Stores
-from sparse_enhance.pipeline.enhancer import Enhancer, EnhancerConfig, load_camera_model
+from sparse_enhance.pipeline.calibration import load_camera_model
+from sparse_enhance.pipeline.enhancer import Enhancer
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.pipeline.monitor import release_free_memory
 from sparse_enhance.ros import msgconv
 import yaml

@@ -1,6 +1,6 @@
 """Config-field metadata and the one validator of the config dataclasses.
 
-:class:`~sparse_enhance.pipeline.enhancer.EnhancerConfig`, the node's ``NodeConfig`` and
+:class:`~sparse_enhance.pipeline.enhancer_config.EnhancerConfig`, the node's ``NodeConfig`` and
 :class:`~sparse_enhance.core.frontend.FrontEndConfig` describe each field in its metadata
 (:func:`field_meta`: description, choices, an int range with a step or a float range, whether
 it may change while running, per-task defaults); :func:`check_field` validates a value

@@ -7,7 +7,7 @@ from sparse_enhance import config
 from sparse_enhance.config import check_field, MAX_BLOCK, MAX_SWEEPS
 from sparse_enhance.core.frontend import FrontEndConfig
 from sparse_enhance.errors import ConfigError
-from sparse_enhance.pipeline.enhancer import EnhancerConfig
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 
 
 def _accepts(config_class, name, value):

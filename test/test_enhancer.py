@@ -6,9 +6,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from sparse_enhance.errors import ConfigError, EgoMotionError
-from sparse_enhance.pipeline.enhancer import (CameraModel, Enhancer, EnhancerConfig,
-                                              FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
-                                              FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
+from sparse_enhance.pipeline.calibration import CameraModel, load_camera_model
+from sparse_enhance.pipeline.enhancer import default_front_end, Enhancer
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
+from sparse_enhance.pipeline.results import (FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
+                                             FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
 import torch
 
 MS = 1_000_000
@@ -332,7 +334,7 @@ def test_config_for_task_defaults_and_validation():
 
 
 def test_cuda_request_falls_back_to_cpu(caplog):
-    from sparse_enhance.pipeline.enhancer import select_device
+    from sparse_enhance.pipeline.networks import select_device
     if torch.cuda.is_available():
         pytest.skip('CUDA is available here')
     assert select_device('cuda') == 'cpu'
@@ -373,7 +375,6 @@ def test_load_camera_model_from_yaml_and_kitti(tmp_path, kitti_drive_dir):
     import yaml
 
     from sparse_enhance.data.kitti import load_calibration
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     cal = load_calibration(kitti_drive_dir.parent)
     from_dir = load_camera_model(kitti_drive_dir.parent)
     np.testing.assert_array_equal(from_dir.T_cam_lidar, cal.T_cam2_velo)
@@ -401,7 +402,7 @@ def test_load_camera_model_from_yaml_and_kitti(tmp_path, kitti_drive_dir):
 
 
 def test_flow_to_rgb_codes_direction_and_magnitude():
-    from sparse_enhance.pipeline.enhancer import flow_to_rgb
+    from sparse_enhance.pipeline.visualize import flow_to_rgb
     flow = np.zeros((2, 3, 2), np.float32)
     flow[0, 1] = (2.0, 0.0)   # right: hue 0 (red)
     flow[1, 2] = (0.0, -1.0)  # up: hue 270 degrees
@@ -458,7 +459,6 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
 
 
 def test_velocity_model_reaches_the_ego_motion():
-    from sparse_enhance.pipeline.enhancer import default_front_end, load_camera_model
     camera = load_camera_model('kitti:2011_09_26')
     assert default_front_end(EnhancerConfig.for_task('sr'), camera).integrator.velocity_model \
         == 'measured'
@@ -484,7 +484,6 @@ def _feed_real_frame(enh, drive, i, image, *, velocity=True, orientation=True):
 def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
         kitti_drive_dir, egomotion):
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     config = EnhancerConfig.for_task('denoise', egomotion=egomotion,
                                      velocity_model='nonholonomic')
@@ -505,7 +504,6 @@ def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
 def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_drive_dir):
     from sparse_enhance.ros.bagio import oxts_to_imu_sample
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     enh = Enhancer(EnhancerConfig.for_task('denoise'), load_camera_model('kitti:2011_09_26'),
                    net=RecordingNet())
@@ -524,7 +522,6 @@ def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_d
 
 def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     camera = load_camera_model('kitti:2011_09_26')
     auto = Enhancer(EnhancerConfig.for_task('denoise'), camera, net=RecordingNet())
@@ -542,7 +539,6 @@ def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
 
 @pytest.mark.parametrize('task', ['sr', 'denoise'])
 def test_jit_runtime_gives_the_eager_output(task):
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     from sparse_enhance.nets import build_net
     from sparse_enhance.nets.runtime import TracedNet
     torch.manual_seed(0)

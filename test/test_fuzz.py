@@ -14,8 +14,9 @@ import pytest
 from sensor_msgs.msg import Image, Imu
 from sparse_enhance.core.flow import sweep_confidence
 from sparse_enhance.errors import ConfigError, MessageError
-from sparse_enhance.pipeline.enhancer import (CameraModel, Enhancer, EnhancerConfig,
-                                              MAX_SWEEP_POINTS)
+from sparse_enhance.pipeline.calibration import CameraModel
+from sparse_enhance.pipeline.enhancer import Enhancer, MAX_SWEEP_POINTS
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.ros import msgconv
 import torch
 

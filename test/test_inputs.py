@@ -13,7 +13,9 @@ from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.data.training import build_samples, load_sample, SampleSpec
 from sparse_enhance.nets.inputs import (DEPTH_SCALE_M, input_tensors, NetworkInputs,
                                         quantize_confidence, quantize_depth, quantize_inputs)
-from sparse_enhance.pipeline.enhancer import CameraModel, Enhancer, EnhancerConfig
+from sparse_enhance.pipeline.calibration import CameraModel
+from sparse_enhance.pipeline.enhancer import Enhancer
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.tools.train import _to_tensors
 import torch
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sparse_enhance.data.kitti import load_calibration
 from sparse_enhance.errors import ConfigError, DataError
-from sparse_enhance.pipeline.enhancer import EnhancerConfig
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.ros import msgconv
 from sparse_enhance.ros.bagio import convert_drive, iter_bag_messages
 from sparse_enhance.tools import cli

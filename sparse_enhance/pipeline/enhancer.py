@@ -17,30 +17,27 @@ No ROS imports; the network and the front-end are injected (the real ones are th
 """
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import logging
-from pathlib import Path
 import time
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
 
-from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta as _meta, MAX_SWEEPS, MODES, SWEEPS_RANGE, TASKS,
-                                   VELOCITY_SOURCES)
-from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
+from sparse_enhance.config import MAX_SWEEPS
+from sparse_enhance.errors import ConfigError, EgoMotionError
+from sparse_enhance.pipeline.calibration import CameraModel
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig, UPSCALE
 from sparse_enhance.pipeline.monitor import Throttle
+from sparse_enhance.pipeline.networks import (load_fallback_network, load_network, network_name,
+                                              select_device, temporal_slots)
+from sparse_enhance.pipeline.results import (Enhanced, FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
+                                             FALLBACK_NO_IMU, FALLBACK_NO_LIDAR, FALLBACK_NONE)
 from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s,
                                               RESET, STALE, TimeSync)
 
 _LOG = logging.getLogger(__name__)
 
-DEVICES = ('cpu', 'cuda')
-EGOMOTIONS = ('paper', 'velocity')
-VELOCITY_MODELS = ('measured', 'nonholonomic')
-RUNTIMES = ('eager', 'jit', 'openvino')
-#: Output / input size ratio per task.
-UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 _NS = 1_000_000_000
 #: Most points kept of one LiDAR sweep (an Ouster OS-128 gives 262144); a larger sweep is
 #: thinned with a stride, so one huge cloud cannot stall the frames behind it.
@@ -48,267 +45,6 @@ MAX_SWEEP_POINTS = 300_000
 #: IMU and velocity samples up to this much older than their stream's latest are taken in
 #: stamp order (a driver or DDS that delivers a few samples out of order), not as a jump back.
 REORDER_NS = 50_000_000
-
-#: The calibration parameter value naming the KITTI 2011_09_26 calibration built into data/kitti.
-BUILTIN_CALIBRATION = 'kitti:2011_09_26'
-
-FALLBACK_NONE = ''
-FALLBACK_NO_IMU = 'no_imu'
-FALLBACK_NO_LIDAR = 'no_lidar'
-FALLBACK_EGOMOTION = 'egomotion_error'
-FALLBACK_NO_FRAMES = 'no_temporal_frames'
-
-
-@dataclass(frozen=True)
-class EnhancerConfig:
-    """Everything the enhancement pipeline is configured by (ROS parameters come from this).
-
-    Field metadata carries the description, choices, ranges (int: (from, to, step)), whether
-    the field may change while running (``live``) and per-task defaults; see
-    :meth:`for_task` and :meth:`validate`.
-    """
-
-    task: str = field(default='sr', metadata=_meta(
-        'Enhancement task: 4x super-resolution, deblurring or denoising', choices=TASKS))
-    weights: str = field(default='', metadata=_meta(
-        'Weights file (.pt); empty: the shipped weights of the task, or an untrained network '
-        '(its bicubic / identity baseline) when none ship'))
-    fallback_weights: str = field(default='', metadata=_meta(
-        'Single-frame network (.pt) for frames without temporal data (no IMU / LiDAR / '
-        'neighbour); empty: the shipped <task>_single.pt when weights is empty, else the '
-        'weights network itself with frame t in every temporal slot'))
-    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=_meta(
-        'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
-        int_range=BLOCK_RANGE, live=True, task_defaults=DEFAULT_BLOCK_SIZE))
-    num_sweeps: int = field(default=5, metadata=_meta(
-        'LiDAR sweeps registered into frame t (paper: 5)', int_range=SWEEPS_RANGE, live=True))
-    mode: str = field(default='centered', metadata=_meta(
-        'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
-        choices=MODES))
-    sync_tolerance: float = field(default=0.05, metadata=_meta(
-        'Largest stamp difference in seconds between a frame and its LiDAR sweep',
-        float_range=(0.0, 1.0)))
-    sensor_wait: float = field(default=0.3, metadata=_meta(
-        'How far in seconds the newest stamp may run past a frame before it is enhanced '
-        'without the IMU / LiDAR data it still lacks', float_range=(0.0, 5.0)))
-    stale_after: float = field(default=0.5, metadata=_meta(
-        'IMU / LiDAR data older than this many seconds before a frame counts as missing',
-        float_range=(0.01, 10.0)))
-    device: str = field(default='cpu', metadata=_meta(
-        'Inference device; cuda falls back to cpu with a warning when unavailable',
-        choices=DEVICES))
-    runtime: str = field(default='eager', metadata=_meta(
-        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size) or '
-        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only); '
-        'traces and conversions are made at warm-up or on the first frame (see bench nets)',
-        choices=RUNTIMES))
-    egomotion: str = field(default='paper', metadata=_meta(
-        'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
-        choices=EGOMOTIONS))
-    velocity_source: str = field(default='auto', metadata=_meta(
-        'Velocity of the ego-motion: auto (LiDAR odometry until a velocity or odometry topic '
-        'speaks, then that), topic (velocity / odometry topics only) or lidar (LiDAR '
-        'odometry only)', choices=VELOCITY_SOURCES))
-    velocity_model: str = field(default='measured', metadata=_meta(
-        'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
-        'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
-        choices=VELOCITY_MODELS))
-    debug: bool = field(default=False, metadata=_meta(
-        'Also return (publish) the projected depth and the flow of frame t'))
-
-    @classmethod
-    def for_task(cls, task: str, **overrides: Any) -> 'EnhancerConfig':
-        """Return the config of a task with its per-task defaults, then the overrides.
-
-        Args:
-            task: One of TASKS.
-            **overrides: Field values that replace the defaults.
-
-        Returns:
-            The validated config.
-
-        Raises:
-            ConfigError: On an unknown task, field or invalid value.
-        """
-        values: dict[str, Any] = {'task': task}
-        for f in dataclasses.fields(cls):
-            if task in f.metadata['task_defaults']:
-                values[f.name] = f.metadata['task_defaults'][task]
-        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ConfigError(f'unknown enhancer option(s): {", ".join(sorted(unknown))}')
-        values.update(overrides)
-        return cls(**values).validate()
-
-    def validate(self) -> 'EnhancerConfig':
-        """Check every field against its choices and ranges.
-
-        Returns:
-            self, for chaining.
-
-        Raises:
-            ConfigError: Naming the first invalid field and why.
-        """
-        check_fields(self)
-        return self
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """Geometry of the input camera.
-
-    Attributes:
-        K: 3x3 float64 intrinsics of the input images (for SR: of the low-resolution input).
-        size: (width, height) of the input images in pixels.
-        T_cam_lidar: 4x4 float64 camera <- LiDAR.
-        T_cam_imu: 4x4 float64 camera <- IMU.
-    """
-
-    K: np.ndarray
-    size: tuple[int, int]
-    T_cam_lidar: np.ndarray
-    T_cam_imu: np.ndarray
-
-    def for_image_size(self, size: tuple[int, int]) -> 'CameraModel':
-        """Return this camera for images of another size (a downscaled, top-left-cropped input).
-
-        The factor is the integer s with size * s within s - 1 pixels of the calibrated size
-        (1242x375 -> 310x93 gives 4: a crop to 1240x372, then a 4x downscale); K is scaled with
-        the pixel-centre convention of data/degrade.py.
-
-        Args:
-            size: (width, height) of the actual images.
-
-        Returns:
-            The camera for that size (self when it is the calibrated size).
-
-        Raises:
-            ConfigError: When no integer downscale explains the size.
-        """
-        from sparse_enhance.data.degrade import scale_intrinsics
-        size = (int(size[0]), int(size[1]))
-        if min(size) <= 0:
-            raise ConfigError(f'images of {size[0]}x{size[1]} have no pixels')
-        if size == tuple(self.size):
-            return self
-        factor = round(self.size[0] / size[0])
-        ok = factor >= 1 and all(0 <= c - s * factor < factor for c, s in zip(self.size, size))
-        if not ok:
-            raise ConfigError(f'images of {size[0]}x{size[1]} do not match the calibrated '
-                              f'{self.size[0]}x{self.size[1]} camera or an integer downscale')
-        return dataclasses.replace(self, K=scale_intrinsics(self.K, 1.0 / factor), size=size)
-
-
-def load_camera_model(path: 'Path | str') -> CameraModel:
-    """Read the camera geometry from a KITTI calibration folder or a YAML file.
-
-    The YAML holds ``K`` (3x3), ``size`` ([width, height]), ``T_cam_lidar`` and ``T_cam_imu``
-    (4x4 each, nested lists, metres).
-
-    Args:
-        path: A folder with the three ``calib_*.txt`` of a KITTI date, a .yaml/.yml file, or
-            ``'kitti:2011_09_26'`` (BUILTIN_CALIBRATION: the KITTI date stored in data/kitti).
-
-    Returns:
-        The calibrated camera (KITTI: rectified colour camera 2).
-
-    Raises:
-        ConfigError: A missing path, a YAML without those keys or with wrong shapes.
-        DataError: A KITTI calibration file that is missing or malformed.
-    """
-    if str(path) == BUILTIN_CALIBRATION:
-        from sparse_enhance.data.kitti import kitti_2011_09_26_calibration
-        cal = kitti_2011_09_26_calibration()
-        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
-                           T_cam_lidar=np.array(cal.T_cam2_velo),
-                           T_cam_imu=np.array(cal.T_cam2_imu))
-    path = Path(path)
-    if path.is_dir():
-        from sparse_enhance.data.kitti import load_calibration
-        cal = load_calibration(path)
-        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
-                           T_cam_lidar=np.array(cal.T_cam2_velo),
-                           T_cam_imu=np.array(cal.T_cam2_imu))
-    if not path.is_file():
-        raise ConfigError(f'calibration {path} not found (a KITTI calibration folder or a YAML)')
-    import yaml
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a mapping with K, size, T_cam_lidar, T_cam_imu')
-    shapes = {'K': (3, 3), 'T_cam_lidar': (4, 4), 'T_cam_imu': (4, 4), 'size': (2,)}
-    values = {}
-    for key, shape in shapes.items():
-        if key not in data:
-            raise ConfigError(f'{path}: missing {key}')
-        try:
-            values[key] = np.asarray(data[key], np.float64).reshape(shape)
-        except (TypeError, ValueError):
-            raise ConfigError(f'{path}: {key} must be {"x".join(map(str, shape))} numbers') \
-                from None
-    return CameraModel(K=values['K'], size=(int(values['size'][0]), int(values['size'][1])),
-                       T_cam_lidar=values['T_cam_lidar'], T_cam_imu=values['T_cam_imu'])
-
-
-def flow_to_rgb(flow: np.ndarray, max_px: 'float | None' = None) -> np.ndarray:
-    """Colour-code a flow for viewing: hue = direction, brightness = magnitude.
-
-    Args:
-        flow: (H, W, 2) float32 (dx, dy) in pixels.
-        max_px: Magnitude shown at full brightness (default the 99th percentile).
-
-    Returns:
-        (H, W, 3) uint8 RGB; black where the flow is zero.
-    """
-    import cv2
-    magnitude, angle = cv2.cartToPolar(flow[..., 0].astype(np.float32),
-                                       flow[..., 1].astype(np.float32), angleInDegrees=True)
-    top = max_px if max_px is not None else float(np.percentile(magnitude, 99))
-    hsv = np.empty(flow.shape[:2] + (3,), np.uint8)
-    hsv[..., 0] = (angle / 2).astype(np.uint8)
-    hsv[..., 1] = 255
-    hsv[..., 2] = np.clip(magnitude / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-
-
-@dataclass
-class Enhanced:
-    """One enhanced frame and how it was made.
-
-    Attributes:
-        stamp_ns: Stamp of the input frame it enhances (int ns).
-        image: (H, W, 3) uint8 RGB; for SR 4x the input size.
-        K: 3x3 float64 intrinsics of the output image.
-        meta: Whatever the caller attached to the input frame (e.g. its frame_id).
-        fallback: '' on the full path, else why it was enhanced single-frame ('no_imu',
-            'no_lidar', 'egomotion_error', 'no_temporal_frames').
-        network: Which network ran: the weights file name ('denoise_single.pt'),
-            'untrained <task>' or, for a network passed in, its class name.
-        reason: Human-readable detail of the fallback ('' when none).
-        flow_coverage: Mean fraction of pixels with a valid warp over the temporal frames.
-        neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
-        timings_ms: Per stage wall time: 'flow' (the front-end call) with the front-end's
-            own stages where it reports them ('egomotion', 'sweeps', 'projection_flow',
-            'remap', 'confidence': core.frontend ``last_timings_ms``), 'warp' (the temporal
-            slots, 'fill' included), 'fill', 'net' (tensors in and out included), 'total'.
-        depth: (h, w) float32 metres of the projected LiDAR in frame t (debug only, 0 = none).
-        flow: (h, w, 2) float32 flow to the first temporal frame (debug only).
-    """
-
-    stamp_ns: int
-    image: np.ndarray
-    K: np.ndarray
-    meta: Any = None
-    fallback: str = FALLBACK_NONE
-    reason: str = ''
-    network: str = ''
-    flow_coverage: float = 0.0
-    neighbour_stamps: tuple[int, ...] = ()
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    depth: 'np.ndarray | None' = None
-    flow: 'np.ndarray | None' = None
 
 
 class FrontEnd(Protocol):
@@ -377,96 +113,6 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                  camera.T_cam_imu)
 
 
-def shipped_weights(task: str) -> Path:
-    """Return where the shipped weights of a task live (weights/<task>_ours_m.pt)."""
-    from sparse_enhance.nets.weights import weights_path
-    return weights_path(task, 'ours_m')
-
-
-def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
-    """Load the network of a config: its weights file, the shipped one, or an untrained net.
-
-    Args:
-        config: Enhancer config (task, weights).
-
-    Returns:
-        (net, metadata): a torch module in eval mode and the weights metadata
-        (``{'untrained': True}`` when no weights were found).
-
-    Raises:
-        WeightsError: A named weights file is missing, corrupt, or for another task.
-    """
-    from sparse_enhance import nets
-    path = Path(config.weights) if config.weights else shipped_weights(config.task)
-    if not path.is_file():
-        if config.weights:
-            raise WeightsError(f'weights file {path} not found')
-        _LOG.warning('no shipped %s weights at %s: running the untrained network (its '
-                     'bicubic / identity baseline)', config.task, path)
-        return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
-    from sparse_enhance.nets.weights import load_weights
-    net, metadata = load_weights(path, expected_task=config.task)
-    return net.eval(), {**metadata, 'file': path.name}
-
-
-def load_fallback_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
-    """Load the single-frame network that enhances the frames without temporal data.
-
-    The rule: ``fallback_weights`` when given; else, with the shipped task weights (``weights``
-    empty), the shipped ``weights/<task>_single.pt``; else none, since a user ``weights``
-    file may have been trained on another camera or degradation than the shipped
-    single-frame network (its own network then runs the fallback frames, frame t in every
-    temporal slot).
-
-    Args:
-        config: Enhancer config (task, weights, fallback_weights).
-
-    Returns:
-        (net, metadata): a torch module in eval mode and the weights metadata (with ``file``,
-        the file name), or (None, {}) when there is none (a warning names a missing shipped
-        file).
-
-    Raises:
-        WeightsError: A named fallback_weights file is missing, corrupt, or for another task.
-    """
-    from sparse_enhance.nets.weights import load_weights, weights_path
-    variant = None  # a named file may hold any variant (the old rule: the task's own weights)
-    if config.fallback_weights:
-        path = Path(config.fallback_weights)
-        if not path.is_file():
-            raise WeightsError(f'fallback weights file {path} not found')
-    elif config.weights:
-        return None, {}
-    else:
-        path, variant = weights_path(config.task, 'single'), 'single'
-        if not path.is_file():
-            _LOG.warning('no shipped single-frame %s weights at %s: frames without temporal '
-                         'data run the task network', config.task, path)
-            return None, {}
-    net, metadata = load_weights(path, expected_task=config.task, expected_variant=variant)
-    return net.eval(), {**metadata, 'file': path.name}
-
-
-def _network_name(net: Any, metadata: dict[str, Any]) -> str:
-    if metadata.get('untrained'):
-        return f'untrained {metadata.get("task", "")}'.strip()
-    return metadata.get('file') or type(net).__name__
-
-
-def _temporal_slots(net: Any) -> int:
-    return int(getattr(net, 'num_temporal', 2))
-
-
-def select_device(requested: str) -> str:
-    """Return the torch device to use: 'cuda' only when available (else 'cpu', warned)."""
-    if requested == 'cuda':
-        import torch
-        if torch.cuda.is_available():
-            return 'cuda'
-        _LOG.warning('device cuda requested but CUDA is not available: using cpu')
-    return 'cpu'
-
-
 class Enhancer:
     """Buffers sensor data by stamp, schedules frames and enhances them.
 
@@ -509,13 +155,13 @@ class Enhancer:
         self._run_net = self._runtime(self.net)
         self.input_mode = getattr(self.net, 'inputs', 'flow')
         self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
-        self.network_name = _network_name(self.net, self.weights_metadata)
+        self.network_name = network_name(self.net, self.weights_metadata)
         #: The single-frame network of the fallback frames (None: the task network runs them).
         self.fallback_net = (None if fallback_net is None
                              else fallback_net.to(self.device).eval())
         self._run_fallback = None if fallback_net is None else self._runtime(self.fallback_net)
         self.fallback_network_name = (self.network_name if fallback_net is None else
-                                      _network_name(self.fallback_net, self.fallback_metadata))
+                                      network_name(self.fallback_net, self.fallback_metadata))
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
@@ -581,7 +227,7 @@ class Enhancer:
         t0 = self._clock()
         runs = [(self._run_net, self.num_temporal)]
         if self._run_fallback is not None:
-            runs.append((self._run_fallback, _temporal_slots(self.fallback_net)))
+            runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
         from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
         black = np.zeros((h, w, 3), np.uint8)
         with torch.inference_mode():
@@ -952,7 +598,7 @@ class Enhancer:
         t1 = self._clock()
         run_net, slots, network = self._run_net, self.num_temporal, self.network_name
         if fallback and self._run_fallback is not None:
-            run_net, slots = self._run_fallback, _temporal_slots(self.fallback_net)
+            run_net, slots = self._run_fallback, temporal_slots(self.fallback_net)
             network = self.fallback_network_name
         warped = np.repeat(current[None], slots, axis=0)
         unwarped = warped.copy()

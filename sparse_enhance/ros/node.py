@@ -41,11 +41,14 @@ from sensor_msgs.msg import CameraInfo, Image, Imu, PointCloud2
 
 from sparse_enhance.config import check_field, check_fields, field_meta
 from sparse_enhance.errors import ConfigError, MessageError, SparseEnhanceError
-from sparse_enhance.pipeline.enhancer import (BUILTIN_CALIBRATION, Enhanced, Enhancer,
-                                              EnhancerConfig, flow_to_rgb, load_camera_model,
-                                              shipped_weights)
+from sparse_enhance.pipeline.calibration import BUILTIN_CALIBRATION, load_camera_model
+from sparse_enhance.pipeline.enhancer import Enhancer
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.pipeline.monitor import (release_free_memory, RunningMedians, StreamGaps,
                                              Throttle)
+from sparse_enhance.pipeline.networks import shipped_weights
+from sparse_enhance.pipeline.results import Enhanced
+from sparse_enhance.pipeline.visualize import flow_to_rgb
 from sparse_enhance.ros import msgconv
 from sparse_enhance.ros.rosutil import QOS_CHOICES, qos_from_string
 from sparse_enhance.ros.transport import apply_transport_profile

@@ -82,7 +82,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Process the bag and print a report."""
-    from sparse_enhance.pipeline.enhancer import EnhancerConfig
+    from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
     from sparse_enhance.errors import ConfigError
     task = args.task or args.degrade
     if task is None:
@@ -210,7 +210,7 @@ def _camera_from_bag(bag, topics: dict):
     from rosbags.typesys import get_typestore, Stores
 
     from sparse_enhance.ros import msgconv
-    from sparse_enhance.pipeline.enhancer import CameraModel
+    from sparse_enhance.pipeline.calibration import CameraModel
     from sparse_enhance.errors import ConfigError
     from sparse_enhance.ros.player import bag_topics, iter_raw
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -299,7 +299,8 @@ def process_bag(bag, out_bag, config, *, topics: 'dict | None' = None,
     from sparse_enhance.ros import msgconv
     from sparse_enhance.ros.bagio import staged_bag
     from sparse_enhance.data import degrade as degrade_mod
-    from sparse_enhance.pipeline.enhancer import Enhancer, load_camera_model
+    from sparse_enhance.pipeline.calibration import load_camera_model
+    from sparse_enhance.pipeline.enhancer import Enhancer
     from sparse_enhance.errors import DataError
     from sparse_enhance.ros.player import bag_topics
 

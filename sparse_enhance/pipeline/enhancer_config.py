@@ -1,0 +1,115 @@
+"""The Enhancer's configuration: :class:`EnhancerConfig` and the choices of its fields.
+
+The ROS node generates its enhancement parameters from these fields (``metadata``:
+description, choices or range, ``live``, per-task defaults; see
+:func:`~sparse_enhance.config.field_meta`).
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
+                                   MODES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
+from sparse_enhance.errors import ConfigError
+
+DEVICES = ('cpu', 'cuda')
+EGOMOTIONS = ('paper', 'velocity')
+VELOCITY_MODELS = ('measured', 'nonholonomic')
+RUNTIMES = ('eager', 'jit', 'openvino')
+#: Output / input size ratio per task.
+UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
+
+
+@dataclass(frozen=True)
+class EnhancerConfig:
+    """Everything the enhancement pipeline is configured by (ROS parameters come from this).
+
+    Field metadata carries the description, choices, ranges (int: (from, to, step)), whether
+    the field may change while running (``live``) and per-task defaults; see
+    :meth:`for_task` and :meth:`validate`.
+    """
+
+    task: str = field(default='sr', metadata=field_meta(
+        'Enhancement task: 4x super-resolution, deblurring or denoising', choices=TASKS))
+    weights: str = field(default='', metadata=field_meta(
+        'Weights file (.pt); empty: the shipped weights of the task, or an untrained network '
+        '(its bicubic / identity baseline) when none ship'))
+    fallback_weights: str = field(default='', metadata=field_meta(
+        'Single-frame network (.pt) for frames without temporal data (no IMU / LiDAR / '
+        'neighbour); empty: the shipped <task>_single.pt when weights is empty, else the '
+        'weights network itself with frame t in every temporal slot'))
+    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=field_meta(
+        'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
+        int_range=BLOCK_RANGE, live=True, task_defaults=DEFAULT_BLOCK_SIZE))
+    num_sweeps: int = field(default=5, metadata=field_meta(
+        'LiDAR sweeps registered into frame t (paper: 5)', int_range=SWEEPS_RANGE, live=True))
+    mode: str = field(default='centered', metadata=field_meta(
+        'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
+        choices=MODES))
+    sync_tolerance: float = field(default=0.05, metadata=field_meta(
+        'Largest stamp difference in seconds between a frame and its LiDAR sweep',
+        float_range=(0.0, 1.0)))
+    sensor_wait: float = field(default=0.3, metadata=field_meta(
+        'How far in seconds the newest stamp may run past a frame before it is enhanced '
+        'without the IMU / LiDAR data it still lacks', float_range=(0.0, 5.0)))
+    stale_after: float = field(default=0.5, metadata=field_meta(
+        'IMU / LiDAR data older than this many seconds before a frame counts as missing',
+        float_range=(0.01, 10.0)))
+    device: str = field(default='cpu', metadata=field_meta(
+        'Inference device; cuda falls back to cpu with a warning when unavailable',
+        choices=DEVICES))
+    runtime: str = field(default='eager', metadata=field_meta(
+        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size) or '
+        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only); '
+        'traces and conversions are made at warm-up or on the first frame (see bench nets)',
+        choices=RUNTIMES))
+    egomotion: str = field(default='paper', metadata=field_meta(
+        'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
+        choices=EGOMOTIONS))
+    velocity_source: str = field(default='auto', metadata=field_meta(
+        'Velocity of the ego-motion: auto (LiDAR odometry until a velocity or odometry topic '
+        'speaks, then that), topic (velocity / odometry topics only) or lidar (LiDAR '
+        'odometry only)', choices=VELOCITY_SOURCES))
+    velocity_model: str = field(default='measured', metadata=field_meta(
+        'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
+        'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
+        choices=VELOCITY_MODELS))
+    debug: bool = field(default=False, metadata=field_meta(
+        'Also return (publish) the projected depth and the flow of frame t'))
+
+    @classmethod
+    def for_task(cls, task: str, **overrides: Any) -> 'EnhancerConfig':
+        """Return the config of a task with its per-task defaults, then the overrides.
+
+        Args:
+            task: One of TASKS.
+            **overrides: Field values that replace the defaults.
+
+        Returns:
+            The validated config.
+
+        Raises:
+            ConfigError: On an unknown task, field or invalid value.
+        """
+        values: dict[str, Any] = {'task': task}
+        for f in dataclasses.fields(cls):
+            if task in f.metadata['task_defaults']:
+                values[f.name] = f.metadata['task_defaults'][task]
+        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ConfigError(f'unknown enhancer option(s): {", ".join(sorted(unknown))}')
+        values.update(overrides)
+        return cls(**values).validate()
+
+    def validate(self) -> 'EnhancerConfig':
+        """Check every field against its choices and ranges.
+
+        Returns:
+            self, for chaining.
+
+        Raises:
+            ConfigError: Naming the first invalid field and why.
+        """
+        check_fields(self)
+        return self
