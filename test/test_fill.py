@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from sparse_enhance.core.fill import (coarse_inverse_depth, densify, fill_flow,
+from sparse_enhance.core.fill import (coarse_inverse_depth, densify, fill_flow, FillInput,
                                       inverse_depth_flow, propagate_inverse_depth)
 from sparse_enhance.core.geometry import euler_to_matrix
 
@@ -97,7 +97,7 @@ def test_propagate_inverse_depth(mode, expected):
         propagate_inverse_depth(rho, known, 'nearest')
 
 
-def test_densify_fills_only_empty_pixels_in_place():
+def test_densify_fills_only_empty_pixels_and_leaves_its_input():
     rng = np.random.default_rng(0)
     height, width = SIZE[1], SIZE[0]
     T = _pose((0.0, 1.0, 0.0))
@@ -115,13 +115,17 @@ def test_densify_fills_only_empty_pixels_in_place():
     mask = depth > 0
     warped = np.full((height, width, 3), 7, np.uint8)
     confidence = mask.astype(np.float32)
-    before = warped.copy()
-    filled = densify(image_t, image_k, warped, mask, confidence, depth, T, K,
-                     fill_confidence=0.4)
+    before = warped.copy(), mask.copy(), confidence.copy()
+    out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
+                  fill_confidence=0.4)
+    for given, copy in zip((warped, mask, confidence), before):
+        np.testing.assert_array_equal(given, copy)
+    warped, mask, confidence, filled = out.warped, out.mask, out.confidence, out.filled
     assert not (filled & (depth > 0)).any() and filled[:40].mean() > 0.7
-    np.testing.assert_array_equal(warped[40:], before[40:])
+    np.testing.assert_array_equal(warped[40:], before[0][40:])
     np.testing.assert_array_equal(confidence[40:], 1.0)
-    assert mask[filled].all() and confidence[filled].max() <= 0.4 + 1e-6
+    np.testing.assert_array_equal(mask, before[1] | filled)
+    assert confidence[filled].max() <= 0.4 + 1e-6
     # Where the filled flow is the true one, the filled warp matches frame t.
     inner = filled.copy()
     inner[:, :8] = inner[:, -8:] = False
@@ -170,8 +174,9 @@ def test_densify_equals_the_direct_definition_bit_for_bit():
     warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
     confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
     ref_warped, ref_confidence = warped.copy(), confidence.copy()
-    filled = densify(image_t, image_k, warped, mask.copy(), confidence, depth, T, K,
-                     fill_confidence=0.5)
+    out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
+                  fill_confidence=0.5)
+    warped, confidence, filled = out.warped, out.confidence, out.filled
     assert filled[:24].mean() > 0.5 and filled[24:].any()
     flow = fill_flow(depth, T, K).flow
     grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)

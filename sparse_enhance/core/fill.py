@@ -190,29 +190,63 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
     return FilledFlow(flow, mask)
 
 
-def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: np.ndarray,
-            confidence: np.ndarray, depth: np.ndarray, T_camk_camt: np.ndarray,
-            K: np.ndarray, *, mode: str = 'rotation', scale: int = 4,
+@dataclass(frozen=True)
+class FillInput:
+    """One temporal frame k's LiDAR warp, as :func:`densify` completes it (frame t's grid).
+
+    Attributes:
+        image_t: (H, W, 3) uint8 frame t (as degraded as the network input).
+        image_k: (H, W, 3) uint8 temporal frame k.
+        warped: (H, W, 3) uint8 frame k warped with the LiDAR flow (a strided view will do).
+        mask: (H, W) bool LiDAR warp validity.
+        confidence: (H, W) float32 LiDAR flow confidence.
+        depth: (H, W) float32 blocked depth of frame t, m, 0 where no block covers the pixel.
+        T_camk_camt: (4, 4) float64 ego-motion.
+        K: (3, 3) float64 intrinsics of the images.
+    """
+
+    image_t: np.ndarray
+    image_k: np.ndarray
+    warped: np.ndarray
+    mask: np.ndarray
+    confidence: np.ndarray
+    depth: np.ndarray
+    T_camk_camt: np.ndarray
+    K: np.ndarray
+
+
+@dataclass(frozen=True)
+class Densified:
+    """A temporal frame's warp, mask and confidence with the filled pixels (new arrays).
+
+    Attributes:
+        warped: (H, W, 3) uint8 the LiDAR warp, frame k warped with the filled flow on the
+            filled pixels.
+        mask: (H, W) bool the LiDAR mask or filled.
+        confidence: (H, W) float32 the LiDAR confidence, the filled pixels' own on them.
+        filled: (H, W) bool the filled pixels.
+    """
+
+    warped: np.ndarray
+    mask: np.ndarray
+    confidence: np.ndarray
+    filled: np.ndarray
+
+
+def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = 4,
             fill_confidence: float = 0.5, photometric_scale: int = 4,
-            photometric_sigma: float = 0.08) -> np.ndarray:
-    """Complete one temporal frame's warp, mask and confidence with the filled flow, in place.
+            photometric_sigma: float = 0.08) -> Densified:
+    """Complete one temporal frame's warp, mask and confidence with the filled flow.
 
     Filled pixels get frame k warped with :func:`fill_flow`'s flow, mask 1 and the
     confidence ``fill_confidence`` times the photometric agreement of frame t and the filled
     warp (:func:`~sparse_enhance.core.flow.photometric_confidence`), so that a wrong fill (a
     moving object, a wrong propagated depth) is down-weighted and a filled pixel never looks
-    more trustworthy than ``fill_confidence``. The LiDAR pixels (``mask`` true on entry) are
-    left as they are.
+    more trustworthy than ``fill_confidence``. The LiDAR pixels (``frame.mask`` true) keep
+    their values; ``frame``'s arrays are not changed.
 
     Args:
-        image_t: (H, W, 3) uint8 frame t (as degraded as the network input).
-        image_k: (H, W, 3) uint8 temporal frame k.
-        warped: (H, W, 3) uint8 frame k warped with the LiDAR flow; updated on filled pixels.
-        mask: (H, W) bool LiDAR warp validity; set on filled pixels.
-        confidence: (H, W) float32 LiDAR flow confidence; set on filled pixels.
-        depth: (H, W) float32 blocked depth of frame t, m, 0 where no block covers the pixel.
-        T_camk_camt: (4, 4) float64 ego-motion.
-        K: (3, 3) float64 intrinsics of the images.
+        frame: The LiDAR warp of frame k (:class:`FillInput`).
         mode: ``'rotation'`` or ``'column'`` (see :func:`propagate_inverse_depth`).
         scale: Coarse cell size of the fill, pixels.
         fill_confidence: Largest confidence of a filled pixel, in [0, 1].
@@ -220,17 +254,21 @@ def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: 
         photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
 
     Returns:
-        (H, W) bool mask of the filled pixels.
+        The :class:`Densified` warp, mask, confidence and filled pixels.
     """
-    filled = fill_flow(np.ascontiguousarray(depth, np.float32), T_camk_camt, K, mode=mode,
-                       scale=scale)
+    filled = fill_flow(np.ascontiguousarray(frame.depth, np.float32), frame.T_camk_camt,
+                       frame.K, mode=mode, scale=scale)
+    warped = np.array(frame.warped, order='C')
+    mask = np.array(frame.mask, np.bool_)
+    confidence = np.array(frame.confidence, np.float32)
     fill_mask = filled.mask
     fill_mask &= ~mask
     rows = np.flatnonzero(fill_mask.any(axis=1))
     if rows.size == 0:
-        return fill_mask
+        return Densified(warped, mask, confidence, fill_mask)
     row0, row1 = int(rows[0]), int(rows[-1]) + 1
     height, width = fill_mask.shape
+    image_k = frame.image_k
     grid = _pixel_grid(width, height)
     # Rows mostly filled (above the LiDAR band) are remapped whole; below the last of them
     # only the filled pixels (holes of the band) are, as one list. cv2.remap samples each
@@ -255,19 +293,16 @@ def densify(image_t: np.ndarray, image_k: np.ndarray, warped: np.ndarray, mask: 
         values = cv2.remap(image_k, points.reshape(-1, 1024, 2), None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
         values = values.reshape((points.shape[0],) + warped.shape[2:])[:count]
-        target = warped[split:row1]
-        if target.flags.c_contiguous:
-            target.reshape((-1,) + warped.shape[2:])[index] = values
-        else:
-            target[fill_mask[split:row1]] = values
+        # warped is C-contiguous (a copy), so the reshaped rows are a view of it.
+        warped[split:row1].reshape((-1,) + warped.shape[2:])[index] = values
     where_u8 = fill_mask[row0:row1].view(np.uint8)
-    photometric = photometric_confidence(image_t[row0:row1], warped[row0:row1], where_u8,
+    photometric = photometric_confidence(frame.image_t[row0:row1], warped[row0:row1], where_u8,
                                          scale=photometric_scale, sigma=photometric_sigma,
                                          masked=False)
     photometric *= np.float32(fill_confidence)
     cv2.copyTo(photometric, where_u8, confidence[row0:row1])
     mask |= fill_mask
-    return fill_mask
+    return Densified(warped, mask, confidence, fill_mask)
 
 
 _GRIDS = {}
@@ -287,5 +322,5 @@ def _pixel_grid(width: int, height: int) -> np.ndarray:
     return grid
 
 
-__all__ = ['FILL_MODES', 'FilledFlow', 'coarse_inverse_depth', 'densify', 'fill_flow',
-           'inverse_depth_flow', 'propagate_inverse_depth']
+__all__ = ['Densified', 'FILL_MODES', 'FilledFlow', 'FillInput', 'coarse_inverse_depth',
+           'densify', 'fill_flow', 'inverse_depth_flow', 'propagate_inverse_depth']

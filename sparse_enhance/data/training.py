@@ -278,7 +278,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
     Yields:
         One dict of arrays per sample (see the module docstring).
     """
-    from sparse_enhance.core.fill import densify
+    from sparse_enhance.core.fill import densify, FillInput
     from sparse_enhance.core.warp import backward_warp
     from sparse_enhance.nets.inputs import quantize_inputs
     offsets = spec.offsets
@@ -330,9 +330,10 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                 confidence[k] = np.where(result.valid, result.confidence, 0.0)
                 if spec.fill != 'none':
                     start = time.perf_counter()
-                    densify(current, image_k, warped[k], mask[k], confidence[k], result.depth,
-                            result.T_camk_camt, K, mode=spec.fill,
-                            fill_confidence=spec.fill_confidence)
+                    done = densify(FillInput(current, image_k, warped[k], mask[k], confidence[k],
+                                             result.depth, result.T_camk_camt, K),
+                                   mode=spec.fill, fill_confidence=spec.fill_confidence)
+                    warped[k], mask[k], confidence[k] = done.warped, done.mask, done.confidence
                     if timings is not None:
                         timings[-1] += time.perf_counter() - start
             elif spec.flow == 'dis':

@@ -607,7 +607,7 @@ class Enhancer:
         depth = None if fallback else sparse_depth
         first_flow = None
         fill_s = 0.0
-        from sparse_enhance.core.fill import densify
+        from sparse_enhance.core.fill import densify, FillInput
         if not fallback and self.input_mode != 'none':
             # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
             it = iter(zip(temporal, results))
@@ -624,12 +624,14 @@ class Enhancer:
                         warped[slot], m = self._warp(n_frame.image, flow, valid)
                     confidence[slot] = np.where(m, conf, 0.0)
                     if self.fill['fill'] != 'none' and hasattr(result, 'T_camk_camt'):
-                        m = np.array(m, bool)
                         t_fill = self._clock()
-                        densify(current, n_frame.image, warped[slot], m, confidence[slot],
-                                result.depth, result.T_camk_camt, self.camera.K,
-                                mode=self.fill['fill'],
-                                fill_confidence=self.fill['fill_confidence'])
+                        done = densify(FillInput(current, n_frame.image, warped[slot], m,
+                                                 confidence[slot], result.depth,
+                                                 result.T_camk_camt, self.camera.K),
+                                       mode=self.fill['fill'],
+                                       fill_confidence=self.fill['fill_confidence'])
+                        warped[slot], confidence[slot], m = (done.warped, done.confidence,
+                                                             done.mask)
                         fill_s += self._clock() - t_fill
                     mask[slot] = m
                     if first_flow is None:

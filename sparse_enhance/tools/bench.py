@@ -197,12 +197,11 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
 
 def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list) -> None:
     """Time core.fill.densify of both temporal frames (what denoise Ours-M adds per frame)."""
-    from sparse_enhance.core.fill import densify
+    from sparse_enhance.core.fill import densify, FillInput
     start, start_cpu = time.perf_counter(), time.process_time()
     for result, image_k in zip(out.results, (images[0], images[2])):
-        warped = np.ascontiguousarray(result.warped)
-        densify(images[1], image_k, warped, np.array(result.valid), np.array(result.confidence),
-                np.asarray(result.depth), result.T_camk_camt, K)
+        densify(FillInput(images[1], image_k, result.warped, result.valid, result.confidence,
+                          result.depth, result.T_camk_camt, K))
     times.append((time.perf_counter() - start) * 1e3)
     cpu.append((time.process_time() - start_cpu) * 1e3)
 
