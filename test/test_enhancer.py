@@ -1,13 +1,14 @@
 """Tests of the Enhancer: scheduling by mode, fallback, live config, resets, net inputs."""
 
 import dataclasses
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from sparse_enhance.core.frontend import FlowResult, FrameFlows
+from sparse_enhance.core.warp import backward_warp
 from sparse_enhance.errors import ConfigError, EgoMotionError
 from sparse_enhance.pipeline.calibration import CameraModel, load_camera_model
-from sparse_enhance.pipeline.enhancer import default_front_end, Enhancer
+from sparse_enhance.pipeline.enhancer import default_front_end, Enhancer, FrontEnd
 from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 from sparse_enhance.pipeline.results import (FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
                                              FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
@@ -20,12 +21,17 @@ W, H = 8, 6
 
 
 class FakeFrontEnd:
-    """Constant flow (dx=1) valid everywhere; records calls; can refuse ego-motion."""
+    """A FrontEnd: constant flow (dx=1) but in columns 0, 1; records calls; can refuse ego-motion.
+
+    The frames k are warped with core.warp.backward_warp (the last column's flow leaves them).
+    """
 
     instances: list = []
 
     def __init__(self, config, camera, fail=False):
         self.config, self.camera, self.fail = config, camera, fail
+        self.block_size, self.num_sweeps = config.block_size, config.num_sweeps
+        self.velocity_in_use, self.last_timings_ms = 'topic', {}
         self.imu, self.vel, self.sweeps, self.calls = [], [], [], []
         FakeFrontEnd.instances.append(self)
 
@@ -35,11 +41,15 @@ class FakeFrontEnd:
     def add_velocity(self, stamp_ns, linear):
         self.vel.append(stamp_ns)
 
-    def add_sweep(self, stamp_ns, points):
+    def add_sweep(self, stamp_ns, points, *, register=True):
         self.sweeps.append(stamp_ns)
+        return len(points)
 
-    def flows(self, stamp_t, neighbour_stamps):
-        self.calls.append((stamp_t, tuple(neighbour_stamps)))
+    def velocity_status(self):
+        return {'velocity_source': self.velocity_in_use, 'odometry': ''}
+
+    def process(self, stamp_t, image_t, neighbours):
+        self.calls.append((stamp_t, tuple(stamp for stamp, _ in neighbours)))
         if self.fail:
             raise EgoMotionError('IMU gap')
         w, h = self.camera.size
@@ -47,10 +57,19 @@ class FakeFrontEnd:
         flow[..., 0] = 1.0
         valid = np.ones((h, w), bool)
         valid[:, :2] = False
-        results = [SimpleNamespace(flow=flow, valid=valid,
-                                   confidence=np.full((h, w), 0.5, np.float32))
-                   for _ in neighbour_stamps]
-        return SimpleNamespace(results=results, sparse_depth=np.full((h, w), 8.0, np.float32))
+        depth = np.full((h, w), 8.0, np.float32)
+        results = []
+        for stamp, image in neighbours:
+            warped, mask = (None, valid) if image is None else backward_warp(image, flow, valid)
+            results.append(FlowResult(stamp, flow, mask, np.where(mask, 0.5, 0.0).astype(
+                np.float32), depth, np.eye(4), warped))
+        return FrameFlows(stamp_t, results, depth, 0, ())
+
+
+def test_the_real_front_end_and_the_fake_are_front_ends():
+    config = EnhancerConfig.for_task('deblur')
+    assert isinstance(default_front_end(config, camera()), FrontEnd)
+    assert isinstance(FakeFrontEnd(config, camera()), FrontEnd)
 
 
 class RecordingNet(torch.nn.Module):

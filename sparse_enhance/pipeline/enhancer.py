@@ -4,14 +4,15 @@
 velocities, all keyed by header stamp), decides when a frame can be enhanced, and returns the
 enhanced frame with its statistics. Per frame t it picks the temporal frames of the mode
 (``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
-the depth flow front-end for each one's flow, backward-warps them onto frame t, assembles the
-network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training samples are)
-and runs the network. Without usable IMU or LiDAR data (missing, stale, or an EgoMotionError) or
-without any temporal frame, the frame is enhanced single-frame, with a throttled warning saying
-why: by the single-frame network loaded beside the task network (the shipped
-``<task>_single.pt``, or ``fallback_weights``), so such a frame is never worse than single-frame
-enhancement; without one (a user ``weights`` file and no ``fallback_weights``) by the task
-network with frame t in every temporal slot and a zero mask.
+the depth flow front-end (:class:`FrontEnd`) for each one's flow and backward warp onto frame
+t, fills the pixels no LiDAR block covers (core/fill.py, where the weights trained so),
+assembles the network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training
+samples are) and runs the network. Without usable IMU or LiDAR data (missing, stale, or an
+EgoMotionError) or without any temporal frame, the frame is enhanced single-frame, with a
+throttled warning saying why: by the single-frame network loaded beside the task network (the
+shipped ``<task>_single.pt``, or ``fallback_weights``), so such a frame is never worse than
+single-frame enhancement; without one (a user ``weights`` file and no ``fallback_weights``) by
+the task network with frame t in every temporal slot and a zero mask.
 
 No ROS imports; the network and the front-end are injected (the real ones are the default).
 """
@@ -20,7 +21,7 @@ import dataclasses
 from dataclasses import dataclass
 import logging
 import time
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
 
 import numpy as np
 
@@ -36,6 +37,9 @@ from sparse_enhance.pipeline.results import (Enhanced, FALLBACK_EGOMOTION, FALLB
 from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s,
                                               RESET, STALE, TimeSync)
 
+if TYPE_CHECKING:
+    from sparse_enhance.core.frontend import FlowResult, FrameFlows
+
 _LOG = logging.getLogger(__name__)
 
 _NS = 1_000_000_000
@@ -47,15 +51,20 @@ MAX_SWEEP_POINTS = 300_000
 REORDER_NS = 50_000_000
 
 
+@runtime_checkable
 class FrontEnd(Protocol):
-    """What the enhancer needs of the depth flow front-end (core.frontend.FlowFrontEnd).
+    """What the Enhancer drives: the depth flow front-end (core.frontend.FlowFrontEnd).
 
-    ``block_size`` and ``num_sweeps`` are settable attributes (live changes); a front-end that
-    also has ``process(stamp_t, image_t, [(stamp_k, image_k), ...])`` warps the frames itself.
+    One protocol for the real front-end and the test fakes. ``block_size`` and ``num_sweeps``
+    are settable (live changes); ``velocity_in_use`` is ``'lidar'`` while LiDAR odometry gives
+    the ego-motion's velocity; ``last_timings_ms`` holds the stages of the last
+    :meth:`process` call (``{}`` before one).
     """
 
     block_size: int
     num_sweeps: int
+    velocity_in_use: str
+    last_timings_ms: dict[str, float]
 
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
@@ -64,16 +73,20 @@ class FrontEnd(Protocol):
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
         """Add one linear velocity (IMU frame, m/s)."""
 
-    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
-        """Add one LiDAR sweep (N x 3, LiDAR frame)."""
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray, *,
+                  register: bool = True) -> int:
+        """Add one LiDAR sweep (N x 3, LiDAR frame); ``register=False`` skips its odometry."""
 
-    def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Any:
-        """Return the flows of frame t towards each temporal frame.
+    def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> 'FrameFlows':
+        """Return the flows of frame t towards each temporal frame, and their warps.
 
-        The result has ``results`` (per temporal frame: flow (h, w, 2) float32, valid (h, w)
-        bool, confidence (h, w) float32, optionally warped) and ``sparse_depth`` ((h, w)
-        float32 metres or None); EgoMotionError is raised without ego-motion.
+        One ``FlowResult`` per ``(stamp_k, image_k)``, in that order, with ``warped`` set
+        where an image is given; EgoMotionError is raised without ego-motion to a frame k.
         """
+
+    def velocity_status(self) -> dict[str, Any]:
+        """Return where the velocity comes from (``'odometry'``: the last registration's)."""
 
 
 @dataclass
@@ -85,12 +98,24 @@ class _Frame:
     busy_at_arrival: float = 0.0
 
 
-def _flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, 'np.ndarray | None']:
-    """Read (flow, valid, confidence, warped) from one front-end FlowResult."""
-    confidence = getattr(item, 'confidence', None)
-    if confidence is None:
-        confidence = item.valid.astype(np.float32)
-    return item.flow, item.valid, confidence, getattr(item, 'warped', None)
+@dataclass
+class _Slots:
+    """The network's temporal inputs of one frame, slot by slot (slots x H x W [x 3])."""
+
+    warped: np.ndarray
+    unwarped: np.ndarray
+    mask: np.ndarray
+    confidence: np.ndarray
+    first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
+    fill_s: float = 0.0                      # seconds spent in core.fill
+
+    @classmethod
+    def of_frame(cls, current: np.ndarray, slots: int) -> '_Slots':
+        """Frame t in every slot, mask and confidence 0: a missing temporal frame's slot."""
+        height, width = current.shape[:2]
+        warped = np.repeat(current[None], slots, axis=0)
+        return cls(warped, warped.copy(), np.zeros((slots, height, width), np.float32),
+                   np.zeros((slots, height, width), np.float32))
 
 
 def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
@@ -124,9 +149,9 @@ class Enhancer:
         fallback_net: The single-frame network of the frames without temporal data; default
             :func:`load_fallback_network` when ``net`` is loaded from the config or
             ``fallback_weights`` is set, else none (``net`` runs those frames).
-        front_end_factory: Builds the flow front-end from (config, camera); default
-            :func:`default_front_end`. Called again after a reset or a live config change.
-        warp: backward_warp(image, flow, valid) -> (warped, mask); default core.warp's.
+        front_end_factory: Builds the flow front-end (a :class:`FrontEnd`) from (config,
+            camera); default :func:`default_front_end`. Called again after a reset or a live
+            config change.
         max_pending: Frames waiting for data beyond this: the oldest is enhanced at once.
         warn: Throttled warnings go here (default this module's logger).
         clock: Monotonic clock in seconds for the wall-clock timeouts and timings.
@@ -135,7 +160,7 @@ class Enhancer:
     def __init__(self, config: EnhancerConfig, camera: CameraModel, *, net: Any = None,
                  fallback_net: Any = None,
                  front_end_factory: 'Callable[[EnhancerConfig, CameraModel], FrontEnd] | None'
-                 = None, warp: 'Callable | None' = None, max_pending: int = 3,
+                 = None, max_pending: int = 3,
                  warn: 'Callable[[str], None] | None' = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         import torch
@@ -154,7 +179,7 @@ class Enhancer:
         self.net = net.to(self.device).eval()
         self._run_net = self._runtime(self.net)
         self.input_mode = getattr(self.net, 'inputs', 'flow')
-        self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
+        self.num_temporal = temporal_slots(self.net)
         self.network_name = network_name(self.net, self.weights_metadata)
         #: The single-frame network of the fallback frames (None: the task network runs them).
         self.fallback_net = (None if fallback_net is None
@@ -166,10 +191,6 @@ class Enhancer:
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
         self._factory = front_end_factory or default_front_end
-        if warp is None:
-            from sparse_enhance.core.warp import backward_warp
-            warp = backward_warp
-        self._warp = warp
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
@@ -219,7 +240,6 @@ class Enhancer:
         Returns:
             Wall time of the warm-up in seconds.
         """
-        torch = self._torch
         if size is None:
             w, h = self._calibrated.size
             size = (w // UPSCALE[self.config.task], h // UPSCALE[self.config.task])
@@ -228,15 +248,9 @@ class Enhancer:
         runs = [(self._run_net, self.num_temporal)]
         if self._run_fallback is not None:
             runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
-        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
         black = np.zeros((h, w, 3), np.uint8)
-        with torch.inference_mode():
-            for run, slots in runs:
-                frames = np.zeros((slots, h, w, 3), np.uint8)
-                zeros = np.zeros((slots, h, w), np.float32)
-                kwargs = input_tensors(quantize_inputs(black, frames, frames, zeros, zeros, None),
-                                       self.device)
-                run(kwargs.pop('current'), **kwargs)
+        for run, slots in runs:
+            self._run_network(run, black, _Slots.of_frame(black, slots), None)
         return self._clock() - t0
 
     # ------------------------------------------------------------------ configuration
@@ -362,8 +376,7 @@ class Enhancer:
                 self._front.add_sweep(int(stamp_ns), points, register=False)
 
     def _check_odometry(self) -> None:
-        odometry = getattr(self._front, 'odometry', None)
-        status = odometry.last_status if odometry is not None else ''
+        status = self._front.velocity_status()['odometry']
         if status and status not in ('ok', 'first'):
             self._throttle('odometry', f'LiDAR odometry failed ({status}): no velocity from '
                            'this sweep; the ego-motion goes on with the velocities it has '
@@ -377,8 +390,7 @@ class Enhancer:
             :meth:`sparse_enhance.core.frontend.FlowFrontEnd.velocity_status`), or ``{}``
             before the front-end exists.
         """
-        status = getattr(self._front, 'velocity_status', None)
-        return status() if status is not None else {}
+        return self._front.velocity_status() if self._front is not None else {}
 
     def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
         """Queue one camera frame to be enhanced when its temporal frames and data are there.
@@ -467,7 +479,7 @@ class Enhancer:
     def _velocity_from_lidar(self) -> bool:
         """Whether the ego-motion's velocity comes from LiDAR odometry (now, or once built)."""
         if self._front is not None:
-            return getattr(self._front, 'velocity_in_use', '') == 'lidar'
+            return self._front.velocity_in_use == 'lidar'
         if self.config.velocity_source == 'lidar':
             return True
         return self.config.velocity_source == 'auto' and self.sync['velocity'].latest_stamp is None
@@ -569,102 +581,113 @@ class Enhancer:
         return FALLBACK_NONE, ''
 
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
-        torch = self._torch
         self._apply_pending_config()
         t0 = self._clock()
         timings: dict[str, float] = {}
-        current = frame.image
-        h, w = current.shape[:2]
         fallback, reason = self._fallback_reason(frame, neighbours)
         temporal = [n for n in neighbours if n is not None]
-        results: list[Any] = []
-        sparse_depth = None
+        flows = None
         if not fallback and self.input_mode != 'none':
-            front = self._front_end()
             try:
-                if self.input_mode == 'flow' and hasattr(front, 'process'):
-                    flows = front.process(frame.stamp_ns, current,
-                                          [(n.stamp_ns, n.image) for n in temporal])
-                else:
-                    flows = front.flows(frame.stamp_ns, [n.stamp_ns for n in temporal])
-                results = list(flows.results)
-                sparse_depth = getattr(flows, 'sparse_depth', None)
-                stages = getattr(front, 'last_timings_ms', None)
-                if isinstance(stages, dict):
-                    timings.update(stages)
+                flows = self._flows(frame, temporal)
+                timings.update(self._front.last_timings_ms)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
         timings['flow'] = (self._clock() - t0) * 1e3
         t1 = self._clock()
-        run_net, slots, network = self._run_net, self.num_temporal, self.network_name
-        if fallback and self._run_fallback is not None:
-            run_net, slots = self._run_fallback, temporal_slots(self.fallback_net)
-            network = self.fallback_network_name
-        warped = np.repeat(current[None], slots, axis=0)
-        unwarped = warped.copy()
-        mask = np.zeros((slots, h, w), np.float32)
-        confidence = np.zeros((slots, h, w), np.float32)
-        depth = None if fallback else sparse_depth
-        first_flow = None
-        fill_s = 0.0
-        from sparse_enhance.core.fill import densify, FillInput
-        if not fallback and self.input_mode != 'none':
-            # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
-            it = iter(zip(temporal, results))
-            for slot, n in enumerate(neighbours[:slots]):
-                if n is None:
-                    continue
-                n_frame, result = next(it)
-                unwarped[slot] = n_frame.image
-                if self.input_mode == 'flow':
-                    flow, valid, conf, done = _flow_fields(result)
-                    if done is not None:
-                        warped[slot], m = done, valid
-                    else:
-                        warped[slot], m = self._warp(n_frame.image, flow, valid)
-                    confidence[slot] = np.where(m, conf, 0.0)
-                    if self.fill['fill'] != 'none' and hasattr(result, 'T_camk_camt'):
-                        t_fill = self._clock()
-                        done = densify(FillInput(current, n_frame.image, warped[slot], m,
-                                                 confidence[slot], result.depth,
-                                                 result.T_camk_camt, self.camera.K),
-                                       mode=self.fill['fill'],
-                                       fill_confidence=self.fill['fill_confidence'])
-                        warped[slot], confidence[slot], m = (done.warped, done.confidence,
-                                                             done.mask)
-                        fill_s += self._clock() - t_fill
-                    mask[slot] = m
-                    if first_flow is None:
-                        first_flow = flow
-        coverage = float(mask.mean()) if not fallback else 0.0
+        run_net, slots, network = self._network_for(fallback)
+        inputs = _Slots.of_frame(frame.image, slots)
+        if flows is not None:
+            self._fill_slots(inputs, frame.image, neighbours, flows.results)
         timings['warp'] = (self._clock() - t1) * 1e3
-        timings['fill'] = fill_s * 1e3
+        timings['fill'] = inputs.fill_s * 1e3
         self._note_fallback(fallback, reason)
         t2 = self._clock()
-        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
-        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
-        inputs = quantize_inputs(current, warped, unwarped, mask, confidence, depth)
-        with torch.inference_mode():
-            kwargs = input_tensors(inputs, self.device)
-            cur = kwargs.pop('current')
-            out = run_net(cur, **kwargs)
-            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
-            image = image.cpu().numpy()
+        depth = flows.sparse_depth if flows is not None else None
+        image = self._run_network(run_net, frame.image, inputs, depth)
         timings['net'] = (self._clock() - t2) * 1e3
         timings['total'] = (self._clock() - t0) * 1e3
-        self._busy_s += timings['total'] / 1e3
+        self._count_frame(fallback, timings['total'])
+        from sparse_enhance.data.degrade import scale_intrinsics
+        debug = self.config.debug
+        return Enhanced(
+            stamp_ns=frame.stamp_ns, image=image,
+            K=scale_intrinsics(self.camera.K, image.shape[1] / frame.image.shape[1]),
+            meta=frame.meta, fallback=fallback, reason=reason, network=network,
+            flow_coverage=float(inputs.mask.mean()) if not fallback else 0.0,
+            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
+            timings_ms=timings, depth=depth if debug else None,
+            flow=inputs.first_flow if debug else None)
+
+    def _flows(self, frame: _Frame, temporal: list[_Frame]) -> 'FrameFlows':
+        """Ask the front-end for the flows (and, for flow networks, the warps) of a frame.
+
+        Raises:
+            EgoMotionError: Without ego-motion from frame t to a temporal frame.
+        """
+        front = self._front_end()
+        if self.input_mode == 'flow':
+            return front.process(frame.stamp_ns, frame.image,
+                                 [(n.stamp_ns, n.image) for n in temporal])
+        return front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
+
+    def _network_for(self, fallback: str) -> tuple[Any, int, str]:
+        """Return (run, temporal slots, name) of the network that enhances a frame."""
+        if fallback and self._run_fallback is not None:
+            return (self._run_fallback, temporal_slots(self.fallback_net),
+                    self.fallback_network_name)
+        return self._run_net, self.num_temporal, self.network_name
+
+    def _fill_slots(self, inputs: _Slots, current: np.ndarray,
+                    neighbours: list['_Frame | None'], results: Sequence['FlowResult']) -> None:
+        """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0)."""
+        remaining = iter(results)   # one per temporal frame, in order
+        for slot, n in enumerate(neighbours[:len(inputs.mask)]):
+            if n is None:
+                continue
+            result = next(remaining)
+            inputs.unwarped[slot] = n.image
+            if self.input_mode == 'flow':
+                self._warp_slot(inputs, slot, current, n.image, result)
+
+    def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
+                   result: 'FlowResult') -> None:
+        """Slot ``slot``: frame k as the front-end warped it, filled where no LiDAR block is."""
+        inputs.warped[slot], mask = result.warped, result.valid
+        inputs.confidence[slot] = np.where(mask, result.confidence, 0.0)
+        if self.fill['fill'] != 'none':
+            from sparse_enhance.core.fill import densify, FillInput
+            t_fill = self._clock()
+            done = densify(FillInput(current, image_k, inputs.warped[slot], mask,
+                                     inputs.confidence[slot], result.depth, result.T_camk_camt,
+                                     self.camera.K),
+                           mode=self.fill['fill'], fill_confidence=self.fill['fill_confidence'])
+            inputs.warped[slot], inputs.confidence[slot], mask = (done.warped, done.confidence,
+                                                                  done.mask)
+            inputs.fill_s += self._clock() - t_fill
+        inputs.mask[slot] = mask
+        if inputs.first_flow is None:
+            inputs.first_flow = result.flow
+
+    def _run_network(self, run_net: Any, current: np.ndarray, inputs: _Slots,
+                     depth: 'np.ndarray | None') -> np.ndarray:
+        """Run a network on frame t and its slots; returns the (H', W', 3) uint8 image."""
+        torch = self._torch
+        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
+        quantized = quantize_inputs(current, inputs.warped, inputs.unwarped, inputs.mask,
+                                    inputs.confidence, depth)
+        with torch.inference_mode():
+            kwargs = input_tensors(quantized, self.device)
+            out = run_net(kwargs.pop('current'), **kwargs)
+            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
+            return image.cpu().numpy()
+
+    def _count_frame(self, fallback: str, total_ms: float) -> None:
+        self._busy_s += total_ms / 1e3
         self.counters['frames_out'] += 1
         if fallback:
             self.counters['fallback_frames'] += 1
-        from sparse_enhance.data.degrade import scale_intrinsics
-        scale = image.shape[1] / w
-        return Enhanced(
-            stamp_ns=frame.stamp_ns, image=image, K=scale_intrinsics(self.camera.K, scale),
-            meta=frame.meta, fallback=fallback, reason=reason, network=network,
-            flow_coverage=coverage,
-            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
-            timings_ms=timings, depth=depth if self.config.debug else None,
-            flow=first_flow if self.config.debug else None)
 
     def _note_fallback(self, fallback: str, reason: str) -> None:
         if fallback and fallback != FALLBACK_NO_FRAMES:
