@@ -21,8 +21,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.config import (check_field, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
-                                   MAX_BLOCK, MAX_SWEEPS, MODES, VELOCITY_SOURCES)
+from sparse_enhance.config import (BLOCK_RANGE, check_field, check_fields, DEFAULT_BLOCK_SIZE,
+                                   field_meta, MODES, SWEEPS_RANGE, VELOCITY_SOURCES)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -38,16 +38,6 @@ FRONTEND_MODES = MODES
 ROTATION_SOURCES = ('gyro', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
 NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
-
-
-def _meta(description: str, *, low: 'float | None' = None, high: 'float | None' = None,
-          step: int = 1, choices: 'tuple[str, ...] | None' = None) -> dict:
-    """Return :func:`~sparse_enhance.config.field_meta`, float range if low is float."""
-    if low is None:
-        return field_meta(description, choices=choices)
-    if isinstance(low, float):
-        return field_meta(description, float_range=(low, high))
-    return field_meta(description, int_range=(low, high, step))
 
 
 @dataclass(frozen=True)
@@ -108,55 +98,56 @@ class FrontEndConfig:
             (1: in the calling thread; 2 measured no faster on the loaded 2-core machine).
     """
 
-    num_sweeps: int = field(default=5, metadata=_meta('sweeps merged per frame', low=1,
-                                                      high=MAX_SWEEPS))
-    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=_meta(
-        'blocked-warping block size (odd)', low=1, high=MAX_BLOCK, step=2))
-    mode: str = field(default='centered', metadata=_meta(
+    num_sweeps: int = field(default=5, metadata=field_meta(
+        'sweeps merged per frame', int_range=SWEEPS_RANGE))
+    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=field_meta(
+        'blocked-warping block size (odd)', int_range=BLOCK_RANGE))
+    mode: str = field(default='centered', metadata=field_meta(
         'temporal frames: centered (t-1, t+1) or causal (t-1, t-2)', choices=FRONTEND_MODES))
-    egomotion: str = field(default='paper', metadata=_meta(
+    egomotion: str = field(default='paper', metadata=field_meta(
         'ego-motion source', choices=EGOMOTION_MODES))
-    initial_velocity: str = field(default='latest', metadata=_meta(
+    initial_velocity: str = field(default='latest', metadata=field_meta(
         'paper mode initial velocity', choices=INITIAL_VELOCITIES))
-    velocity_model: str = field(default='measured', metadata=_meta(
+    velocity_model: str = field(default='measured', metadata=field_meta(
         'velocity measurements: measured (as given) or nonholonomic (forward speed only; '
         'real KITTI)', choices=VELOCITY_MODELS))
-    velocity_source: str = field(default='auto', metadata=_meta(
+    velocity_source: str = field(default='auto', metadata=field_meta(
         'velocities: auto (LiDAR odometry until a velocity topic speaks), topic or lidar',
         choices=VELOCITY_SOURCES))
-    drop_moving: bool = field(default=True, metadata=_meta(
+    drop_moving: bool = field(default=True, metadata=field_meta(
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
-    odometry_stride: int = field(default=1, metadata=_meta(
-        'LiDAR odometry registers every n-th sweep', low=1, high=10))
-    velocity_carry: bool = field(default=False, metadata=_meta(
+    odometry_stride: int = field(default=1, metadata=field_meta(
+        'LiDAR odometry registers every n-th sweep', int_range=(1, 10, 1)))
+    velocity_carry: bool = field(default=False, metadata=field_meta(
         'carry LiDAR velocities of the newest sweeps to their stamps with the accelerometer'))
-    rotation_source: str = field(default='gyro', metadata=_meta(
+    rotation_source: str = field(default='gyro', metadata=field_meta(
         'rotation of the ego-motion: gyro or lidar (registered sweep attitudes)',
         choices=ROTATION_SOURCES))
-    max_imu_gap_ns: int = field(default=250_000_000, metadata=_meta(
-        'longest accepted IMU gap (ns)', low=1, high=10_000_000_000))
-    max_extrapolation_ns: int = field(default=60_000_000, metadata=_meta(
-        'longest accepted extrapolation beyond the IMU data (ns)', low=0, high=1_000_000_000))
-    confidence: str = field(default='both', metadata=_meta(
+    max_imu_gap_ns: int = field(default=250_000_000, metadata=field_meta(
+        'longest accepted IMU gap (ns)', int_range=(1, 10_000_000_000, 1)))
+    max_extrapolation_ns: int = field(default=60_000_000, metadata=field_meta(
+        'longest accepted extrapolation beyond the IMU data (ns)',
+        int_range=(0, 1_000_000_000, 1)))
+    confidence: str = field(default='both', metadata=field_meta(
         'confidence cues', choices=CONFIDENCE_CUES))
-    frustum_margin: float = field(default=0.1, metadata=_meta(
-        'culling margin as a fraction of the image width', low=0.0, high=1.0))
-    min_depth_m: float = field(default=0.5, metadata=_meta(
-        'nearest accepted point depth (m)', low=0.01, high=10.0))
-    confidence_cell: int = field(default=8, metadata=_meta(
-        'sweep-agreement cell (px)', low=1, high=64))
-    confidence_rel_tol: float = field(default=0.05, metadata=_meta(
-        'sweep-agreement relative depth tolerance', low=0.0, high=1.0))
-    confidence_abs_tol_m: float = field(default=0.2, metadata=_meta(
-        'sweep-agreement absolute depth tolerance (m)', low=0.0, high=10.0))
-    photometric_scale: int = field(default=4, metadata=_meta(
-        'photometric averaging size (px)', low=1, high=32))
-    photometric_sigma: float = field(default=0.08, metadata=_meta(
-        'photometric grey tolerance (fraction of 255)', low=0.001, high=1.0))
-    sparse_depth: bool = field(default=True, metadata=_meta(
+    frustum_margin: float = field(default=0.1, metadata=field_meta(
+        'culling margin as a fraction of the image width', float_range=(0.0, 1.0)))
+    min_depth_m: float = field(default=0.5, metadata=field_meta(
+        'nearest accepted point depth (m)', float_range=(0.01, 10.0)))
+    confidence_cell: int = field(default=8, metadata=field_meta(
+        'sweep-agreement cell (px)', int_range=(1, 64, 1)))
+    confidence_rel_tol: float = field(default=0.05, metadata=field_meta(
+        'sweep-agreement relative depth tolerance', float_range=(0.0, 1.0)))
+    confidence_abs_tol_m: float = field(default=0.2, metadata=field_meta(
+        'sweep-agreement absolute depth tolerance (m)', float_range=(0.0, 10.0)))
+    photometric_scale: int = field(default=4, metadata=field_meta(
+        'photometric averaging size (px)', int_range=(1, 32, 1)))
+    photometric_sigma: float = field(default=0.08, metadata=field_meta(
+        'photometric grey tolerance (fraction of 255)', float_range=(0.001, 1.0)))
+    sparse_depth: bool = field(default=True, metadata=field_meta(
         'also return the nearest-point depth image'))
-    threads: int = field(default=1, metadata=_meta(
-        'threads for the temporal frames (1: none)', low=1, high=8))
+    threads: int = field(default=1, metadata=field_meta(
+        'threads for the temporal frames (1: none)', int_range=(1, 8, 1)))
 
     def __post_init__(self) -> None:
         check_fields(self)
