@@ -75,7 +75,7 @@ def test_static_wall_gives_the_analytic_flow_and_an_exact_warp(block):
 
 def test_front_end_matches_the_public_building_blocks():
     fe = _front_end(block_size=5, confidence='none', threads=2)
-    out = fe.flows(200 * MS, [100 * MS, 400 * MS])
+    out = fe.process(200 * MS, None, [(100 * MS, None), (400 * MS, None)])
     merged = fe.merged(200 * MS)
     uv, depth, index = project_points(merged.points_cam.T, K, (W, H), min_depth_m=0.5)
     for result in out.results:
@@ -115,7 +115,7 @@ def test_bad_config_raises(kwargs, match):
 def test_missing_egomotion_raises():
     fe = _front_end(3)
     with pytest.raises(EgoMotionError):
-        fe.flows(100 * MS, [900 * MS])
+        fe.process(100 * MS, None, [(900 * MS, None)])
 
 
 def test_causal_mode_warps_the_two_past_frames():

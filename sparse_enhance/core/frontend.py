@@ -29,9 +29,9 @@ from sparse_enhance.core.geometry import invert_transform
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
                                      VELOCITY_MODELS)
 from sparse_enhance.core.odometry import carried_velocities, LidarOdometry, OdometryConfig
-from sparse_enhance.core.projection import project_rows
+from sparse_enhance.core.projection import project_rows, ProjectedPoints
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
-from sparse_enhance.core.warp import warp_frame, winners_from_pixels
+from sparse_enhance.core.warp import BlockWinners, warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
 
 FRONTEND_MODES = MODES
@@ -207,6 +207,32 @@ class FrameFlows:
     sparse_depth: 'np.ndarray | None'
     num_points: int
     sweeps_used: tuple[int, ...]
+
+
+@dataclass
+class _Projected:
+    """Frame t's merged points in the image, their blocks and their flows to each frame k.
+
+    The tables hold one row per point and an empty last row (the pixels no block covers);
+    ``flows``, ``valids``, ``depth`` and ``plains`` (the cue-free confidence, or None) are
+    the per-pixel outputs, one per k, that the gather writes.
+    """
+
+    points: ProjectedPoints
+    winners: BlockWinners
+    single: 'BlockWinners | None'
+    flow_tables: np.ndarray
+    valid_tables: np.ndarray
+    depth_table: np.ndarray
+    depth: np.ndarray
+    flows: list[np.ndarray]
+    valids: list[np.ndarray]
+    plains: list['np.ndarray | None']
+
+    @property
+    def count(self) -> int:
+        """Merged points inside the image."""
+        return self.points.rows.shape[1]
 
 
 class FlowFrontEnd:
@@ -423,24 +449,13 @@ class FlowFrontEnd:
         """Return the registered sweeps in camera frame t (the nearest ``num_sweeps``)."""
         return self.sweeps.merged(stamp_t_ns, self.camera_pose, self._num_sweeps)
 
-    def flows(self, stamp_t_ns: int, neighbour_stamps_ns: Sequence[int]) -> FrameFlows:
-        """Flows of frame t towards each temporal frame, without images (no warp).
-
-        Args:
-            stamp_t_ns: Stamp of frame t.
-            neighbour_stamps_ns: Stamps of the temporal frames k.
-
-        Returns:
-            The :class:`FrameFlows` (``warped`` is None; photometric confidence is skipped).
-
-        Raises:
-            EgoMotionError: Where the ego-motion from t to a temporal frame is unknown.
-        """
-        return self.process(stamp_t_ns, None, [(s, None) for s in neighbour_stamps_ns])
-
     def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
                 neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> FrameFlows:
         """Flows of frame t towards each temporal frame, and the warped temporal frames.
+
+        The stages, in order: ego-motion, merged sweeps, projection with the blocks' winners
+        and Eq. 1 per point, the per-pixel gather and backward warp per frame k, the
+        confidence cues. Without images it gives the flows alone.
 
         Args:
             stamp_t_ns: Stamp of frame t.
@@ -454,21 +469,50 @@ class FlowFrontEnd:
         Raises:
             EgoMotionError: Where the ego-motion from t to a temporal frame is unknown.
         """
-        cfg = self.config
-        width, height = self.size
         clock = time.perf_counter
         t_start = clock()
         poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
         t_poses = clock()
         merged = self.merged(stamp_t_ns)
         t_merged = clock()
+        projected = self._project_and_flow(merged, poses, self._cue_free(image_t, merged))
+        t_projected = clock()
+        warps = self._gather_and_warp(projected, neighbours)
+        t_warped = clock()
+        results = self._results(stamp_t_ns, image_t, neighbours, poses, merged, projected, warps)
+        t_confidence = clock()
+        single, rows = projected.single, projected.points.rows
+        sparse = single.gather(rows[2]) if single is not None else None
+        self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
+        t_end = clock()
+        self.last_timings_ms = {
+            'egomotion': (t_poses - t_start) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
+            'projection_flow': (t_projected - t_merged + t_end - t_confidence) * 1e3,
+            'remap': (t_warped - t_projected) * 1e3,
+            'confidence': (t_confidence - t_warped) * 1e3}
+        return FrameFlows(int(stamp_t_ns), results, sparse, projected.count, merged.stamps_ns)
+
+    def _cue_free(self, image_t: 'np.ndarray | None', merged: MergedSweeps) -> bool:
+        """Return whether the confidence is the validity alone (no cue can be computed)."""
+        cfg = self.config
+        return cfg.confidence == 'none' or (
+            image_t is None and (cfg.confidence == 'photometric' or len(merged.stamps_ns) < 2))
+
+    def _project_and_flow(self, merged: MergedSweeps, poses: list[np.ndarray],
+                          cue_free: bool) -> '_Projected':
+        """Project the merged points, pick each block's winner, and flow each point to each k.
+
+        The per-pixel outputs are allocated here and written by :meth:`_gather_and_warp`.
+        """
+        cfg = self.config
+        width, height = self.size
         points = project_rows(merged.points_cam, merged.sweep_id, self.K, self.size,
                               min_depth_m=cfg.min_depth_m)
         count = points.rows.shape[1]
         winners, single = winners_from_pixels(points.col, points.row, points.rows[2],
                                               self._block, self.size,
                                               single=cfg.sparse_depth)
-        n_k = len(neighbours)
+        n_k = len(poses)
         # Per point: the flow to each k and its validity, with one extra empty row (the
         # pixels no block covers).
         flow_tables = np.zeros((n_k, count + 1, 2), np.float32)
@@ -476,44 +520,44 @@ class FlowFrontEnd:
         for k, T in enumerate(poses):
             valid_tables[k, :count] = point_flow(points.rows, T, self.K, self.size,
                                                  cfg.min_depth_m, flow_tables[k, :count])
-        flows = [np.empty((height, width, 2), np.float32) for _ in range(n_k)]
-        valids = [np.empty((height, width), np.bool_) for _ in range(n_k)]
         depth_table = np.zeros(count + 1, np.float32)
         depth_table[:count] = points.rows[2]
         # The first temporal frame's kernel writes the depth.
         depth = (np.empty((height, width), np.float32) if n_k
                  else winners.gather(points.rows[2]))
         # The cue-free confidence is the validity as float32, written with it.
-        cue_free = cfg.confidence == 'none' or (
-            image_t is None and (cfg.confidence == 'photometric' or len(merged.stamps_ns) < 2))
-        plains = [np.empty((height, width), np.float32) if cue_free else None
-                  for _ in range(n_k)]
-        t_projected = clock()
-        remap_s = [0.0] * n_k   # per k: each thread writes its own
+        return _Projected(
+            points, winners, single, flow_tables, valid_tables, depth_table, depth,
+            flows=[np.empty((height, width, 2), np.float32) for _ in range(n_k)],
+            valids=[np.empty((height, width), np.bool_) for _ in range(n_k)],
+            plains=[np.empty((height, width), np.float32) if cue_free else None
+                    for _ in range(n_k)])
 
+    def _gather_and_warp(self, projected: '_Projected',
+                         neighbours: Sequence[tuple[int, 'np.ndarray | None']]
+                         ) -> list['np.ndarray | None']:
+        """Write each k's per-pixel flow, validity (and depth) and warp its image (if any)."""
         def gather_and_warp(k: int) -> 'np.ndarray | None':
-            t0 = clock()
             stamp_k, image_k = neighbours[k]
             source = self._source(stamp_k, image_k) if image_k is not None else None
-            warped = warp_frame(winners, flow_tables[k], valid_tables[k], source, flows[k],
-                                valids[k], depth_table=depth_table,
-                                depth=depth if k == 0 else None, valid_float=plains[k])
-            remap_s[k] = clock() - t0
-            return warped
+            return warp_frame(projected.winners, projected.flow_tables[k],
+                              projected.valid_tables[k], source, projected.flows[k],
+                              projected.valids[k], depth_table=projected.depth_table,
+                              depth=projected.depth if k == 0 else None,
+                              valid_float=projected.plains[k])
 
         # The kernels release the GIL: the temporal frames overlap.
-        if self._pool is not None and n_k > 1:
-            warps = list(self._pool.map(gather_and_warp, range(n_k)))
-        else:
-            warps = [gather_and_warp(k) for k in range(n_k)]
-        t_warped = clock()
-        geometric = None
-        if cfg.confidence in ('sweeps', 'both') and len(merged.stamps_ns) > 1:
-            geometric = sweep_confidence(
-                points.rows[3:5].T, points.rows[2], points.sweep_id, merged.reference,
-                self.size,
-                cell=cfg.confidence_cell, rel_tol=cfg.confidence_rel_tol,
-                abs_tol_m=cfg.confidence_abs_tol_m)
+        if self._pool is not None and len(neighbours) > 1:
+            return list(self._pool.map(gather_and_warp, range(len(neighbours))))
+        return [gather_and_warp(k) for k in range(len(neighbours))]
+
+    def _results(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
+                 neighbours: Sequence[tuple[int, 'np.ndarray | None']], poses: list[np.ndarray],
+                 merged: MergedSweeps, projected: '_Projected',
+                 warps: list['np.ndarray | None']) -> list[FlowResult]:
+        """Return each frame k's :class:`FlowResult`, its confidence from the cues configured."""
+        cfg = self.config
+        geometric = self._sweep_cue(merged, projected.points)
         gray_t = None
         if image_t is not None and cfg.confidence in ('photometric', 'both'):
             source_t = self._source(stamp_t_ns, image_t)
@@ -523,7 +567,7 @@ class FlowFrontEnd:
                 else gray_float(source_t)
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
-            flow, valid, warped_source = flows[k], valids[k], warps[k]
+            valid, warped_source = projected.valids[k], warps[k]
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
@@ -534,22 +578,25 @@ class FlowFrontEnd:
                                                      scale=cfg.photometric_scale,
                                                      sigma=cfg.photometric_sigma)
             if geometric is None and photometric is None:
-                confidence = plains[k] if plains[k] is not None else valid.astype(np.float32)
+                plain = projected.plains[k]
+                confidence = plain if plain is not None else valid.astype(np.float32)
             else:
                 # The photometric cue is already 0 where invalid: no second mask pass.
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,
                                              valid=valid if photometric is None else None)
-            results.append(FlowResult(int(stamp_k), flow, valid, confidence, depth, T, warped))
-        t_confidence = clock()
-        sparse = single.gather(points.rows[2]) if single is not None else None
-        self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
-        t_end = clock()
-        self.last_timings_ms = {
-            'egomotion': (t_poses - t_start) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
-            'projection_flow': (t_projected - t_merged + t_end - t_confidence) * 1e3,
-            'remap': (t_warped - t_projected) * 1e3,
-            'confidence': (t_confidence - t_warped) * 1e3}
-        return FrameFlows(int(stamp_t_ns), results, sparse, count, merged.stamps_ns)
+            results.append(FlowResult(int(stamp_k), projected.flows[k], valid, confidence,
+                                      projected.depth, T, warped))
+        return results
+
+    def _sweep_cue(self, merged: MergedSweeps, points: ProjectedPoints) -> 'np.ndarray | None':
+        """Return the sweep-agreement cue of frame t (None: off, or a single sweep)."""
+        cfg = self.config
+        if cfg.confidence not in ('sweeps', 'both') or len(merged.stamps_ns) <= 1:
+            return None
+        return sweep_confidence(points.rows[3:5].T, points.rows[2], points.sweep_id,
+                                merged.reference, self.size, cell=cfg.confidence_cell,
+                                rel_tol=cfg.confidence_rel_tol,
+                                abs_tol_m=cfg.confidence_abs_tol_m)
 
     def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
         """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""

@@ -111,7 +111,7 @@ class _Slots:
 
     @classmethod
     def of_frame(cls, current: np.ndarray, slots: int) -> '_Slots':
-        """Frame t in every slot, mask and confidence 0: a missing temporal frame's slot."""
+        """Return frame t in every slot, mask and confidence 0 (a missing frame's slot)."""
         height, width = current.shape[:2]
         warped = np.repeat(current[None], slots, axis=0)
         return cls(warped, warped.copy(), np.zeros((slots, height, width), np.float32),
@@ -652,7 +652,7 @@ class Enhancer:
 
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
                    result: 'FlowResult') -> None:
-        """Slot ``slot``: frame k as the front-end warped it, filled where no LiDAR block is."""
+        """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on)."""
         inputs.warped[slot], mask = result.warped, result.valid
         inputs.confidence[slot] = np.where(mask, result.confidence, 0.0)
         if self.fill['fill'] != 'none':
