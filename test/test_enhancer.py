@@ -1,14 +1,17 @@
 """Tests of the Enhancer: scheduling by mode, fallback, live config, resets, net inputs."""
 
 import dataclasses
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from sparse_enhance.core.frontend import FlowResult, FrameFlows
+from sparse_enhance.core.warp import backward_warp
 from sparse_enhance.errors import ConfigError, EgoMotionError
-from sparse_enhance.pipeline.enhancer import (CameraModel, Enhancer, EnhancerConfig,
-                                              FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
-                                              FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
+from sparse_enhance.pipeline.calibration import CameraModel, load_camera_model
+from sparse_enhance.pipeline.enhancer import default_front_end, Enhancer, FrontEnd
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
+from sparse_enhance.pipeline.results import (FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
+                                             FALLBACK_NO_IMU, FALLBACK_NO_LIDAR)
 import torch
 
 MS = 1_000_000
@@ -18,12 +21,17 @@ W, H = 8, 6
 
 
 class FakeFrontEnd:
-    """Constant flow (dx=1) valid everywhere; records calls; can refuse ego-motion."""
+    """A FrontEnd: constant flow (dx=1) but in columns 0, 1; records calls; can refuse ego-motion.
+
+    The frames k are warped with core.warp.backward_warp (the last column's flow leaves them).
+    """
 
     instances: list = []
 
     def __init__(self, config, camera, fail=False):
         self.config, self.camera, self.fail = config, camera, fail
+        self.block_size, self.num_sweeps = config.block_size, config.num_sweeps
+        self.velocity_in_use, self.last_timings_ms = 'topic', {}
         self.imu, self.vel, self.sweeps, self.calls = [], [], [], []
         FakeFrontEnd.instances.append(self)
 
@@ -33,11 +41,15 @@ class FakeFrontEnd:
     def add_velocity(self, stamp_ns, linear):
         self.vel.append(stamp_ns)
 
-    def add_sweep(self, stamp_ns, points):
+    def add_sweep(self, stamp_ns, points, *, register=True):
         self.sweeps.append(stamp_ns)
+        return len(points)
 
-    def flows(self, stamp_t, neighbour_stamps):
-        self.calls.append((stamp_t, tuple(neighbour_stamps)))
+    def velocity_status(self):
+        return {'velocity_source': self.velocity_in_use, 'odometry': ''}
+
+    def process(self, stamp_t, image_t, neighbours):
+        self.calls.append((stamp_t, tuple(stamp for stamp, _ in neighbours)))
         if self.fail:
             raise EgoMotionError('IMU gap')
         w, h = self.camera.size
@@ -45,10 +57,19 @@ class FakeFrontEnd:
         flow[..., 0] = 1.0
         valid = np.ones((h, w), bool)
         valid[:, :2] = False
-        results = [SimpleNamespace(flow=flow, valid=valid,
-                                   confidence=np.full((h, w), 0.5, np.float32))
-                   for _ in neighbour_stamps]
-        return SimpleNamespace(results=results, sparse_depth=np.full((h, w), 8.0, np.float32))
+        depth = np.full((h, w), 8.0, np.float32)
+        results = []
+        for stamp, image in neighbours:
+            warped, mask = (None, valid) if image is None else backward_warp(image, flow, valid)
+            results.append(FlowResult(stamp, flow, mask, np.where(mask, 0.5, 0.0).astype(
+                np.float32), depth, np.eye(4), warped))
+        return FrameFlows(stamp_t, results, depth, 0, ())
+
+
+def test_the_real_front_end_and_the_fake_are_front_ends():
+    config = EnhancerConfig.for_task('deblur')
+    assert isinstance(default_front_end(config, camera()), FrontEnd)
+    assert isinstance(FakeFrontEnd(config, camera()), FrontEnd)
 
 
 class RecordingNet(torch.nn.Module):
@@ -332,7 +353,7 @@ def test_config_for_task_defaults_and_validation():
 
 
 def test_cuda_request_falls_back_to_cpu(caplog):
-    from sparse_enhance.pipeline.enhancer import select_device
+    from sparse_enhance.pipeline.networks import select_device
     if torch.cuda.is_available():
         pytest.skip('CUDA is available here')
     assert select_device('cuda') == 'cpu'
@@ -373,7 +394,6 @@ def test_load_camera_model_from_yaml_and_kitti(tmp_path, kitti_drive_dir):
     import yaml
 
     from sparse_enhance.data.kitti import load_calibration
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     cal = load_calibration(kitti_drive_dir.parent)
     from_dir = load_camera_model(kitti_drive_dir.parent)
     np.testing.assert_array_equal(from_dir.T_cam_lidar, cal.T_cam2_velo)
@@ -401,7 +421,7 @@ def test_load_camera_model_from_yaml_and_kitti(tmp_path, kitti_drive_dir):
 
 
 def test_flow_to_rgb_codes_direction_and_magnitude():
-    from sparse_enhance.pipeline.enhancer import flow_to_rgb
+    from sparse_enhance.pipeline.visualize import flow_to_rgb
     flow = np.zeros((2, 3, 2), np.float32)
     flow[0, 1] = (2.0, 0.0)   # right: hue 0 (red)
     flow[1, 2] = (0.0, -1.0)  # up: hue 270 degrees
@@ -458,7 +478,6 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
 
 
 def test_velocity_model_reaches_the_ego_motion():
-    from sparse_enhance.pipeline.enhancer import default_front_end, load_camera_model
     camera = load_camera_model('kitti:2011_09_26')
     assert default_front_end(EnhancerConfig.for_task('sr'), camera).integrator.velocity_model \
         == 'measured'
@@ -484,7 +503,6 @@ def _feed_real_frame(enh, drive, i, image, *, velocity=True, orientation=True):
 def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
         kitti_drive_dir, egomotion):
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     config = EnhancerConfig.for_task('denoise', egomotion=egomotion,
                                      velocity_model='nonholonomic')
@@ -505,7 +523,6 @@ def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
 def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_drive_dir):
     from sparse_enhance.ros.bagio import oxts_to_imu_sample
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     enh = Enhancer(EnhancerConfig.for_task('denoise'), load_camera_model('kitti:2011_09_26'),
                    net=RecordingNet())
@@ -524,7 +541,6 @@ def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_d
 
 def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     drive = KittiDrive(kitti_drive_dir)
     camera = load_camera_model('kitti:2011_09_26')
     auto = Enhancer(EnhancerConfig.for_task('denoise'), camera, net=RecordingNet())
@@ -542,7 +558,6 @@ def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
 
 @pytest.mark.parametrize('task', ['sr', 'denoise'])
 def test_jit_runtime_gives_the_eager_output(task):
-    from sparse_enhance.pipeline.enhancer import load_camera_model
     from sparse_enhance.nets import build_net
     from sparse_enhance.nets.runtime import TracedNet
     torch.manual_seed(0)

@@ -4,43 +4,44 @@
 velocities, all keyed by header stamp), decides when a frame can be enhanced, and returns the
 enhanced frame with its statistics. Per frame t it picks the temporal frames of the mode
 (``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
-the depth flow front-end for each one's flow, backward-warps them onto frame t, assembles the
-network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training samples are)
-and runs the network. Without usable IMU or LiDAR data (missing, stale, or an EgoMotionError) or
-without any temporal frame, the frame is enhanced single-frame, with a throttled warning saying
-why: by the single-frame network loaded beside the task network (the shipped
-``<task>_single.pt``, or ``fallback_weights``), so such a frame is never worse than single-frame
-enhancement; without one (a user ``weights`` file and no ``fallback_weights``) by the task
-network with frame t in every temporal slot and a zero mask.
+the depth flow front-end (:class:`FrontEnd`) for each one's flow and backward warp onto frame
+t, fills the pixels no LiDAR block covers (core/fill.py, where the weights trained so),
+assembles the network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training
+samples are) and runs the network. Without usable IMU or LiDAR data (missing, stale, or an
+EgoMotionError) or without any temporal frame, the frame is enhanced single-frame, with a
+throttled warning saying why: by the single-frame network loaded beside the task network (the
+shipped ``<task>_single.pt``, or ``fallback_weights``), so such a frame is never worse than
+single-frame enhancement; without one (a user ``weights`` file and no ``fallback_weights``) by
+the task network with frame t in every temporal slot and a zero mask.
 
 No ROS imports; the network and the front-end are injected (the real ones are the default).
 """
 
 import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 import logging
-from pathlib import Path
 import time
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
 
 import numpy as np
 
-from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta as _meta, MAX_SWEEPS, MODES, SWEEPS_RANGE, TASKS,
-                                   VELOCITY_SOURCES)
-from sparse_enhance.errors import ConfigError, EgoMotionError, WeightsError
+from sparse_enhance.config import MAX_SWEEPS
+from sparse_enhance.errors import ConfigError, EgoMotionError
+from sparse_enhance.pipeline.calibration import CameraModel
+from sparse_enhance.pipeline.enhancer_config import EnhancerConfig, UPSCALE
 from sparse_enhance.pipeline.monitor import Throttle
+from sparse_enhance.pipeline.networks import (load_fallback_network, load_network, network_name,
+                                              select_device, temporal_slots)
+from sparse_enhance.pipeline.results import (Enhanced, FALLBACK_EGOMOTION, FALLBACK_NO_FRAMES,
+                                             FALLBACK_NO_IMU, FALLBACK_NO_LIDAR, FALLBACK_NONE)
 from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lookahead_wait_s,
                                               RESET, STALE, TimeSync)
 
+if TYPE_CHECKING:
+    from sparse_enhance.core.frontend import FlowResult, FrameFlows
+
 _LOG = logging.getLogger(__name__)
 
-DEVICES = ('cpu', 'cuda')
-EGOMOTIONS = ('paper', 'velocity')
-VELOCITY_MODELS = ('measured', 'nonholonomic')
-RUNTIMES = ('eager', 'jit', 'openvino')
-#: Output / input size ratio per task.
-UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 _NS = 1_000_000_000
 #: Most points kept of one LiDAR sweep (an Ouster OS-128 gives 262144); a larger sweep is
 #: thinned with a stride, so one huge cloud cannot stall the frames behind it.
@@ -49,277 +50,21 @@ MAX_SWEEP_POINTS = 300_000
 #: stamp order (a driver or DDS that delivers a few samples out of order), not as a jump back.
 REORDER_NS = 50_000_000
 
-#: The calibration parameter value naming the KITTI 2011_09_26 calibration built into data/kitti.
-BUILTIN_CALIBRATION = 'kitti:2011_09_26'
 
-FALLBACK_NONE = ''
-FALLBACK_NO_IMU = 'no_imu'
-FALLBACK_NO_LIDAR = 'no_lidar'
-FALLBACK_EGOMOTION = 'egomotion_error'
-FALLBACK_NO_FRAMES = 'no_temporal_frames'
-
-
-@dataclass(frozen=True)
-class EnhancerConfig:
-    """Everything the enhancement pipeline is configured by (ROS parameters come from this).
-
-    Field metadata carries the description, choices, ranges (int: (from, to, step)), whether
-    the field may change while running (``live``) and per-task defaults; see
-    :meth:`for_task` and :meth:`validate`.
-    """
-
-    task: str = field(default='sr', metadata=_meta(
-        'Enhancement task: 4x super-resolution, deblurring or denoising', choices=TASKS))
-    weights: str = field(default='', metadata=_meta(
-        'Weights file (.pt); empty: the shipped weights of the task, or an untrained network '
-        '(its bicubic / identity baseline) when none ship'))
-    fallback_weights: str = field(default='', metadata=_meta(
-        'Single-frame network (.pt) for frames without temporal data (no IMU / LiDAR / '
-        'neighbour); empty: the shipped <task>_single.pt when weights is empty, else the '
-        'weights network itself with frame t in every temporal slot'))
-    block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=_meta(
-        'Block size b of the blocked warp, odd (paper: 3 for sr, 7 otherwise)',
-        int_range=BLOCK_RANGE, live=True, task_defaults=DEFAULT_BLOCK_SIZE))
-    num_sweeps: int = field(default=5, metadata=_meta(
-        'LiDAR sweeps registered into frame t (paper: 5)', int_range=SWEEPS_RANGE, live=True))
-    mode: str = field(default='centered', metadata=_meta(
-        'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
-        choices=MODES))
-    sync_tolerance: float = field(default=0.05, metadata=_meta(
-        'Largest stamp difference in seconds between a frame and its LiDAR sweep',
-        float_range=(0.0, 1.0)))
-    sensor_wait: float = field(default=0.3, metadata=_meta(
-        'How far in seconds the newest stamp may run past a frame before it is enhanced '
-        'without the IMU / LiDAR data it still lacks', float_range=(0.0, 5.0)))
-    stale_after: float = field(default=0.5, metadata=_meta(
-        'IMU / LiDAR data older than this many seconds before a frame counts as missing',
-        float_range=(0.01, 10.0)))
-    device: str = field(default='cpu', metadata=_meta(
-        'Inference device; cuda falls back to cpu with a warning when unavailable',
-        choices=DEVICES))
-    runtime: str = field(default='eager', metadata=_meta(
-        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size) or '
-        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only); '
-        'traces and conversions are made at warm-up or on the first frame (see bench nets)',
-        choices=RUNTIMES))
-    egomotion: str = field(default='paper', metadata=_meta(
-        'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
-        choices=EGOMOTIONS))
-    velocity_source: str = field(default='auto', metadata=_meta(
-        'Velocity of the ego-motion: auto (LiDAR odometry until a velocity or odometry topic '
-        'speaks, then that), topic (velocity / odometry topics only) or lidar (LiDAR '
-        'odometry only)', choices=VELOCITY_SOURCES))
-    velocity_model: str = field(default='measured', metadata=_meta(
-        'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
-        'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
-        choices=VELOCITY_MODELS))
-    debug: bool = field(default=False, metadata=_meta(
-        'Also return (publish) the projected depth and the flow of frame t'))
-
-    @classmethod
-    def for_task(cls, task: str, **overrides: Any) -> 'EnhancerConfig':
-        """Return the config of a task with its per-task defaults, then the overrides.
-
-        Args:
-            task: One of TASKS.
-            **overrides: Field values that replace the defaults.
-
-        Returns:
-            The validated config.
-
-        Raises:
-            ConfigError: On an unknown task, field or invalid value.
-        """
-        values: dict[str, Any] = {'task': task}
-        for f in dataclasses.fields(cls):
-            if task in f.metadata['task_defaults']:
-                values[f.name] = f.metadata['task_defaults'][task]
-        unknown = set(overrides) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ConfigError(f'unknown enhancer option(s): {", ".join(sorted(unknown))}')
-        values.update(overrides)
-        return cls(**values).validate()
-
-    def validate(self) -> 'EnhancerConfig':
-        """Check every field against its choices and ranges.
-
-        Returns:
-            self, for chaining.
-
-        Raises:
-            ConfigError: Naming the first invalid field and why.
-        """
-        check_fields(self)
-        return self
-
-
-@dataclass(frozen=True)
-class CameraModel:
-    """Geometry of the input camera.
-
-    Attributes:
-        K: 3x3 float64 intrinsics of the input images (for SR: of the low-resolution input).
-        size: (width, height) of the input images in pixels.
-        T_cam_lidar: 4x4 float64 camera <- LiDAR.
-        T_cam_imu: 4x4 float64 camera <- IMU.
-    """
-
-    K: np.ndarray
-    size: tuple[int, int]
-    T_cam_lidar: np.ndarray
-    T_cam_imu: np.ndarray
-
-    def for_image_size(self, size: tuple[int, int]) -> 'CameraModel':
-        """Return this camera for images of another size (a downscaled, top-left-cropped input).
-
-        The factor is the integer s with size * s within s - 1 pixels of the calibrated size
-        (1242x375 -> 310x93 gives 4: a crop to 1240x372, then a 4x downscale); K is scaled with
-        the pixel-centre convention of data/degrade.py.
-
-        Args:
-            size: (width, height) of the actual images.
-
-        Returns:
-            The camera for that size (self when it is the calibrated size).
-
-        Raises:
-            ConfigError: When no integer downscale explains the size.
-        """
-        from sparse_enhance.data.degrade import scale_intrinsics
-        size = (int(size[0]), int(size[1]))
-        if min(size) <= 0:
-            raise ConfigError(f'images of {size[0]}x{size[1]} have no pixels')
-        if size == tuple(self.size):
-            return self
-        factor = round(self.size[0] / size[0])
-        ok = factor >= 1 and all(0 <= c - s * factor < factor for c, s in zip(self.size, size))
-        if not ok:
-            raise ConfigError(f'images of {size[0]}x{size[1]} do not match the calibrated '
-                              f'{self.size[0]}x{self.size[1]} camera or an integer downscale')
-        return dataclasses.replace(self, K=scale_intrinsics(self.K, 1.0 / factor), size=size)
-
-
-def load_camera_model(path: 'Path | str') -> CameraModel:
-    """Read the camera geometry from a KITTI calibration folder or a YAML file.
-
-    The YAML holds ``K`` (3x3), ``size`` ([width, height]), ``T_cam_lidar`` and ``T_cam_imu``
-    (4x4 each, nested lists, metres).
-
-    Args:
-        path: A folder with the three ``calib_*.txt`` of a KITTI date, a .yaml/.yml file, or
-            ``'kitti:2011_09_26'`` (BUILTIN_CALIBRATION: the KITTI date stored in data/kitti).
-
-    Returns:
-        The calibrated camera (KITTI: rectified colour camera 2).
-
-    Raises:
-        ConfigError: A missing path, a YAML without those keys or with wrong shapes.
-        DataError: A KITTI calibration file that is missing or malformed.
-    """
-    if str(path) == BUILTIN_CALIBRATION:
-        from sparse_enhance.data.kitti import kitti_2011_09_26_calibration
-        cal = kitti_2011_09_26_calibration()
-        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
-                           T_cam_lidar=np.array(cal.T_cam2_velo),
-                           T_cam_imu=np.array(cal.T_cam2_imu))
-    path = Path(path)
-    if path.is_dir():
-        from sparse_enhance.data.kitti import load_calibration
-        cal = load_calibration(path)
-        return CameraModel(K=np.array(cal.K), size=tuple(cal.image_size),
-                           T_cam_lidar=np.array(cal.T_cam2_velo),
-                           T_cam_imu=np.array(cal.T_cam2_imu))
-    if not path.is_file():
-        raise ConfigError(f'calibration {path} not found (a KITTI calibration folder or a YAML)')
-    import yaml
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a mapping with K, size, T_cam_lidar, T_cam_imu')
-    shapes = {'K': (3, 3), 'T_cam_lidar': (4, 4), 'T_cam_imu': (4, 4), 'size': (2,)}
-    values = {}
-    for key, shape in shapes.items():
-        if key not in data:
-            raise ConfigError(f'{path}: missing {key}')
-        try:
-            values[key] = np.asarray(data[key], np.float64).reshape(shape)
-        except (TypeError, ValueError):
-            raise ConfigError(f'{path}: {key} must be {"x".join(map(str, shape))} numbers') \
-                from None
-    return CameraModel(K=values['K'], size=(int(values['size'][0]), int(values['size'][1])),
-                       T_cam_lidar=values['T_cam_lidar'], T_cam_imu=values['T_cam_imu'])
-
-
-def flow_to_rgb(flow: np.ndarray, max_px: 'float | None' = None) -> np.ndarray:
-    """Colour-code a flow for viewing: hue = direction, brightness = magnitude.
-
-    Args:
-        flow: (H, W, 2) float32 (dx, dy) in pixels.
-        max_px: Magnitude shown at full brightness (default the 99th percentile).
-
-    Returns:
-        (H, W, 3) uint8 RGB; black where the flow is zero.
-    """
-    import cv2
-    magnitude, angle = cv2.cartToPolar(flow[..., 0].astype(np.float32),
-                                       flow[..., 1].astype(np.float32), angleInDegrees=True)
-    top = max_px if max_px is not None else float(np.percentile(magnitude, 99))
-    hsv = np.empty(flow.shape[:2] + (3,), np.uint8)
-    hsv[..., 0] = (angle / 2).astype(np.uint8)
-    hsv[..., 1] = 255
-    hsv[..., 2] = np.clip(magnitude / max(top, 1e-6) * 255, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)
-
-
-@dataclass
-class Enhanced:
-    """One enhanced frame and how it was made.
-
-    Attributes:
-        stamp_ns: Stamp of the input frame it enhances (int ns).
-        image: (H, W, 3) uint8 RGB; for SR 4x the input size.
-        K: 3x3 float64 intrinsics of the output image.
-        meta: Whatever the caller attached to the input frame (e.g. its frame_id).
-        fallback: '' on the full path, else why it was enhanced single-frame ('no_imu',
-            'no_lidar', 'egomotion_error', 'no_temporal_frames').
-        network: Which network ran: the weights file name ('denoise_single.pt'),
-            'untrained <task>' or, for a network passed in, its class name.
-        reason: Human-readable detail of the fallback ('' when none).
-        flow_coverage: Mean fraction of pixels with a valid warp over the temporal frames.
-        neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
-        timings_ms: Per stage wall time: 'flow' (the front-end call) with the front-end's
-            own stages where it reports them ('egomotion', 'sweeps', 'projection_flow',
-            'remap', 'confidence': core.frontend ``last_timings_ms``), 'warp' (the temporal
-            slots, 'fill' included), 'fill', 'net' (tensors in and out included), 'total'.
-        depth: (h, w) float32 metres of the projected LiDAR in frame t (debug only, 0 = none).
-        flow: (h, w, 2) float32 flow to the first temporal frame (debug only).
-    """
-
-    stamp_ns: int
-    image: np.ndarray
-    K: np.ndarray
-    meta: Any = None
-    fallback: str = FALLBACK_NONE
-    reason: str = ''
-    network: str = ''
-    flow_coverage: float = 0.0
-    neighbour_stamps: tuple[int, ...] = ()
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    depth: 'np.ndarray | None' = None
-    flow: 'np.ndarray | None' = None
-
-
+@runtime_checkable
 class FrontEnd(Protocol):
-    """What the enhancer needs of the depth flow front-end (core.frontend.FlowFrontEnd).
+    """What the Enhancer drives: the depth flow front-end (core.frontend.FlowFrontEnd).
 
-    ``block_size`` and ``num_sweeps`` are settable attributes (live changes); a front-end that
-    also has ``process(stamp_t, image_t, [(stamp_k, image_k), ...])`` warps the frames itself.
+    One protocol for the real front-end and the test fakes. ``block_size`` and ``num_sweeps``
+    are settable (live changes); ``velocity_in_use`` is ``'lidar'`` while LiDAR odometry gives
+    the ego-motion's velocity; ``last_timings_ms`` holds the stages of the last
+    :meth:`process` call (``{}`` before one).
     """
 
     block_size: int
     num_sweeps: int
+    velocity_in_use: str
+    last_timings_ms: dict[str, float]
 
     def add_imu(self, stamp_ns: int, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray,
                 orientation_xyzw: 'np.ndarray | None' = None) -> None:
@@ -328,16 +73,20 @@ class FrontEnd(Protocol):
     def add_velocity(self, stamp_ns: int, linear_m_s: np.ndarray) -> None:
         """Add one linear velocity (IMU frame, m/s)."""
 
-    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray) -> None:
-        """Add one LiDAR sweep (N x 3, LiDAR frame)."""
+    def add_sweep(self, stamp_ns: int, points_lidar: np.ndarray, *,
+                  register: bool = True) -> int:
+        """Add one LiDAR sweep (N x 3, LiDAR frame); ``register=False`` skips its odometry."""
 
-    def flows(self, stamp_t: int, neighbour_stamps: Sequence[int]) -> Any:
-        """Return the flows of frame t towards each temporal frame.
+    def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> 'FrameFlows':
+        """Return the flows of frame t towards each temporal frame, and their warps.
 
-        The result has ``results`` (per temporal frame: flow (h, w, 2) float32, valid (h, w)
-        bool, confidence (h, w) float32, optionally warped) and ``sparse_depth`` ((h, w)
-        float32 metres or None); EgoMotionError is raised without ego-motion.
+        One ``FlowResult`` per ``(stamp_k, image_k)``, in that order, with ``warped`` set
+        where an image is given; EgoMotionError is raised without ego-motion to a frame k.
         """
+
+    def velocity_status(self) -> dict[str, Any]:
+        """Return where the velocity comes from (``'odometry'``: the last registration's)."""
 
 
 @dataclass
@@ -349,12 +98,24 @@ class _Frame:
     busy_at_arrival: float = 0.0
 
 
-def _flow_fields(item: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, 'np.ndarray | None']:
-    """Read (flow, valid, confidence, warped) from one front-end FlowResult."""
-    confidence = getattr(item, 'confidence', None)
-    if confidence is None:
-        confidence = item.valid.astype(np.float32)
-    return item.flow, item.valid, confidence, getattr(item, 'warped', None)
+@dataclass
+class _Slots:
+    """The network's temporal inputs of one frame, slot by slot (slots x H x W [x 3])."""
+
+    warped: np.ndarray
+    unwarped: np.ndarray
+    mask: np.ndarray
+    confidence: np.ndarray
+    first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
+    fill_s: float = 0.0                      # seconds spent in core.fill
+
+    @classmethod
+    def of_frame(cls, current: np.ndarray, slots: int) -> '_Slots':
+        """Return frame t in every slot, mask and confidence 0 (a missing frame's slot)."""
+        height, width = current.shape[:2]
+        warped = np.repeat(current[None], slots, axis=0)
+        return cls(warped, warped.copy(), np.zeros((slots, height, width), np.float32),
+                   np.zeros((slots, height, width), np.float32))
 
 
 def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
@@ -377,96 +138,6 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                  camera.T_cam_imu)
 
 
-def shipped_weights(task: str) -> Path:
-    """Return where the shipped weights of a task live (weights/<task>_ours_m.pt)."""
-    from sparse_enhance.nets.weights import weights_path
-    return weights_path(task, 'ours_m')
-
-
-def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
-    """Load the network of a config: its weights file, the shipped one, or an untrained net.
-
-    Args:
-        config: Enhancer config (task, weights).
-
-    Returns:
-        (net, metadata): a torch module in eval mode and the weights metadata
-        (``{'untrained': True}`` when no weights were found).
-
-    Raises:
-        WeightsError: A named weights file is missing, corrupt, or for another task.
-    """
-    from sparse_enhance import nets
-    path = Path(config.weights) if config.weights else shipped_weights(config.task)
-    if not path.is_file():
-        if config.weights:
-            raise WeightsError(f'weights file {path} not found')
-        _LOG.warning('no shipped %s weights at %s: running the untrained network (its '
-                     'bicubic / identity baseline)', config.task, path)
-        return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
-    from sparse_enhance.nets.weights import load_weights
-    net, metadata = load_weights(path, expected_task=config.task)
-    return net.eval(), {**metadata, 'file': path.name}
-
-
-def load_fallback_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
-    """Load the single-frame network that enhances the frames without temporal data.
-
-    The rule: ``fallback_weights`` when given; else, with the shipped task weights (``weights``
-    empty), the shipped ``weights/<task>_single.pt``; else none, since a user ``weights``
-    file may have been trained on another camera or degradation than the shipped
-    single-frame network (its own network then runs the fallback frames, frame t in every
-    temporal slot).
-
-    Args:
-        config: Enhancer config (task, weights, fallback_weights).
-
-    Returns:
-        (net, metadata): a torch module in eval mode and the weights metadata (with ``file``,
-        the file name), or (None, {}) when there is none (a warning names a missing shipped
-        file).
-
-    Raises:
-        WeightsError: A named fallback_weights file is missing, corrupt, or for another task.
-    """
-    from sparse_enhance.nets.weights import load_weights, weights_path
-    variant = None  # a named file may hold any variant (the old rule: the task's own weights)
-    if config.fallback_weights:
-        path = Path(config.fallback_weights)
-        if not path.is_file():
-            raise WeightsError(f'fallback weights file {path} not found')
-    elif config.weights:
-        return None, {}
-    else:
-        path, variant = weights_path(config.task, 'single'), 'single'
-        if not path.is_file():
-            _LOG.warning('no shipped single-frame %s weights at %s: frames without temporal '
-                         'data run the task network', config.task, path)
-            return None, {}
-    net, metadata = load_weights(path, expected_task=config.task, expected_variant=variant)
-    return net.eval(), {**metadata, 'file': path.name}
-
-
-def _network_name(net: Any, metadata: dict[str, Any]) -> str:
-    if metadata.get('untrained'):
-        return f'untrained {metadata.get("task", "")}'.strip()
-    return metadata.get('file') or type(net).__name__
-
-
-def _temporal_slots(net: Any) -> int:
-    return int(getattr(net, 'num_temporal', 2))
-
-
-def select_device(requested: str) -> str:
-    """Return the torch device to use: 'cuda' only when available (else 'cpu', warned)."""
-    if requested == 'cuda':
-        import torch
-        if torch.cuda.is_available():
-            return 'cuda'
-        _LOG.warning('device cuda requested but CUDA is not available: using cpu')
-    return 'cpu'
-
-
 class Enhancer:
     """Buffers sensor data by stamp, schedules frames and enhances them.
 
@@ -478,9 +149,9 @@ class Enhancer:
         fallback_net: The single-frame network of the frames without temporal data; default
             :func:`load_fallback_network` when ``net`` is loaded from the config or
             ``fallback_weights`` is set, else none (``net`` runs those frames).
-        front_end_factory: Builds the flow front-end from (config, camera); default
-            :func:`default_front_end`. Called again after a reset or a live config change.
-        warp: backward_warp(image, flow, valid) -> (warped, mask); default core.warp's.
+        front_end_factory: Builds the flow front-end (a :class:`FrontEnd`) from (config,
+            camera); default :func:`default_front_end`. Called again after a reset or a live
+            config change.
         max_pending: Frames waiting for data beyond this: the oldest is enhanced at once.
         warn: Throttled warnings go here (default this module's logger).
         clock: Monotonic clock in seconds for the wall-clock timeouts and timings.
@@ -489,7 +160,7 @@ class Enhancer:
     def __init__(self, config: EnhancerConfig, camera: CameraModel, *, net: Any = None,
                  fallback_net: Any = None,
                  front_end_factory: 'Callable[[EnhancerConfig, CameraModel], FrontEnd] | None'
-                 = None, warp: 'Callable | None' = None, max_pending: int = 3,
+                 = None, max_pending: int = 3,
                  warn: 'Callable[[str], None] | None' = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
         import torch
@@ -508,22 +179,18 @@ class Enhancer:
         self.net = net.to(self.device).eval()
         self._run_net = self._runtime(self.net)
         self.input_mode = getattr(self.net, 'inputs', 'flow')
-        self.num_temporal = int(getattr(self.net, 'num_temporal', 2))
-        self.network_name = _network_name(self.net, self.weights_metadata)
+        self.num_temporal = temporal_slots(self.net)
+        self.network_name = network_name(self.net, self.weights_metadata)
         #: The single-frame network of the fallback frames (None: the task network runs them).
         self.fallback_net = (None if fallback_net is None
                              else fallback_net.to(self.device).eval())
         self._run_fallback = None if fallback_net is None else self._runtime(self.fallback_net)
         self.fallback_network_name = (self.network_name if fallback_net is None else
-                                      _network_name(self.fallback_net, self.fallback_metadata))
+                                      network_name(self.fallback_net, self.fallback_metadata))
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
         self._factory = front_end_factory or default_front_end
-        if warp is None:
-            from sparse_enhance.core.warp import backward_warp
-            warp = backward_warp
-        self._warp = warp
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
@@ -573,7 +240,6 @@ class Enhancer:
         Returns:
             Wall time of the warm-up in seconds.
         """
-        torch = self._torch
         if size is None:
             w, h = self._calibrated.size
             size = (w // UPSCALE[self.config.task], h // UPSCALE[self.config.task])
@@ -581,16 +247,10 @@ class Enhancer:
         t0 = self._clock()
         runs = [(self._run_net, self.num_temporal)]
         if self._run_fallback is not None:
-            runs.append((self._run_fallback, _temporal_slots(self.fallback_net)))
-        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+            runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
         black = np.zeros((h, w, 3), np.uint8)
-        with torch.inference_mode():
-            for run, slots in runs:
-                frames = np.zeros((slots, h, w, 3), np.uint8)
-                zeros = np.zeros((slots, h, w), np.float32)
-                kwargs = input_tensors(quantize_inputs(black, frames, frames, zeros, zeros, None),
-                                       self.device)
-                run(kwargs.pop('current'), **kwargs)
+        for run, slots in runs:
+            self._run_network(run, black, _Slots.of_frame(black, slots), None)
         return self._clock() - t0
 
     # ------------------------------------------------------------------ configuration
@@ -716,8 +376,7 @@ class Enhancer:
                 self._front.add_sweep(int(stamp_ns), points, register=False)
 
     def _check_odometry(self) -> None:
-        odometry = getattr(self._front, 'odometry', None)
-        status = odometry.last_status if odometry is not None else ''
+        status = self._front.velocity_status()['odometry']
         if status and status not in ('ok', 'first'):
             self._throttle('odometry', f'LiDAR odometry failed ({status}): no velocity from '
                            'this sweep; the ego-motion goes on with the velocities it has '
@@ -731,8 +390,7 @@ class Enhancer:
             :meth:`sparse_enhance.core.frontend.FlowFrontEnd.velocity_status`), or ``{}``
             before the front-end exists.
         """
-        status = getattr(self._front, 'velocity_status', None)
-        return status() if status is not None else {}
+        return self._front.velocity_status() if self._front is not None else {}
 
     def add_frame(self, stamp_ns: int, image: np.ndarray, meta: Any = None) -> None:
         """Queue one camera frame to be enhanced when its temporal frames and data are there.
@@ -821,7 +479,7 @@ class Enhancer:
     def _velocity_from_lidar(self) -> bool:
         """Whether the ego-motion's velocity comes from LiDAR odometry (now, or once built)."""
         if self._front is not None:
-            return getattr(self._front, 'velocity_in_use', '') == 'lidar'
+            return self._front.velocity_in_use == 'lidar'
         if self.config.velocity_source == 'lidar':
             return True
         return self.config.velocity_source == 'auto' and self.sync['velocity'].latest_stamp is None
@@ -923,100 +581,113 @@ class Enhancer:
         return FALLBACK_NONE, ''
 
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
-        torch = self._torch
         self._apply_pending_config()
         t0 = self._clock()
         timings: dict[str, float] = {}
-        current = frame.image
-        h, w = current.shape[:2]
         fallback, reason = self._fallback_reason(frame, neighbours)
         temporal = [n for n in neighbours if n is not None]
-        results: list[Any] = []
-        sparse_depth = None
+        flows = None
         if not fallback and self.input_mode != 'none':
-            front = self._front_end()
             try:
-                if self.input_mode == 'flow' and hasattr(front, 'process'):
-                    flows = front.process(frame.stamp_ns, current,
-                                          [(n.stamp_ns, n.image) for n in temporal])
-                else:
-                    flows = front.flows(frame.stamp_ns, [n.stamp_ns for n in temporal])
-                results = list(flows.results)
-                sparse_depth = getattr(flows, 'sparse_depth', None)
-                stages = getattr(front, 'last_timings_ms', None)
-                if isinstance(stages, dict):
-                    timings.update(stages)
+                flows = self._flows(frame, temporal)
+                timings.update(self._front.last_timings_ms)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
         timings['flow'] = (self._clock() - t0) * 1e3
         t1 = self._clock()
-        run_net, slots, network = self._run_net, self.num_temporal, self.network_name
-        if fallback and self._run_fallback is not None:
-            run_net, slots = self._run_fallback, _temporal_slots(self.fallback_net)
-            network = self.fallback_network_name
-        warped = np.repeat(current[None], slots, axis=0)
-        unwarped = warped.copy()
-        mask = np.zeros((slots, h, w), np.float32)
-        confidence = np.zeros((slots, h, w), np.float32)
-        depth = None if fallback else sparse_depth
-        first_flow = None
-        fill_s = 0.0
-        from sparse_enhance.core.fill import densify
-        if not fallback and self.input_mode != 'none':
-            # Map each real temporal frame back to its slot (missing edges keep frame t, mask 0).
-            it = iter(zip(temporal, results))
-            for slot, n in enumerate(neighbours[:slots]):
-                if n is None:
-                    continue
-                n_frame, result = next(it)
-                unwarped[slot] = n_frame.image
-                if self.input_mode == 'flow':
-                    flow, valid, conf, done = _flow_fields(result)
-                    if done is not None:
-                        warped[slot], m = done, valid
-                    else:
-                        warped[slot], m = self._warp(n_frame.image, flow, valid)
-                    confidence[slot] = np.where(m, conf, 0.0)
-                    if self.fill['fill'] != 'none' and hasattr(result, 'T_camk_camt'):
-                        m = np.array(m, bool)
-                        t_fill = self._clock()
-                        densify(current, n_frame.image, warped[slot], m, confidence[slot],
-                                result.depth, result.T_camk_camt, self.camera.K,
-                                mode=self.fill['fill'],
-                                fill_confidence=self.fill['fill_confidence'])
-                        fill_s += self._clock() - t_fill
-                    mask[slot] = m
-                    if first_flow is None:
-                        first_flow = flow
-        coverage = float(mask.mean()) if not fallback else 0.0
+        run_net, slots, network = self._network_for(fallback)
+        inputs = _Slots.of_frame(frame.image, slots)
+        if flows is not None:
+            self._fill_slots(inputs, frame.image, neighbours, flows.results)
         timings['warp'] = (self._clock() - t1) * 1e3
-        timings['fill'] = fill_s * 1e3
+        timings['fill'] = inputs.fill_s * 1e3
         self._note_fallback(fallback, reason)
         t2 = self._clock()
-        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
-        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
-        inputs = quantize_inputs(current, warped, unwarped, mask, confidence, depth)
-        with torch.inference_mode():
-            kwargs = input_tensors(inputs, self.device)
-            cur = kwargs.pop('current')
-            out = run_net(cur, **kwargs)
-            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
-            image = image.cpu().numpy()
+        depth = flows.sparse_depth if flows is not None else None
+        image = self._run_network(run_net, frame.image, inputs, depth)
         timings['net'] = (self._clock() - t2) * 1e3
         timings['total'] = (self._clock() - t0) * 1e3
-        self._busy_s += timings['total'] / 1e3
+        self._count_frame(fallback, timings['total'])
+        from sparse_enhance.data.degrade import scale_intrinsics
+        debug = self.config.debug
+        return Enhanced(
+            stamp_ns=frame.stamp_ns, image=image,
+            K=scale_intrinsics(self.camera.K, image.shape[1] / frame.image.shape[1]),
+            meta=frame.meta, fallback=fallback, reason=reason, network=network,
+            flow_coverage=float(inputs.mask.mean()) if not fallback else 0.0,
+            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
+            timings_ms=timings, depth=depth if debug else None,
+            flow=inputs.first_flow if debug else None)
+
+    def _flows(self, frame: _Frame, temporal: list[_Frame]) -> 'FrameFlows':
+        """Ask the front-end for the flows (and, for flow networks, the warps) of a frame.
+
+        Raises:
+            EgoMotionError: Without ego-motion from frame t to a temporal frame.
+        """
+        front = self._front_end()
+        if self.input_mode == 'flow':
+            return front.process(frame.stamp_ns, frame.image,
+                                 [(n.stamp_ns, n.image) for n in temporal])
+        return front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
+
+    def _network_for(self, fallback: str) -> tuple[Any, int, str]:
+        """Return (run, temporal slots, name) of the network that enhances a frame."""
+        if fallback and self._run_fallback is not None:
+            return (self._run_fallback, temporal_slots(self.fallback_net),
+                    self.fallback_network_name)
+        return self._run_net, self.num_temporal, self.network_name
+
+    def _fill_slots(self, inputs: _Slots, current: np.ndarray,
+                    neighbours: list['_Frame | None'], results: Sequence['FlowResult']) -> None:
+        """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0)."""
+        remaining = iter(results)   # one per temporal frame, in order
+        for slot, n in enumerate(neighbours[:len(inputs.mask)]):
+            if n is None:
+                continue
+            result = next(remaining)
+            inputs.unwarped[slot] = n.image
+            if self.input_mode == 'flow':
+                self._warp_slot(inputs, slot, current, n.image, result)
+
+    def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
+                   result: 'FlowResult') -> None:
+        """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on)."""
+        inputs.warped[slot], mask = result.warped, result.valid
+        inputs.confidence[slot] = np.where(mask, result.confidence, 0.0)
+        if self.fill['fill'] != 'none':
+            from sparse_enhance.core.fill import densify, FillInput
+            t_fill = self._clock()
+            done = densify(FillInput(current, image_k, inputs.warped[slot], mask,
+                                     inputs.confidence[slot], result.depth, result.T_camk_camt,
+                                     self.camera.K),
+                           mode=self.fill['fill'], fill_confidence=self.fill['fill_confidence'])
+            inputs.warped[slot], inputs.confidence[slot], mask = (done.warped, done.confidence,
+                                                                  done.mask)
+            inputs.fill_s += self._clock() - t_fill
+        inputs.mask[slot] = mask
+        if inputs.first_flow is None:
+            inputs.first_flow = result.flow
+
+    def _run_network(self, run_net: Any, current: np.ndarray, inputs: _Slots,
+                     depth: 'np.ndarray | None') -> np.ndarray:
+        """Run a network on frame t and its slots; returns the (H', W', 3) uint8 image."""
+        torch = self._torch
+        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
+        quantized = quantize_inputs(current, inputs.warped, inputs.unwarped, inputs.mask,
+                                    inputs.confidence, depth)
+        with torch.inference_mode():
+            kwargs = input_tensors(quantized, self.device)
+            out = run_net(kwargs.pop('current'), **kwargs)
+            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
+            return image.cpu().numpy()
+
+    def _count_frame(self, fallback: str, total_ms: float) -> None:
+        self._busy_s += total_ms / 1e3
         self.counters['frames_out'] += 1
         if fallback:
             self.counters['fallback_frames'] += 1
-        from sparse_enhance.data.degrade import scale_intrinsics
-        scale = image.shape[1] / w
-        return Enhanced(
-            stamp_ns=frame.stamp_ns, image=image, K=scale_intrinsics(self.camera.K, scale),
-            meta=frame.meta, fallback=fallback, reason=reason, network=network,
-            flow_coverage=coverage,
-            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
-            timings_ms=timings, depth=depth if self.config.debug else None,
-            flow=first_flow if self.config.debug else None)
 
     def _note_fallback(self, fallback: str, reason: str) -> None:
         if fallback and fallback != FALLBACK_NO_FRAMES:
