@@ -222,9 +222,9 @@ class Enhancer:
     def _runtime(self, net: Any) -> Any:
         from sparse_enhance.nets.runtime import wrap
         runtime = self.config.runtime
-        if runtime == 'openvino' and self.device != 'cpu':
+        if runtime.startswith('openvino') and self.device != 'cpu':
             # OpenVINO's CPU plugin only: on a GPU the torch network runs eagerly.
-            _LOG.warning(f'runtime openvino runs on the CPU only: eager on {self.device}')
+            _LOG.warning(f'runtime {runtime} runs on the CPU only: eager on {self.device}')
             runtime = 'eager'
         return wrap(net, runtime)
 

@@ -10,13 +10,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
-                                   MODES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
+                                   MODES, RUNTIMES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
+from sparse_enhance.core.imu import EGOMOTION_MODES, VELOCITY_MODELS
 from sparse_enhance.errors import ConfigError
 
 DEVICES = ('cpu', 'cuda')
-EGOMOTIONS = ('paper', 'velocity')
-VELOCITY_MODELS = ('measured', 'nonholonomic')
-RUNTIMES = ('eager', 'jit', 'openvino')
+#: The ego-motion modes a live stream can run: the front-end's, less 'pose' (ground-truth poses,
+#: evaluation only).
+EGOMOTIONS = tuple(m for m in EGOMOTION_MODES if m != 'pose')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
 
@@ -60,9 +61,11 @@ class EnhancerConfig:
         'Inference device; cuda falls back to cpu with a warning when unavailable',
         choices=DEVICES))
     runtime: str = field(default='eager', metadata=field_meta(
-        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size) or '
-        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only); '
-        'traces and conversions are made at warm-up or on the first frame (see bench nets)',
+        'Network runtime: eager PyTorch, jit (a frozen torch.jit trace per frame size), '
+        'openvino (OpenVINO CPU, converted from the torch net per frame size; cpu only) or '
+        'openvino_bf16 (the same with bfloat16 arithmetic where the CPU has it: outputs '
+        'within a few 8-bit levels); traces and conversions are made at warm-up or on the '
+        'first frame (see bench nets)',
         choices=RUNTIMES))
     egomotion: str = field(default='paper', metadata=field_meta(
         'Ego-motion source: paper (IMU integration) or velocity (measured velocity + gyro)',
