@@ -17,7 +17,6 @@ the LiDAR pixels and a network can tell the two apart. No ROS; numpy and OpenCV 
 """
 
 from dataclasses import dataclass
-from typing import Tuple
 
 import cv2
 import numpy as np
@@ -41,12 +40,12 @@ class FilledFlow:
     mask: np.ndarray
 
 
-def coarse_size(size: Tuple[int, int], scale: int) -> Tuple[int, int]:
+def coarse_size(size: tuple[int, int], scale: int) -> tuple[int, int]:
     """Return the (width, height) of the coarse grid of an image: ceil(size / scale)."""
     return -(-int(size[0]) // scale), -(-int(size[1]) // scale)
 
 
-def coarse_inverse_depth(depth: np.ndarray, scale: int) -> Tuple[np.ndarray, np.ndarray]:
+def coarse_inverse_depth(depth: np.ndarray, scale: int) -> tuple[np.ndarray, np.ndarray]:
     """Average a blocked depth image over coarse cells as inverse depth.
 
     The grid has :func:`coarse_size` cells; a cell covers ``H / h`` x ``W / w`` pixels (area
@@ -111,7 +110,7 @@ def propagate_inverse_depth(rho: np.ndarray, known: np.ndarray, mode: str) -> np
 
 
 def inverse_depth_flow(rho: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
-                       cell: Tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+                       cell: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
     """Flow of every pixel of an inverse-depth map (Eq. 1 with rho = 1 / z).
 
     Pixel (i, j) of the map stands for the image point ``((j + 0.5) * cw - 0.5,

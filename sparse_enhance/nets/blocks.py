@@ -8,7 +8,7 @@ own. The task back-ends (sr.py, deblur.py, denoise.py) consume these features.
 """
 
 import contextlib
-from typing import Iterator, List, Optional, Tuple
+from typing import Iterator, Optional
 
 import numpy as np
 from sparse_enhance.nets.input_modes import input_channels, INPUT_MODES, split_inputs
@@ -61,7 +61,7 @@ class RecurrentBackend(nn.Module):
     cell: nn.Module
     reconstruct: nn.Module
 
-    def forward(self, current: torch.Tensor, temporal: List[torch.Tensor]) -> torch.Tensor:
+    def forward(self, current: torch.Tensor, temporal: list[torch.Tensor]) -> torch.Tensor:
         """Fold T temporal (B, F, h, w) features into the current ones; returns (B, F, h, w)."""
         hidden = current
         for feat in temporal:
@@ -96,17 +96,19 @@ class ResidualDenseBlock(nn.Module):
         return x + self.fuse(torch.cat(feats, dim=1))
 
 
-#: Set within graph_export(): pack_padded gives the plain cat + pad graph.
+#: Set within graph_export(): the front-end and the blend give the plain reference graph.
 _GRAPH_EXPORT = [False]
 
 
 @contextlib.contextmanager
 def graph_export() -> Iterator[None]:
-    """Within this context, pack_padded is written as torch.cat + reflect F.pad.
+    """Within this context the networks are written as plain ops for a graph compiler.
 
-    The same values as its one-pass buffer, but as ops that a graph compiler (OpenVINO) fuses,
-    where the buffer's slice assignments become scatter updates that cost a third of the
-    converted deblur / denoise networks' time. Eager torch and jit keep the buffer.
+    For OpenVINO, which fuses them and picks its own layouts: pack_padded as torch.cat +
+    reflect F.pad (its buffer's slice assignments would become scatter updates), the front-end's
+    patch embeddings as one convolution of that padded concatenation (not per part,
+    :func:`patch_embed`) and the full-resolution blend in NCHW (not on channels-innermost
+    views). The same values within float32 rounding; eager torch and jit keep the fast forms.
     """
     previous, _GRAPH_EXPORT[0] = _GRAPH_EXPORT[0], True
     try:
@@ -115,7 +117,7 @@ def graph_export() -> Iterator[None]:
         _GRAPH_EXPORT[0] = previous
 
 
-def pack_padded(parts: List[torch.Tensor], multiple: int) -> torch.Tensor:
+def pack_padded(parts: list[torch.Tensor], multiple: int) -> torch.Tensor:
     """Concatenate (N, c_i, H, W) tensors along channels, reflect-padded to a multiple, NHWC.
 
     One pass writes every part into a channels_last buffer whose height and width are rounded
@@ -194,7 +196,7 @@ class BicubicPhases(nn.Module):
         return F.conv2d(x, self.weight, groups=self.channels)
 
 
-def patch_embed(parts: List[torch.Tensor], weight: torch.Tensor, bias: Optional[torch.Tensor],
+def patch_embed(parts: list[torch.Tensor], weight: torch.Tensor, bias: Optional[torch.Tensor],
                 scale: int) -> torch.Tensor:
     """Convolve concat(parts) with a scale x scale kernel at stride scale, reflect-padded.
 
@@ -280,13 +282,13 @@ class TemporalFrontEnd(nn.Module):
                               padding=padding)
         self.frame = make(frame_channels) if frame_channels else None
 
-    def _conv(self, conv: nn.Conv2d, parts: List[torch.Tensor]) -> torch.Tensor:
+    def _conv(self, conv: nn.Conv2d, parts: list[torch.Tensor]) -> torch.Tensor:
         if self.scale == 1 or _GRAPH_EXPORT[0]:
             return conv(pack_padded(parts, self.scale))
         return patch_embed(parts, conv.weight, conv.bias, self.scale)
 
-    def forward(self, shared: List[torch.Tensor], frames: Optional[List[torch.Tensor]],
-                num_temporal: int) -> Tuple[torch.Tensor, List[torch.Tensor]]:
+    def forward(self, shared: list[torch.Tensor], frames: Optional[list[torch.Tensor]],
+                num_temporal: int) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Extract current-frame and temporal features.
 
         Args:

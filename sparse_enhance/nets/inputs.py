@@ -18,7 +18,7 @@ Two steps:
 """
 
 from dataclasses import dataclass
-from typing import Any, Dict, Mapping, Optional, Sequence, Union
+from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
 import torch
@@ -53,7 +53,7 @@ class NetworkInputs:
     confidence: np.ndarray
     depth: np.ndarray
 
-    def arrays(self) -> Dict[str, np.ndarray]:
+    def arrays(self) -> dict[str, np.ndarray]:
         """Return the arrays under their sample keys (the ``.npz`` keys of a cached sample)."""
         return {'current': self.current, 'unwarped': self.unwarped, 'warped': self.warped,
                 'mask': self.mask, 'confidence': self.confidence, 'depth': self.depth}
@@ -144,7 +144,7 @@ def image_tensor(images: np.ndarray, device: Any = 'cpu') -> torch.Tensor:
 
 
 def input_tensors(items: Union[InputItem, Sequence[InputItem]],
-                  device: Any = 'cpu') -> Dict[str, torch.Tensor]:
+                  device: Any = 'cpu') -> dict[str, torch.Tensor]:
     """Return the network's keyword tensors for one frame's inputs or a batch of them.
 
     Args:
