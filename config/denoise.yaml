@@ -25,8 +25,9 @@ enhance_node:
     sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)
     device: cpu            # cpu | cuda (falls back to cpu with a warning)
-    runtime: openvino      # eager | jit | openvino (OpenVINO CPU, from the torch net per frame size;
-                           # equal outputs, bench nets: ~0.4x jit's CPU time here)
+    runtime: openvino_bf16 # eager | jit | openvino | openvino_bf16 (OpenVINO CPU, from the torch net
+                           # per frame size; bf16: bfloat16 arithmetic where the CPU has it, outputs
+                           # within a few 8-bit levels, ~0.6-0.8x jit's CPU time; docs/results.md)
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)

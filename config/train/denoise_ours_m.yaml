@@ -30,7 +30,7 @@ mode: centered
 fill: rotation
 fill_confidence: 0.5
 arch_kwargs: {blend_gate: confidence}
-steps: 3000
+steps: 6000
 batch_size: 8
 crop: [96, 96]
 lr: 0.001
