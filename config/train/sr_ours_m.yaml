@@ -30,7 +30,7 @@ mode: centered
 # after 2000 steps (docs/results.md).
 init_weights: sparse_enhance/weights/sr_single.pt
 arch_kwargs: {num_blocks: 3}
-steps: 3000
+steps: 6000
 batch_size: 8
 crop: [48, 48]
 lr: 0.0003
