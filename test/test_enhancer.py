@@ -797,3 +797,29 @@ def test_a_backlogged_enhancer_keeps_t_plus_one():
     assert [o.meta for o in outs] == list(range(n - 1))
     assert all(T0 + (o.meta + 1) * PERIOD in o.neighbour_stamps for o in outs)
     assert enh.counters['missing_neighbour_frames'] == 1   # frame 0: no t-1
+
+
+@pytest.mark.parametrize('task', ['sr', 'denoise'])
+def test_warm_up_runs_a_throwaway_front_end_on_a_scene_it_sees(task):
+    # The front-end's kernels load on first use: warm_up pays that on a synthetic scene, with
+    # a front-end of its own, so the stream's front-end starts empty.
+    built, flows = [], []
+
+    def factory(config, cam):
+        front = default_front_end(config, cam)
+        process = front.process
+
+        def spy(*args, **kwargs):
+            out = process(*args, **kwargs)
+            flows.append(out)
+            return out
+        front.process = spy
+        built.append(front)
+        return front
+
+    cam = load_camera_model('kitti:2011_09_26')
+    enh = Enhancer(EnhancerConfig.for_task(task), cam, front_end_factory=factory)
+    assert enh.warm_up() > 0
+    assert len(built) == 1 and len(flows) == 1 and enh._front is None
+    results = flows[0].results
+    assert len(results) == 2 and all(0.05 < r.valid.mean() < 0.95 for r in results)

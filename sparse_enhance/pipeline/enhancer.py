@@ -118,6 +118,29 @@ class _Slots:
                    np.zeros((slots, height, width), np.float32))
 
 
+#: Frame period of the warm-up scene, ns.
+_WARM_PERIOD_NS = 100_000_000
+
+
+def _warm_up_scene(T_cam_lidar: np.ndarray
+                   ) -> list[tuple[int, 'np.ndarray | None', 'np.ndarray | None', np.ndarray]]:
+    """IMU samples (100 Hz, at rest but for gravity) and three sweeps of a plane ahead.
+
+    Returns ``(stamp_ns, gyro, accel, points)`` in stamp order: IMU samples carry gyro and
+    accel (points empty), sweeps carry (N, 3) float32 points in the LiDAR frame (gyro None).
+    """
+    rng = np.random.default_rng(0)
+    # A wall 15 m in front of the camera, spread over the view: camera frame -> LiDAR frame.
+    wall_cam = np.c_[rng.uniform(-8.0, 8.0, 4000), rng.uniform(-2.0, 2.0, 4000),
+                     np.full(4000, 15.0)]
+    T_lidar_cam = np.linalg.inv(T_cam_lidar)
+    wall_lidar = (wall_cam @ T_lidar_cam[:3, :3].T + T_lidar_cam[:3, 3]).astype(np.float32)
+    events = [(i * _WARM_PERIOD_NS // 10, np.zeros(3), np.array([0.0, 0.0, 9.81]),
+               np.zeros((0, 3), np.float32)) for i in range(41)]
+    events += [(k * _WARM_PERIOD_NS, None, None, wall_lidar) for k in (1, 2, 3)]
+    return sorted(events, key=lambda e: (e[0], e[1] is None))
+
+
 def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
     """Build core's FlowFrontEnd for a config and camera.
 
@@ -251,7 +274,30 @@ class Enhancer:
         black = np.zeros((h, w, 3), np.uint8)
         for run, slots in runs:
             self._run_network(run, black, _Slots.of_frame(black, slots), None)
+        self._warm_front_end((w, h))
         return self._clock() - t0
+
+    def _warm_front_end(self, size: tuple[int, int]) -> None:
+        """Run a throwaway front-end once on a synthetic scene (its kernels load on first use).
+
+        The compiled kernels (numba), the LiDAR odometry and OpenCV's first calls cost about a
+        second on the first frame; paid here, a live stream's first frames are not dropped
+        behind them. The front-end the frames use is built later, untouched by this one.
+        """
+        try:
+            camera = self._calibrated.for_image_size(size)
+            front = self._factory(self.config, camera)
+            for stamp_ns, gyro, accel, points in _warm_up_scene(camera.T_cam_lidar):
+                if gyro is not None:
+                    front.add_imu(stamp_ns, gyro, accel)
+                    front.add_velocity(stamp_ns, np.array([5.0, 0.0, 0.0]))
+                else:
+                    front.add_sweep(stamp_ns, points)
+            image = np.full((size[1], size[0], 3), 128, np.uint8)
+            front.process(2 * _WARM_PERIOD_NS, image,
+                          [(_WARM_PERIOD_NS, image), (3 * _WARM_PERIOD_NS, image)])
+        except Exception as exc:  # noqa: B902 - a warm-up must never stop the node
+            _LOG.debug(f'front-end warm-up skipped: {exc}')
 
     # ------------------------------------------------------------------ configuration
     def update(self, **changes: Any) -> EnhancerConfig:
