@@ -28,6 +28,8 @@ import torch
 
 #: Inference precisions of the OpenVINO runtimes.
 OPENVINO_PRECISIONS = ('f32', 'bf16')
+#: The OpenVINO runtimes (of config.RUNTIMES) and their inference precisions.
+OPENVINO_RUNTIMES = {'openvino': 'f32', 'openvino_bf16': 'bf16'}
 #: The networks' inputs in their positional order (see sparse_enhance.nets).
 INPUT_NAMES = ('current', 'warped', 'unwarped', 'mask', 'confidence', 'depth')
 
@@ -65,6 +67,11 @@ def _collect_before_fork() -> None:
         _FORK_HOOK.append(True)
 
 
+def _check_precision(precision: str) -> None:
+    if precision not in OPENVINO_PRECISIONS:
+        raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
+
+
 def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
                      threads: Optional[int] = None, precision: str = 'f32') -> Any:
     """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
@@ -84,8 +91,7 @@ def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
     Raises:
         ValueError: Unknown precision.
     """
-    if precision not in OPENVINO_PRECISIONS:
-        raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
+    _check_precision(precision)
     _collect_before_fork()
     # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
     os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
@@ -174,8 +180,7 @@ class OpenVINONet(_PerShapeNet):
     def __init__(self, net: torch.nn.Module, max_shapes: int = 4,
                  threads: Optional[int] = None, precision: str = 'f32') -> None:
         super().__init__(net, max_shapes)
-        if precision not in OPENVINO_PRECISIONS:
-            raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
+        _check_precision(precision)
         self.threads = threads
         self.precision = precision
         self._lock = threading.Lock()
@@ -212,12 +217,10 @@ def wrap(net: torch.nn.Module, runtime: str) -> Any:
         return net
     if runtime == 'jit':
         return TracedNet(net)
-    if runtime == 'openvino':
-        return OpenVINONet(net)
-    if runtime == 'openvino_bf16':
-        return OpenVINONet(net, precision='bf16')
+    if runtime in OPENVINO_RUNTIMES:
+        return OpenVINONet(net, precision=OPENVINO_RUNTIMES[runtime])
     raise ValueError(f'runtime must be one of {RUNTIMES}, got {runtime!r}')
 
 
-__all__ = ['INPUT_NAMES', 'OPENVINO_PRECISIONS', 'OpenVINONet', 'RUNTIMES', 'TracedNet',
-           'compile_openvino', 'trace', 'wrap']
+__all__ = ['INPUT_NAMES', 'OPENVINO_PRECISIONS', 'OPENVINO_RUNTIMES', 'OpenVINONet', 'RUNTIMES',
+           'TracedNet', 'compile_openvino', 'trace', 'wrap']

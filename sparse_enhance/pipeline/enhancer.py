@@ -123,11 +123,12 @@ _WARM_PERIOD_NS = 100_000_000
 
 
 def _warm_up_scene(T_cam_lidar: np.ndarray
-                   ) -> list[tuple[int, 'np.ndarray | None', 'np.ndarray | None', np.ndarray]]:
-    """IMU samples (100 Hz, at rest but for gravity) and three sweeps of a plane ahead.
+                   ) -> tuple[list[int], list[tuple[int, np.ndarray]]]:
+    """IMU stamps (100 Hz over 0.4 s) and three sweeps (0.1, 0.2, 0.3 s) of a wall ahead.
 
-    Returns ``(stamp_ns, gyro, accel, points)`` in stamp order: IMU samples carry gyro and
-    accel (points empty), sweeps carry (N, 3) float32 points in the LiDAR frame (gyro None).
+    Returns:
+        The IMU sample stamps in ns (at rest but for gravity) and ``(stamp_ns, points)``
+        sweeps, (N, 3) float32 points in the LiDAR frame.
     """
     rng = np.random.default_rng(0)
     # A wall 15 m in front of the camera, spread over the view: camera frame -> LiDAR frame.
@@ -135,10 +136,8 @@ def _warm_up_scene(T_cam_lidar: np.ndarray
                      np.full(4000, 15.0)]
     T_lidar_cam = np.linalg.inv(T_cam_lidar)
     wall_lidar = (wall_cam @ T_lidar_cam[:3, :3].T + T_lidar_cam[:3, 3]).astype(np.float32)
-    events = [(i * _WARM_PERIOD_NS // 10, np.zeros(3), np.array([0.0, 0.0, 9.81]),
-               np.zeros((0, 3), np.float32)) for i in range(41)]
-    events += [(k * _WARM_PERIOD_NS, None, None, wall_lidar) for k in (1, 2, 3)]
-    return sorted(events, key=lambda e: (e[0], e[1] is None))
+    imu_stamps = [i * _WARM_PERIOD_NS // 10 for i in range(41)]
+    return imu_stamps, [(k * _WARM_PERIOD_NS, wall_lidar) for k in (1, 2, 3)]
 
 
 def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
@@ -243,9 +242,9 @@ class Enhancer:
         self._busy_s = 0.0  # seconds spent enhancing, in all
 
     def _runtime(self, net: Any) -> Any:
-        from sparse_enhance.nets.runtime import wrap
+        from sparse_enhance.nets.runtime import OPENVINO_RUNTIMES, wrap
         runtime = self.config.runtime
-        if runtime.startswith('openvino') and self.device != 'cpu':
+        if runtime in OPENVINO_RUNTIMES and self.device != 'cpu':
             # OpenVINO's CPU plugin only: on a GPU the torch network runs eagerly.
             _LOG.warning(f'runtime {runtime} runs on the CPU only: eager on {self.device}')
             runtime = 'eager'
@@ -287,12 +286,12 @@ class Enhancer:
         try:
             camera = self._calibrated.for_image_size(size)
             front = self._factory(self.config, camera)
-            for stamp_ns, gyro, accel, points in _warm_up_scene(camera.T_cam_lidar):
-                if gyro is not None:
-                    front.add_imu(stamp_ns, gyro, accel)
-                    front.add_velocity(stamp_ns, np.array([5.0, 0.0, 0.0]))
-                else:
-                    front.add_sweep(stamp_ns, points)
+            imu_stamps, sweeps = _warm_up_scene(camera.T_cam_lidar)
+            for stamp_ns in imu_stamps:
+                front.add_imu(stamp_ns, np.zeros(3), np.array([0.0, 0.0, 9.81]))
+                front.add_velocity(stamp_ns, np.array([5.0, 0.0, 0.0]))
+            for stamp_ns, points in sweeps:
+                front.add_sweep(stamp_ns, points)
             image = np.full((size[1], size[0], 3), 128, np.uint8)
             front.process(2 * _WARM_PERIOD_NS, image,
                           [(_WARM_PERIOD_NS, image), (3 * _WARM_PERIOD_NS, image)])

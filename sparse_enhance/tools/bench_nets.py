@@ -95,7 +95,7 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
 
     import torch
 
-    from sparse_enhance.nets.runtime import INPUT_NAMES, OpenVINONet, trace
+    from sparse_enhance.nets.runtime import INPUT_NAMES, OPENVINO_RUNTIMES, OpenVINONet, trace
     model = copy.deepcopy(net).eval()
     args = tuple(inputs[n] for n in INPUT_NAMES)
     # build_net gives channels_last; 'eager' measures the plain NCHW layout for comparison.
@@ -103,9 +103,8 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
     model = model.to(memory_format=layout)
     if runtime == 'jit':
         model = trace(model, args)    # for this one frame size
-    elif runtime in ('openvino', 'openvino_bf16'):
-        wrapped = OpenVINONet(model, threads=threads,
-                              precision='bf16' if runtime == 'openvino_bf16' else 'f32')
+    elif runtime in OPENVINO_RUNTIMES:
+        wrapped = OpenVINONet(model, threads=threads, precision=OPENVINO_RUNTIMES[runtime])
         wrapped(**inputs)             # converts and compiles for this frame size
         return lambda: wrapped(**inputs)
     return lambda: model(*args)
