@@ -584,23 +584,23 @@ def test_jit_runtime_gives_the_eager_output(task):
 
 
 def test_openvino_runtime_gives_the_eager_output_of_both_networks():
-    from sparse_enhance.nets.runtime import OpenVINONet
+    from sparse_enhance.nets.inputs import quantize_inputs
+    from sparse_enhance.nets.runtime import OpenVINONet, run_image
     enh = Enhancer(EnhancerConfig.for_task('deblur', runtime='openvino'), camera((32, 24)))
     assert isinstance(enh._run_net, OpenVINONet) and isinstance(enh._run_fallback, OpenVINONet)
     enh.warm_up((32, 24))
-    gen = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
     for run, net in [(enh._run_net, enh.net), (enh._run_fallback, enh.fallback_net)]:
-        assert len(run._traces) == 1                  # converted at warm-up
+        assert len(run._quantized) == 1               # compiled at warm-up, the node's path
         t = net.num_temporal
-        inputs = {'warped': torch.rand(1, t, 3, 24, 32, generator=gen),
-                  'unwarped': torch.rand(1, t, 3, 24, 32, generator=gen),
-                  'mask': torch.ones(1, t, 1, 24, 32), 'depth': torch.zeros(1, 1, 24, 32),
-                  'confidence': torch.rand(1, t, 1, 24, 32, generator=gen)}
-        current = torch.rand(1, 3, 24, 32, generator=gen)
-        with torch.inference_mode():
-            np.testing.assert_allclose(run(current, **inputs).numpy(),
-                                       net(current, **inputs).numpy(), atol=1e-4, rtol=0)
-        assert len(run._traces) == 1
+        mask = rng.random((t, 24, 32)) > 0.2
+        inputs = quantize_inputs(rng.integers(0, 256, (24, 32, 3), np.uint8),
+                                 rng.integers(0, 256, (t, 24, 32, 3), np.uint8),
+                                 rng.integers(0, 256, (t, 24, 32, 3), np.uint8), mask,
+                                 rng.random((t, 24, 32)) * mask, None)
+        diff = np.abs(run_image(run, inputs).astype(int) - run_image(net, inputs))
+        assert diff.max() <= 1 and diff.mean() < 0.01
+        assert len(run._quantized) == 1
 
 
 class ConstantNet(RecordingNet):
@@ -823,3 +823,15 @@ def test_warm_up_runs_a_throwaway_front_end_on_a_scene_it_sees(task):
     assert len(built) == 1 and len(flows) == 1 and enh._front is None
     results = flows[0].results
     assert len(results) == 2 and all(0.05 < r.valid.mean() < 0.95 for r in results)
+
+
+def test_copy_rgb_reads_an_rgba_view_as_a_plain_copy_would():
+    from sparse_enhance.pipeline.enhancer import _copy_rgb
+    rgba = np.random.default_rng(0).integers(0, 256, (5, 7, 4), np.uint8)
+    out = np.zeros((2, 5, 7, 3), np.uint8)
+    _copy_rgb(rgba[..., :3], out[1])                  # the front-end's warp: a view of RGBA
+    np.testing.assert_array_equal(out[1], rgba[..., :3])
+    assert not out[0].any()
+    plain = rgba[..., 1:]                             # not the first three channels
+    _copy_rgb(plain, out[0])
+    np.testing.assert_array_equal(out[0], plain)

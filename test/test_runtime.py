@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, load_weights, weights_path
-from sparse_enhance.nets.runtime import INPUT_NAMES, OpenVINONet, TracedNet, wrap
+from sparse_enhance.nets.inputs import quantize_inputs
+from sparse_enhance.nets.runtime import (INPUT_NAMES, OpenVINONet, quantized_arrays,
+                                         run_image, TracedNet, uint8_image, wrap)
 import torch
 
 #: Odd sizes: the deblur / denoise nets reflect-pad to their unshuffle factor 4 inside.
@@ -88,6 +90,53 @@ def test_openvino_bf16_stays_within_a_few_levels_of_the_shipped_weights_eager_ou
     with torch.inference_mode():
         diff = (run(**inputs) - net(**inputs)).abs()
     assert float(diff.max()) < 8 / 255 and float(diff.mean()) < 0.5 / 255
+
+
+def _quantized(seed, h=H, w=W, temporal=2, scale=1):
+    rng = np.random.default_rng(seed)
+    mask = rng.random((temporal, h, w)) > 0.3
+    depth = np.where(rng.random((h, w)) > 0.8, rng.uniform(2, 70, (h, w)), 0).astype(np.float32)
+    return quantize_inputs(rng.integers(0, 256, (h, w, 3), np.uint8),
+                           rng.integers(0, 256, (temporal, h, w, 3), np.uint8),
+                           rng.integers(0, 256, (temporal, h, w, 3), np.uint8), mask,
+                           rng.random((temporal, h, w)).astype(np.float32) * mask, depth)
+
+
+@pytest.mark.parametrize('task', ['sr', 'deblur', 'denoise'])
+@pytest.mark.parametrize('variant', ['ours_m', 'vefusion', 'single'])
+def test_openvino_on_quantized_inputs_gives_the_image_of_the_float_path(task, variant):
+    # The uint8 -> float conversion and the layouts move into the compiled graph: the
+    # image equals the eager network's on input_tensors (at most one level apart where a
+    # value sits on a rounding edge).
+    net = _perturbed(task, variant)
+    run = wrap(net, 'openvino')
+    inputs = _quantized(6)
+    expected = run_image(net, inputs)
+    got = run_image(run, inputs)
+    assert got.dtype == np.uint8 and got.shape == expected.shape
+    diff = np.abs(got.astype(int) - expected)
+    assert diff.max() <= 1 and diff.mean() < 0.01
+    assert len(run._quantized) == 1 and not run._traces     # no float-path model made
+    run_image(run, _quantized(7))
+    assert len(run._quantized) == 1                         # one shape, compiled once
+
+
+def test_quantized_arrays_are_views_in_the_compiled_layout():
+    inputs = _quantized(8)
+    arrays = quantized_arrays(inputs)
+    assert arrays['current'].shape == (1, H, W, 3) and arrays['warped'].shape == (1, 2, H, W, 3)
+    assert arrays['mask'].dtype == np.uint8 and arrays['mask'].shape == (1, 2, 1, H, W)
+    assert arrays['confidence'].shape == (1, 2, 1, H, W) and arrays['depth'].shape == (1, 1, H, W)
+    assert np.shares_memory(arrays['warped'], inputs.warped)
+    np.testing.assert_array_equal(arrays['mask'][0, :, 0], inputs.mask)
+
+
+def test_uint8_image_rounds_and_clips_as_the_torch_expression():
+    x = np.array([[[-0.2, 0.0, 0.5 / 255], [0.5, 1.0, 1.3]]], np.float32)
+    np.testing.assert_array_equal(uint8_image(x), [[[0, 0, 1], [128, 255, 255]]])
+    rand = np.random.default_rng(0).random((5, 7, 3), dtype=np.float32)
+    expected = (torch.from_numpy(rand).clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).numpy()
+    np.testing.assert_array_equal(uint8_image(rand), expected)
 
 
 def test_openvino_rejects_an_unknown_precision():

@@ -11,6 +11,13 @@ CPUs with AMX or AVX512-BF16 its default would be bfloat16, which changes the ou
 levels of float32's (PSNR on held-out real frames within 0.003 dB, docs/results.md) for about
 0.6x the CPU time on such a CPU; elsewhere it runs float32.
 
+The Enhancer runs every runtime through :func:`run_image`, from one frame's quantised inputs
+(nets/inputs.py) to the uint8 image: eager and jit on the float tensors of ``input_tensors``,
+OpenVINO on the quantised arrays as they are (``OpenVINONet.run_quantized``: the uint8 -> float
+conversion and the layout changes are preprocessing inside the compiled graph, and the output
+comes channels-innermost), which in the node took the network stage of deblurring from 68 to
+54 ms a frame (docs/results.md).
+
 No runtime keeps state between calls: the recurrent back-ends (SR, deblur) carry their hidden
 state over the T temporal frames within one call (blocks.RecurrentBackend), so one trace or
 compiled graph per shape reproduces the network exactly.
@@ -24,6 +31,7 @@ import warnings
 import numpy as np
 from sparse_enhance.config import RUNTIMES
 from sparse_enhance.nets.blocks import graph_export
+from sparse_enhance.nets.inputs import CONFIDENCE_SCALE, input_tensors, NetworkInputs
 import torch
 
 #: Inference precisions of the OpenVINO runtimes.
@@ -72,6 +80,30 @@ def _check_precision(precision: str) -> None:
         raise ValueError(f'precision must be one of {OPENVINO_PRECISIONS}, got {precision!r}')
 
 
+def _convert_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...]) -> Any:
+    """Convert ``net`` to an ``openvino.Model`` for inputs shaped like ``args``, inputs named."""
+    _collect_before_fork()
+    # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
+    os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
+    import openvino
+    with torch.no_grad(), warnings.catch_warnings(), graph_export():
+        warnings.simplefilter('ignore', torch.jit.TracerWarning)
+        warnings.simplefilter('ignore', DeprecationWarning)
+        model = openvino.convert_model(net.eval(), example_input=args,
+                                       input=[tuple(a.shape) for a in args])
+    for port, name in zip(model.inputs, INPUT_NAMES):
+        port.get_tensor().set_names({name})
+    return model
+
+
+def _compile_model(model: Any, threads: Optional[int], precision: str) -> Any:
+    import openvino
+    threads = torch.get_num_threads() if threads is None else threads
+    config = {'INFERENCE_PRECISION_HINT': precision, 'PERFORMANCE_HINT': 'LATENCY',
+              'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads)}
+    return openvino.Core().compile_model(model, 'CPU', config)
+
+
 def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
                      threads: Optional[int] = None, precision: str = 'f32') -> Any:
     """Convert ``net`` to OpenVINO for inputs shaped like ``args`` and compile it for the CPU.
@@ -92,21 +124,104 @@ def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
         ValueError: Unknown precision.
     """
     _check_precision(precision)
-    _collect_before_fork()
-    # convert_model sends usage telemetry unless opted out; a robot's node must not phone home.
-    os.environ.setdefault('OPENVINO_TELEMETRY_OPTOUT', '1')
+    return _compile_model(_convert_openvino(net, args), threads, precision)
+
+
+#: Layout changes of the quantised inputs (channels innermost) to the network's (NCHW).
+_QUANTIZED_LAYOUTS = {'current': [0, 3, 1, 2], 'warped': [0, 1, 4, 2, 3],
+                      'unwarped': [0, 1, 4, 2, 3]}
+#: Divisors of the quantised inputs (nets/inputs.py: images / 255, confidence / 255).
+_QUANTIZED_SCALES = {'current': 255.0, 'warped': 255.0, 'unwarped': 255.0,
+                     'confidence': float(CONFIDENCE_SCALE)}
+
+
+def compile_openvino_quantized(net: torch.nn.Module, inputs: NetworkInputs,
+                               threads: Optional[int] = None, precision: str = 'f32') -> Any:
+    """Compile ``net`` for one frame's quantised inputs (:class:`NetworkInputs`) as they are.
+
+    The float32 conversion that :func:`~sparse_enhance.nets.inputs.input_tensors` does in
+    torch (uint8 -> float / 255, channels innermost -> NCHW) becomes OpenVINO preprocessing
+    inside the compiled graph, and the output is channels-innermost: no full-resolution float
+    copy of the inputs is made outside it. The values the network sees are those of
+    ``input_tensors`` (within float32 rounding of the division).
+
+    Args:
+        net: An EnhancementNet in eval mode on the CPU (not modified).
+        inputs: A frame's inputs of the shapes to compile for.
+        threads: Inference threads (default: torch's intra-op threads).
+        precision: ``'f32'`` or ``'bf16'`` (see :func:`compile_openvino`).
+
+    Returns:
+        The ``openvino.CompiledModel``: inputs as :func:`quantized_arrays` gives them, one
+        float32 output (1, H', W', 3).
+    """
+    _check_precision(precision)
     import openvino
-    threads = torch.get_num_threads() if threads is None else threads
-    with torch.no_grad(), warnings.catch_warnings(), graph_export():
-        warnings.simplefilter('ignore', torch.jit.TracerWarning)
-        warnings.simplefilter('ignore', DeprecationWarning)
-        model = openvino.convert_model(net.eval(), example_input=args,
-                                       input=[tuple(a.shape) for a in args])
-    for port, name in zip(model.inputs, INPUT_NAMES):
-        port.get_tensor().set_names({name})
-    config = {'INFERENCE_PRECISION_HINT': precision, 'PERFORMANCE_HINT': 'LATENCY',
-              'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads)}
-    return openvino.Core().compile_model(model, 'CPU', config)
+    from openvino.preprocess import PrePostProcessor
+    tensors = input_tensors(inputs)
+    model = _convert_openvino(net, tuple(tensors[name] for name in INPUT_NAMES))
+    ppp = PrePostProcessor(model)
+    types = {'current': openvino.Type.u8, 'warped': openvino.Type.u8,
+             'unwarped': openvino.Type.u8, 'mask': openvino.Type.u8,
+             'confidence': openvino.Type.u8, 'depth': openvino.Type.f16}
+    for port in model.inputs:
+        name = port.get_any_name()
+        stage = ppp.input(name)
+        stage.tensor().set_element_type(types[name])
+        steps = stage.preprocess().convert_element_type(openvino.Type.f32)
+        if name in _QUANTIZED_LAYOUTS:
+            steps = steps.convert_layout(_QUANTIZED_LAYOUTS[name])
+        if name in _QUANTIZED_SCALES:
+            steps.scale(_QUANTIZED_SCALES[name])
+    ppp.output(0).postprocess().convert_layout([0, 2, 3, 1])
+    return _compile_model(ppp.build(), threads, precision)
+
+
+def quantized_arrays(inputs: NetworkInputs) -> dict[str, np.ndarray]:
+    """Return one frame's inputs batched as :func:`compile_openvino_quantized` takes them.
+
+    Views, no copies: (1, h, w, 3) / (1, T, h, w, 3) uint8 images, (1, T, 1, h, w) uint8
+    mask (0 / 1) and confidence (x 255), (1, 1, h, w) float16 depth.
+    """
+    def batch(array: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(array)[None]
+
+    return {'current': batch(inputs.current), 'warped': batch(inputs.warped),
+            'unwarped': batch(inputs.unwarped),
+            'mask': batch(inputs.mask).view(np.uint8)[:, :, None],
+            'confidence': batch(inputs.confidence)[:, :, None],
+            'depth': batch(inputs.depth)[:, None]}
+
+
+def uint8_image(image: np.ndarray) -> np.ndarray:
+    """Return an (H, W, 3) float image in [0, 1] as uint8.
+
+    ``clip(x, 0, 1) x 255 + 0.5`` truncated, in float32: the values of the torch expression
+    the eager path uses.
+    """
+    out = np.clip(image, np.float32(0.0), np.float32(1.0), dtype=np.float32)
+    out *= np.float32(255.0)
+    out += np.float32(0.5)
+    return out.astype(np.uint8)
+
+
+def run_image(run: Any, inputs: NetworkInputs, device: Any = 'cpu') -> np.ndarray:
+    """Run a network, or a runtime's wrapper of it, on one frame's quantised inputs.
+
+    An :class:`OpenVINONet` takes the quantised arrays as they are
+    (:meth:`OpenVINONet.run_quantized`); any other callable gets the float32 tensors of
+    :func:`~sparse_enhance.nets.inputs.input_tensors` on ``device``.
+
+    Returns:
+        The enhanced (H', W', 3) uint8 frame.
+    """
+    if isinstance(run, OpenVINONet):
+        return run.run_quantized(inputs)
+    with torch.inference_mode():
+        kwargs = input_tensors(inputs, device)
+        out = run(kwargs.pop('current'), **kwargs)
+        image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
+        return image.cpu().numpy()
 
 
 class _PerShapeNet:
@@ -184,6 +299,7 @@ class OpenVINONet(_PerShapeNet):
         self.threads = threads
         self.precision = precision
         self._lock = threading.Lock()
+        self._quantized: dict[tuple, Any] = {}
 
     def _compile(self, args: tuple[torch.Tensor, ...]) -> Any:
         compiled = compile_openvino(self.net, args, self.threads, self.precision)
@@ -196,6 +312,27 @@ class OpenVINONet(_PerShapeNet):
             request.infer(arrays, share_inputs=True)
             out = np.array(request.get_output_tensor(0).data, copy=True)
         return torch.from_numpy(out)
+
+    def run_quantized(self, inputs: NetworkInputs) -> np.ndarray:
+        """Enhance one frame from its quantised inputs; returns the (H', W', 3) uint8 frame.
+
+        Through a model compiled per shape by :func:`compile_openvino_quantized` (the float
+        conversion inside the graph): the image :func:`run_image` gives through the float
+        tensors, within float32 rounding, at less CPU time.
+        """
+        arrays = quantized_arrays(inputs)
+        key = tuple(a.shape for a in arrays.values())
+        compiled = self._quantized.get(key)
+        if compiled is None:
+            if len(self._quantized) >= self.max_shapes:
+                del self._quantized[next(iter(self._quantized))]
+            model = compile_openvino_quantized(self.net, inputs, self.threads, self.precision)
+            compiled = self._quantized[key] = (model, model.create_infer_request())
+        _, request = compiled
+        names = {port.get_any_name() for port in compiled[0].inputs}
+        with self._lock:
+            request.infer({name: arrays[name] for name in names}, share_inputs=True)
+            return uint8_image(request.get_output_tensor(0).data[0])
 
 
 def wrap(net: torch.nn.Module, runtime: str) -> Any:
@@ -223,4 +360,5 @@ def wrap(net: torch.nn.Module, runtime: str) -> Any:
 
 
 __all__ = ['INPUT_NAMES', 'OPENVINO_PRECISIONS', 'OPENVINO_RUNTIMES', 'OpenVINONet', 'RUNTIMES',
-           'TracedNet', 'compile_openvino', 'trace', 'wrap']
+           'TracedNet', 'compile_openvino', 'compile_openvino_quantized', 'quantized_arrays',
+           'run_image', 'trace', 'uint8_image', 'wrap']

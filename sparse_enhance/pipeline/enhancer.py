@@ -23,6 +23,7 @@ import logging
 import time
 from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
 
+import cv2
 import numpy as np
 
 from sparse_enhance.config import MAX_SWEEPS
@@ -118,6 +119,22 @@ class _Slots:
                    np.zeros((slots, height, width), np.float32))
 
 
+def _copy_rgb(source: np.ndarray, out: np.ndarray) -> None:
+    """Copy an (H, W, 3) image into ``out``.
+
+    A uint8 view of RGBA pixels (the front-end warps RGBA) goes through OpenCV, which reads
+    it several times faster than numpy's strided copy.
+    """
+    base = source.base if isinstance(source.base, np.ndarray) else None
+    if (source.dtype == np.uint8 and base is not None and base.ndim == 3
+            and base.shape == source.shape[:2] + (4,) and base.dtype == np.uint8
+            and base.flags.c_contiguous and source.ctypes.data == base.ctypes.data
+            and out.flags.c_contiguous):
+        cv2.cvtColor(base, cv2.COLOR_RGBA2RGB, dst=out)
+    else:
+        out[...] = source
+
+
 #: Frame period of the warm-up scene, ns.
 _WARM_PERIOD_NS = 100_000_000
 
@@ -185,8 +202,6 @@ class Enhancer:
                  = None, max_pending: int = 3,
                  warn: 'Callable[[str], None] | None' = None,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        import torch
-        self._torch = torch
         self.config = config.validate()
         self._calibrated = camera
         self.camera: 'CameraModel | None' = None
@@ -698,8 +713,11 @@ class Enhancer:
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
                    result: 'FlowResult') -> None:
         """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on)."""
-        inputs.warped[slot], mask = result.warped, result.valid
-        inputs.confidence[slot] = np.where(mask, result.confidence, 0.0)
+        mask = result.valid
+        _copy_rgb(result.warped, inputs.warped[slot])
+        # 0 where the warp is invalid (the front-end's confidence already is; a product of a
+        # bool is one fast pass where np.where made a temporary).
+        np.multiply(result.confidence, mask, out=inputs.confidence[slot], casting='unsafe')
         if self.fill['fill'] != 'none':
             from sparse_enhance.core.fill import densify, FillInput
             t_fill = self._clock()
@@ -717,16 +735,12 @@ class Enhancer:
     def _run_network(self, run_net: Any, current: np.ndarray, inputs: _Slots,
                      depth: 'np.ndarray | None') -> np.ndarray:
         """Run a network on frame t and its slots; returns the (H', W', 3) uint8 image."""
-        torch = self._torch
-        from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+        from sparse_enhance.nets.inputs import quantize_inputs
+        from sparse_enhance.nets.runtime import run_image
         # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
         quantized = quantize_inputs(current, inputs.warped, inputs.unwarped, inputs.mask,
                                     inputs.confidence, depth)
-        with torch.inference_mode():
-            kwargs = input_tensors(quantized, self.device)
-            out = run_net(kwargs.pop('current'), **kwargs)
-            image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
-            return image.cpu().numpy()
+        return run_image(run_net, quantized, self.device)
 
     def _count_frame(self, fallback: str, total_ms: float) -> None:
         self._busy_s += total_ms / 1e3

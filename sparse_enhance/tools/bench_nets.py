@@ -52,12 +52,14 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
                         'shipped weights; the default architecture where none exists)')
 
 
-def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> dict[str, 'object']:
+def _inputs(task: str, batch: int = 1, num_temporal: int = 2
+            ) -> 'tuple[dict[str, object], list[object]]':
     """Random network inputs of a KITTI frame, assembled as the Enhancer assembles them.
 
-    Through ``nets.inputs.input_tensors`` from uint8 frames and a quantised confidence, so the
-    tensors have the node's dtypes and memory layout (image channels innermost, as the frames
-    come), which is what the first convolutions' speed depends on.
+    Returns the quantised inputs (``nets.inputs.NetworkInputs``, uint8 frames and a quantised
+    confidence: what the OpenVINO runtimes take as they are) and their tensors through
+    ``nets.inputs.input_tensors``, with the node's dtypes and memory layout (image channels
+    innermost, as the frames come), which is what the first convolutions' speed depends on.
     """
     import numpy as np
 
@@ -73,12 +75,17 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2) -> dict[str, 'obje
                              rng.random((num_temporal, height, width)),
                              rng.random((height, width)).astype(np.float32) * 80.0)
              for _ in range(batch)]
-    return input_tensors(items)
+    return input_tensors(items), items
 
 
 def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
-            threads: int) -> 'Callable[[], object]':
+            threads: int, quantized: 'object | None' = None) -> 'Callable[[], object]':
     """Make a network callable under one runtime for one frame size.
+
+    The torch runtimes run the network on the float tensors; the OpenVINO runtimes, as the
+    Enhancer runs them, from the quantised inputs to the uint8 image
+    (``OpenVINONet.run_quantized``: the float conversion is inside the compiled graph), or on
+    the tensors where ``quantized`` is None.
 
     Args:
         net: An EnhancementNet in eval mode (copied, not modified).
@@ -87,6 +94,7 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
             (torch.jit.trace + freeze on channels_last), 'openvino' (OpenVINO CPU, float32) or
             'openvino_bf16' (its bfloat16 arithmetic).
         threads: Inference threads of OpenVINO (torch's are set globally).
+        quantized: The ``NetworkInputs`` of one frame that ``inputs`` were made from.
 
     Returns:
         A function of no arguments that runs the network once on ``inputs``.
@@ -105,7 +113,10 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
         model = trace(model, args)    # for this one frame size
     elif runtime in OPENVINO_RUNTIMES:
         wrapped = OpenVINONet(model, threads=threads, precision=OPENVINO_RUNTIMES[runtime])
-        wrapped(**inputs)             # converts and compiles for this frame size
+        if quantized is not None:
+            wrapped.run_quantized(quantized)    # converts and compiles for this frame size
+            return lambda: wrapped.run_quantized(quantized)
+        wrapped(**inputs)
         return lambda: wrapped(**inputs)
     return lambda: model(*args)
 
@@ -170,7 +181,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
           f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s} '
           f'{"x" + ref + " wall":>10s} {"cpu":>5s} {"setup s":>7s}')
     for task in args.tasks:
-        inputs = _inputs(task)
+        inputs, quantized = _inputs(task)
         for variant in args.variants:
             # The shipped architecture (its arch_kwargs, e.g. SR num_blocks) where weights exist.
             path = weights_path(task, variant, getattr(args, 'weights_dir', None))
@@ -181,7 +192,7 @@ def run_nets_bench(args: argparse.Namespace) -> int:
             runs, setup = {}, {}
             for runtime in runtimes:
                 start = time.perf_counter()
-                runs[runtime] = prepare(net, inputs, runtime, args.threads)
+                runs[runtime] = prepare(net, inputs, runtime, args.threads, quantized[0])
                 setup[runtime] = time.perf_counter() - start
             times = time_runtimes(runs, args.runs, args.warmup)
             ref_wall = float(np.median(times[ref]['wall']))
