@@ -64,6 +64,16 @@ def test_pair_latencies_by_stamp():
     assert bench_node.pair_latencies(sent, received) == [(5_000_000, 4.0), (9_000_000, 6.0)]
 
 
+def test_seam_losses_tell_the_loop_from_the_steady_state():
+    sent = list(range(100, 130))            # three passes of 10 frames
+    lost = {100, 101, 105, 110, 119, 121, 125}
+    # 100, 101: the first pass's start is no seam; 110 and 119 / 121 are around the seams
+    # of passes 2 and 3; 105, 125 lie mid-pass.
+    counts = bench_node.seam_losses(sent, set(sent) - lost, 10)
+    assert counts == {'near_seams': 3, 'elsewhere': 4}
+    assert bench_node.seam_losses(sent, set(sent), 10) == {'near_seams': 0, 'elsewhere': 0}
+
+
 def test_read_proc_of_this_process():
     cpu_s, rss, peak = bench_node.read_proc(os.getpid())
     assert cpu_s > 0 and 0 < rss <= peak

@@ -168,6 +168,37 @@ def rss_growth(times_s: Sequence[float], rss_bytes: Sequence[int],
             'trend': trend, 'slope_mib_per_min': slope, 'ok': bool(trend <= 0.05)}
 
 
+def seam_losses(sent_stamps: Sequence[int], returned: 'set[int]', frames_per_pass: int,
+                near: int = 2) -> dict[str, int]:
+    """Count the frames not returned near the seams of the looped drive and elsewhere.
+
+    At each seam (the first frame of a pass) the scene jumps back to the drive's start: the
+    LiDAR odometry starts a new track there (its first registrations are coarse, and the
+    frames go single-frame until it has three sweeps). A loss within ``near`` frames of a seam
+    is the loop's; one elsewhere, the node's steady state.
+
+    Args:
+        sent_stamps: The stamps of the frames sent, in sending order (pass after pass).
+        returned: The stamps that came back.
+        frames_per_pass: Frames of one pass of the drive.
+        near: Frames on each side of a seam that count as near it.
+
+    Returns:
+        ``{'near_seams': n, 'elsewhere': n}``.
+    """
+    near_seams = elsewhere = 0
+    for i, stamp in enumerate(sent_stamps):
+        if stamp in returned:
+            continue
+        position = i % frames_per_pass
+        if i >= frames_per_pass - near and (position < near or
+                                            position >= frames_per_pass - near):
+            near_seams += 1
+        else:
+            elsewhere += 1
+    return {'near_seams': near_seams, 'elsewhere': elsewhere}
+
+
 def pair_latencies(sent_ns: dict[int, int], received: Sequence[tuple[int, int]]
                    ) -> list[tuple[int, float]]:
     """Pair outputs with their inputs by header stamp.
@@ -407,6 +438,9 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
             result = _summarize(task, mode or _config_mode(task), sent, list(graph.received),
                                 dict(graph.diagnostics), start, end, cpu1 - cpu0, peak,
                                 sampler.samples, seconds)
+            result['not_returned_at'] = seam_losses(
+                sorted(sent), {s for s, _ in graph.received},
+                sum(m[1] == image_topic for m in messages))
         finally:
             if graph is not None:
                 graph.close()
@@ -487,7 +521,10 @@ def report_lines(r: dict[str, Any]) -> list[str]:
              f"({100 * r['out_ratio']:.1f} %), output {r['output_rate_hz']:.2f} fps, not "
              f"returned {r['frames_not_returned']} (node: {node.get('dropped_frames', '?')} "
              f"dropped by its queue, {node.get('fallback_frames', '?')} single-frame "
-             f"fallbacks, {node.get('resets', '?')} resets)",
+             f"fallbacks, {node.get('resets', '?')} resets)"
+             + ('; not returned within 2 frames of a seam of the loop '
+                f"{r['not_returned_at']['near_seams']}, elsewhere "
+                f"{r['not_returned_at']['elsewhere']}" if 'not_returned_at' in r else ''),
              '  lost in transit (stamp gaps): ' + ', '.join(
                  f"{s} {node.get(f'missing_{s}', '?')}" for s in _STREAMS)]
     lat = r['latency_ms']
