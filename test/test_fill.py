@@ -2,8 +2,9 @@
 
 import numpy as np
 import pytest
-from sparse_enhance.core.fill import (coarse_inverse_depth, densify, fill_flow, FillInput,
-                                      inverse_depth_flow, propagate_inverse_depth)
+from sparse_enhance.core.fill import (coarse_inverse_depth, dense_inverse_depth, densify,
+                                      fill_flow, FillInput, inverse_depth_flow,
+                                      propagate_inverse_depth)
 from sparse_enhance.core.geometry import euler_to_matrix
 
 K = np.array([[200.0, 0.0, 79.5], [0.0, 200.0, 29.5], [0.0, 0.0, 1.0]])
@@ -133,6 +134,38 @@ def test_densify_fills_only_empty_pixels_and_leaves_its_input():
     diff = np.abs(warped[inner].astype(float) - image_t[inner].astype(float))
     assert diff.mean() < 2.0
     assert np.median(confidence[inner]) > 0.35
+
+
+def test_densify_with_a_shared_coarse_depth_in_place_gives_the_copies_values():
+    # The Enhancer computes frame t's coarse inverse depth once for both temporal frames and
+    # densifies into its slot buffers: the same values as the plain call.
+    rng = np.random.default_rng(1)
+    height, width = SIZE[1], SIZE[0]
+    image_t = rng.integers(0, 256, (height, width, 3), np.uint8)
+    image_k = rng.integers(0, 256, (height, width, 3), np.uint8)
+    depth = np.where(rng.random((height, width)) > 0.5, rng.uniform(5, 40, (height, width)),
+                     0).astype(np.float32)
+    depth[:30] = 0
+    mask = depth > 0
+    T = _pose((0.0, 1.0, 0.0), (0.1, 0.0, 0.5))
+    frame = FillInput(image_t, image_k, rng.integers(0, 256, (height, width, 3), np.uint8),
+                      mask, rng.random((height, width)).astype(np.float32) * mask, depth, T, K)
+    plain = densify(frame, mode='column')
+    dense = dense_inverse_depth(depth, 4, 'column')
+    np.testing.assert_array_equal(fill_flow(depth, T, K, mode='column', dense=dense).flow,
+                                  fill_flow(depth, T, K, mode='column').flow)
+    warped, confidence = frame.warped.copy(), frame.confidence.copy()
+    done = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
+                   mode='column', dense=dense, in_place=True)
+    assert done.warped is warped and done.confidence is confidence
+    for key in ('warped', 'mask', 'confidence', 'filled'):
+        np.testing.assert_array_equal(getattr(done, key), getattr(plain, key))
+    assert done.filled.any()
+    with pytest.raises(ValueError, match='in_place'):
+        densify(FillInput(image_t, image_k, warped[:, ::2], mask, confidence, depth, T, K),
+                in_place=True)
+    with pytest.raises(ValueError, match='grid'):
+        fill_flow(depth, T, K, dense=dense[:-1])
 
 
 def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_path):

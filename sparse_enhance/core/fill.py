@@ -145,8 +145,27 @@ def inverse_depth_flow(rho: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
     return flow
 
 
+def dense_inverse_depth(depth: np.ndarray, scale: int, mode: str) -> np.ndarray:
+    """Return the propagated coarse inverse depth of a blocked depth image (steps 1 and 2).
+
+    What :func:`fill_flow` computes first; it depends on frame t alone, so a caller that fills
+    several temporal frames of one frame t computes it once and passes it to each.
+
+    Args:
+        depth: (H, W) float32 blocked depth of frame t, m, 0 where no block covers the pixel.
+        scale: Coarse cell size in pixels (>= 1).
+        mode: ``'rotation'`` or ``'column'`` (see :func:`propagate_inverse_depth`).
+
+    Returns:
+        (h, w) float32 inverse depth, 1/m, on the :func:`coarse_size` grid.
+    """
+    rho, known = coarse_inverse_depth(depth, scale)
+    return propagate_inverse_depth(rho, known, mode)
+
+
 def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
-              mode: str = 'rotation', scale: int = 4) -> FilledFlow:
+              mode: str = 'rotation', scale: int = 4,
+              dense: 'np.ndarray | None' = None) -> FilledFlow:
     """Flow of the pixels without a LiDAR block, from the propagated coarse inverse depth.
 
     Args:
@@ -157,6 +176,8 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
         mode: ``'rotation'`` or ``'column'`` (see :func:`propagate_inverse_depth`).
         scale: Coarse cell size in pixels (the flow is computed per cell and bilinearly
             upsampled).
+        dense: :func:`dense_inverse_depth` of ``depth`` at ``scale`` and ``mode``, made
+            once for several temporal frames (default: computed here).
 
     Returns:
         The :class:`FilledFlow`: the flow of every pixel (read it where ``mask`` is true)
@@ -168,8 +189,11 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
     if scale < 1:
         raise ValueError(f'scale must be >= 1, got {scale}')
     height, width = depth.shape
-    rho, known = coarse_inverse_depth(depth, scale)
-    dense = propagate_inverse_depth(rho, known, mode)
+    if dense is None:
+        dense = dense_inverse_depth(depth, scale, mode)
+    elif dense.shape != coarse_size((width, height), scale)[::-1]:
+        raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
+                         f'{scale}-pixel grid of a {width}x{height} depth')
     hc, wc = dense.shape
     cell = (width / wc, height / hc)
     coarse = inverse_depth_flow(dense, T_camk_camt, K, cell)
@@ -234,7 +258,8 @@ class Densified:
 
 def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = 4,
             fill_confidence: float = 0.5, photometric_scale: int = 4,
-            photometric_sigma: float = 0.08) -> Densified:
+            photometric_sigma: float = 0.08, dense: 'np.ndarray | None' = None,
+            in_place: bool = False) -> Densified:
     """Complete one temporal frame's warp, mask and confidence with the filled flow.
 
     Filled pixels get frame k warped with :func:`fill_flow`'s flow, mask 1 and the
@@ -242,7 +267,7 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = 4,
     warp (:func:`~sparse_enhance.core.flow.photometric_confidence`), so that a wrong fill (a
     moving object, a wrong propagated depth) is down-weighted and a filled pixel never looks
     more trustworthy than ``fill_confidence``. The LiDAR pixels (``frame.mask`` true) keep
-    their values; ``frame``'s arrays are not changed.
+    their values; ``frame``'s arrays are not changed unless ``in_place``.
 
     Args:
         frame: The LiDAR warp of frame k (:class:`FillInput`).
@@ -251,15 +276,32 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = 4,
         fill_confidence: Largest confidence of a filled pixel, in [0, 1].
         photometric_scale: Averaging size of the photometric cue, pixels.
         photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
+        dense: :func:`dense_inverse_depth` of ``frame.depth`` (at ``scale``, ``mode``),
+            shared by the temporal frames of one frame t; default computed here.
+        in_place: Write the warp and the confidence into ``frame.warped`` and
+            ``frame.confidence`` (C-contiguous uint8 and float32 arrays; a caller's own
+            buffers) instead of copies; the values are the same.
 
     Returns:
         The :class:`Densified` warp, mask, confidence and filled pixels.
+
+    Raises:
+        ValueError: ``in_place`` with arrays it cannot write into.
     """
     filled = fill_flow(np.ascontiguousarray(frame.depth, np.float32), frame.T_camk_camt,
-                       frame.K, mode=mode, scale=scale)
-    warped = np.array(frame.warped, order='C')
+                       frame.K, mode=mode, scale=scale, dense=dense)
+    if in_place:
+        warped, confidence = frame.warped, frame.confidence
+        if not (isinstance(warped, np.ndarray) and warped.dtype == np.uint8
+                and warped.flags.c_contiguous and warped.flags.writeable
+                and isinstance(confidence, np.ndarray) and confidence.dtype == np.float32
+                and confidence.flags.c_contiguous and confidence.flags.writeable):
+            raise ValueError('densify in_place needs C-contiguous writeable uint8 warped '
+                             'and float32 confidence arrays')
+    else:
+        warped = np.array(frame.warped, order='C')
+        confidence = np.array(frame.confidence, np.float32)
     mask = np.array(frame.mask, np.bool_)
-    confidence = np.array(frame.confidence, np.float32)
     fill_mask = filled.mask
     fill_mask &= ~mask
     rows = np.flatnonzero(fill_mask.any(axis=1))
@@ -322,4 +364,5 @@ def _pixel_grid(width: int, height: int) -> np.ndarray:
 
 
 __all__ = ['Densified', 'FILL_MODES', 'FilledFlow', 'FillInput', 'coarse_inverse_depth',
-           'densify', 'fill_flow', 'inverse_depth_flow', 'propagate_inverse_depth']
+           'dense_inverse_depth', 'densify', 'fill_flow', 'inverse_depth_flow',
+           'propagate_inverse_depth']

@@ -109,6 +109,7 @@ class _Slots:
     confidence: np.ndarray
     first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
     fill_s: float = 0.0                      # seconds spent in core.fill
+    fill_dense: 'np.ndarray | None' = None   # frame t's coarse inverse depth of the fill
 
     @classmethod
     def of_frame(cls, current: np.ndarray, slots: int) -> '_Slots':
@@ -134,6 +135,9 @@ def _copy_rgb(source: np.ndarray, out: np.ndarray) -> None:
     else:
         out[...] = source
 
+
+#: Coarse cell of the depth-flow fill, pixels (core.fill.densify's default, as trained).
+FILL_SCALE = 4
 
 #: Frame period of the warm-up scene, ns.
 _WARM_PERIOD_NS = 100_000_000
@@ -719,14 +723,19 @@ class Enhancer:
         # bool is one fast pass where np.where made a temporary).
         np.multiply(result.confidence, mask, out=inputs.confidence[slot], casting='unsafe')
         if self.fill['fill'] != 'none':
-            from sparse_enhance.core.fill import densify, FillInput
+            from sparse_enhance.core.fill import dense_inverse_depth, densify, FillInput
             t_fill = self._clock()
+            depth = np.ascontiguousarray(result.depth, np.float32)
+            if inputs.fill_dense is None:   # frame t's: the same for every temporal frame
+                inputs.fill_dense = dense_inverse_depth(depth, FILL_SCALE, self.fill['fill'])
+            # Into the slot's own buffers (in place): the values of a copy.
             done = densify(FillInput(current, image_k, inputs.warped[slot], mask,
-                                     inputs.confidence[slot], result.depth, result.T_camk_camt,
+                                     inputs.confidence[slot], depth, result.T_camk_camt,
                                      self.camera.K),
-                           mode=self.fill['fill'], fill_confidence=self.fill['fill_confidence'])
-            inputs.warped[slot], inputs.confidence[slot], mask = (done.warped, done.confidence,
-                                                                  done.mask)
+                           mode=self.fill['fill'], scale=FILL_SCALE,
+                           fill_confidence=self.fill['fill_confidence'],
+                           dense=inputs.fill_dense, in_place=True)
+            mask = done.mask
             inputs.fill_s += self._clock() - t_fill
         inputs.mask[slot] = mask
         if inputs.first_flow is None:
