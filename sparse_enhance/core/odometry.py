@@ -370,9 +370,9 @@ class LidarOdometry:
         xyz = np.asarray(points_lidar)[:, :3].astype(np.float64)
         n = len(xyz)
         moving = np.zeros(n, bool)
-        finite = np.isfinite(xyz).all(axis=1)
-        rng = np.linalg.norm(np.where(finite[:, None], xyz, 0.0), axis=1)
-        usable = finite & (rng > self.config.min_range_m) & (rng < self.config.max_range_m)
+        # A non-finite point's range is inf or NaN, which both comparisons reject.
+        rng = np.linalg.norm(xyz, axis=1)
+        usable = (rng > self.config.min_range_m) & (rng < self.config.max_range_m)
         if int(usable.sum()) < self.config.min_points:
             return self._fail(stamp_ns, moving, f'{int(usable.sum())} usable points '
                               f'(< {self.config.min_points})')
@@ -392,6 +392,7 @@ class LidarOdometry:
             T = np.eye(4) if not self._poses else self._poses[-1][1]
             self.counters['tracks'] += 1
             status = 'first'
+            frame_odom = frame @ T[:3, :3].T + T[:3, 3]
         else:
             guess = self._prediction(stamp_ns)
             if len(self._poses) < 2:
@@ -412,8 +413,8 @@ class LidarOdometry:
                                        np.linalg.norm(source, axis=1), T[:3, 3]) < 1.0
                 if not keep.all() and keep.sum() >= max(self.config.min_points // 4, 10):
                     T = self._align(source[keep], T)
-            frame_res = self._residuals(frame @ T[:3, :3].T + T[:3, 3],
-                                        np.linalg.norm(frame, axis=1), T[:3, 3])
+            frame_odom = frame @ T[:3, :3].T + T[:3, 3]
+            frame_res = self._residuals(frame_odom, np.linalg.norm(frame, axis=1), T[:3, 3])
             static = frame_res < 1.0
             moving_keys = _voxel_keys(frame[~static], 0.5 * voxel)
             if len(moving_keys):
@@ -422,7 +423,7 @@ class LidarOdometry:
         self._map._update(self._kp._Vector3dVector(frame), T)
         # Later sweeps are compared with all of this one's points: leaving its moving points
         # out would let every false detection grow into more, sweep after sweep.
-        self._trees.append((T[:3, 3].copy(), cKDTree(frame @ T[:3, :3].T + T[:3, 3])))
+        self._trees.append((T[:3, 3].copy(), cKDTree(frame_odom)))
         self._poses.append((stamp_ns, T))
         self.counters['registered'] += 1
         self.last_status = status
