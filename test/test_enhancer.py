@@ -835,3 +835,41 @@ def test_copy_rgb_reads_an_rgba_view_as_a_plain_copy_would():
     plain = rgba[..., 1:]                             # not the first three channels
     _copy_rgb(plain, out[0])
     np.testing.assert_array_equal(out[0], plain)
+
+
+def test_the_network_thread_gives_the_frames_of_the_callers_thread(kitti_drive_dir):
+    # network_thread=True: poll() prepares a due frame and hands its network over, returning
+    # it from a later poll (or flush); the same frames, in the same order.
+    import threading
+    from sparse_enhance.data.kitti import KittiDrive
+    drive = KittiDrive(kitti_drive_dir)
+    config = EnhancerConfig.for_task('denoise', velocity_model='nonholonomic')
+
+    class WarpedMean(RecordingNet):
+        def forward(self, current, **kwargs):     # the output shows the flows and the mask
+            return (kwargs['warped'].mean(dim=1) + kwargs['mask'].mean(dim=1)) / 2
+
+    def run(network_thread):
+        done = threading.Event()
+        enh = Enhancer(config, load_camera_model('kitti:2011_09_26'), net=WarpedMean(),
+                       network_thread=network_thread, on_network_done=done.set)
+        outs, late = [], 0
+        for i in range(6):
+            _feed_real_frame(enh, drive, i, drive.image(i))
+            got = enh.poll()
+            late += enh.frames_in_network
+            outs += got
+        outs += enh.flush()
+        assert enh.frames_in_network == 0
+        enh.close()
+        return outs, late, done.is_set(), enh.counters['frames_out']
+
+    (direct, late_direct, _, count), (threaded, late, called, count_threaded) = \
+        run(False), run(True)
+    assert late_direct == 0 and late > 0 and called      # frames were in the network thread
+    assert [o.stamp_ns for o in threaded] == [o.stamp_ns for o in direct]
+    assert len(direct) == 6 and count == count_threaded == 6
+    for a, b in zip(threaded, direct):
+        assert a.fallback == b.fallback
+        np.testing.assert_array_equal(a.image, b.image)
+        assert {'net', 'total', 'quantize', 'flow'} <= set(a.timings_ms)

@@ -17,6 +17,8 @@ the task network with frame t in every temporal slot and a zero mask.
 No ROS imports; the network and the front-end are injected (the real ones are the default).
 """
 
+import collections
+from concurrent.futures import ThreadPoolExecutor
 import dataclasses
 from dataclasses import dataclass
 import logging
@@ -97,6 +99,24 @@ class _Frame:
     meta: Any
     arrived: float
     busy_at_arrival: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Job:
+    """A frame prepared for its network (Enhancer._prepare)."""
+
+    frame: _Frame
+    temporal: list[_Frame]
+    fallback: str
+    reason: str
+    network: str
+    run_net: Any
+    quantized: Any                      # nets.inputs.NetworkInputs
+    coverage: float
+    depth: 'np.ndarray | None'
+    first_flow: 'np.ndarray | None'
+    timings: dict[str, float]
+    prepare_ms: float
 
 
 @dataclass
@@ -198,6 +218,15 @@ class Enhancer:
         max_pending: Frames waiting for data beyond this: the oldest is enhanced at once.
         warn: Throttled warnings go here (default this module's logger).
         clock: Monotonic clock in seconds for the wall-clock timeouts and timings.
+        network_thread: Run the networks on a thread of their own: :meth:`poll` prepares a
+            due frame (front-end, temporal slots) and hands it over, and returns the frames
+            whose network has finished, so the caller prepares frame t+1 (and takes in
+            sensor data) while frame t's network runs (OpenVINO and the front-end's kernels
+            release the interpreter lock). At most one frame is in the network at a time;
+            :meth:`flush` (and ``poll(force=True)``) wait for it. Default off: every frame
+            :meth:`poll` enhances is returned by that call.
+        on_network_done: Called on the network thread when a frame's network has finished
+            (a caller waiting for input can wake up and :meth:`poll` it).
     """
 
     def __init__(self, config: EnhancerConfig, camera: CameraModel, *, net: Any = None,
@@ -205,7 +234,9 @@ class Enhancer:
                  front_end_factory: 'Callable[[EnhancerConfig, CameraModel], FrontEnd] | None'
                  = None, max_pending: int = 3,
                  warn: 'Callable[[str], None] | None' = None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 network_thread: bool = False,
+                 on_network_done: 'Callable[[], None] | None' = None) -> None:
         self.config = config.validate()
         self._calibrated = camera
         self.camera: 'CameraModel | None' = None
@@ -259,6 +290,22 @@ class Enhancer:
         self._stamp_intervals = IntervalEstimator()
         self._arrival_intervals = IntervalEstimator()
         self._busy_s = 0.0  # seconds spent enhancing, in all
+        # The network thread (network_thread=True): frames handed to it, oldest first, as
+        # (job, future, ms the caller was busy with it).
+        self._network_pool = (ThreadPoolExecutor(1, thread_name_prefix='network')
+                              if network_thread else None)
+        self._on_network_done = on_network_done
+        self._inflight: collections.deque = collections.deque()
+
+    def close(self) -> None:
+        """Stop the network thread, if any, once its frame is done (idempotent).
+
+        Frames still in it are returned by the next :meth:`poll`; after this, frames are
+        enhanced in the caller's thread.
+        """
+        pool, self._network_pool = self._network_pool, None
+        if pool is not None:
+            pool.shutdown(wait=True)
 
     def _runtime(self, net: Any) -> Any:
         from sparse_enhance.nets.runtime import OPENVINO_RUNTIMES, wrap
@@ -290,8 +337,12 @@ class Enhancer:
         if self._run_fallback is not None:
             runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
         black = np.zeros((h, w, 3), np.uint8)
+        from sparse_enhance.nets.inputs import quantize_inputs
+        from sparse_enhance.nets.runtime import run_image
         for run, slots in runs:
-            self._run_network(run, black, _Slots.of_frame(black, slots), None)
+            empty = _Slots.of_frame(black, slots)
+            run_image(run, quantize_inputs(black, empty.warped, empty.unwarped, empty.mask,
+                                           empty.confidence, None), self.device)
         self._warm_front_end((w, h))
         return self._clock() - t0
 
@@ -577,6 +628,7 @@ class Enhancer:
             The enhanced frames, in stamp order.
         """
         out, self._ready = self._ready, []
+        out += self._collect(wait=force)
         wait_ns = int(self.config.sensor_wait * _NS)
         while self._pending:
             stamp = self._pending[0]
@@ -605,8 +657,11 @@ class Enhancer:
                 self.counters['missing_neighbour_frames'] += 1
                 if not complete and not force:
                     self._throttle('lookahead', self._lookahead_message(frame, timeout_s))
-            out.append(self._enhance(frame, neighbours))
-        return out
+            if self._network_pool is None:
+                out.append(self._enhance(frame, neighbours))
+            else:
+                out += self._submit(self._prepare(frame, neighbours))
+        return out + self._collect(wait=force)
 
     def _waited_s(self, frame: _Frame) -> float:
         # Time spent enhancing other frames is no waiting: a caller that feeds the enhancer
@@ -645,6 +700,15 @@ class Enhancer:
         return FALLBACK_NONE, ''
 
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
+        job = self._prepare(frame, neighbours)
+        image, net_ms = self._network_job(job)
+        return self._complete(job, image, net_ms, job.prepare_ms + net_ms)
+
+    def _prepare(self, frame: _Frame, neighbours: list['_Frame | None']) -> _Job:
+        """Do everything of a frame before its network (the caller's thread).
+
+        The front-end, the temporal slots and the quantised network inputs.
+        """
         self._apply_pending_config()
         t0 = self._clock()
         timings: dict[str, float] = {}
@@ -668,20 +732,73 @@ class Enhancer:
         self._note_fallback(fallback, reason)
         t2 = self._clock()
         depth = flows.sparse_depth if flows is not None else None
-        image = self._run_network(run_net, frame.image, inputs, depth)
-        timings['net'] = (self._clock() - t2) * 1e3
-        timings['total'] = (self._clock() - t0) * 1e3
-        self._count_frame(fallback, timings['total'])
+        from sparse_enhance.nets.inputs import quantize_inputs
+        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
+        quantized = quantize_inputs(frame.image, inputs.warped, inputs.unwarped, inputs.mask,
+                                    inputs.confidence, depth)
+        timings['quantize'] = (self._clock() - t2) * 1e3
+        return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
+                    float(inputs.mask.mean()) if not fallback else 0.0, depth,
+                    inputs.first_flow, timings, (self._clock() - t0) * 1e3)
+
+    def _network_job(self, job: _Job) -> tuple[np.ndarray, float]:
+        """Run a prepared frame's network; returns (image, ms).
+
+        It touches nothing else of the Enhancer: it may run on the network thread.
+        """
+        from sparse_enhance.nets.runtime import run_image
+        t0 = self._clock()
+        image = run_image(job.run_net, job.quantized, self.device)
+        return image, (self._clock() - t0) * 1e3
+
+    def _complete(self, job: _Job, image: np.ndarray, net_ms: float, busy_ms: float
+                  ) -> Enhanced:
+        """Count a frame whose network has run and return its :class:`Enhanced`."""
+        timings = dict(job.timings, net=net_ms, total=job.prepare_ms + net_ms)
+        self._count_frame(job.fallback, busy_ms)
         from sparse_enhance.data.degrade import scale_intrinsics
-        debug = self.config.debug
+        frame, debug = job.frame, self.config.debug
         return Enhanced(
             stamp_ns=frame.stamp_ns, image=image,
             K=scale_intrinsics(self.camera.K, image.shape[1] / frame.image.shape[1]),
-            meta=frame.meta, fallback=fallback, reason=reason, network=network,
-            flow_coverage=float(inputs.mask.mean()) if not fallback else 0.0,
-            neighbour_stamps=tuple(n.stamp_ns for n in temporal) if not fallback else (),
-            timings_ms=timings, depth=depth if debug else None,
-            flow=inputs.first_flow if debug else None)
+            meta=frame.meta, fallback=job.fallback, reason=job.reason, network=job.network,
+            flow_coverage=job.coverage,
+            neighbour_stamps=(tuple(n.stamp_ns for n in job.temporal) if not job.fallback
+                              else ()),
+            timings_ms=timings, depth=job.depth if debug else None,
+            flow=job.first_flow if debug else None)
+
+    # ------------------------------------------------------------------ network thread
+    def _submit(self, job: _Job) -> list[Enhanced]:
+        """Hand a prepared frame to the network thread; returns the frames this finished.
+
+        At most one frame is in the network at a time: a second waits here for the first
+        (so the caller prepares frame t+1 while frame t's network runs, no further ahead).
+        """
+        t0 = self._clock()
+        done = self._collect(wait=True)
+        waited_ms = (self._clock() - t0) * 1e3
+        future = self._network_pool.submit(self._network_job, job)
+        if self._on_network_done is not None:
+            future.add_done_callback(lambda _: self._on_network_done())
+        self._inflight.append((job, future, job.prepare_ms + waited_ms))
+        return done
+
+    def _collect(self, *, wait: bool) -> list[Enhanced]:
+        """Return the frames whose network has finished, in order (``wait``: all of them)."""
+        out = []
+        while self._inflight and (wait or self._inflight[0][1].done()):
+            job, future, busy_ms = self._inflight.popleft()
+            t0 = self._clock()
+            image, net_ms = future.result()
+            busy_ms += (self._clock() - t0) * 1e3     # waited for it: busy, not waiting
+            out.append(self._complete(job, image, net_ms, busy_ms))
+        return out
+
+    @property
+    def frames_in_network(self) -> int:
+        """Frames handed to the network thread and not yet returned by poll()."""
+        return len(self._inflight)
 
     def _flows(self, frame: _Frame, temporal: list[_Frame]) -> 'FrameFlows':
         """Ask the front-end for the flows (and, for flow networks, the warps) of a frame.
@@ -741,18 +858,8 @@ class Enhancer:
         if inputs.first_flow is None:
             inputs.first_flow = result.flow
 
-    def _run_network(self, run_net: Any, current: np.ndarray, inputs: _Slots,
-                     depth: 'np.ndarray | None') -> np.ndarray:
-        """Run a network on frame t and its slots; returns the (H', W', 3) uint8 image."""
-        from sparse_enhance.nets.inputs import quantize_inputs
-        from sparse_enhance.nets.runtime import run_image
-        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
-        quantized = quantize_inputs(current, inputs.warped, inputs.unwarped, inputs.mask,
-                                    inputs.confidence, depth)
-        return run_image(run_net, quantized, self.device)
-
-    def _count_frame(self, fallback: str, total_ms: float) -> None:
-        self._busy_s += total_ms / 1e3
+    def _count_frame(self, fallback: str, busy_ms: float) -> None:
+        self._busy_s += busy_ms / 1e3
         self.counters['frames_out'] += 1
         if fallback:
             self.counters['fallback_frames'] += 1

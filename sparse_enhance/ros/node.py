@@ -10,7 +10,9 @@ the ego-motion's velocity comes from LiDAR odometry (``velocity_source``). All w
 ``camera_info_enhanced`` (K of the output, D = 0), ``debug/depth`` (32FC1, metres) and
 ``debug/flow`` (rgb8 colour-coded flow) when ``debug`` is true, and ``/diagnostics``.
 
-Callbacks only store messages; a worker thread converts them, runs the enhancer and publishes.
+Callbacks only store messages; a worker thread converts them, runs the enhancer and publishes;
+the networks run on the enhancer's network thread (``network_thread``), so that the worker
+prepares frame t+1 and takes in the sensor data while frame t is in the network.
 Frames wait in a bounded queue (``queue_size``); when it is full the oldest pending frame is
 dropped and counted (latest-frame policy). Messages lost in transit are counted from the gaps
 in each stream's header stamps (:mod:`sparse_enhance.pipeline.monitor`), warned once per stream and
@@ -83,6 +85,9 @@ class NodeConfig:
         'unknown: the first frame)', float_range=(0.0, 60.0)))
     diagnostics_period: float = field(default=1.0, metadata=field_meta(
         'Seconds between /diagnostics messages', float_range=(0.05, 60.0)))
+    network_thread: bool = field(default=True, metadata=field_meta(
+        'Run the network on a thread of its own, so that the next frame (front-end, '
+        'temporal slots) and the sensor data are taken in while a frame is in the network'))
 
 
 _PARAM_TYPES = {str: ParameterType.PARAMETER_STRING, int: ParameterType.PARAMETER_INTEGER,
@@ -168,14 +173,16 @@ class EnhanceNode(Node):
                               'folder or a YAML with K, size, T_cam_lidar, T_cam_imu)')
         camera = load_camera_model(self.node_config.calibration)
         queue = self.node_config.queue_size
+        self._lock = threading.Condition()
         self.enhancer = Enhancer(self.config, camera, net=net,
                                  front_end_factory=front_end_factory, max_pending=queue,
-                                 warn=self.get_logger().warning)
+                                 warn=self.get_logger().warning,
+                                 network_thread=self.node_config.network_thread,
+                                 on_network_done=self._wake)
         self._throttle = Throttle(5.0, log=self.get_logger().warning)
         # Before any publisher exists: whoever waits for image_enhanced gets a warm node.
         warm_s = self.enhancer.warm_up()
 
-        self._lock = threading.Condition()
         # Everything in arrival order: at a loop of the bag, the order of the streams' jumps
         # back is what the enhancer's reset logic sees.
         self._inbox: collections.deque = collections.deque()
@@ -306,6 +313,11 @@ class EnhanceNode(Node):
                 self._inbox_sweeps += kind == 'points'
                 self._lock.notify()
         return callback
+
+    def _wake(self) -> None:
+        """Wake the worker (a frame's network has finished: poll() returns it)."""
+        with self._lock:
+            self._lock.notify()
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         self._camera_info = msg
@@ -482,6 +494,7 @@ class EnhanceNode(Node):
             self._stop = True
             self._lock.notify()
         self._worker.join(timeout=30.0)
+        self.enhancer.close()
         super().destroy_node()
 
 
