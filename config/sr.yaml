@@ -30,6 +30,8 @@ enhance_node:
                            # within a few 8-bit levels, ~0.6-0.8x jit's CPU time; docs/results.md)
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
+    network_thread: false  # sr: off (its 25 ms network waited on the interpreter lock behind the
+                           # LiDAR registration: 86.5 % -> 93.7 % of the frames off; docs/results.md)
     queue_size: 2          # frames waiting; the oldest is dropped beyond it (counted)
     lookahead_timeout: 0.5 # s, shortest wait of a frame for t+1 / data on a live stream
     lookahead_factor: 2.0  # wait = max(lookahead_timeout, factor x frame interval); 0: fixed

@@ -65,7 +65,7 @@ STAGES = (('deserialize', 'deserialize (Image -> numpy)'),
           ('fill', 'fill'),
           ('warp', 'temporal slots (fill included)'),
           ('quantize', 'network inputs (quantised)'),
-          ('net', 'network (network thread)'),
+          ('net', 'network'),
           ('total', '= enhance total'),
           ('serialize', 'serialize (numpy -> Image)'),
           ('publish', 'publish (rclpy + DDS write)'))
