@@ -825,18 +825,6 @@ def test_warm_up_runs_a_throwaway_front_end_on_a_scene_it_sees(task):
     assert len(results) == 2 and all(0.05 < r.valid.mean() < 0.95 for r in results)
 
 
-def test_copy_rgb_reads_an_rgba_view_as_a_plain_copy_would():
-    from sparse_enhance.pipeline.enhancer import _copy_rgb
-    rgba = np.random.default_rng(0).integers(0, 256, (5, 7, 4), np.uint8)
-    out = np.zeros((2, 5, 7, 3), np.uint8)
-    _copy_rgb(rgba[..., :3], out[1])                  # the front-end's warp: a view of RGBA
-    np.testing.assert_array_equal(out[1], rgba[..., :3])
-    assert not out[0].any()
-    plain = rgba[..., 1:]                             # not the first three channels
-    _copy_rgb(plain, out[0])
-    np.testing.assert_array_equal(out[0], plain)
-
-
 def test_the_network_thread_gives_the_frames_of_the_callers_thread(kitti_drive_dir):
     # network_thread=True: poll() prepares a due frame and hands its network over, returning
     # it from a later poll (or flush); the same frames, in the same order.

@@ -24,6 +24,8 @@ import numpy as np
 from sparse_enhance.core.flow import photometric_confidence
 
 FILL_MODES = ('none', 'rotation', 'column')
+#: Coarse cell of the fill, pixels (densify's default; the shipped weights were trained so).
+FILL_SCALE = 4
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,7 @@ class Densified:
     filled: np.ndarray
 
 
-def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = 4,
+def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE,
             fill_confidence: float = 0.5, photometric_scale: int = 4,
             photometric_sigma: float = 0.08, dense: 'np.ndarray | None' = None,
             in_place: bool = False) -> Densified:
@@ -363,6 +365,6 @@ def _pixel_grid(width: int, height: int) -> np.ndarray:
     return grid
 
 
-__all__ = ['Densified', 'FILL_MODES', 'FilledFlow', 'FillInput', 'coarse_inverse_depth',
-           'dense_inverse_depth', 'densify', 'fill_flow', 'inverse_depth_flow',
-           'propagate_inverse_depth']
+__all__ = ['Densified', 'FILL_MODES', 'FILL_SCALE', 'FilledFlow', 'FillInput',
+           'coarse_inverse_depth', 'dense_inverse_depth', 'densify', 'fill_flow',
+           'inverse_depth_flow', 'propagate_inverse_depth']

@@ -571,7 +571,9 @@ class FlowFrontEnd:
             warped = warped_source
             if warped_source is not None and warped_source.shape[-1:] == (4,) and \
                     np.ndim(image_k) == 3 and image_k.shape[2] == 3:
-                warped = warped_source[..., :3]
+                # A contiguous RGB copy (OpenCV reads RGBA several times faster than numpy's
+                # strided copy of a view, which every consumer would pay).
+                warped = cv2.cvtColor(warped_source, cv2.COLOR_RGBA2RGB)
             photometric = None
             if warped_source is not None and gray_t is not None:
                 photometric = photometric_confidence(gray_t, warped_source, valid,

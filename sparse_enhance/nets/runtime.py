@@ -220,8 +220,7 @@ def run_image(run: Any, inputs: NetworkInputs, device: Any = 'cpu') -> np.ndarra
     with torch.inference_mode():
         kwargs = input_tensors(inputs, device)
         out = run(kwargs.pop('current'), **kwargs)
-        image = (out[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0)
-        return image.cpu().numpy()
+        return uint8_image(out[0].permute(1, 2, 0).cpu().numpy())
 
 
 class _PerShapeNet:
@@ -255,12 +254,19 @@ class _PerShapeNet:
         """Run the network on keyword inputs named as in ``INPUT_NAMES``."""
         args = (current,) + tuple(inputs[name] for name in INPUT_NAMES[1:])
         key = tuple(tuple(a.shape) for a in args) + (str(current.device),)
-        compiled = self._traces.get(key)
+        return self._run(self._cached(self._traces, key, lambda: self._compile(args)), args)
+
+    def _cached(self, cache: dict, key: tuple, make: Any) -> Any:
+        """Return ``cache[key]``, made by ``make()`` on first use.
+
+        Beyond ``max_shapes`` entries the oldest is dropped.
+        """
+        compiled = cache.get(key)
         if compiled is None:
-            if len(self._traces) >= self.max_shapes:
-                del self._traces[next(iter(self._traces))]
-            compiled = self._traces[key] = self._compile(args)
-        return self._run(compiled, args)
+            if len(cache) >= self.max_shapes:
+                del cache[next(iter(cache))]
+            compiled = cache[key] = make()
+        return compiled
 
 
 class TracedNet(_PerShapeNet):
@@ -321,15 +327,14 @@ class OpenVINONet(_PerShapeNet):
         tensors, within float32 rounding, at less CPU time.
         """
         arrays = quantized_arrays(inputs)
-        key = tuple(a.shape for a in arrays.values())
-        compiled = self._quantized.get(key)
-        if compiled is None:
-            if len(self._quantized) >= self.max_shapes:
-                del self._quantized[next(iter(self._quantized))]
+
+        def make() -> tuple:
             model = compile_openvino_quantized(self.net, inputs, self.threads, self.precision)
-            compiled = self._quantized[key] = (model, model.create_infer_request())
-        _, request = compiled
-        names = {port.get_any_name() for port in compiled[0].inputs}
+            return (model.create_infer_request(),
+                    [port.get_any_name() for port in model.inputs])
+
+        request, names = self._cached(self._quantized, tuple(a.shape for a in arrays.values()),
+                                      make)
         with self._lock:
             request.infer({name: arrays[name] for name in names}, share_inputs=True)
             return uint8_image(request.get_output_tensor(0).data[0])

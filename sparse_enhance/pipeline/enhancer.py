@@ -25,7 +25,6 @@ import logging
 import time
 from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
 
-import cv2
 import numpy as np
 
 from sparse_enhance.config import MAX_SWEEPS
@@ -139,25 +138,15 @@ class _Slots:
         return cls(warped, warped.copy(), np.zeros((slots, height, width), np.float32),
                    np.zeros((slots, height, width), np.float32))
 
+    def quantized(self, current: np.ndarray, depth: 'np.ndarray | None') -> Any:
+        """Return the network inputs of frame t and these slots, quantised.
 
-def _copy_rgb(source: np.ndarray, out: np.ndarray) -> None:
-    """Copy an (H, W, 3) image into ``out``.
+        As the training samples store them (nets/inputs.py): the net sees what it learnt on.
+        """
+        from sparse_enhance.nets.inputs import quantize_inputs
+        return quantize_inputs(current, self.warped, self.unwarped, self.mask,
+                               self.confidence, depth)
 
-    A uint8 view of RGBA pixels (the front-end warps RGBA) goes through OpenCV, which reads
-    it several times faster than numpy's strided copy.
-    """
-    base = source.base if isinstance(source.base, np.ndarray) else None
-    if (source.dtype == np.uint8 and base is not None and base.ndim == 3
-            and base.shape == source.shape[:2] + (4,) and base.dtype == np.uint8
-            and base.flags.c_contiguous and source.ctypes.data == base.ctypes.data
-            and out.flags.c_contiguous):
-        cv2.cvtColor(base, cv2.COLOR_RGBA2RGB, dst=out)
-    else:
-        out[...] = source
-
-
-#: Coarse cell of the depth-flow fill, pixels (core.fill.densify's default, as trained).
-FILL_SCALE = 4
 
 #: Frame period of the warm-up scene, ns.
 _WARM_PERIOD_NS = 100_000_000
@@ -337,12 +326,9 @@ class Enhancer:
         if self._run_fallback is not None:
             runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
         black = np.zeros((h, w, 3), np.uint8)
-        from sparse_enhance.nets.inputs import quantize_inputs
         from sparse_enhance.nets.runtime import run_image
         for run, slots in runs:
-            empty = _Slots.of_frame(black, slots)
-            run_image(run, quantize_inputs(black, empty.warped, empty.unwarped, empty.mask,
-                                           empty.confidence, None), self.device)
+            run_image(run, _Slots.of_frame(black, slots).quantized(black, None), self.device)
         self._warm_front_end((w, h))
         return self._clock() - t0
 
@@ -732,10 +718,7 @@ class Enhancer:
         self._note_fallback(fallback, reason)
         t2 = self._clock()
         depth = flows.sparse_depth if flows is not None else None
-        from sparse_enhance.nets.inputs import quantize_inputs
-        # Quantised as the training samples are (nets/inputs.py): the net sees what it learnt on.
-        quantized = quantize_inputs(frame.image, inputs.warped, inputs.unwarped, inputs.mask,
-                                    inputs.confidence, depth)
+        quantized = inputs.quantized(frame.image, depth)
         timings['quantize'] = (self._clock() - t2) * 1e3
         return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
                     float(inputs.mask.mean()) if not fallback else 0.0, depth,
@@ -835,12 +818,13 @@ class Enhancer:
                    result: 'FlowResult') -> None:
         """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on)."""
         mask = result.valid
-        _copy_rgb(result.warped, inputs.warped[slot])
+        inputs.warped[slot] = result.warped
         # 0 where the warp is invalid (the front-end's confidence already is; a product of a
         # bool is one fast pass where np.where made a temporary).
         np.multiply(result.confidence, mask, out=inputs.confidence[slot], casting='unsafe')
         if self.fill['fill'] != 'none':
-            from sparse_enhance.core.fill import dense_inverse_depth, densify, FillInput
+            from sparse_enhance.core.fill import (dense_inverse_depth, densify, FILL_SCALE,
+                                                  FillInput)
             t_fill = self._clock()
             depth = np.ascontiguousarray(result.depth, np.float32)
             if inputs.fill_dense is None:   # frame t's: the same for every temporal frame

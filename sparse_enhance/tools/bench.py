@@ -202,14 +202,14 @@ def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list) ->
     densified in place in its own buffers (copied before the clock starts, as the Enhancer's
     temporal slots are).
     """
-    from sparse_enhance.core.fill import dense_inverse_depth, densify, FillInput
+    from sparse_enhance.core.fill import dense_inverse_depth, densify, FILL_SCALE, FillInput
     depth = np.ascontiguousarray(out.results[0].depth, np.float32)
-    frames = [FillInput(images[1], image_k, np.ascontiguousarray(result.warped),
+    frames = [FillInput(images[1], image_k, result.warped.copy(),
                         result.valid, np.array(result.confidence, np.float32), depth,
                         result.T_camk_camt, K)
               for result, image_k in zip(out.results, (images[0], images[2]))]
     start, start_cpu = time.perf_counter(), time.process_time()
-    dense = dense_inverse_depth(depth, 4, 'rotation')
+    dense = dense_inverse_depth(depth, FILL_SCALE, 'rotation')
     for frame in frames:
         densify(frame, dense=dense, in_place=True)
     times.append((time.perf_counter() - start) * 1e3)

@@ -79,13 +79,12 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2
 
 
 def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
-            threads: int, quantized: 'object | None' = None) -> 'Callable[[], object]':
+            threads: int, quantized: 'object') -> 'Callable[[], object]':
     """Make a network callable under one runtime for one frame size.
 
     The torch runtimes run the network on the float tensors; the OpenVINO runtimes, as the
     Enhancer runs them, from the quantised inputs to the uint8 image
-    (``OpenVINONet.run_quantized``: the float conversion is inside the compiled graph), or on
-    the tensors where ``quantized`` is None.
+    (``OpenVINONet.run_quantized``: the float conversion is inside the compiled graph).
 
     Args:
         net: An EnhancementNet in eval mode (copied, not modified).
@@ -113,11 +112,8 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
         model = trace(model, args)    # for this one frame size
     elif runtime in OPENVINO_RUNTIMES:
         wrapped = OpenVINONet(model, threads=threads, precision=OPENVINO_RUNTIMES[runtime])
-        if quantized is not None:
-            wrapped.run_quantized(quantized)    # converts and compiles for this frame size
-            return lambda: wrapped.run_quantized(quantized)
-        wrapped(**inputs)
-        return lambda: wrapped(**inputs)
+        wrapped.run_quantized(quantized)    # converts and compiles for this frame size
+        return lambda: wrapped.run_quantized(quantized)
     return lambda: model(*args)
 
 
