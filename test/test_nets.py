@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, count_parameters, VARIANTS
-from sparse_enhance.nets.blocks import BicubicPhases, graph_export, pack_padded, patch_embed
+from sparse_enhance.nets.blocks import (BicubicPhases, BilinearPhases, graph_export,
+                                        pack_padded, patch_embed)
 from sparse_enhance.nets.input_modes import split_inputs
 import torch
 import torch.nn.functional as F
@@ -117,6 +118,16 @@ def test_bicubic_phases_equal_torch_bicubic(factor):
     x = torch.rand(2, 3, 7, 9, generator=torch.Generator().manual_seed(0))
     out = torch.nn.PixelShuffle(factor)(BicubicPhases(factor)(x))
     ref = F.interpolate(x, scale_factor=factor, mode='bicubic', align_corners=False)
+    np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize('factor', [2, 4])
+def test_bilinear_phases_equal_torch_bilinear(factor):
+    # Random values: a wrong phase offset or border rule shows at every pixel or at the border.
+    x = torch.randn(2, 2, 6, 11, generator=torch.Generator().manual_seed(3))
+    out = torch.nn.PixelShuffle(factor)(BilinearPhases(factor, 2)(x))
+    ref = F.interpolate(x, scale_factor=factor, mode='bilinear', align_corners=False)
+    assert out.shape == ref.shape == (2, 2, 6 * factor, 11 * factor)
     np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=1e-6, rtol=0)
 
 

@@ -8,7 +8,7 @@ own. The task back-ends (sr.py, deblur.py, denoise.py) consume these features.
 """
 
 import contextlib
-from typing import Iterator, Optional
+from typing import Any, Iterator, Optional
 
 import numpy as np
 from sparse_enhance.nets.input_modes import input_channels, INPUT_MODES, split_inputs
@@ -160,13 +160,53 @@ def _cubic(x: np.ndarray, a: float = -0.75) -> np.ndarray:
     return np.where(x <= 1, near, np.where(x < 2, far, 0.0))
 
 
-class BicubicPhases(nn.Module):
-    """Bicubic upscaling by an integer factor s as a fixed convolution, in phase (depth) form.
+def _linear(x: np.ndarray) -> np.ndarray:
+    """Return the linear interpolation kernel (a tent of half-width 1) at x."""
+    return np.maximum(0.0, 1.0 - np.abs(x))
+
+
+class _Phases(nn.Module):
+    """Upscaling by an integer factor s as a fixed convolution, in phase (depth) form.
+
+    ``PixelShuffle(s)(phases(x))`` is the interpolation of ``x`` with a separable kernel,
+    sampled as PyTorch's ``align_corners=False`` modes sample it (border pixels replicated, as
+    PyTorch clamps); the phase form lets a network add its own phases before a single pixel
+    shuffle, several times faster on a CPU than PyTorch's or OpenVINO's interpolation.
+
+    Args:
+        factor: The upscale factor s.
+        channels: Channels of the input.
+        kernel: The 1-D interpolation kernel, of ``|x|`` < ``radius``.
+        radius: The kernel's support, in source pixels.
+    """
+
+    def __init__(self, factor: int, channels: int, kernel: Any, radius: int) -> None:
+        super().__init__()
+        self.factor = factor
+        self.channels = channels
+        # Phases lie within +-(0.5 - 0.5 / s) of a source pixel and the kernel's support is
+        # |x| < radius, so source offsets -radius..radius cover every non-zero tap.
+        offsets = np.arange(-radius, radius + 1)
+        phases = (np.arange(factor) + 0.5) / factor - 0.5
+        taps = kernel(phases[:, None] - offsets[None, :])  # (s, 2r+1), rows sum to 1
+        weights = taps[:, None, :, None] * taps[None, :, None, :]  # (s, s, 2r+1, 2r+1)
+        weights = weights.reshape(factor * factor, 1, 2 * radius + 1, 2 * radius + 1)
+        weight = torch.from_numpy(np.tile(weights, (channels, 1, 1, 1))).float()
+        self.radius = radius
+        self.register_buffer('weight', weight, persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map (B, C, h, w) to its (B, C * s * s, h, w) phases (PixelShuffle order)."""
+        r = self.radius
+        x = F.pad(x, (r, r, r, r), mode='replicate')
+        return F.conv2d(x, self.weight, groups=self.channels)
+
+
+class BicubicPhases(_Phases):
+    """Bicubic upscaling by an integer factor s in phase form.
 
     ``PixelShuffle(s)(BicubicPhases(s)(x))`` equals
-    ``F.interpolate(x, scale_factor=s, mode='bicubic', align_corners=False)`` (border pixels
-    replicated, as PyTorch clamps), but the phase form lets a network add its residual before a
-    single pixel shuffle, which is several times faster on a CPU than upsample_bicubic2d.
+    ``F.interpolate(x, scale_factor=s, mode='bicubic', align_corners=False)``.
 
     Args:
         factor: The upscale factor s.
@@ -174,26 +214,22 @@ class BicubicPhases(nn.Module):
     """
 
     def __init__(self, factor: int, channels: int = 3) -> None:
-        super().__init__()
-        self.factor = factor
-        self.channels = channels
-        # Phases lie within +-(0.5 - 0.5 / s) of a source pixel and the kernel's support is
-        # |x| < 2, so source offsets -2..2 cover every non-zero tap.
-        radius = 2
-        offsets = np.arange(-radius, radius + 1)
-        phases = (np.arange(factor) + 0.5) / factor - 0.5
-        taps = _cubic(phases[:, None] - offsets[None, :])  # (s, 2r+1), rows sum to 1
-        kernel = taps[:, None, :, None] * taps[None, :, None, :]  # (s, s, 2r+1, 2r+1)
-        kernel = kernel.reshape(factor * factor, 1, 2 * radius + 1, 2 * radius + 1)
-        weight = torch.from_numpy(np.tile(kernel, (channels, 1, 1, 1))).float()
-        self.radius = radius
-        self.register_buffer('weight', weight, persistent=False)
+        super().__init__(factor, channels, _cubic, 2)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Map (B, C, h, w) to its (B, C * s * s, h, w) bicubic phases (PixelShuffle order)."""
-        r = self.radius
-        x = F.pad(x, (r, r, r, r), mode='replicate')
-        return F.conv2d(x, self.weight, groups=self.channels)
+
+class BilinearPhases(_Phases):
+    """Bilinear upscaling by an integer factor s in phase form.
+
+    ``PixelShuffle(s)(BilinearPhases(s, c)(x))`` equals
+    ``F.interpolate(x, scale_factor=s, mode='bilinear', align_corners=False)``.
+
+    Args:
+        factor: The upscale factor s.
+        channels: Channels of the input.
+    """
+
+    def __init__(self, factor: int, channels: int) -> None:
+        super().__init__(factor, channels, _linear, 1)
 
 
 def patch_embed(parts: list[torch.Tensor], weight: torch.Tensor, bias: Optional[torch.Tensor],
@@ -363,6 +399,9 @@ class EnhancementNet(nn.Module):
             raise ValueError('scale and upscale cannot both exceed 1')
         self.front = TemporalFrontEnd(*input_channels(inputs), features, scale)
         self.phases = BicubicPhases(upscale) if upscale > 1 else None
+        # The blend weights' bilinear upsampling, in phase form (one pixel shuffle).
+        self.blend_phases = (BilinearPhases(scale, num_temporal)
+                             if self.temporal_blend and scale > 1 else None)
         phases = (scale * upscale) ** 2
         extra = num_temporal if self.temporal_blend else 0
         self.tail = nn.Conv2d(features, 3 * phases + extra, 3, padding=1)
@@ -427,8 +466,12 @@ class EnhancementNet(nn.Module):
         if self.temporal_blend:
             # One weight per block and frame, smoothly upsampled: the mask and the
             # confidence-aware weights still switch the blend per pixel.
-            weights = F.interpolate(residual[:, phases:].contiguous(), scale_factor=self.scale,
-                                    mode='bilinear', align_corners=False)[..., :height, :width]
+            weights = residual[:, phases:]
+            if self.blend_phases is not None:
+                # = F.interpolate(weights, scale_factor=scale, mode='bilinear'), at a fraction
+                # of its cost (OpenVINO's interpolation was the graph's costliest node).
+                weights = self.shuffle(self.blend_phases(weights))
+            weights = weights[..., :height, :width]
             switch = confidence if self.blend_gate == 'confidence' else mask
             gate = weights[:, :, None] * switch.to(current.dtype)  # (B, T, 1, h, w)
         if _GRAPH_EXPORT[0]:
