@@ -291,6 +291,7 @@ class FlowFrontEnd:
         self.gyro_rotations = 0    # lidar rotation_source: stamps that fell back to the gyro
         self.ignored_velocities = 0
         self._sweeps_seen = 0
+        self._sweeps_unregistered = 0
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
         #: Wall ms of the stages of the last process() call: egomotion, sweeps,
         #: projection_flow (projection, z-buffer and blocked fill, Eq. 1), remap (the
@@ -356,11 +357,13 @@ class FlowFrontEnd:
                                                     step.T_odom_lidar)
                 while len(self._lidar_poses) > 64:
                     del self._lidar_poses[min(self._lidar_poses)]
-        elif lidar and self._last_lidar_velocity is not None and \
-                stamp_ns > self._last_lidar_velocity[0]:
-            # A sweep between registrations: hold the latest velocity to its stamp, so
-            # velocity mode covers it (the next registrations' fits bracket it).
-            self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
+        elif lidar:
+            self._sweeps_unregistered += 1
+            if self._last_lidar_velocity is not None and \
+                    stamp_ns > self._last_lidar_velocity[0]:
+                # A sweep between registrations: hold the latest velocity to its stamp, so
+                # velocity mode covers it (the next registrations' fits bracket it).
+                self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
         return self.sweeps.add(stamp_ns, points_lidar, moving=moving)
 
     def velocity_status(self) -> dict:
@@ -369,13 +372,18 @@ class FlowFrontEnd:
         Returns:
             ``{'velocity_source': 'lidar' | 'topic', 'velocities': n held,
             'odometry': last registration status ('' without odometry),
-            'odometry_failed': failed registrations, 'ignored_velocities': n}``.
+            'odometry_failed': failed registrations, 'odometry_registered': sweeps
+            registered, 'odometry_skipped': sweeps the odometry did not register while it
+            gave the velocity (``register=False``: the caller was behind, or
+            ``odometry_stride``), 'ignored_velocities': n}``.
         """
         odo = self.odometry
         return {'velocity_source': self.velocity_in_use,
                 'velocities': self.integrator.num_velocities,
                 'odometry': odo.last_status if odo is not None else '',
                 'odometry_failed': odo.counters['failed'] if odo is not None else 0,
+                'odometry_registered': odo.counters['registered'] if odo is not None else 0,
+                'odometry_skipped': self._sweeps_unregistered,
                 'ignored_velocities': self.ignored_velocities}
 
     # ------------------------------------------------------------------ run-time settings

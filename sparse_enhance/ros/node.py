@@ -479,6 +479,8 @@ class EnhanceNode(Node):
                   'velocity_source': ego.get('velocity_source', 'none yet'),
                   'lidar_odometry': ego.get('odometry') or 'off',
                   'lidar_odometry_failures': str(ego.get('odometry_failed', 0)),
+                  'lidar_odometry_registered': str(ego.get('odometry_registered', 0)),
+                  'lidar_odometry_skipped': str(ego.get('odometry_skipped', 0)),
                   **missing, **stages}
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',

@@ -477,7 +477,9 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
                    + [f'missing_{s}' for s in _STREAMS] if k in diag}
     return {
         'egomotion': {k: diag[k] for k in ('velocity_source', 'lidar_odometry',
-                                           'lidar_odometry_failures') if k in diag},
+                                           'lidar_odometry_failures',
+                                           'lidar_odometry_registered',
+                                           'lidar_odometry_skipped') if k in diag},
         'task': task, 'mode': mode, 'frames_in': len(sent), 'frames_out': len(pairs),
         'frames_not_returned': len(sent) - len(pairs),
         'out_ratio': len(pairs) / max(len(sent), 1),
@@ -528,6 +530,11 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                 f"{r['not_returned_at']['elsewhere']}" if 'not_returned_at' in r else ''),
              '  lost in transit (stamp gaps): ' + ', '.join(
                  f"{s} {node.get(f'missing_{s}', '?')}" for s in _STREAMS)]
+    ego = r.get('egomotion', {})
+    if 'lidar_odometry_registered' in ego:
+        lines.append(f"  LiDAR odometry: {ego['lidar_odometry_registered']} sweeps registered, "
+                     f"{ego.get('lidar_odometry_skipped', '?')} skipped (worker behind), "
+                     f"{ego.get('lidar_odometry_failures', '?')} failed")
     lat = r['latency_ms']
     if lat:
         lines.append(f"  latency ms (input published -> output received, this process's "
