@@ -1,4 +1,5 @@
-# deblur: VEFusion baseline (sparse depth concatenated, no flow).
+# deblur: VEFusion baseline (sparse depth concatenated, no flow), trained as the single-frame
+# network is (same frames, degradation family and steps).
 # sparse-enhance train --config config/train/deblur_vefusion.yaml [--resume] [--device cuda]
 # Schema and GPU / multi-GPU notes: sparse_enhance/tools/train.py (TrainConfig).
 task: deblur
@@ -7,13 +8,24 @@ variant: vefusion
 synth_seeds: [101, 102, 103, 104]
 synth_frames: 24
 synth_moving: 1
-# The real KITTI sample beside the repository: frames 0-9 train, frames 10-19 are left for eval.
-drives: [../../../shared/data/kitti_raw_sample/2011_09_26/2011_09_26_drive_0052_sync]
-drive_frames: [0, 10]
-val_fraction: 0.15
+# Real KITTI frames of drive 0052 (issue 9): targets t = 1..9 of the sample (frames 0-9) and
+# t = 1..27 of kitti_raw_more (its frames 0-27 = raw 40-67) train; frame 10 / 28 enters only as
+# a temporal neighbour. Held out (validation, eval): t = 10..18 of the sample (frames 10-19)
+# and t = 28..36 of kitti_raw_more (frames 28-37 = raw 68-77).
+drives: [../../../shared/data/kitti_raw_sample/2011_09_26/2011_09_26_drive_0052_sync,
+         ../../../shared/data/kitti_raw_more/2011_09_26/2011_09_26_drive_0052_sync]
+drive_frame_ranges: [[0, 10], [0, 28]]
+val_drives: [../../../shared/data/kitti_raw_sample/2011_09_26/2011_09_26_drive_0052_sync,
+             ../../../shared/data/kitti_raw_more/2011_09_26/2011_09_26_drive_0052_sync]
+val_drive_frames: [[10, 20], [28, 38]]
+val_fraction: 0.0
+# Degradation family (data/degrade.py): per-frame Gaussian sigma and short motion blurs,
+# 3 draws per frame; validation: every grid blur on every held-out frame.
+degradation: family
+degradations_per_frame: 3
 egomotion: paper
 mode: centered
-steps: 800
+steps: 6000
 batch_size: 8
 crop: [96, 96]
 lr: 0.001
