@@ -1,4 +1,5 @@
-# sr: DIS-flow baseline (our architecture fed OpenCV DIS flow).
+# sr: DIS-flow baseline (our architecture fed OpenCV DIS flow), trained as Ours-M is (same
+# frames, degradation family, start and steps), so that eval compares the flows alone.
 # sparse-enhance train --config config/train/sr_dis.yaml [--resume] [--device cuda]
 # Schema and GPU / multi-GPU notes: sparse_enhance/tools/train.py (TrainConfig).
 task: sr
@@ -28,7 +29,7 @@ mode: centered
 # the weights below, with the temporal-frame convolution at zero (tools/train.py init_weights).
 init_weights: sparse_enhance/weights/sr_single.pt
 arch_kwargs: {num_blocks: 3}
-steps: 800
+steps: 6000
 batch_size: 8
 crop: [48, 48]
 lr: 0.0003
