@@ -142,6 +142,9 @@ def test_front_end_registers_every_second_sweep_once_its_track_runs():
     front.add_sweep(900 * MS, _drive(5.0, 1)[0][1], register=False)
     front.add_sweep(1000 * MS, _drive(5.0, 1)[0][1], register=False)
     assert front.odometry.counters['registered'] == 6
+    # /diagnostics counts both: 6 registered; skipped the stride's 5 and 7 and these two.
+    status = front.velocity_status()
+    assert (status['odometry_registered'], status['odometry_skipped']) == (6, 4)
     # Velocity mode covers every sweep's stamp (the velocity is held between registrations),
     # and the motion between the unregistered sweep 7 and sweep 6 is the car's 0.5 m.
     T = front.integrator.relative_pose(600 * MS, 700 * MS)
