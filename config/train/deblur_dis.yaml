@@ -25,7 +25,7 @@ degradation: family
 degradations_per_frame: 3
 egomotion: paper
 mode: centered
-# Ours-M starts as the single-frame network (train config/train/deblur_single.yaml first):
+# As Ours-M: starts as the single-frame network (train config/train/deblur_single.yaml first),
 # its temporal-frame convolution at zero (tools/train.py init_weights).
 init_weights: sparse_enhance/weights/deblur_single.pt
 steps: 3000
