@@ -534,7 +534,7 @@ def report_lines(r: dict[str, Any]) -> list[str]:
     if 'lidar_odometry_registered' in ego:
         lines.append(f"  LiDAR odometry: {ego['lidar_odometry_registered']} sweeps registered, "
                      f"{ego.get('lidar_odometry_skipped', '?')} left unregistered "
-                     "(worker behind), "
+                     '(worker behind), '
                      f"{ego.get('lidar_odometry_failures', '?')} failed")
     lat = r['latency_ms']
     if lat:
