@@ -79,6 +79,24 @@ def test_read_proc_of_this_process():
     assert cpu_s > 0 and 0 < rss <= peak
 
 
+def test_process_tree_and_machine_cpu_of_this_machine():
+    import subprocess
+    import sys
+    child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(30)'])
+    try:
+        assert child.pid in bench_node.process_tree(os.getpid())
+        own, tree = bench_node.read_proc(os.getpid()), bench_node.read_tree(os.getpid())
+        assert tree[0] >= own[0] and tree[1] > own[1]   # the child's RSS is in the sum
+    finally:
+        child.kill()
+        child.wait()
+    busy0, steal0, total0 = bench_node.read_machine_cpu()
+    sum(range(200_000))
+    busy1, steal1, total1 = bench_node.read_machine_cpu()
+    assert 0 <= busy0 <= busy1 and 0 <= steal0 <= steal1 and busy1 + steal1 <= total1
+    assert total1 > total0 or busy1 == busy0
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(400)
 def test_bench_node_runs_the_real_node_and_reports(tiny_drive, tmp_path, capsys, monkeypatch):

@@ -16,8 +16,9 @@ velocity; raw CDR, reliable) so that camera frames come at ``--rate`` Hz, looped
 * latency growth: the least-squares slope over the run (ms per minute) and the medians of the
   first and last thirds; flat when the last third's median is within max(10 ms, 10 %) of the
   first third's;
-* node CPU (utime + stime of the node's pid from /proc over the wall time of the run: 1.0 =
-  one core busy), its peak RSS (VmHWM) and its RSS growth after warm-up (the first 10 % of the
+* node CPU (utime + stime of the node's pid and its child processes, the LiDAR odometry's,
+  from /proc over the wall time of the run: 1.0 = one core busy), their peak RSS (VmHWM,
+  summed) and their RSS growth after warm-up (the first 10 % of the
   run, 2 to 60 s): largest RSS after warm-up over the RSS at its end, target <= 5 %. With
   ``--seconds 600`` this is the soak;
 * the time of each stage: the running medians the node publishes in /diagnostics
@@ -56,6 +57,7 @@ STAGES = (('deserialize', 'deserialize (Image -> numpy)'),
           ('deserialize_points', 'deserialize points (per sweep)'),
           ('sweep_add', 'sweep into camera frame + cull (per sweep)'),
           ('sync', 'sync (stamp buffers)'),
+          ('odometry_wait', 'waiting for LiDAR odometry (odometry_process)'),
           ('egomotion', 'ego-motion'),
           ('sweeps', 'sweeps (registration)'),
           ('projection_flow', 'projection and flow'),
@@ -235,8 +237,53 @@ def read_proc(pid: int) -> tuple[float, int, int]:
     return cpu_s, status.get('VmRSS', 0), status.get('VmHWM', 0)
 
 
+def process_tree(pid: int) -> list[int]:
+    """Return a process and its descendants (the node's LiDAR odometry process), from /proc."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            for tid in os.listdir(f'/proc/{p}/task'):
+                with open(f'/proc/{p}/task/{tid}/children') as f:
+                    todo.extend(int(c) for c in f.read().split())
+        except OSError:
+            continue
+    return out
+
+
+def read_tree(pid: int) -> tuple[float, int, int]:
+    """:func:`read_proc` summed over a process and its descendants (gone ones left out)."""
+    total = [0.0, 0, 0]
+    for p in process_tree(pid):
+        try:
+            values = read_proc(p)
+        except (OSError, ValueError, IndexError):
+            if p == pid:
+                raise
+            continue
+        for i, v in enumerate(values):
+            total[i] += v
+    return total[0], int(total[1]), int(total[2])
+
+
+def read_machine_cpu() -> tuple[int, int, int]:
+    """Return (busy, stolen, total) clock ticks of all CPUs together since boot (/proc/stat).
+
+    Stolen: time the hypervisor gave this virtual machine's CPUs to others (a shared host);
+    busy leaves it out.
+    """
+    with open('/proc/stat') as f:
+        ticks = [int(v) for v in f.readline().split()[1:]]
+    ticks += [0] * (8 - len(ticks))
+    idle = ticks[3] + ticks[4]  # idle + iowait
+    steal = ticks[7]
+    total = sum(ticks[:8])  # guest time is already in user time
+    return total - idle - steal, steal, total
+
+
 class _Sampler(threading.Thread):
-    """Samples the node's RSS every period_s seconds until stopped."""
+    """Samples the RSS of the node and its child processes every period_s seconds until stopped."""
 
     def __init__(self, pid: int, start: float, period_s: float = 0.5) -> None:
         super().__init__(daemon=True)
@@ -247,7 +294,7 @@ class _Sampler(threading.Thread):
     def run(self) -> None:
         while not self.stop.is_set():
             try:
-                self.samples.append((time.monotonic() - self.start_s, read_proc(self.pid)[1]))
+                self.samples.append((time.monotonic() - self.start_s, read_tree(self.pid)[1]))
             except (OSError, ValueError, IndexError):
                 return   # the process is gone
             self.stop.wait(self.period_s)
@@ -417,11 +464,13 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
                 raise ConfigError(f'enhance_node did not come up in {node_timeout:g} s '
                                   f'(exit code {node.poll()}); its log ends:\n{tail}')
             graph.player.wait_for_subscribers(topics, 10.0)
-            cpu0, _, _ = read_proc(node.pid)
+            cpu0, _, _ = read_tree(node.pid)
+            own0, machine0 = read_proc(os.getpid())[0], read_machine_cpu()
             sampler = _Sampler(node.pid, time.monotonic())
             sampler.start()
             sent, start, end = _play(graph, messages, period_ns, rate_hz, seconds)
-            cpu1, _, peak = read_proc(node.pid)
+            cpu1, _, peak = read_tree(node.pid)
+            own1, machine1 = read_proc(os.getpid())[0], read_machine_cpu()
             # Drain: every frame back, or no output for 2 s (at most 15 s).
             last = [time.monotonic(), 0]
 
@@ -439,6 +488,12 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
             result = _summarize(task, mode or _config_mode(task), sent, list(graph.received),
                                 dict(graph.diagnostics), start, end, cpu1 - cpu0, peak,
                                 sampler.samples, seconds)
+            wall = max(end - start, 1e-9)
+            busy, steal, total = (b - a for a, b in zip(machine0, machine1))
+            cores = os.cpu_count() or 1
+            result['player_cpu_per_wall'] = (own1 - own0) / wall
+            result['machine_busy_cores'] = busy / total * cores if total > 0 else 0.0
+            result['machine_stolen_cores'] = steal / total * cores if total > 0 else 0.0
             result['not_returned_at'] = seam_losses(
                 sorted(sent), {s for s, _ in graph.received},
                 sum(m[1] == image_topic for m in messages))
@@ -479,7 +534,8 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
         'egomotion': {k: diag[k] for k in ('velocity_source', 'lidar_odometry',
                                            'lidar_odometry_failures',
                                            'lidar_odometry_registered',
-                                           'lidar_odometry_skipped') if k in diag},
+                                           'lidar_odometry_skipped', 'lidar_odometry_ms',
+                                           'lidar_odometry_cpu_ms') if k in diag},
         'task': task, 'mode': mode, 'frames_in': len(sent), 'frames_out': len(pairs),
         'frames_not_returned': len(sent) - len(pairs),
         'out_ratio': len(pairs) / max(len(sent), 1),
@@ -535,7 +591,10 @@ def report_lines(r: dict[str, Any]) -> list[str]:
         lines.append(f"  LiDAR odometry: {ego['lidar_odometry_registered']} sweeps registered, "
                      f"{ego.get('lidar_odometry_skipped', '?')} left unregistered "
                      '(worker behind), '
-                     f"{ego.get('lidar_odometry_failures', '?')} failed")
+                     f"{ego.get('lidar_odometry_failures', '?')} failed"
+                     + (f"; a registration {ego['lidar_odometry_ms']} ms "
+                        f"({ego.get('lidar_odometry_cpu_ms', '?')} ms CPU), median"
+                        if 'lidar_odometry_ms' in ego else ''))
     lat = r['latency_ms']
     if lat:
         lines.append(f"  latency ms (input published -> output received, this process's "
@@ -551,6 +610,11 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                      f"{g['first_third_p50_ms']:.1f} ms, last third {g['last_third_p50_ms']:.1f}"
                      f" ms: {'flat' if g['flat'] else 'GROWS'}")
     rss = r['rss_growth']
+    if 'machine_busy_cores' in r:
+        lines.append(f"  CPU over the run: node {r['node_cpu_per_wall']:.2f}, this process "
+                     f"(player and recorder) {r['player_cpu_per_wall']:.2f}, whole machine "
+                     f"{r['machine_busy_cores']:.2f} of {r['cpus']} cores busy, "
+                     f"{r.get('machine_stolen_cores', 0.0):.2f} taken by the host (steal)")
     lines.append(f"  node CPU {r['node_cpu_per_wall']:.2f} s/s (1.0 = one core), peak RSS "
                  f"{r['node_peak_rss_mib']:.0f} MiB"
                  + (f", RSS after {rss['warmup_s']:.0f} s warm-up: trend "
