@@ -21,6 +21,9 @@ enhance_node:
                            # topic | lidar
     velocity_model: nonholonomic  # KITTI: forward speed only (its OXTS velocity has a steady
                                   # 1.1 deg sideslip); measured: use the velocity as given
+    odometry_process: true # LiDAR odometry in a process of its own, beside the frames (a frame
+                           # takes the registrations up to its own stamp); docs/results.md
+    velocity_carry: true   # the newest LiDAR velocities carried to their stamps (accelerometer)
     sync_tolerance: 0.05   # s, frame <-> LiDAR sweep stamp match
     sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)

@@ -103,6 +103,18 @@ def test_a_crossing_car_is_flagged_moving_and_the_street_is_not():
                                atol=0.15)
 
 
+def test_moving_flags_of_the_rows_asked_for_are_those_of_all_rows():
+    everything, some = LidarOdometry(), LidarOdometry()
+    for stamp, points, n_static in _drive(5.0, 8, mover_speed=4.0):
+        # The points ahead and left (a camera's frustum, say), the car among them.
+        rows = np.flatnonzero((points[:, 0] > 0) & (points[:, 1] > -6))
+        full, part = everything.register(stamp, points), some.register(stamp, points, rows)
+        np.testing.assert_array_equal(part.T_odom_lidar, full.T_odom_lidar)
+        np.testing.assert_array_equal(part.moving[rows], full.moving[rows])
+        assert not np.delete(part.moving, rows).any()
+    assert full.moving[rows].any() and full.moving[n_static:].mean() > 0.15
+
+
 def test_gap_in_stamps_starts_a_new_track_and_sparse_sweeps_fail_cleanly():
     odometry = LidarOdometry()
     sweeps = _drive(5.0, 3)
@@ -116,6 +128,19 @@ def test_gap_in_stamps_starts_a_new_track_and_sparse_sweeps_fail_cleanly():
     assert step.T_odom_lidar is None and 'usable points' in step.status
     assert step.moving.shape == (5000,) and not step.moving.any()
     assert odometry.counters['failed'] == 1
+
+
+def test_a_sweep_that_jumped_fails_and_the_next_one_starts_a_new_track():
+    odometry = LidarOdometry()
+    sweeps = _drive(5.0, 8)
+    for stamp, points, _ in sweeps:
+        assert odometry.register(stamp, points).status in ('first', 'ok')
+    # A replay looping back: the first sweep again, one period on (3.5 m behind the
+    # prediction, out of the local ICP's reach).
+    jumped = odometry.register(sweeps[-1][0] + 100 * MS, sweeps[0][1])
+    assert jumped.T_odom_lidar is None and 'jumped' in jumped.status
+    assert odometry.counters['failed'] == 1 and odometry.track_length == 0
+    assert odometry.register(sweeps[-1][0] + 200 * MS, sweeps[1][1]).status == 'first'
 
 
 def test_bad_config_is_refused():
@@ -258,3 +283,141 @@ def test_lidar_rotation_source_takes_the_registered_attitudes_not_the_gyro():
     fronts['lidar'].integrator.add_velocity(900 * MS, np.array([speed, 0.0, 0.0]))
     T = fronts['lidar'].camera_pose(700 * MS, 900 * MS)
     assert rotation_angle_deg(T[:3, :3]) < 1e-6 and fronts['lidar'].gyro_rotations == 1
+
+
+def _paper_front(velocity_source: str = 'lidar', **config):
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    K = np.array([[500.0, 0, 160], [0, 500.0, 48], [0, 0, 1]])
+    T_cam_lidar = np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    front = FlowFrontEnd(FrontEndConfig(velocity_source=velocity_source, **config), K,
+                         (320, 96), T_cam_lidar, np.eye(4))
+    for ms in range(0, 1001, 10):
+        front.add_imu(ms * MS, np.zeros(3), np.array([0.0, 0.0, 9.80665]))
+    return front
+
+
+def _wait_registered(front, count: int) -> None:
+    import time
+    deadline = time.monotonic() + 30.0
+    while front.odometry.counters['registered'] < count and time.monotonic() < deadline:
+        time.sleep(0.002)
+
+
+def test_odometry_process_gives_frame_t_the_registrations_up_to_its_own_stamp():
+    drive = _drive(5.0, 9, mover_speed=3.0, seed=4)
+    threaded = _paper_front(odometry_process=True)
+    for i, (stamp, points, _) in enumerate(drive):
+        threaded.add_sweep(stamp, points)
+        _wait_registered(threaded, i + 1)   # sweeps 100 ms apart: none waits for another
+    flows = threaded.process(500 * MS, None, [(400 * MS, None), (600 * MS, None)])
+    # Paper mode starts each pair from the latest velocity at or before its earlier stamp:
+    # frame 5 took the registrations of sweeps 0-5; those of 6-8 (merged unflagged) wait.
+    assert [s for s, _ in threaded._odometry_pending] == [600 * MS, 700 * MS, 800 * MS]
+    # The same as registering sweeps 0-5 on arrival, 6-8 not at all.
+    reference = _paper_front()
+    for stamp, points, _ in drive:
+        reference.add_sweep(stamp, points, register=stamp <= 500 * MS)
+    expected = reference.process(500 * MS, None, [(400 * MS, None), (600 * MS, None)])
+    assert flows.sweeps_used == expected.sweeps_used
+    assert flows.num_points == expected.num_points
+    for got, want in zip(flows.results, expected.results):
+        np.testing.assert_array_equal(got.T_camk_camt, want.T_camk_camt)
+        np.testing.assert_array_equal(got.flow, want.flow)
+    # Pose to t+1 = 0.5 m of the 5 m/s drive (the car's points of 0-5 left out).
+    np.testing.assert_allclose(np.linalg.norm(flows.results[1].T_camk_camt[:3, 3]), 0.5,
+                               atol=0.03)
+    # The rest, taken later: the car's points of sweep 7 leave the buffer's copy then.
+    stored = {s: p.shape[1] for s, p in threaded.sweeps._sweeps}
+    assert threaded.settle() == 3 and not threaded._odometry_pending
+    assert threaded.odometry.counters['registered'] == 9
+    assert threaded.sweeps._sweeps[-2][1].shape[1] < stored[700 * MS]
+    threaded.close()
+    threaded.add_sweep(900 * MS, drive[-1][1])         # closed: registered on arrival
+    assert threaded.odometry.counters['registered'] == 10
+
+
+def test_odometry_process_drops_a_queued_registration_when_a_newer_sweep_comes():
+    import threading
+    front = _paper_front(odometry_process=True)
+    release, register = threading.Event(), front.odometry.register
+
+    def slow_register(stamp, points, moving_rows=None):
+        release.wait(10.0)
+        return register(stamp, points, moving_rows)
+    front.odometry.register = slow_register
+    drive = _drive(5.0, 3)
+    for stamp, points, _ in drive:      # 0 runs (held), 1 waits, 2 replaces it
+        front.add_sweep(stamp, points)
+    release.set()
+    assert front.settle() == 3
+    assert front.odometry.counters['registered'] == 2
+    assert front.velocity_status()['odometry_skipped'] == 1
+    front.close()
+
+
+def test_odometry_process_gives_what_registering_here_gives():
+    from sparse_enhance.core.odometry_process import OdometryProcess, OdometryProcessError
+    T_lidar_imu = np.eye(4)
+    T_lidar_imu[:3, 3] = [0.8, -0.3, 0.9]
+    here = LidarOdometry(T_lidar_imu=T_lidar_imu)
+    child = OdometryProcess(T_lidar_imu=T_lidar_imu)
+    try:
+        for stamp, points, _ in _drive(4.0, 6, mover_speed=3.0, seed=2):
+            want, got = here.register(stamp, points), child.register(stamp, points)
+            assert (got.stamp_ns, got.status) == (want.stamp_ns, want.status)
+            np.testing.assert_array_equal(got.T_odom_lidar, want.T_odom_lidar)
+            np.testing.assert_array_equal(got.moving, want.moving)
+            assert [s for s, _ in got.velocities] == [s for s, _ in want.velocities]
+            for (_, a), (_, b) in zip(got.velocities, want.velocities):
+                np.testing.assert_array_equal(a, b)
+        assert child.counters == here.counters and child.last_status == here.last_status
+        assert child.track_length == here.track_length == 6
+        wall_ms, cpu_ms = child.last_elapsed_ms
+        assert wall_ms > 0 and cpu_ms > 0
+        child.reset()
+        assert child.track_length == 0
+    finally:
+        child.close()
+    child.close()                                   # idempotent
+    assert child._child.poll() is not None          # the child has ended
+    with pytest.raises(OdometryProcessError, match='closed'):
+        child.register(0, _drive(4.0, 1)[0][1])
+
+
+def test_a_dead_odometry_process_fails_over_to_odometry_in_this_process():
+    import os
+    import signal
+    front = _paper_front(odometry_process=True)
+    drive = _drive(5.0, 6)
+    for i, (stamp, points, _) in enumerate(drive[:3]):
+        front.add_sweep(stamp, points)
+        _wait_registered(front, i + 1)
+    os.kill(front.odometry.pid, signal.SIGKILL)
+    front.odometry._child.wait()
+    front.add_sweep(*drive[3][:2])
+    front.settle()
+    status = front.velocity_status()
+    # The first sweep after the kill failed (counted, named); the next ones are registered
+    # in this process, on a new track.
+    assert status['odometry_failed'] == 1 and 'odometry process failed' in status['odometry']
+    assert isinstance(front.odometry, LidarOdometry)
+    for i, (stamp, points, _) in enumerate(drive[4:]):
+        front.add_sweep(stamp, points)
+        _wait_registered(front, 4 + i)
+    front.settle()
+    assert front.odometry.counters == {'registered': 5, 'failed': 1, 'tracks': 2}
+    front.close()
+
+
+def test_the_odometry_process_ends_once_a_velocity_topic_speaks():
+    front = _paper_front('auto', odometry_process=True)
+    drive = _drive(5.0, 3)
+    front.add_sweep(*drive[0][:2])
+    child = front.odometry._child
+    front.add_velocity(50 * MS, np.array([5.0, 0.0, 0.0]))
+    assert child.wait(timeout=30) == 0
+    for stamp, points, _ in drive[1:]:
+        front.add_sweep(stamp, points)          # no registration: the topic gives velocity
+    front.settle()
+    assert front.velocity_status()['odometry_registered'] == 1
+    front.close()

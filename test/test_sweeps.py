@@ -81,3 +81,27 @@ def test_sweeps_without_egomotion_are_left_out():
     assert merged.stamps_ns == (1, 2) and merged.points_cam.shape == (3, 2)
     empty = _buffer(2).merged(0, pose_fn)
     assert empty.points_cam.shape == (3, 0) and empty.reference == -1
+
+
+def test_drop_points_leaves_points_out_after_the_fact_as_add_would():
+    points_lidar = np.array([[10.0, 0.0, 0.0],      # kept
+                             [-5.0, 0.0, 0.0],      # behind: culled on arrival
+                             [10.0, 0.5, 0.0],      # kept, then found moving
+                             [12.0, -0.5, 0.5],     # kept
+                             [10.0, 50.0, 0.0]])    # far outside: culled
+    moving = np.array([False, True, True, False, False])
+    later, at_once = _buffer(), _buffer()
+    assert later.add(7, points_lidar) == 3
+    # The culled point 1 is among the moving ones: only point 2 goes.
+    assert later.drop_points(7, moving) == 1
+    assert later.drop_points(8, moving) == 0          # no sweep of that stamp
+    assert at_once.add(7, points_lidar, moving=moving) == 2
+    identity = lambda a, b: np.eye(4)  # noqa: E731
+    np.testing.assert_array_equal(later.merged(7, identity).points_cam,
+                                  at_once.merged(7, identity).points_cam)
+    np.testing.assert_allclose(later.merged(7, identity).points_cam.T,
+                               [[0.0, 0.0, 10.0], [0.5, -0.5, 12.0]], atol=1e-6)
+    # A sweep added with its moving points already out maps the mask to its own rows.
+    assert at_once.drop_points(7, np.array([False, False, False, True, False])) == 1
+    with pytest.raises(ValueError, match='moving has 2 entries'):
+        later.drop_points(7, np.zeros(2, bool))

@@ -13,8 +13,10 @@ Everything is configured by one :class:`FrontEndConfig`; the ROS node generates 
 parameters from its fields (``metadata``: description, and range or choices).
 """
 
-from concurrent.futures import ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
+import logging
 import time
 from typing import Sequence
 
@@ -28,11 +30,15 @@ from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_c
 from sparse_enhance.core.geometry import invert_transform
 from sparse_enhance.core.imu import (EGOMOTION_MODES, ImuIntegrator, INITIAL_VELOCITIES,
                                      VELOCITY_MODELS)
-from sparse_enhance.core.odometry import carried_velocities, LidarOdometry, OdometryConfig
+from sparse_enhance.core.odometry import (carried_velocities, LidarOdometry, OdometryConfig,
+                                          OdometryStep)
+from sparse_enhance.core.odometry_process import OdometryProcess, OdometryProcessError
 from sparse_enhance.core.projection import project_rows, ProjectedPoints
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import BlockWinners, warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
+
+_LOG = logging.getLogger(__name__)
 
 FRONTEND_MODES = MODES
 ROTATION_SOURCES = ('gyro', 'lidar')
@@ -67,6 +73,17 @@ class FrontEndConfig:
             moving-point flags). Default 1: every 2nd cost the synthetic drive (11.6 m/s)
             0.96 px of end-point error against 0.28 px (``flow-eval``); the node instead skips
             a registration when it is behind (``add_sweep(register=False)``).
+        odometry_process: Register the sweeps in a child process
+            (:class:`~sparse_enhance.core.odometry_process.OdometryProcess`: KISS-ICP keeps
+            the interpreter lock while it registers), waited for on a thread, beside the
+            frames' work, instead of inside :meth:`FlowFrontEnd.add_sweep`. A frame then takes the
+            registrations of the sweeps up to the stamp its ego-motion starts from (paper
+            mode with the latest velocity: frame t's own stamp centered, t-1 causal; every
+            sweep it uses otherwise), waiting for them if need be; the later sweeps' moving
+            points and velocity refits reach the frames after it (a sweep is merged before its
+            moving points are known). A registration still queued when the next sweep
+            comes is dropped (counted as skipped): the thread never falls behind for good.
+            Off: each sweep is registered on arrival, before any later frame (offline tools).
         velocity_carry: Carry the LiDAR odometry's velocities of the newest sweeps (the
             slope of a window that cannot be centred on them yet: the velocity up to two
             sweeps earlier) to their stamps with the accelerometer
@@ -118,6 +135,9 @@ class FrontEndConfig:
         'leave moving points (LiDAR odometry) out of the merged sweeps'))
     odometry_stride: int = field(default=1, metadata=field_meta(
         'LiDAR odometry registers every n-th sweep', int_range=(1, 10, 1)))
+    odometry_process: bool = field(default=False, metadata=field_meta(
+        'register LiDAR sweeps in a process of their own (frames take the registrations up '
+        'to the stamp their ego-motion starts from)'))
     velocity_carry: bool = field(default=False, metadata=field_meta(
         'carry LiDAR velocities of the newest sweeps to their stamps with the accelerometer'))
     rotation_source: str = field(default='gyro', metadata=field_meta(
@@ -273,7 +293,14 @@ class FlowFrontEnd:
         if (config.velocity_source != 'topic' and config.egomotion != 'pose') or \
                 config.rotation_source == 'lidar':
             T_lidar_imu = invert_transform(self.T_cam_lidar) @ np.asarray(T_cam_imu, np.float64)
-            self.odometry = LidarOdometry(OdometryConfig(), T_lidar_imu=T_lidar_imu)
+            if config.odometry_process:
+                try:
+                    self.odometry = OdometryProcess(OdometryConfig(), T_lidar_imu=T_lidar_imu)
+                except OdometryProcessError as exc:
+                    _LOG.warning('%s: LiDAR odometry in this process (on a thread) instead',
+                                 exc)
+            if self.odometry is None:
+                self.odometry = LidarOdometry(OdometryConfig(), T_lidar_imu=T_lidar_imu)
         # The accelerometer's velocity changes (velocity_carry): its own paper-mode
         # integration of the IMU, a few seconds of it.
         self._carrier = (ImuIntegrator('paper', initial_velocity='zero',
@@ -293,7 +320,13 @@ class FlowFrontEnd:
         self._sweeps_seen = 0
         self._sweeps_unregistered = 0
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
-        #: Wall ms of the stages of the last process() call: egomotion, sweeps,
+        # odometry_process: the registrations in flight, (stamp, future or None), in order.
+        self._odometry_pool = (ThreadPoolExecutor(1, thread_name_prefix='odometry')
+                               if self.odometry is not None and config.odometry_process else None)
+        self._odometry_pending: deque[tuple[int, 'Future | None']] = deque()
+        self._odometry_ms: deque[tuple[float, float]] = deque(maxlen=50)  # wall, CPU
+        #: Wall ms of the stages of the last process() call: odometry_wait (for the
+        #: registrations it takes, odometry_process), egomotion, sweeps,
         #: projection_flow (projection, z-buffer and blocked fill, Eq. 1), remap (the
         #: per-pixel flows, depth and sampling maps, and the backward warps), confidence.
         self.last_timings_ms: dict[str, float] = {}
@@ -321,6 +354,11 @@ class FlowFrontEnd:
         if self.velocity_in_use == 'lidar':
             self.integrator.clear_velocities()
             self.velocity_in_use = 'topic'
+            if isinstance(self.odometry, OdometryProcess) and \
+                    self.config.rotation_source != 'lidar' and self._odometry_pool is not None:
+                # The odometry stops here: its process ends once the registrations in
+                # flight are done (its memory back; the counters stay readable).
+                self._odometry_pool.submit(self.odometry.close)
         self.integrator.add_velocity(stamp_ns, linear_m_s)
 
     def add_pose(self, stamp_ns: int, T_world_imu: np.ndarray) -> None:
@@ -336,35 +374,171 @@ class FlowFrontEnd:
         velocity source) and its moving points are left out of the merged sweeps
         (``drop_moving``).
         """
-        moving = None
         self._sweeps_seen += 1
         lidar = self.odometry is not None and self.velocity_in_use == 'lidar'
         rotation = self.config.rotation_source == 'lidar'
-        if (lidar or rotation) and register and (
-                rotation or self.odometry.track_length < 3
-                or self._sweeps_seen % self.config.odometry_stride == 0):
-            step = self.odometry.register(stamp_ns, points_lidar)
+        registers = (lidar or rotation) and register and (
+            rotation or self.odometry.track_length + len(self._odometry_pending) < 3
+            or self._sweeps_seen % self.config.odometry_stride == 0)
+        # Stored first: the odometry flags moving points only where the buffer keeps any
+        # (the frustum), and they leave the stored copy once known.
+        kept = self.sweeps.add(stamp_ns, points_lidar)
+        rows = self.sweeps.source_rows(stamp_ns) if registers else None
+        if self._odometry_pool is None:
+            step = (self.odometry.register(stamp_ns, points_lidar, moving_rows=rows)
+                    if registers else None)
+            moving = self._apply_registration(int(stamp_ns), step)
+            if moving is not None:
+                kept -= self.sweeps.drop_points(stamp_ns, moving)
+            return kept
+        if lidar or rotation:
+            future = None
+            if registers:
+                if self._odometry_pending and self._odometry_pending[-1][1] is not None:
+                    # Not started yet (the thread is behind): this newer sweep replaces it.
+                    self._odometry_pending[-1][1].cancel()
+                future = self._odometry_pool.submit(self._register_job, int(stamp_ns),
+                                                    points_lidar, rows)
+            self._odometry_pending.append((int(stamp_ns), future))
+        return kept
+
+    def _register_job(self, stamp_ns: int, points_lidar: np.ndarray,
+                      rows: 'np.ndarray | None') -> tuple[OdometryStep, tuple[float, float]]:
+        """Register one sweep (the odometry thread's job); return it and its wall, CPU ms.
+
+        Raises:
+            OdometryProcessError: The odometry's process failed (this sweep is not
+                registered; the next ones are, in this process).
+        """
+        odometry = self.odometry
+        try:
+            step = odometry.register(stamp_ns, points_lidar, moving_rows=rows)
+        except OdometryProcessError as exc:
+            self._odometry_failover(odometry, exc)
+            raise
+        return step, tuple(odometry.last_elapsed_ms)
+
+    def _apply_registration(self, stamp_ns: int, step: 'OdometryStep | None',
+                            elapsed: 'tuple[float, float] | None' = None
+                            ) -> 'np.ndarray | None':
+        """Feed one sweep's registration (None: not registered) to the ego-motion.
+
+        Returns:
+            The sweep's moving points to leave out (``drop_moving``), or None.
+        """
+        lidar = self.odometry is not None and self.velocity_in_use == 'lidar'
+        if step is None:
             if lidar:
-                velocities = (step.velocities if self._carrier is None
-                              else carried_velocities(step, self._carrier.velocity_change))
-                for stamp, velocity in velocities:
-                    self.integrator.add_velocity(stamp, velocity)
-                    self._last_lidar_velocity = (stamp, velocity)
-            if self.config.drop_moving and step.moving.any():
-                moving = step.moving
-            if rotation and step.T_odom_lidar is not None:
-                self._lidar_poses[int(stamp_ns)] = (self.odometry.counters['tracks'],
-                                                    step.T_odom_lidar)
-                while len(self._lidar_poses) > 64:
-                    del self._lidar_poses[min(self._lidar_poses)]
-        elif lidar:
-            self._sweeps_unregistered += 1
-            if self._last_lidar_velocity is not None and \
-                    stamp_ns > self._last_lidar_velocity[0]:
-                # A sweep between registrations: hold the latest velocity to its stamp, so
-                # velocity mode covers it (the next registrations' fits bracket it).
-                self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
-        return self.sweeps.add(stamp_ns, points_lidar, moving=moving)
+                self._sweeps_unregistered += 1
+                if self._last_lidar_velocity is not None and \
+                        stamp_ns > self._last_lidar_velocity[0]:
+                    # A sweep between registrations: hold the latest velocity to its stamp,
+                    # so velocity mode covers it (the next registrations' fits bracket it).
+                    self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
+            return None
+        self._odometry_ms.append(elapsed or tuple(self.odometry.last_elapsed_ms))
+        if lidar:
+            velocities = (step.velocities if self._carrier is None
+                          else carried_velocities(step, self._carrier.velocity_change))
+            for stamp, velocity in velocities:
+                self.integrator.add_velocity(stamp, velocity)
+                self._last_lidar_velocity = (stamp, velocity)
+        if self.config.rotation_source == 'lidar' and step.T_odom_lidar is not None:
+            self._lidar_poses[stamp_ns] = (self.odometry.counters['tracks'], step.T_odom_lidar)
+            while len(self._lidar_poses) > 64:
+                del self._lidar_poses[min(self._lidar_poses)]
+        if self.config.drop_moving and step.moving.any():
+            return step.moving
+        return None
+
+    def settle(self, until_ns: 'int | None' = None) -> int:
+        """Take the registrations of the sweeps up to a stamp (odometry_process), waiting.
+
+        Without ``odometry_process`` there is nothing to take (each sweep was registered on
+        arrival). :meth:`process` calls it.
+
+        Args:
+            until_ns: The newest sweep stamp to take; None: every sweep added so far.
+
+        Returns:
+            The registrations taken (registered or not).
+        """
+        taken = 0
+        while self._odometry_pending and (until_ns is None
+                                          or self._odometry_pending[0][0] <= until_ns):
+            stamp, future = self._odometry_pending.popleft()
+            step, elapsed = None, None
+            try:
+                if future is not None and not future.cancelled():
+                    step, elapsed = future.result()
+            except OdometryProcessError:
+                pass  # counted and warned by _odometry_failover
+            moving = self._apply_registration(stamp, step, elapsed)
+            if moving is not None:
+                self.sweeps.drop_points(stamp, moving)
+            taken += 1
+        return taken
+
+    def wait_for_odometry(self, timeout_s: 'float | None' = None) -> None:
+        """Wait until the registrations handed to the odometry thread are done.
+
+        They are not taken (:meth:`settle` takes them, :meth:`process` calls it): for callers
+        that feed sweeps faster than real time (offline evaluation), so that no registration
+        is dropped for a newer sweep. Without ``odometry_process`` there is nothing to wait
+        for.
+        """
+        wait([f for _, f in self._odometry_pending if f is not None], timeout=timeout_s)
+
+    def _odometry_failover(self, failed: 'OdometryProcess', exc: Exception) -> None:
+        """Register in this process from here (a new track): the odometry's process failed.
+
+        Called on the odometry thread; the worker sees the new odometry at once.
+        """
+        if self.odometry is not failed:
+            return
+        _LOG.warning('%s: LiDAR odometry in this process (on a thread) from here, a new '
+                     'track', exc)
+        odometry = LidarOdometry(failed.config, T_lidar_imu=self.T_lidar_imu)
+        odometry.counters.update(failed.counters)
+        odometry.counters['failed'] += 1
+        odometry.last_status = f'odometry process failed: {exc}'
+        self.odometry = odometry
+
+    def _settle_stamp(self, stamp_t_ns: int, neighbour_stamps: Sequence[int]) -> int:
+        """Return the newest sweep whose registration frame t's ego-motion may need.
+
+        Paper mode with the latest velocity integrates each pair of stamps from the latest
+        velocity at or before the earlier of the two, and with the gyro's rotation that is
+        all it takes from the registrations: the latest of those earlier stamps, over frame
+        t's temporal frames and the stored sweeps. Otherwise every stamp involved.
+        """
+        stamps = list(neighbour_stamps) + [s for s in self.sweeps.stamps_ns if s != stamp_t_ns]
+        cfg = self.config
+        if cfg.egomotion == 'paper' and cfg.initial_velocity == 'latest' and \
+                cfg.rotation_source == 'gyro':
+            return max([min(stamp_t_ns, int(s)) for s in stamps], default=stamp_t_ns)
+        return max([stamp_t_ns] + [int(s) for s in stamps])
+
+    def close(self) -> None:
+        """Stop the odometry thread and process (idempotent; queued registrations dropped).
+
+        The front-end registers each sweep on arrival, in this process, from then on.
+        """
+        pool, self._odometry_pool = self._odometry_pool, None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        while self._odometry_pending:
+            stamp, future = self._odometry_pending.popleft()
+            if future is not None and not future.cancelled():
+                try:
+                    future.result()
+                except Exception:  # noqa: B902 - closing: the result is not used
+                    pass
+        if isinstance(self.odometry, OdometryProcess):
+            config, counters = self.odometry.config, dict(self.odometry.counters)
+            self.odometry.close()
+            self.odometry = LidarOdometry(config, T_lidar_imu=self.T_lidar_imu)
+            self.odometry.counters.update(counters)
 
     def velocity_status(self) -> dict:
         """Return where the ego-motion's velocity comes from, for diagnostics.
@@ -375,7 +549,9 @@ class FlowFrontEnd:
             'odometry_failed': failed registrations, 'odometry_registered': sweeps
             registered, 'odometry_skipped': sweeps the odometry did not register while it
             gave the velocity (``register=False``: the caller was behind, or
-            ``odometry_stride``), 'ignored_velocities': n}``.
+            ``odometry_stride``), 'odometry_ms' / 'odometry_cpu_ms': median wall / CPU time of
+            the last 50 registrations (in the odometry's process with ``odometry_process``),
+            'ignored_velocities': n}``.
         """
         odo = self.odometry
         return {'velocity_source': self.velocity_in_use,
@@ -384,6 +560,10 @@ class FlowFrontEnd:
                 'odometry_failed': odo.counters['failed'] if odo is not None else 0,
                 'odometry_registered': odo.counters['registered'] if odo is not None else 0,
                 'odometry_skipped': self._sweeps_unregistered,
+                'odometry_ms': (float(np.median([w for w, _ in self._odometry_ms]))
+                                if self._odometry_ms else 0.0),
+                'odometry_cpu_ms': (float(np.median([c for _, c in self._odometry_ms]))
+                                    if self._odometry_ms else 0.0),
                 'ignored_velocities': self.ignored_velocities}
 
     # ------------------------------------------------------------------ run-time settings
@@ -479,6 +659,9 @@ class FlowFrontEnd:
         """
         clock = time.perf_counter
         t_start = clock()
+        if self._odometry_pending:
+            self.settle(self._settle_stamp(int(stamp_t_ns), [s for s, _ in neighbours]))
+        t_settled = clock()
         poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
         t_poses = clock()
         merged = self.merged(stamp_t_ns)
@@ -494,10 +677,12 @@ class FlowFrontEnd:
         self._trim_sources(stamp_t_ns, [s for s, _ in neighbours])
         t_end = clock()
         self.last_timings_ms = {
-            'egomotion': (t_poses - t_start) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
+            'egomotion': (t_poses - t_settled) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
             'projection_flow': (t_projected - t_merged + t_end - t_confidence) * 1e3,
             'remap': (t_warped - t_projected) * 1e3,
             'confidence': (t_confidence - t_warped) * 1e3}
+        if self._odometry_pool is not None:
+            self.last_timings_ms['odometry_wait'] = (t_settled - t_start) * 1e3
         return FrameFlows(int(stamp_t_ns), results, sparse, projected.count, merged.stamps_ns)
 
     def _cue_free(self, image_t: 'np.ndarray | None', merged: MergedSweeps) -> bool:

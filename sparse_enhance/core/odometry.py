@@ -24,6 +24,7 @@ frame); velocities are of the IMU origin, in the IMU frame at the stamp.
 from collections import deque
 from dataclasses import dataclass, field, fields
 import logging
+import time
 from typing import Callable
 
 import numpy as np
@@ -79,6 +80,11 @@ class OdometryConfig:
             constant-velocity prediction is rejected (the map is rebuilt), m.
         max_speed_m_s: Velocities above this are implausible and not emitted, m/s.
         min_points: Sweeps with fewer usable points are not registered.
+        min_overlap: A registration that leaves fewer than this fraction of its points
+            within ``3 kernel_m`` of the previous sweep's fails (the map is rebuilt): the
+            sweep does not fit where the prediction put it, a jump the local ICP cannot find
+            (a replay looping back, a relocated robot). Drive 0052: 0.73-0.92 of the points
+            match in the registrations of its two parts, 0.13 after a loop's jump back.
         second_pass: Register again without the moving points (off: the robust kernel
             already discounts them; on drive 0052 it did not lower the speed error, for twice
             the registration time).
@@ -109,6 +115,8 @@ class OdometryConfig:
         'largest correction of the prediction (m)', 0.01, 100.0))
     max_speed_m_s: float = field(default=70.0, metadata=_meta('fastest speed (m/s)', 0.1, 1e3))
     min_points: int = field(default=200, metadata=_meta('fewest points a sweep', 3, 1e6))
+    min_overlap: float = field(default=0.5, metadata=_meta(
+        'fewest points of a registration near the previous sweep (fraction)', 0.0, 1.0))
     second_pass: bool = field(default=False, metadata=_meta(
         'register again without the moving points', 0, 1))
     deskew: bool = field(default=False, metadata=_meta(
@@ -286,6 +294,8 @@ class LidarOdometry:
         self._trees: deque = deque(maxlen=self.config.moving_lag)
         self.counters = {'registered': 0, 'failed': 0, 'tracks': 0}
         self.last_status = ''
+        #: Wall and CPU (this thread's) ms of the last :meth:`register` call.
+        self.last_elapsed_ms = (0.0, 0.0)
 
     @property
     def track_length(self) -> int:
@@ -354,17 +364,32 @@ class LidarOdometry:
         step[:3, 3] *= scale
         return T1 @ step
 
-    def register(self, stamp_ns: int, points_lidar: np.ndarray) -> OdometryStep:
+    def register(self, stamp_ns: int, points_lidar: np.ndarray,
+                 moving_rows: 'np.ndarray | None' = None) -> OdometryStep:
         """Register one sweep and return the pose, moving points and velocity estimates.
+
+        Its wall and CPU time go to ``last_elapsed_ms``.
 
         Args:
             stamp_ns: Sweep stamp, int ns (sweeps must come in stamp order; an older or much
                 later stamp starts a new track).
             points_lidar: (N, 3+) float points in the LiDAR frame, m (extra columns ignored).
+            moving_rows: The rows of the points whose moving flags are wanted (the camera's
+                frustum: the flow uses no other; the registration and the map use every
+                point); None: all. Flags of the rows asked for are those of ``None``.
 
         Returns:
-            The :class:`OdometryStep`.
+            The :class:`OdometryStep` (``moving`` False outside ``moving_rows``).
         """
+        wall, cpu = time.perf_counter(), time.thread_time()
+        try:
+            return self._register(stamp_ns, points_lidar, moving_rows)
+        finally:
+            self.last_elapsed_ms = ((time.perf_counter() - wall) * 1e3,
+                                    (time.thread_time() - cpu) * 1e3)
+
+    def _register(self, stamp_ns: int, points_lidar: np.ndarray,
+                  moving_rows: 'np.ndarray | None') -> OdometryStep:
         from scipy.spatial import cKDTree
         stamp_ns = int(stamp_ns)
         xyz = np.asarray(points_lidar)[:, :3].astype(np.float64)
@@ -408,18 +433,19 @@ class LidarOdometry:
                 self.reset()
                 return self._fail(stamp_ns, moving, 'registration diverged from the '
                                   'constant-velocity prediction (map rebuilt)')
+            overlap = self._overlap(source, T)
+            if overlap < self.config.min_overlap:
+                self.reset()
+                return self._fail(stamp_ns, moving, f'registration matched {100 * overlap:.0f} %'
+                                  ' of the points to the previous sweep (the sweep jumped; map '
+                                  'rebuilt)')
             if self.config.second_pass:
                 keep = self._residuals(source @ T[:3, :3].T + T[:3, 3],
                                        np.linalg.norm(source, axis=1), T[:3, 3]) < 1.0
                 if not keep.all() and keep.sum() >= max(self.config.min_points // 4, 10):
                     T = self._align(source[keep], T)
             frame_odom = frame @ T[:3, :3].T + T[:3, 3]
-            frame_res = self._residuals(frame_odom, np.linalg.norm(frame, axis=1), T[:3, 3])
-            static = frame_res < 1.0
-            moving_keys = _voxel_keys(frame[~static], 0.5 * voxel)
-            if len(moving_keys):
-                moving[np.flatnonzero(usable)] = np.isin(_voxel_keys(points, 0.5 * voxel),
-                                                         moving_keys)
+            self._flag_moving(moving, usable, points, frame, frame_odom, T, moving_rows)
         self._map._update(self._kp._Vector3dVector(frame), T)
         # Later sweeps are compared with all of this one's points: leaving its moving points
         # out would let every false detection grow into more, sweep after sweep.
@@ -429,6 +455,47 @@ class LidarOdometry:
         self.last_status = status
         velocities, fit_times = self._velocities()
         return OdometryStep(stamp_ns, T, moving, velocities, status, fit_times)
+
+    def _overlap(self, source: np.ndarray, T: np.ndarray) -> float:
+        """Fraction of the registered points within 3 kernel_m of the previous sweep's."""
+        if not self._trees or not len(source):
+            return 1.0
+        reach = 3.0 * self.config.kernel_m
+        dist, _ = self._trees[-1][1].query(source @ T[:3, :3].T + T[:3, 3],
+                                           distance_upper_bound=reach)
+        return float(np.mean(dist < reach))
+
+    def _flag_moving(self, moving: np.ndarray, usable: np.ndarray, points: np.ndarray,
+                     frame: np.ndarray, frame_odom: np.ndarray, T: np.ndarray,
+                     moving_rows: 'np.ndarray | None') -> None:
+        """Set ``moving`` of the input points in a cell of a frame point that moved.
+
+        A frame point (one per ``voxel_size_m / 2`` cell) has moved when it is farther than
+        the threshold from an earlier sweep; every usable input point of its cell is flagged.
+        With ``moving_rows`` only the cells holding those rows' points are looked at: the
+        same flags there, for a fraction of the queries.
+        """
+        cell = 0.5 * self.config.voxel_size_m
+        rows = np.flatnonzero(usable)
+        raw = points
+        if moving_rows is not None:
+            wanted = np.asarray(moving_rows, np.int64)
+            wanted = wanted[(wanted >= 0) & (wanted < len(usable))]
+            if len(wanted) > 1 and not bool(np.all(wanted[1:] > wanted[:-1])):
+                wanted = np.unique(wanted)  # (the sweep buffer's rows come sorted)
+            wanted = wanted[usable[wanted]]
+            raw = points[np.searchsorted(rows, wanted)]
+            rows = wanted
+        if not len(rows):
+            return
+        raw_keys = _voxel_keys(raw, cell)
+        frame_keys = _voxel_keys(frame, cell)
+        tested = slice(None) if moving_rows is None else np.isin(frame_keys, raw_keys)
+        residual = self._residuals(frame_odom[tested], np.linalg.norm(frame[tested], axis=1),
+                                   T[:3, 3])
+        moving_keys = frame_keys[tested][residual >= 1.0]
+        if len(moving_keys):
+            moving[rows] = np.isin(raw_keys, moving_keys)
 
     def _fail(self, stamp_ns: int, moving: np.ndarray, reason: str) -> OdometryStep:
         self.counters['failed'] += 1

@@ -68,6 +68,8 @@ class SweepBuffer:
         self.margin_px = float(margin_px)
         self.min_depth_m = float(min_depth_m)
         self._sweeps: deque = deque()
+        # Per stored sweep, the row of each stored point in the sweep as given (drop_points).
+        self._source_rows: deque = deque()
         self._capacity = 0
         self.resize(capacity)
 
@@ -95,10 +97,12 @@ class SweepBuffer:
         self._capacity = int(capacity)
         while len(self._sweeps) > self._capacity:
             self._sweeps.popleft()
+            self._source_rows.popleft()
 
     def clear(self) -> None:
         """Drop every stored sweep."""
         self._sweeps.clear()
+        self._source_rows.clear()
 
     def add(self, stamp_ns: int, points_lidar: np.ndarray,
             moving: 'np.ndarray | None' = None) -> int:
@@ -116,17 +120,58 @@ class SweepBuffer:
             The number of points kept.
         """
         xyz = np.asarray(points_lidar)[:, :3]
+        rows = None
         if moving is not None:
-            xyz = xyz[~np.asarray(moving, bool)]
+            rows = np.flatnonzero(~np.asarray(moving, bool))
+            xyz = xyz[rows]
         points_cam = transform_rows(self.T_cam_lidar, xyz.T.astype(np.float32))
         keep = cull_to_frustum(points_cam.T, self.K, self.size, margin_px=self.margin_px,
                                min_depth_m=self.min_depth_m)
+        kept = np.flatnonzero(keep)
         # Stored as (3, N) rows: every later transform is nine row-wise multiply-adds.
-        points_cam = np.ascontiguousarray(points_cam[:, keep])
+        points_cam = np.ascontiguousarray(points_cam[:, kept])
         self._sweeps.append((int(stamp_ns), points_cam))
+        self._source_rows.append((kept if rows is None else rows[kept]).astype(np.int32))
         if len(self._sweeps) > self._capacity:
             self._sweeps.popleft()
+            self._source_rows.popleft()
         return points_cam.shape[1]
+
+    def source_rows(self, stamp_ns: int) -> 'np.ndarray | None':
+        """Return the rows of the stored points of the newest sweep of a stamp.
+
+        Rows in the sweep as given to :meth:`add`, ascending; None when no sweep of that
+        stamp is stored.
+        """
+        for (stamp, _), rows in zip(reversed(self._sweeps), reversed(self._source_rows)):
+            if stamp == int(stamp_ns):
+                return rows
+        return None
+
+    def drop_points(self, stamp_ns: int, moving: np.ndarray) -> int:
+        """Leave points of a stored sweep out after the fact (its moving points, found later).
+
+        Args:
+            stamp_ns: The sweep's stamp (every stored sweep of that stamp).
+            moving: (N,) bool over the points of the sweep as given to :meth:`add`.
+
+        Returns:
+            The number of points dropped (0 when no sweep of that stamp is stored).
+        """
+        moving = np.asarray(moving, bool)
+        dropped = 0
+        for i, (stamp, points) in enumerate(self._sweeps):
+            if stamp != int(stamp_ns):
+                continue
+            rows = self._source_rows[i]
+            if len(rows) and int(rows[-1]) >= len(moving):
+                raise ValueError(f'moving has {len(moving)} entries, the sweep at {stamp} ns '
+                                 f'had at least {int(rows[-1]) + 1} points')
+            keep = ~moving[rows]
+            dropped += int(len(rows) - keep.sum())
+            self._sweeps[i] = (stamp, np.ascontiguousarray(points[:, keep]))
+            self._source_rows[i] = rows[keep]
+        return dropped
 
     def merged(self, stamp_ns: int, pose_fn: PoseFn, count: 'int | None' = None
                ) -> MergedSweeps:

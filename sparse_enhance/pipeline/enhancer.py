@@ -185,7 +185,9 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                         block_size=config.block_size, mode=config.mode,
                                         egomotion=config.egomotion,
                                         velocity_source=config.velocity_source,
-                                        velocity_model=config.velocity_model)
+                                        velocity_model=config.velocity_model,
+                                        odometry_process=config.odometry_process,
+                                        velocity_carry=config.velocity_carry)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
 
@@ -295,6 +297,8 @@ class Enhancer:
         pool, self._network_pool = self._network_pool, None
         if pool is not None:
             pool.shutdown(wait=True)
+        if self._front is not None and hasattr(self._front, 'close'):
+            self._front.close()  # its odometry thread; it registers on arrival from now on
 
     def _runtime(self, net: Any) -> Any:
         from sparse_enhance.nets.runtime import OPENVINO_RUNTIMES, wrap
@@ -396,8 +400,13 @@ class Enhancer:
         if stream == 'frames':
             self.counters['dropped'] += 1
 
+    def _drop_front_end(self) -> None:
+        front, self._front = self._front, None
+        if front is not None and hasattr(front, 'close'):
+            front.close()
+
     def _on_reset(self) -> None:
-        self._front = None
+        self._drop_front_end()
         self._pending.clear()
         self._forced.clear()
         self.counters['resets'] += 1
@@ -524,7 +533,7 @@ class Enhancer:
                 self._ready = self.poll(force=True)
             self.sync['frames'].clear()
             self.camera = camera
-            self._front = None
+            self._drop_front_end()
         self._new_size = None
         stamp_ns = int(stamp_ns)
         self.counters['frames_in'] += 1

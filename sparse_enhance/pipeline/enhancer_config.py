@@ -78,6 +78,16 @@ class EnhancerConfig:
         'Velocity measurements: measured (as given) or nonholonomic (forward speed only: '
         'wheeled vehicles; KITTI, whose OXTS velocity carries a steady sideslip)',
         choices=VELOCITY_MODELS))
+    odometry_process: bool = field(default=False, metadata=field_meta(
+        'LiDAR odometry in a process of its own, beside the frames (live streams): a frame '
+        'takes the registrations of the sweeps up to the stamp its ego-motion starts from, '
+        "the later sweeps' reach the frames after it; off: each sweep is registered on "
+        'arrival'))
+    velocity_carry: bool = field(default=False, metadata=field_meta(
+        "Carry the LiDAR odometry's velocities of the newest sweeps (a least-squares slope "
+        'that cannot be centred on them yet) to their stamps with the accelerometer; with '
+        'odometry_process a frame has no later sweep to centre on (flow-eval rows "proc '
+        'carry": docs/results.md)'))
     debug: bool = field(default=False, metadata=field_meta(
         'Also return (publish) the projected depth and the flow of frame t'))
 

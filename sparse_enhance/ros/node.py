@@ -481,6 +481,8 @@ class EnhanceNode(Node):
                   'lidar_odometry_failures': str(ego.get('odometry_failed', 0)),
                   'lidar_odometry_registered': str(ego.get('odometry_registered', 0)),
                   'lidar_odometry_skipped': str(ego.get('odometry_skipped', 0)),
+                  'lidar_odometry_ms': f"{ego.get('odometry_ms', 0.0):.1f}",
+                  'lidar_odometry_cpu_ms': f"{ego.get('odometry_cpu_ms', 0.0):.1f}",
                   **missing, **stages}
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',
