@@ -83,13 +83,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='evaluate at most this many frames t (default all usable)')
     parser.add_argument('--quick', action='store_true',
                         help='only the reference, confidence, DIS ultrafast and no-warp rows')
+    parser.add_argument('--rows', nargs='+', metavar='TEXT', default=None,
+                        help='only the front-end rows whose name holds one of these texts '
+                             '(with the reference row and the bounds; e.g. --rows v=lidar)')
 
 
 def run(args: argparse.Namespace) -> int:
     """Run flow-eval from parsed arguments."""
     from tqdm import tqdm
     result = evaluate(args.data, degrade=args.degrade, egomotion=args.egomotion,
-                      frames=args.frames, quick=args.quick,
+                      frames=args.frames, quick=args.quick, only=args.rows,
                       progress=lambda it: tqdm(it, desc='flow-eval', leave=False))
     print(f'{result["data"]}: {result["pairs"]} frame pairs, degrade={result["degrade"]}, '
           f'{result["size"][0]}x{result["size"][1]}; masks (fraction of the image): '

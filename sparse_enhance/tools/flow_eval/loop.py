@@ -2,7 +2,7 @@
 
 from pathlib import Path
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -19,6 +19,7 @@ CONFIDENCE_CUES = ('sweeps', 'photometric', 'both')
 
 def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
              frames: 'int | None' = None, quick: bool = False,
+             only: 'Sequence[str] | None' = None,
              progress: Callable[[Any], Any] = lambda it: it) -> dict:
     """Run the whole evaluation (see :mod:`sparse_enhance.tools.flow_eval`).
 
@@ -28,6 +29,8 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
         egomotion: Ego-motion of the reference and sweep/block rows.
         frames: At most this many frames t.
         quick: Fewer rows.
+        only: Of the front-end rows, only those whose name holds one of these (the reference
+            row ``ours`` and the bounds always; no confidence or image-flow rows).
         progress: Wraps the row iterator (tqdm in the CLI).
 
     Returns:
@@ -43,9 +46,12 @@ def evaluate(path: Path, *, degrade: str = 'none', egomotion: str = 'velocity',
     pairs = [(t, t + d) for t in usable for d in (-1, 1) if (t, t + d) in reference[0]]
     board = Scoreboard(drive, pair_masks(drive, reference[0], pairs))
     rows = ours_rows(egomotion, quick, other_velocity_model(drive))
+    if only:
+        rows = {k: v for k, v in rows.items() if k == 'ours' or any(o in k for o in only)}
     _score_front_end_rows(board, rows, usable, pairs, {'ours': reference}, progress)
-    _score_confidence_rows(board, egomotion, usable, pairs)
-    _score_image_flows(board, IMAGE_FLOWS[:1] if quick else IMAGE_FLOWS, pairs, progress)
+    if not only:
+        _score_confidence_rows(board, egomotion, usable, pairs)
+        _score_image_flows(board, IMAGE_FLOWS[:1] if quick else IMAGE_FLOWS, pairs, progress)
     _score_bounds(board, pairs)
     return {'data': str(path), 'synthetic': drive.synthetic, 'degrade': degrade,
             'egomotion_reference': egomotion, 'velocity_model': drive.velocity_model,
@@ -164,6 +170,16 @@ def ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
     for mode in ('velocity', 'paper'):
         rows[f'ours ego={mode} v=lidar'] = {'egomotion': mode, 'velocity_source': 'lidar',
                                             **REFERENCE}
+    # ... as the node has it (odometry_process: frame t takes the registrations up to t),
+    # and registering every 2nd sweep only.
+    rows['ours ego=paper v=lidar proc'] = {'egomotion': 'paper', 'velocity_source': 'lidar',
+                                           'odometry_process': True, **REFERENCE}
+    rows['ours ego=paper v=lidar proc carry'] = {
+        'egomotion': 'paper', 'velocity_source': 'lidar', 'odometry_process': True,
+        'velocity_carry': True, **REFERENCE}
+    rows['ours ego=paper v=lidar proc s2'] = {
+        'egomotion': 'paper', 'velocity_source': 'lidar', 'odometry_process': True,
+        'odometry_stride': 2, **REFERENCE}
     # The rotation from the registered LiDAR attitudes instead of the gyro.
     rows['ours rot=lidar'] = {'egomotion': ego, 'rotation_source': 'lidar', **REFERENCE}
     for mode in ('velocity', 'paper'):
@@ -191,6 +207,7 @@ def run_front_end(drive: Drive, kwargs: dict, frames: list[int], confidence: str
     for t in frames:
         while fed <= t + 1:
             fe.add_sweep(int(drive.velo_ns[fed]), drive.scans[fed])
+            fe.wait_for_odometry()   # sweeps 100 ms apart: none is dropped as stale
             fed += 1
         neighbours = [(int(drive.camera_ns[t + d]), drive.inputs[t + d]) for d in (-1, 1)]
         start = time.perf_counter()
@@ -201,4 +218,5 @@ def run_front_end(drive: Drive, kwargs: dict, frames: list[int], confidence: str
         times.append((time.perf_counter() - start) * 1e3)
         for d, result in zip((-1, 1), out.results):
             results[(t, t + d)] = (result, out.sparse_depth)
+    fe.close()
     return results, times
