@@ -135,7 +135,8 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     # Real KITTI: the nonholonomic velocity model by default, the measured one for comparison.
     assert set(errors) == {'paper', 'paper_first_v0', 'paper_zero_v0', 'velocity',
                            'velocity_measured', 'velocity_lidar', 'paper_lidar',
-                           'velocity_lidar_carry', 'paper_lidar_carry'}
+                           'velocity_lidar_carry', 'paper_lidar_carry', 'paper_lidar_proc',
+                           'paper_lidar_proc_carry'}
     # The photometric reference: every row is compared with it on the sunlit static road.
     assert 0.0 < fractions['sunlit_ref'] <= fractions['static_sunlit']
     assert 0.0 < result['rows']['ours']['epe_refdiff_sunlit_median'] < 2.0
@@ -145,6 +146,7 @@ def test_flow_eval_on_the_real_drive_writes_every_row(kitti_drive_dir, tmp_path,
     assert errors['velocity']['1']['trans_m_median'] < 0.05
     assert errors['velocity_lidar']['1']['trans_m_median'] < 0.05
     assert errors['paper_lidar']['1']['trans_m_median'] < 0.05
+    assert errors['paper_lidar_proc_carry']['1']['trans_m_median'] < 0.05
     assert figure.stat().st_size > 10000
     assert 'ego-motion error' in capsys.readouterr().out
 

@@ -78,7 +78,13 @@ def egomotion_errors(drive: Drive, spans: Sequence[int] = (1, 5)) -> dict:
              'paper_lidar': {'mode': 'paper', 'initial_velocity': 'latest', 'lidar': True},
              'velocity_lidar_carry': {'mode': 'velocity', 'lidar': 'carry'},
              'paper_lidar_carry': {'mode': 'paper', 'initial_velocity': 'latest',
-                                   'lidar': 'carry'}}
+                                   'lidar': 'carry'},
+             # The node's odometry_process: frame i's pair to i + span from the
+             # registrations up to sweep i (the node's configs carry the velocities).
+             'paper_lidar_proc': {'mode': 'paper', 'initial_velocity': 'latest',
+                                  'lidar': True, 'lag': True},
+             'paper_lidar_proc_carry': {'mode': 'paper', 'initial_velocity': 'latest',
+                                        'lidar': 'carry', 'lag': True}}
     from_lidar = {True: lidar_velocities(drive), 'carry': lidar_velocities(drive, carry=True)}
     stamps = drive.camera_ns
     ref = ImuIntegrator('pose')
@@ -88,19 +94,22 @@ def egomotion_errors(drive: Drive, spans: Sequence[int] = (1, 5)) -> dict:
     for name, kwargs in modes.items():
         mode = kwargs.pop('mode')
         lidar = kwargs.pop('lidar', False)
+        lag = kwargs.pop('lag', False)
         integrator = ImuIntegrator(mode, **{'velocity_model': drive.velocity_model, **kwargs})
         no_poses = replace(drive, pose_ns=np.zeros(0), T_world_imu=[])
         errors: dict[int, list] = {span: [] for span in spans}
         if lidar:
-            # Online, as the node: pair (i - span, i) once sweep i (frame i's) is registered.
+            # Online: pair (i - span, i) once sweep i (frame i's) is registered; with lag, as
+            # the node's odometry_process has it, pair (i, i + span).
             feed_egomotion(ImuOnly(integrator), no_poses)
             for i, velocities in enumerate(from_lidar[lidar]):
                 for stamp, velocity in velocities:
                     integrator.add_velocity(stamp, velocity)
                 for span in spans:
-                    if i - span >= 0 and i < len(stamps):
-                        errors[span].append(_pose_error(integrator, ref, int(stamps[i - span]),
-                                                        int(stamps[i])))
+                    a, b = (i, i + span) if lag else (i - span, i)
+                    if a >= 0 and b < len(stamps):
+                        errors[span].append(_pose_error(integrator, ref, int(stamps[a]),
+                                                        int(stamps[b])))
         else:
             feed_egomotion(integrator, no_poses)
             for span in spans:
