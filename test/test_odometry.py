@@ -336,6 +336,19 @@ def test_odometry_process_gives_frame_t_the_registrations_up_to_its_own_stamp():
     assert threaded.odometry.counters['registered'] == 10
 
 
+def test_with_odometry_process_the_first_frame_of_a_track_takes_the_next_sweep_too():
+    front = _paper_front(odometry_process=True)
+    drive = _drive(5.0, 2)
+    for stamp, points, _ in drive:
+        front.add_sweep(stamp, points)
+    # Sweep 0 alone gives no velocity: frame 0 waits for sweep 1's registration as well.
+    flows = front.process(0, None, [(100 * MS, None)])
+    assert not front._odometry_pending
+    np.testing.assert_allclose(np.linalg.norm(flows.results[0].T_camk_camt[:3, 3]), 0.5,
+                               atol=0.05)
+    front.close()
+
+
 def test_odometry_process_drops_a_queued_registration_when_a_newer_sweep_comes():
     import threading
     front = _paper_front(odometry_process=True)
