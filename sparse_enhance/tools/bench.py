@@ -29,6 +29,8 @@ _SAMPLE = Path('data') / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0
 
 ODOMETRY = 'lidar odometry (a sweep)'
 """bench flow's row: core.odometry registering one full sweep (no velocity topic)."""
+ODOMETRY_FRUSTUM = 'lidar odometry (frustum flags)'
+"""... flagging moving points only where the sweep buffer keeps any, as the front-end does."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -89,7 +91,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     Ours-M adds, outside the front-end's own time). DIS computes the two
     flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
     same two frames. ``lidar odometry (a sweep)`` registers each full sweep with
-    core.odometry (what the node adds per sweep without a velocity topic).
+    core.odometry, flagging moving points over the whole sweep; ``lidar odometry (frustum
+    flags)`` flags them only in the camera's frustum (the rows the sweep buffer keeps), as
+    the front-end and the node do without a velocity topic.
 
     Args:
         data: KITTI drive folder.
@@ -122,7 +126,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
     times: dict[str, list] = {name: [] for name in list(configs) + ['fill (denoise)']
-                              + list(dis) + [ODOMETRY]}
+                              + list(dis) + [ODOMETRY, ODOMETRY_FRUSTUM]}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
     profiler = None
@@ -136,8 +140,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     from sparse_enhance.core.geometry import invert_transform
     from sparse_enhance.core.odometry import LidarOdometry
     for _ in range(repeat):
-        odometry = LidarOdometry(
+        odometries = {name: LidarOdometry(
             T_lidar_imu=invert_transform(drive.T_cam_velo) @ drive.T_cam_imu)
+            for name in (ODOMETRY, ODOMETRY_FRUSTUM)}
         fronts = {}
         for name, config in configs.items():
             fronts[name] = FlowFrontEnd(config, drive.K, drive.size, drive.T_cam_velo,
@@ -146,11 +151,14 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
         for i in range(n):
             for fe in list(fronts.values()) + ([profiled] if profiler and _ == 0 else []):
                 fe.add_sweep(int(drive.velo_ns[i]), drive.scans[i])
-            start, start_cpu = time.perf_counter(), time.process_time()
-            odometry.register(int(drive.velo_ns[i]), drive.scans[i])
-            if i > 0:       # the first sweep of a track only seeds the map
-                times[ODOMETRY].append((time.perf_counter() - start) * 1e3)
-                cpu[ODOMETRY].append((time.process_time() - start_cpu) * 1e3)
+            rows = fronts['frontend'].sweeps.source_rows(int(drive.velo_ns[i]))
+            for name, odometry in odometries.items():
+                start, start_cpu = time.perf_counter(), time.process_time()
+                odometry.register(int(drive.velo_ns[i]), drive.scans[i],
+                                  moving_rows=rows if name == ODOMETRY_FRUSTUM else None)
+                if i > 0:       # the first sweep of a track only seeds the map
+                    times[name].append((time.perf_counter() - start) * 1e3)
+                    cpu[name].append((time.process_time() - start_cpu) * 1e3)
             t = i - 1
             if t < 1:
                 continue
@@ -233,9 +241,9 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'fill (denoise)',
-                 ODOMETRY, 'dis_ultrafast', 'dis_medium'):
+                 ODOMETRY, ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
         r = result[name]
-        print(f'  {name:27s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
+        print(f'  {name:30s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
               f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')
     print(f'  DIS medium / front-end: {result["ratio_dis_medium_over_frontend"]:.1f}x, '
           f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x '

@@ -594,7 +594,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                      f"{ego.get('lidar_odometry_failures', '?')} failed"
                      + (f"; a registration {ego['lidar_odometry_ms']} ms "
                         f"({ego.get('lidar_odometry_cpu_ms', '?')} ms CPU), median"
-                        if 'lidar_odometry_ms' in ego else ''))
+                        if 'lidar_odometry_ms' in ego
+                        and ego.get('lidar_odometry_registered') not in ('0', 0) else ''))
     lat = r['latency_ms']
     if lat:
         lines.append(f"  latency ms (input published -> output received, this process's "
