@@ -212,9 +212,6 @@ def main() -> int:
     import signal
     # Ctrl-C reaches the whole process group: the child ends with its stdin instead.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    niceness = int(os.environ.get('SPARSE_ENHANCE_ODOMETRY_NICE', '0'))
-    if niceness:
-        os.nice(niceness)
     # The answers get the original stdout; anything else printed goes to stderr.
     answers = os.fdopen(os.dup(sys.stdout.fileno()), 'wb')
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())
