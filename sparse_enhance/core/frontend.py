@@ -79,8 +79,9 @@ class FrontEndConfig:
             frames' work, instead of inside :meth:`FlowFrontEnd.add_sweep`. A frame then takes the
             registrations of the sweeps up to the stamp its ego-motion starts from (paper
             mode with the latest velocity: frame t's own stamp centered, t-1 causal; every
-            sweep it uses otherwise; all there are while those give no velocity at that stamp
-            yet, as at a track's start), waiting for them if need be; the later sweeps' moving
+            sweep it uses otherwise; all there are while the LiDAR velocities end more than
+            ``max_imu_gap_ns`` before that stamp, as at the start of a stream), waiting for them
+            if need be; the later sweeps' moving
             points and velocity refits reach the frames after it (a sweep is merged before its
             moving points are known). A registration still queued when the next sweep
             comes is dropped (counted as skipped): the thread never falls behind for good.
@@ -664,8 +665,9 @@ class FlowFrontEnd:
             until = self._settle_stamp(int(stamp_t_ns), [s for s, _ in neighbours])
             self.settle(until)
             if self._odometry_pending and self.velocity_in_use == 'lidar' and (
-                    self._last_lidar_velocity is None or self._last_lidar_velocity[0] < until):
-                # No LiDAR velocity at frame t yet (a track's first two sweeps give the
+                    self._last_lidar_velocity is None or
+                    self._last_lidar_velocity[0] < until - self.config.max_imu_gap_ns):
+                # No LiDAR velocity near frame t yet (a stream's first two sweeps give the
                 # first one): take the later sweeps' registrations too.
                 self.settle()
         t_settled = clock()
