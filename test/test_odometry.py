@@ -336,7 +336,7 @@ def test_odometry_process_gives_frame_t_the_registrations_up_to_its_own_stamp():
     assert threaded.odometry.counters['registered'] == 10
 
 
-def test_with_odometry_process_the_first_frame_of_a_track_takes_the_next_sweep_too():
+def test_with_odometry_process_the_first_frame_of_a_stream_takes_the_next_sweep_too():
     front = _paper_front(odometry_process=True)
     drive = _drive(5.0, 2)
     for stamp, points, _ in drive:
