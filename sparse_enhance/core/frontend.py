@@ -389,7 +389,8 @@ class FlowFrontEnd:
         if self._odometry_pool is None:
             step = (self.odometry.register(stamp_ns, points_lidar, moving_rows=rows)
                     if registers else None)
-            moving = self._apply_registration(int(stamp_ns), step)
+            moving = self._apply_registration(
+                int(stamp_ns), step, None if step is None else self.odometry.last_elapsed_ms)
             if moving is not None:
                 kept -= self.sweeps.drop_points(stamp_ns, moving)
             return kept
@@ -421,9 +422,8 @@ class FlowFrontEnd:
         return step, tuple(odometry.last_elapsed_ms)
 
     def _apply_registration(self, stamp_ns: int, step: 'OdometryStep | None',
-                            elapsed: 'tuple[float, float] | None' = None
-                            ) -> 'np.ndarray | None':
-        """Feed one sweep's registration (None: not registered) to the ego-motion.
+                            elapsed: 'tuple[float, float] | None') -> 'np.ndarray | None':
+        """Feed one sweep's registration (None: not registered; its wall, CPU ms) onward.
 
         Returns:
             The sweep's moving points to leave out (``drop_moving``), or None.
@@ -438,7 +438,7 @@ class FlowFrontEnd:
                     # so velocity mode covers it (the next registrations' fits bracket it).
                     self.integrator.add_velocity(stamp_ns, self._last_lidar_velocity[1])
             return None
-        self._odometry_ms.append(elapsed or tuple(self.odometry.last_elapsed_ms))
+        self._odometry_ms.append(tuple(elapsed))
         if lidar:
             velocities = (step.velocities if self._carrier is None
                           else carried_velocities(step, self._carrier.velocity_change))
@@ -500,11 +500,16 @@ class FlowFrontEnd:
             return
         _LOG.warning('%s: LiDAR odometry in this process (on a thread) from here, a new '
                      'track', exc)
-        odometry = LidarOdometry(failed.config, T_lidar_imu=self.T_lidar_imu)
-        odometry.counters.update(failed.counters)
+        odometry = self._in_process(failed)
         odometry.counters['failed'] += 1
         odometry.last_status = f'odometry process failed: {exc}'
         self.odometry = odometry
+
+    def _in_process(self, remote: 'OdometryProcess') -> LidarOdometry:
+        """Return a new in-process odometry (a new track) that carries on remote's counts."""
+        odometry = LidarOdometry(remote.config, T_lidar_imu=self.T_lidar_imu)
+        odometry.counters.update(remote.counters)
+        return odometry
 
     def _settle_stamp(self, stamp_t_ns: int, neighbour_stamps: Sequence[int]) -> int:
         """Return the newest sweep whose registration frame t's ego-motion may need.
@@ -537,10 +542,8 @@ class FlowFrontEnd:
                 except Exception:  # noqa: B902 - closing: the result is not used
                     pass
         if isinstance(self.odometry, OdometryProcess):
-            config, counters = self.odometry.config, dict(self.odometry.counters)
             self.odometry.close()
-            self.odometry = LidarOdometry(config, T_lidar_imu=self.T_lidar_imu)
-            self.odometry.counters.update(counters)
+            self.odometry = self._in_process(self.odometry)
 
     def velocity_status(self) -> dict:
         """Return where the ego-motion's velocity comes from, for diagnostics.

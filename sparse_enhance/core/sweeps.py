@@ -120,22 +120,19 @@ class SweepBuffer:
             The number of points kept.
         """
         xyz = np.asarray(points_lidar)[:, :3]
-        rows = None
-        if moving is not None:
-            rows = np.flatnonzero(~np.asarray(moving, bool))
-            xyz = xyz[rows]
         points_cam = transform_rows(self.T_cam_lidar, xyz.T.astype(np.float32))
         keep = cull_to_frustum(points_cam.T, self.K, self.size, margin_px=self.margin_px,
                                min_depth_m=self.min_depth_m)
         kept = np.flatnonzero(keep)
         # Stored as (3, N) rows: every later transform is nine row-wise multiply-adds.
-        points_cam = np.ascontiguousarray(points_cam[:, kept])
-        self._sweeps.append((int(stamp_ns), points_cam))
-        self._source_rows.append((kept if rows is None else rows[kept]).astype(np.int32))
+        self._sweeps.append((int(stamp_ns), np.ascontiguousarray(points_cam[:, kept])))
+        self._source_rows.append(kept.astype(np.int32))
         if len(self._sweeps) > self._capacity:
             self._sweeps.popleft()
             self._source_rows.popleft()
-        return points_cam.shape[1]
+        if moving is not None:
+            self._drop(len(self._sweeps) - 1, np.asarray(moving, bool))
+        return self._sweeps[-1][1].shape[1]
 
     def source_rows(self, stamp_ns: int) -> 'np.ndarray | None':
         """Return the rows of the stored points of the newest sweep of a stamp.
@@ -159,19 +156,20 @@ class SweepBuffer:
             The number of points dropped (0 when no sweep of that stamp is stored).
         """
         moving = np.asarray(moving, bool)
-        dropped = 0
-        for i, (stamp, points) in enumerate(self._sweeps):
-            if stamp != int(stamp_ns):
-                continue
-            rows = self._source_rows[i]
-            if len(rows) and int(rows[-1]) >= len(moving):
-                raise ValueError(f'moving has {len(moving)} entries, the sweep at {stamp} ns '
-                                 f'had at least {int(rows[-1]) + 1} points')
-            keep = ~moving[rows]
-            dropped += int(len(rows) - keep.sum())
-            self._sweeps[i] = (stamp, np.ascontiguousarray(points[:, keep]))
-            self._source_rows[i] = rows[keep]
-        return dropped
+        return sum(self._drop(i, moving) for i, (stamp, _) in enumerate(self._sweeps)
+                   if stamp == int(stamp_ns))
+
+    def _drop(self, i: int, moving: np.ndarray) -> int:
+        """Leave the moving points out of stored sweep i; return how many went."""
+        stamp, points = self._sweeps[i]
+        rows = self._source_rows[i]
+        if len(rows) and int(rows[-1]) >= len(moving):
+            raise ValueError(f'moving has {len(moving)} entries, the sweep at {stamp} ns '
+                             f'had at least {int(rows[-1]) + 1} points')
+        keep = ~moving[rows]
+        self._sweeps[i] = (stamp, np.ascontiguousarray(points[:, keep]))
+        self._source_rows[i] = rows[keep]
+        return int(len(rows) - keep.sum())
 
     def merged(self, stamp_ns: int, pose_fn: PoseFn, count: 'int | None' = None
                ) -> MergedSweeps:
