@@ -24,6 +24,9 @@ enhance_node:
     odometry_process: true # LiDAR odometry in a process of its own, beside the frames (a frame
                            # takes the registrations up to its own stamp); docs/results.md
     velocity_carry: true   # the newest LiDAR velocities carried to their stamps (accelerometer)
+    refine: none           # rotation: photometric refinement of each frame pair's rotation (flow
+                           # 0.37 -> 0.20 px from a photometric reference on drive 0052, +3-6 ms
+                           # a frame; no gain in the shipped networks' output: docs/results.md)
     sync_tolerance: 0.05   # s, frame <-> LiDAR sweep stamp match
     sensor_wait: 0.3       # s past a frame before it goes without missing IMU / LiDAR data
     stale_after: 0.5       # s: older IMU / LiDAR data counts as missing (single-frame fallback)

@@ -178,7 +178,7 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     # 'degradation' and 'copies' came with the degradation family: fixed-protocol keys leave
     # them out, as they leave the fill out.
     legacy = {k: v for k, v in dataclasses.asdict(spec).items()
-              if k not in ('fill', 'fill_confidence', 'blur', 'degradation', 'copies')}
+              if k not in ('fill', 'fill_confidence', 'blur', 'degradation', 'copies', 'refine')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
                       sort_keys=True)
     assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -187,6 +187,18 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
         'fill': 'column', 'fill_confidence': 0.3}
     assert fill_settings({'variant': 'dis', 'fill': 'column'})['fill'] == 'none'
     assert fill_settings({})['fill'] == 'none'
+
+
+def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp_path):
+    from sparse_enhance.data.training import refine_setting, SampleSpec
+    from sparse_enhance.errors import ConfigError
+    assert SampleSpec('deblur', refine='rotation').key(tmp_path) != \
+        SampleSpec('deblur').key(tmp_path)
+    assert refine_setting({'variant': 'ours_m', 'refine': 'rotation'}) == 'rotation'
+    assert refine_setting({'variant': 'dis', 'refine': 'rotation'}) == 'none'
+    assert refine_setting({'variant': 'ours_m'}) == 'none'
+    with pytest.raises(ConfigError, match='refine'):
+        SampleSpec('deblur', refine='yes')
 
 
 def test_densify_equals_the_direct_definition_bit_for_bit():

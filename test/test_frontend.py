@@ -237,3 +237,38 @@ def test_process_reports_the_time_of_each_stage(threads):
     assert all(v > 0 for v in stages.values()), stages
     # The stages partition the call (up to the clock reads around it).
     assert sum(stages.values()) <= wall_ms
+
+
+@pytest.mark.parametrize('refine', ['none', 'rotation'])
+def test_refine_takes_a_rotation_error_of_the_egomotion_out_of_the_flow(refine):
+    from sparse_enhance.core.geometry import rotation_exp
+    frames = _frames(5)
+    rng = np.random.default_rng(0)
+    fe = FlowFrontEnd(FrontEndConfig(egomotion='pose', num_sweeps=1, block_size=3,
+                                     refine=refine), K, (W, H), T_CAM_LIDAR, T_CAM_LIDAR)
+    for i in range(5):
+        pose = _pose(i)
+        if i == 3:
+            # The pose of frame 3 is 0.3 deg off in yaw: about 0.5 px at f = 100 px.
+            pose[:3, :3] = rotation_exp(np.array([0.0, 0.0, 0.005]))
+        fe.add_pose(i * 100 * MS, pose)
+        fe.add_sweep(i * 100 * MS, _wall_lidar(rng))
+    out = fe.process(200 * MS, frames[2], [(100 * MS, frames[1]), (300 * MS, frames[3])])
+    assert len(fe.last_refinements) == (2 if refine != 'none' else 0)
+    status = fe.velocity_status()
+    assert status['refine_fits'] == len(fe.last_refinements)
+    assert status['refine_accepted'] == sum(f.accepted for f in fe.last_refinements)
+    assert ('refine' in fe.last_timings_ms) == (refine != 'none')
+    result = out.results[1]
+    error = np.abs(result.flow[result.valid] - [1.0, 0.0]).max()
+    if refine == 'none':
+        assert error > 0.4
+    else:
+        assert fe.last_refinements[1].accepted
+        assert error < 0.05
+        assert np.degrees(np.linalg.norm(fe.last_refinements[1].omega_rad)) == \
+            pytest.approx(np.degrees(0.005), abs=0.03)
+        assert status['refine_deg'] > 0.1     # the median of the two corrections
+        # The right ego-motion of frame 1 stays right.
+        np.testing.assert_allclose(out.results[0].flow[out.results[0].valid], -1.0 * np.tile(
+            [1.0, 0.0], (out.results[0].valid.sum(), 1)), atol=0.05)

@@ -34,6 +34,8 @@ from sparse_enhance.core.odometry import (carried_velocities, LidarOdometry, Odo
                                           OdometryStep)
 from sparse_enhance.core.odometry_process import OdometryProcess, OdometryProcessError
 from sparse_enhance.core.projection import project_rows, ProjectedPoints
+from sparse_enhance.core.refine import (prepare_image, refine_egomotion, REFINE_MODES,
+                                        RefineFit, RefineImage, select_points)
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
 from sparse_enhance.core.warp import BlockWinners, warp_frame, winners_from_pixels
 from sparse_enhance.errors import EgoMotionError
@@ -101,6 +103,12 @@ class FrontEndConfig:
             runs at 10 Hz, the depth flow then agrees better with a photometric reference
             flow (``flow-eval``, ``d ref``); a stamp without a registered sweep of the track
             keeps the gyro's rotation.
+        refine: Refine each frame pair's ego-motion photometrically before the warp
+            (:mod:`~sparse_enhance.core.refine`): ``'none'``, ``'rotation'`` (a small
+            rotation of camera k: the offset a coarse gyro leaves) or ``'rotation_scale'``
+            (and the scale of the translation). Needs the images; a fit that does not lower
+            the photometric cost (or exceeds its limits) keeps the given ego-motion.
+        refine_points: Most textured merged points the refinement fits on.
         max_imu_gap_ns: Longest IMU/velocity/pose spacing accepted, ns.
         max_extrapolation_ns: How far a stamp may lie outside the IMU data, ns.
         confidence: Cues of the confidence map: ``'none'``, ``'sweeps'``, ``'photometric'``
@@ -145,6 +153,10 @@ class FrontEndConfig:
     rotation_source: str = field(default='gyro', metadata=field_meta(
         'rotation of the ego-motion: gyro or lidar (registered sweep attitudes)',
         choices=ROTATION_SOURCES))
+    refine: str = field(default='none', metadata=field_meta(
+        'photometric refinement of the ego-motion per frame pair', choices=REFINE_MODES))
+    refine_points: int = field(default=1500, metadata=field_meta(
+        'points of the photometric refinement', int_range=(100, 20000, 1)))
     max_imu_gap_ns: int = field(default=250_000_000, metadata=field_meta(
         'longest accepted IMU gap (ns)', int_range=(1, 10_000_000_000, 1)))
     max_extrapolation_ns: int = field(default=60_000_000, metadata=field_meta(
@@ -289,6 +301,12 @@ class FlowFrontEnd:
         self._num_sweeps = config.num_sweeps
         self._block = config.block_size
         self._sources: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._refine_images: dict[int, tuple[np.ndarray, RefineImage]] = {}
+        #: The photometric refinement's fits of the last process() call (one per temporal
+        #: frame; empty when refine is 'none' or there were no images).
+        self.last_refinements: list[RefineFit] = []
+        self._refine_counts = {'fits': 0, 'accepted': 0}
+        self._refine_deg: deque[float] = deque(maxlen=50)   # accepted corrections
         self._pool = (ThreadPoolExecutor(config.threads, thread_name_prefix='flow')
                       if config.threads > 1 else None)
         self.odometry: 'LidarOdometry | None' = None
@@ -330,7 +348,8 @@ class FlowFrontEnd:
         #: Wall ms of the stages of the last process() call: odometry_wait (for the
         #: registrations it takes, odometry_process), egomotion, sweeps,
         #: projection_flow (projection, z-buffer and blocked fill, Eq. 1), remap (the
-        #: per-pixel flows, depth and sampling maps, and the backward warps), confidence.
+        #: per-pixel flows, depth and sampling maps, and the backward warps), confidence,
+        #: refine (the photometric refinement, where configured).
         self.last_timings_ms: dict[str, float] = {}
 
     def _buffer_capacity(self, num_sweeps: int) -> int:
@@ -556,7 +575,9 @@ class FlowFrontEnd:
             gave the velocity (``register=False``: the caller was behind, or
             ``odometry_stride``), 'odometry_ms' / 'odometry_cpu_ms': median wall / CPU time of
             the last 50 registrations (in the odometry's process with ``odometry_process``),
-            'ignored_velocities': n}``.
+            'ignored_velocities': n, 'refine_fits' / 'refine_accepted': photometric
+            refinements tried / taken, 'refine_deg': median rotation correction of the last
+            50 taken, degrees}``.
         """
         odo = self.odometry
         return {'velocity_source': self.velocity_in_use,
@@ -569,7 +590,11 @@ class FlowFrontEnd:
                                 if self._odometry_ms else 0.0),
                 'odometry_cpu_ms': (float(np.median([c for _, c in self._odometry_ms]))
                                     if self._odometry_ms else 0.0),
-                'ignored_velocities': self.ignored_velocities}
+                'ignored_velocities': self.ignored_velocities,
+                'refine_fits': self._refine_counts['fits'],
+                'refine_accepted': self._refine_counts['accepted'],
+                'refine_deg': (float(np.median(self._refine_deg)) if self._refine_deg
+                               else 0.0)}
 
     # ------------------------------------------------------------------ run-time settings
     @property
@@ -679,6 +704,8 @@ class FlowFrontEnd:
         merged = self.merged(stamp_t_ns)
         t_merged = clock()
         projected = self._project_and_flow(merged, poses, self._cue_free(image_t, merged))
+        t_flowed = clock()
+        self._refine(stamp_t_ns, image_t, neighbours, poses, projected)
         t_projected = clock()
         warps = self._gather_and_warp(projected, neighbours)
         t_warped = clock()
@@ -690,11 +717,15 @@ class FlowFrontEnd:
         t_end = clock()
         self.last_timings_ms = {
             'egomotion': (t_poses - t_settled) * 1e3, 'sweeps': (t_merged - t_poses) * 1e3,
-            'projection_flow': (t_projected - t_merged + t_end - t_confidence) * 1e3,
+            'projection_flow': (t_flowed - t_merged + t_end - t_confidence) * 1e3,
             'remap': (t_warped - t_projected) * 1e3,
             'confidence': (t_confidence - t_warped) * 1e3}
         if self._odometry_pool is not None:
             self.last_timings_ms['odometry_wait'] = (t_settled - t_start) * 1e3
+        if self.config.refine != 'none':
+            self.last_timings_ms['refine'] = (t_projected - t_flowed) * 1e3
+        else:
+            self.last_timings_ms['projection_flow'] += (t_projected - t_flowed) * 1e3
         return FrameFlows(int(stamp_t_ns), results, sparse, projected.count, merged.stamps_ns)
 
     def _cue_free(self, image_t: 'np.ndarray | None', merged: MergedSweeps) -> bool:
@@ -737,6 +768,49 @@ class FlowFrontEnd:
             valids=[np.empty((height, width), np.bool_) for _ in range(n_k)],
             plains=[np.empty((height, width), np.float32) if cue_free else None
                     for _ in range(n_k)])
+
+    def _refine(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']],
+                poses: list[np.ndarray], projected: '_Projected') -> None:
+        """Refine each k's ego-motion photometrically; redo its Eq. 1 flow where it took.
+
+        ``poses`` and the projected flow tables are updated in place.
+        """
+        self.last_refinements = []
+        cfg = self.config
+        if cfg.refine == 'none' or image_t is None:
+            return
+        rows, count = projected.points.rows, projected.count
+        prepared_t = self._refine_image(stamp_t_ns, image_t)
+        # One selection of textured points for every k (each fit takes its valid ones).
+        candidates = select_points(rows, np.ones(count, np.bool_), prepared_t,
+                                   cfg.refine_points)
+        for k, (stamp_k, image_k) in enumerate(neighbours):
+            if image_k is None:
+                continue
+            fit = refine_egomotion(prepared_t, self._refine_image(stamp_k, image_k), rows,
+                                   projected.valid_tables[k, :count], poses[k], self.K,
+                                   self.size, with_scale=cfg.refine == 'rotation_scale',
+                                   max_points=cfg.refine_points, candidates=candidates)
+            self.last_refinements.append(fit)
+            self._refine_counts['fits'] += 1
+            if fit.accepted:
+                self._refine_counts['accepted'] += 1
+                self._refine_deg.append(float(np.degrees(np.linalg.norm(fit.omega_rad))))
+                poses[k] = fit.T_camk_camt
+                projected.valid_tables[k, :count] = point_flow(
+                    rows, fit.T_camk_camt, self.K, self.size, cfg.min_depth_m,
+                    projected.flow_tables[k, :count])
+
+    def _refine_image(self, stamp_ns: int, image: np.ndarray) -> RefineImage:
+        """Return the image as the refinement samples it, cached per stamp."""
+        key = int(stamp_ns)
+        cached = self._refine_images.get(key)
+        if cached is not None and cached[0] is image:
+            return cached[1]
+        prepared = prepare_image(image)
+        self._refine_images[key] = (image, prepared)
+        return prepared
 
     def _gather_and_warp(self, projected: '_Projected',
                          neighbours: Sequence[tuple[int, 'np.ndarray | None']]
@@ -819,9 +893,10 @@ class FlowFrontEnd:
 
     def _trim_sources(self, stamp_t_ns: int, neighbour_stamps: list[int]) -> None:
         keep = 2 * (len(neighbour_stamps) + 1)
-        if len(self._sources) > keep:
-            for stamp in sorted(self._sources, key=lambda s: abs(s - stamp_t_ns))[keep:]:
-                del self._sources[stamp]
+        for cache in (self._sources, self._refine_images):
+            if len(cache) > keep:
+                for stamp in sorted(cache, key=lambda s: abs(s - stamp_t_ns))[keep:]:
+                    del cache[stamp]
 
 
 __all__ = ['CONFIDENCE_CUES', 'EgoMotionError', 'FlowFrontEnd', 'FlowResult', 'FrameFlows',

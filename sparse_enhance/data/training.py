@@ -87,6 +87,8 @@ class SampleSpec:
             ``'family'`` (drawn per sample from the family) or the name of a
             ``degrade.degradation_grid`` entry of the task.
         copies: Samples per frame t, each its own degradation draw (``'family'`` only).
+        refine: Depth flow only: the front-end's photometric ego-motion refinement
+            (``FrontEndConfig.refine``: ``'none'``, ``'rotation'``, ``'rotation_scale'``).
     """
 
     task: str
@@ -102,9 +104,13 @@ class SampleSpec:
     blur: str = 'per-frame'
     degradation: str = 'fixed'
     copies: int = 1
+    refine: str = 'none'
 
     def __post_init__(self) -> None:
         from sparse_enhance.core.fill import FILL_MODES
+        from sparse_enhance.core.refine import REFINE_MODES
+        if self.refine not in REFINE_MODES:
+            raise ConfigError(f'refine must be one of {REFINE_MODES}, got {self.refine!r}')
         if self.task in deg.TASKS and self.degradation not in ('fixed', 'family'):
             deg.grid_degradation(self.task, self.degradation)   # raises on a bad name
         if self.copies < 1 or (self.copies > 1 and self.degradation != 'family'):
@@ -146,6 +152,8 @@ class SampleSpec:
         if self.fill == 'none':
             # Samples without a fill keep the keys they had before the fill existed.
             del fields['fill'], fields['fill_confidence']
+        if self.refine == 'none':
+            del fields['refine']     # likewise before the refinement existed
         else:
             fields['fill_version'] = FILL_VERSION
         text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
@@ -175,6 +183,23 @@ def fill_settings(config: dict) -> dict:
     return {'fill': fill, 'fill_confidence': float(confidence)}
 
 
+def refine_setting(config: dict) -> str:
+    """Return the :class:`SampleSpec` refinement of a training config.
+
+    Only the depth-flow variants refine; other variants, and configs written before the
+    refinement existed, give ``'none'``.
+
+    Args:
+        config: A training config as a dict (as for :func:`fill_settings`).
+
+    Returns:
+        One of ``core.refine.REFINE_MODES``.
+    """
+    if config.get('variant') not in DEPTH_FLOW_VARIANTS:
+        return 'none'
+    return config.get('refine') or 'none'
+
+
 def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
                    size: tuple[int, int]) -> 'object':
     """Build the depth front-end of a drive and feed it every IMU / velocity / pose record.
@@ -196,7 +221,8 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     config = FrontEndConfig(num_sweeps=spec.num_sweeps, block_size=spec.block_size,
                             mode=spec.mode, egomotion=spec.egomotion,
-                            velocity_model=drive.velocity_model)
+                            velocity_model=drive.velocity_model,
+                            refine=spec.refine if spec.flow == 'depth' else 'none')
     front = FlowFrontEnd(config, K, size, drive.calib.T_cam2_velo, drive.calib.T_cam2_imu)
     stamps, records = drive.imu_stream()
     feed_oxts(front, stamps, records)

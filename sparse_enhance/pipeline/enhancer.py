@@ -187,7 +187,8 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                         velocity_source=config.velocity_source,
                                         velocity_model=config.velocity_model,
                                         odometry_process=config.odometry_process,
-                                        velocity_carry=config.velocity_carry)
+                                        velocity_carry=config.velocity_carry,
+                                        refine=config.refine)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
 

@@ -12,6 +12,7 @@ from typing import Any
 from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
                                    MODES, RUNTIMES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
 from sparse_enhance.core.imu import EGOMOTION_MODES, VELOCITY_MODELS
+from sparse_enhance.core.refine import REFINE_MODES
 from sparse_enhance.errors import ConfigError
 
 DEVICES = ('cpu', 'cuda')
@@ -88,6 +89,11 @@ class EnhancerConfig:
         'that cannot be centred on them yet) to their stamps with the accelerometer; with '
         'odometry_process a frame has no later sweep to centre on (flow-eval rows "proc '
         'carry": docs/results.md)'))
+    refine: str = field(default='none', metadata=field_meta(
+        "Photometric refinement of each frame pair's ego-motion before the warp: none, "
+        'rotation (a small rotation of the temporal camera: the offset a coarse gyro leaves) '
+        'or rotation_scale (and the scale of the translation); core/refine.py',
+        choices=REFINE_MODES))
     debug: bool = field(default=False, metadata=field_meta(
         'Also return (publish) the projected depth and the flow of frame t'))
 

@@ -30,8 +30,9 @@ class Enhanced:
         neighbour_stamps: Stamps of the temporal frames used (ns; empty on fallback).
         timings_ms: Per stage wall time: 'flow' (the front-end call) with the front-end's
             own stages where it reports them ('egomotion', 'sweeps', 'projection_flow',
-            'remap', 'confidence': core.frontend ``last_timings_ms``), 'warp' (the temporal
-            slots, 'fill' included), 'fill', 'net' (tensors in and out included), 'total'.
+            'remap', 'confidence', 'refine': core.frontend ``last_timings_ms``), 'warp' (the
+            temporal slots, 'fill' included), 'fill', 'net' (tensors in and out included),
+            'total'.
         depth: (h, w) float32 metres of the projected LiDAR in frame t (debug only, 0 = none).
         flow: (h, w, 2) float32 flow to the first temporal frame (debug only).
     """

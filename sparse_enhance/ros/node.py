@@ -483,6 +483,10 @@ class EnhanceNode(Node):
                   'lidar_odometry_skipped': str(ego.get('odometry_skipped', 0)),
                   'lidar_odometry_ms': f"{ego.get('odometry_ms', 0.0):.1f}",
                   'lidar_odometry_cpu_ms': f"{ego.get('odometry_cpu_ms', 0.0):.1f}",
+                  'refine': self.config.refine,
+                  'refine_accepted': f"{ego.get('refine_accepted', 0)}/"
+                                     f"{ego.get('refine_fits', 0)}",
+                  'refine_deg': f"{ego.get('refine_deg', 0.0):.4f}",
                   **missing, **stages}
         status = DiagnosticStatus(
             level=level, name=f'{self.get_name()}: enhancement', hardware_id='sparse_enhance',

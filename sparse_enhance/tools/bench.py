@@ -88,7 +88,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end); a
     second configuration adds both confidence cues and the sparse depth; ``fill (denoise)`` is
     core.fill.densify of both temporal frames on that configuration's outputs (what denoise
-    Ours-M adds, outside the front-end's own time). DIS computes the two
+    Ours-M adds, outside the front-end's own time); a third adds the photometric ego-motion
+    refinement (core/refine.py, the deblur / denoise configs). DIS computes the two
     flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
     same two frames. ``lidar odometry (a sweep)`` registers each full sweep with
     core.odometry, flagging moving points over the whole sweep; ``lidar odometry (frustum
@@ -121,7 +122,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                'frontend threads=2': FrontEndConfig(egomotion='velocity', confidence='none',
                                                     sparse_depth=False, threads=2),
                'frontend+confidence+depth': FrontEndConfig(egomotion='velocity',
-                                                           confidence='both')}
+                                                           confidence='both'),
+               'frontend+confidence+depth+refine': FrontEndConfig(
+                   egomotion='velocity', confidence='both', refine='rotation')}
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
@@ -240,10 +243,11 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     width, height = result['size']
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
-    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth', 'fill (denoise)',
-                 ODOMETRY, ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
+    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth',
+                 'frontend+confidence+depth+refine', 'fill (denoise)', ODOMETRY,
+                 ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
         r = result[name]
-        print(f'  {name:30s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
+        print(f'  {name:33s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
               f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')
     print(f'  DIS medium / front-end: {result["ratio_dis_medium_over_frontend"]:.1f}x, '
           f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x '

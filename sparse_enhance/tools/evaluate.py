@@ -232,7 +232,7 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
         WeightsError: A weights file exists but is corrupt or does not fit.
     """
     from sparse_enhance.data.kitti import KittiDrive
-    from sparse_enhance.data.training import fill_settings
+    from sparse_enhance.data.training import fill_settings, refine_setting
     from sparse_enhance.errors import ConfigError, DataError
 
     if task not in TASKS:
@@ -250,7 +250,10 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     wanted = _eval_frames(frames, nets, drive)
     # The depth-flow fill Ours-M was trained with (none for older weights); it changes only
     # the warp inputs, which single-frame, VEFusion and DIS-flow do not read from the samples.
-    fill = fill_settings({'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})})
+    ours_config = {'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})}
+    fill = fill_settings(ours_config)
+    # ... and the refinement of its ego-motion (core/refine.py).
+    fill['refine'] = refine_setting(ours_config)
     scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)
     specs = {used: dict(num_sweeps=used[0], block_size=used[1], seed=seed, blur=blur,
                         degradation=degradation, **fill) for used in plan.settings()}

@@ -84,6 +84,9 @@ class TrainConfig:
             (``core.fill``: 'none', 'rotation' or 'column'); eval and the node read it from
             the weights' metadata.
         fill_confidence: Largest confidence of a filled pixel.
+        refine: Depth-flow variants only: the front-end's photometric ego-motion refinement
+            (``core.refine``: 'none', 'rotation', 'rotation_scale'); eval reads it from the
+            weights' metadata, the node's ``refine`` parameter should match it.
         blur: Deblurring: ``'per-frame'`` (each frame its own blur, default) or ``'fixed'``.
         degradation: ``'fixed'`` (the fixed protocol of data/degrade.py, default) or
             ``'family'`` (training samples drawn from the degradation family; validation
@@ -127,6 +130,7 @@ class TrainConfig:
     mode: str = 'centered'
     fill: str = 'none'
     fill_confidence: float = 0.5
+    refine: str = 'none'
     blur: str = 'per-frame'
     degradation: str = 'fixed'
     degradations_per_frame: int = 1
@@ -178,6 +182,8 @@ class TrainConfig:
         need(self.fill in ('none', 'rotation', 'column'),
              f"fill must be 'none', 'rotation' or 'column', got {self.fill!r}")
         need(0.0 <= self.fill_confidence <= 1.0, 'fill_confidence must be in [0, 1]')
+        from sparse_enhance.core.refine import REFINE_MODES
+        need(self.refine in REFINE_MODES, f'refine must be one of {REFINE_MODES}')
         need(self.steps >= 1 and self.batch_size >= 1, 'steps and batch_size must be >= 1')
         need(len(self.crop) == 2 and min(self.crop) >= 8, 'crop must be [height, width] >= 8')
         need(self.lr > 0 and 0 <= self.lr_min <= self.lr, 'need lr > 0 and 0 <= lr_min <= lr')
@@ -289,7 +295,8 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> tuple[list[Pa
     """
     import numpy as np
 
-    from sparse_enhance.data.training import cache_samples, fill_settings, SampleSpec
+    from sparse_enhance.data.training import (cache_samples, fill_settings, refine_setting,
+                                              SampleSpec)
     from sparse_enhance.errors import ConfigError
     cache = Path(os.path.expanduser(config.cache_dir))
     drives = [Path(d) for d in config.drives]
@@ -310,6 +317,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> tuple[list[Pa
                       egomotion=config.egomotion, mode=config.mode, seed=config.seed,
                       blur=config.blur, degradation=config.degradation,
                       copies=config.degradations_per_frame,
+                      refine=refine_setting(dataclasses.asdict(config)),
                       **fill_settings(dataclasses.asdict(config)))
     train, val = [], []
     split = not config.val_drives

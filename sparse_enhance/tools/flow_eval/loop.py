@@ -191,6 +191,12 @@ def ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
         rows[f'ours ego={mode} v=lidar carry'] = {
             'egomotion': mode, 'velocity_source': 'lidar', 'velocity_carry': True,
             **REFERENCE}
+    # The photometric refinement of each pair's ego-motion (core/refine.py), on the
+    # reference and on the shipped configs' ego-motion.
+    for refine, name in (('rotation', 'refine'), ('rotation_scale', 'refine+scale')):
+        rows[f'ours {name}'] = {'egomotion': ego, 'refine': refine, **REFERENCE}
+        rows[f'ours ego=paper v=lidar proc carry {name}'] = {
+            **rows['ours ego=paper v=lidar proc carry'], 'refine': refine}
     return rows
 
 
