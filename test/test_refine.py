@@ -120,3 +120,17 @@ def test_the_kernel_fits_as_the_numpy_reference_does(with_scale):
     assert fits[0].cost_before == pytest.approx(fits[1].cost_before, rel=1e-9)
     assert fits[0].cost_after == pytest.approx(fits[1].cost_after, rel=1e-9)
     assert fits[0].accepted and fits[1].accepted
+
+
+def test_float64_and_tiny_frames_are_taken_or_refused_without_error():
+    omega = np.array([0.0, 0.001, 0.0])
+    image_t, image_k, rows, _ = _plane_scene(omega, np.zeros(3))
+    fit = refine_egomotion(prepare_image(image_t.astype(np.float64)),
+                           prepare_image(image_k.astype(np.float64)), rows,
+                           np.ones(rows.shape[1], bool), np.eye(4), K, (W, H))
+    assert fit.accepted
+    np.testing.assert_allclose(fit.omega_rad, omega, atol=1e-4)
+    tiny = prepare_image(np.zeros((1, 1, 3), np.uint8))
+    fit = refine_egomotion(tiny, tiny, rows, np.ones(rows.shape[1], bool), np.eye(4), K, (1, 1),
+                           min_points=1)
+    assert not fit.accepted

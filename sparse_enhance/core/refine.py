@@ -86,6 +86,8 @@ def prepare_image(image: np.ndarray, *, sigma_px: float = 1.0) -> RefineImage:
     Returns:
         The :class:`RefineImage`.
     """
+    if image.dtype not in (np.uint8, np.uint16, np.float32):
+        image = image.astype(np.float32)     # what cvtColor takes
     if image.ndim == 3:
         code = cv2.COLOR_RGBA2GRAY if image.shape[2] == 4 else cv2.COLOR_RGB2GRAY
         gray = cv2.cvtColor(image, code)
@@ -161,8 +163,8 @@ def select_points(rows: np.ndarray, valid: np.ndarray, image_t: RefineImage,
         (N,) int64 indices into the points.
     """
     index = np.flatnonzero(valid)
-    if index.size == 0:
-        return index
+    if index.size == 0 or min(image_t.gray.shape) < 3:
+        return index[:0]
     # At most a few times max_points are looked at (strided), at their nearest working
     # pixel, for the cost.
     stride = max(1, index.size // (4 * max_points))
@@ -358,7 +360,7 @@ def refine_egomotion(image_t: RefineImage, image_k: RefineImage, rows: np.ndarra
         index = candidates[valid[candidates]][:max_points]
     refused = RefineFit(T, np.zeros(3), 0.0, int(index.size), float('nan'), float('nan'),
                         False)
-    if index.size < min_points:
+    if index.size < min_points or min(image_k.gray.shape) < 2:
         return refused
     width, height = size
     problem = _Problem(np.ascontiguousarray(rows[:3, index].T, np.float64),
