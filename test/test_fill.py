@@ -190,8 +190,19 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
 
 
 def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp_path):
-    from sparse_enhance.data.training import refine_setting, SampleSpec
+    import dataclasses
+    import hashlib
+    import json
+    from sparse_enhance.data.training import (FILL_VERSION, refine_setting, SAMPLE_VERSION,
+                                              SampleSpec)
     from sparse_enhance.errors import ConfigError
+    # A filled spec keeps the key it had before the refinement existed.
+    filled = SampleSpec('denoise', fill='rotation')
+    legacy = {k: v for k, v in dataclasses.asdict(filled).items()
+              if k not in ('blur', 'degradation', 'copies', 'refine')}
+    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy,
+                       'fill_version': FILL_VERSION}, sort_keys=True)
+    assert filled.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
     assert SampleSpec('deblur', refine='rotation').key(tmp_path) != \
         SampleSpec('deblur').key(tmp_path)
     assert refine_setting({'variant': 'ours_m', 'refine': 'rotation'}) == 'rotation'

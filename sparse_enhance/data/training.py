@@ -55,6 +55,9 @@ FLOW_SOURCES = ('depth', 'dis', 'none')
 SAMPLE_VERSION = 2
 #: Version of core.fill's output, part of the cache key of filled samples.
 FILL_VERSION = 1
+#: Version of the photometric ego-motion refinement (core/refine.py), part of the cache key of
+#: samples made with it.
+REFINE_VERSION = 1
 #: Methods whose samples use the depth flow (and so its fill).
 DEPTH_FLOW_VARIANTS = ('ours_s', 'ours_m')
 #: Deblurring protocols (data/degrade.py): each frame its own blur, or one for all.
@@ -152,10 +155,12 @@ class SampleSpec:
         if self.fill == 'none':
             # Samples without a fill keep the keys they had before the fill existed.
             del fields['fill'], fields['fill_confidence']
+        else:
+            fields['fill_version'] = FILL_VERSION
         if self.refine == 'none':
             del fields['refine']     # likewise before the refinement existed
         else:
-            fields['fill_version'] = FILL_VERSION
+            fields['refine_version'] = REFINE_VERSION
         text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
                            **fields}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
