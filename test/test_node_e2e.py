@@ -208,7 +208,7 @@ def _set(graph, **values):
 
 
 def test_live_block_size_change_is_accepted_and_invalid_ones_rejected(sr_bag, graph_factory):
-    g = graph_factory(overrides=[('debug', True)],
+    g = graph_factory(overrides=[('debug', True), ('refine', 'rotation')],
                       topics=(OUTPUT, '/debug/depth', '/debug/flow'))
     (ok,) = _set(g, block_size=5)
     assert ok.successful
@@ -238,6 +238,12 @@ def test_live_block_size_change_is_accepted_and_invalid_ones_rejected(sr_bag, gr
     assert depth.shape == (93, 310) and depth.dtype == np.float32
     assert 0.05 < (depth > 0).mean() < 0.9 and 1.0 < depth[depth > 0].mean() < 80.0
     assert _images(flow_msgs[-1:])[flow_msgs[-1][0]].shape == (93, 310, 3)
+    # refine: each frame pair's rotation was fitted, and /diagnostics says so.
+    status = g.node.enhancer.egomotion_status()
+    assert status['refine_fits'] > 0
+    assert g.recorder.wait_for(lambda: any(
+        d.get('refine') == 'rotation' and d['refine_accepted'].endswith(
+            f"/{status['refine_fits']}") for d in _diagnostics(g)), DEADLINE_S)
 
 
 def test_fallback_without_imu_still_enhances_every_frame(sr_bag, graph_factory):
