@@ -97,6 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'always has it)')
     parser.add_argument('--node-timeout', type=float, default=180.0,
                         help='seconds to wait for the node to come up (default 180)')
+    parser.add_argument('--params', nargs='+', default=[], metavar='K:=V',
+                        help='more node parameters, given with -p after the task config '
+                             '(e.g. refine:=rotation)')
     parser.add_argument('--json', type=Path, help='also write the results to this JSON file')
 
 
@@ -405,7 +408,7 @@ def _play(graph: _Graph, messages: list, period_ns: int, rate_hz: float,
 def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
                mode: 'str | None' = None, frames: 'int | None' = None,
                node_timeout: float = 180.0, publisher_profile: bool = True,
-               velocity: bool = True) -> dict[str, Any]:
+               velocity: bool = True, params: Sequence[str] = ()) -> dict[str, Any]:
     """Run the node for one task and measure it (see the module docstring).
 
     Args:
@@ -419,6 +422,7 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         publisher_profile: Whether this (the playing) process uses the shipped Fast DDS
             profile; Fast DDS reads it once per process, so keep it the same for every call.
         velocity: Whether the bag's velocity topic is played (off: LiDAR odometry).
+        params: More node parameters ``K:=V``, after the task config (so they win).
 
     Returns:
         JSON-ready results.
@@ -450,6 +454,10 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         cmd += ['-p', f'calibration:={_calibration_dir(drive_dir)}']
         if mode is not None:
             cmd += ['-p', f'mode:={mode}']
+        for param in params:
+            if ':=' not in param:
+                raise ConfigError(f'--params takes K:=V, got {param!r}')
+            cmd += ['-p', param]
         log_path = Path(tmp) / 'node.log'
         with open(log_path, 'w') as log:
             node = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
@@ -505,7 +513,7 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
     result.update({'drive': str(drive_dir), 'drive_frames': sum(
         m[1] == image_topic for m in messages), 'frame_period_ms': period_ns / 1e6,
         'rate_hz': rate_hz, 'seconds': seconds, 'publisher_profile': publisher_profile,
-        'velocity_topic': velocity,
+        'velocity_topic': velocity, 'params': list(params),
         'velocity_source': result['egomotion'].get('velocity_source', ''),
         'load_before': list(load_before),
         'load_after': list(os.getloadavg()), 'cpus': os.cpu_count()})
@@ -536,7 +544,8 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
                                            'lidar_odometry_failures',
                                            'lidar_odometry_registered',
                                            'lidar_odometry_skipped', 'lidar_odometry_ms',
-                                           'lidar_odometry_cpu_ms') if k in diag},
+                                           'lidar_odometry_cpu_ms', 'refine', 'refine_accepted',
+                                           'refine_deg') if k in diag},
         'task': task, 'mode': mode, 'frames_in': len(sent), 'frames_out': len(pairs),
         'frames_not_returned': len(sent) - len(pairs),
         'out_ratio': len(pairs) / max(len(sent), 1),
@@ -576,7 +585,8 @@ def report_lines(r: dict[str, Any]) -> list[str]:
              f"{'on' if r.get('velocity_topic', True) else 'off'} (node's velocity source: "
              f"{r.get('velocity_source') or '?'}); load average "
              f"{r['load_before'][0]:.2f} before, {r['load_after'][0]:.2f} after "
-             f"({r['cpus']} CPUs)",
+             f"({r['cpus']} CPUs)"
+             + (f"; -p {' '.join(r['params'])}" if r.get('params') else ''),
              f"  frames in {r['frames_in']}, out {r['frames_out']} "
              f"({100 * r['out_ratio']:.1f} %), output {r['output_rate_hz']:.2f} fps, not "
              f"returned {r['frames_not_returned']} (node: {node.get('dropped_frames', '?')} "
@@ -597,6 +607,10 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                         f"({ego.get('lidar_odometry_cpu_ms', '?')} ms CPU), median"
                         if 'lidar_odometry_ms' in ego
                         and ego.get('lidar_odometry_registered') not in ('0', 0) else ''))
+    if ego.get('refine', 'none') != 'none':
+        lines.append(f"  photometric refinement ({ego['refine']}): fits taken / tried "
+                     f"{ego.get('refine_accepted', '?')}, median correction "
+                     f"{ego.get('refine_deg', '?')} deg")
     lat = r['latency_ms']
     if lat:
         lines.append(f"  latency ms (input published -> output received, this process's "
@@ -651,7 +665,7 @@ def run(args: argparse.Namespace) -> int:
         result = bench_task(task, drive, seconds=args.seconds, rate_hz=args.rate,
                             mode=args.mode, frames=args.frames, node_timeout=args.node_timeout,
                             publisher_profile=args.publisher_profile == 'on',
-                            velocity=args.velocity == 'on')
+                            velocity=args.velocity == 'on', params=args.params)
         results.append(result)
         for line in report_lines(result):
             print(line, flush=True)
