@@ -134,3 +134,21 @@ def test_float64_and_tiny_frames_are_taken_or_refused_without_error():
     fit = refine_egomotion(tiny, tiny, rows, np.ones(rows.shape[1], bool), np.eye(4), K, (1, 1),
                            min_points=1)
     assert not fit.accepted
+
+
+def test_a_singular_fit_is_refused_not_raised(monkeypatch):
+    omega = np.array([0.0, 0.001, 0.0])
+    image_t, image_k, rows, _ = _plane_scene(omega, np.zeros(3))
+    # No texture in frame k: no gradient to fit the rotation on; what is left changes nothing.
+    fit = refine_egomotion(prepare_image(image_t), prepare_image(np.zeros_like(image_k)), rows,
+                           np.ones(rows.shape[1], bool), np.eye(4), K, (W, H))
+    np.testing.assert_allclose(fit.T_camk_camt, np.eye(4), atol=1e-9)
+
+    def singular(*_):
+        raise np.linalg.LinAlgError('Singular matrix')
+
+    monkeypatch.setattr(np.linalg, 'solve', singular)
+    fit = refine_egomotion(prepare_image(image_t), prepare_image(image_k), rows,
+                           np.ones(rows.shape[1], bool), np.eye(4), K, (W, H))
+    assert not fit.accepted
+    np.testing.assert_array_equal(fit.T_camk_camt, np.eye(4))

@@ -16,8 +16,8 @@ grey images smoothed (and for large frames halved) once per frame. ``R(omega)`` 
 rotation vector's exponential; the corrected ego-motion is
 ``T_camk_camt' = [R(omega) | 0] @ [R_kt | (1 + s) t_kt]``.
 
-Pure numpy / OpenCV; :class:`~sparse_enhance.core.frontend.FlowFrontEnd` runs it between
-the Eq. 1 flow and the warp (``FrontEndConfig.refine``).
+numpy, OpenCV and a numba kernel; :class:`~sparse_enhance.core.frontend.FlowFrontEnd` runs it
+between the Eq. 1 flow and the warp (``FrontEndConfig.refine``).
 """
 
 from dataclasses import dataclass
@@ -57,7 +57,8 @@ class RefineFit:
 
     Attributes:
         T_camk_camt: (4, 4) float64 refined ego-motion (the given one if not ``accepted``).
-        omega_rad: (3,) rotation vector of camera k's correction, rad.
+        omega_rad: (3,) rotation vector of camera k's correction, rad (the one fitted, also
+            when it was not taken).
         scale: Translation scale correction s (0 in rotation mode).
         points: Points the fit used.
         cost_before: Robust cost (mean Huber loss, grey levels^2) with the given ego-motion.
@@ -396,7 +397,10 @@ def refine_egomotion(image_t: RefineImage, image_k: RefineImage, rows: np.ndarra
         # A light damping keeps the brightness and the poorly seen axes well posed.
         H[np.diag_indices_from(H)] *= 1.0 + 1e-6
         H[np.diag_indices_from(H)] += 1e-9 * np.trace(H)
-        params = params + np.linalg.solve(H, -g)
+        try:
+            params = params + np.linalg.solve(H, -g)
+        except np.linalg.LinAlgError:
+            return refused       # nothing to fit on (no texture where the points are)
     omega = params[:3]
     scale = float(params[3]) if with_scale else 0.0
     accepted = bool(cost < cost_before and np.linalg.norm(omega) <= max_rotation_rad
