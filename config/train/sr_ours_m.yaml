@@ -29,7 +29,7 @@ mode: centered
 # then learns to use the warped frames; from scratch it stayed 0.0-0.2 dB below single-frame
 # after 2000 steps (docs/results.md).
 init_weights: sparse_enhance/weights/sr_single.pt
-arch_kwargs: {num_blocks: 3}
+arch_kwargs: {num_blocks: 6}
 steps: 6000
 batch_size: 8
 crop: [48, 48]

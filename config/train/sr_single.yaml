@@ -25,9 +25,9 @@ degradations_per_frame: 3
 egomotion: paper
 mode: centered
 steps: 2000
-# 3 ResBlocks (issue 9): +0.1-0.3 dB on every grid kernel over 1 at 2000 steps, inside
-# the 60 ms budget (docs/results.md).
-arch_kwargs: {num_blocks: 3}
+# 6 ResBlocks (issue 9): 3 gave +0.1-0.3 dB on every grid kernel over 1 at 2000 steps, 6
+# another +0.08 dB of validation over 3, inside the 40 ms budget (docs/results.md).
+arch_kwargs: {num_blocks: 6}
 batch_size: 8
 crop: [48, 48]
 lr: 0.001
