@@ -861,3 +861,15 @@ def test_the_network_thread_gives_the_frames_of_the_callers_thread(kitti_drive_d
         assert a.fallback == b.fallback
         np.testing.assert_array_equal(a.image, b.image)
         assert {'net', 'total', 'quantize', 'flow'} <= set(a.timings_ms)
+
+
+def test_weights_trained_with_another_refinement_are_warned_about():
+    from sparse_enhance.pipeline.enhancer import refine_mismatch
+    assert refine_mismatch({'variant': 'ours_m'}, 'none', 'x.pt') == ''
+    assert refine_mismatch({'variant': 'ours_m', 'refine': 'rotation'}, 'rotation', 'x.pt') == ''
+    message = refine_mismatch({'variant': 'ours_m', 'refine': 'rotation'}, 'none', 'x.pt')
+    assert 'x.pt' in message and 'refine:=rotation' in message
+    assert 'refine:=none' in refine_mismatch({'variant': 'ours_s'}, 'rotation', 'y.pt')
+    # Single-frame and image-flow weights read no depth flow.
+    assert refine_mismatch({'variant': 'single'}, 'rotation', 'z.pt') == ''
+    assert refine_mismatch({}, 'rotation', 'z.pt') == ''

@@ -193,6 +193,27 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                  camera.T_cam_imu)
 
 
+def refine_mismatch(weights_config: dict, refine: str, name: str) -> str:
+    """Return a warning when depth-flow weights were trained with another refinement.
+
+    Args:
+        weights_config: The ``config`` entry of the weights' metadata (the training config).
+        refine: The run's ``EnhancerConfig.refine``.
+        name: The weights' name, for the message.
+
+    Returns:
+        The warning, or '' (they match, or the weights do not read the depth flow).
+    """
+    from sparse_enhance.data.training import DEPTH_FLOW_VARIANTS, refine_setting
+    if weights_config.get('variant') not in DEPTH_FLOW_VARIANTS:
+        return ''
+    trained = refine_setting(weights_config)
+    if trained == refine:
+        return ''
+    return (f'{name} was trained on flows with refine: {trained}, this run has refine: '
+            f'{refine}; set refine:={trained} to feed it what it was trained on')
+
+
 class Enhancer:
     """Buffers sensor data by stamp, schedules frames and enhances them.
 
@@ -258,6 +279,10 @@ class Enhancer:
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
+        mismatch = refine_mismatch(self.weights_metadata.get('config') or {}, config.refine,
+                                   self.network_name)
+        if mismatch:
+            self._warn(mismatch)
         self.max_pending = max_pending
         self._front: 'FrontEnd | None' = None
         self._pending_config: 'EnhancerConfig | None' = None
