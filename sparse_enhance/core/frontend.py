@@ -18,7 +18,7 @@ from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 import logging
 import time
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import cv2
 import numpy as np
@@ -724,8 +724,6 @@ class FlowFrontEnd:
             self.last_timings_ms['odometry_wait'] = (t_settled - t_start) * 1e3
         if self.config.refine != 'none':
             self.last_timings_ms['refine'] = (t_projected - t_flowed) * 1e3
-        else:
-            self.last_timings_ms['projection_flow'] += (t_projected - t_flowed) * 1e3
         return FrameFlows(int(stamp_t_ns), results, sparse, projected.count, merged.stamps_ns)
 
     def _cue_free(self, image_t: 'np.ndarray | None', merged: MergedSweeps) -> bool:
@@ -783,8 +781,7 @@ class FlowFrontEnd:
         rows, count = projected.points.rows, projected.count
         prepared_t = self._refine_image(stamp_t_ns, image_t)
         # One selection of textured points for every k (each fit takes its valid ones).
-        candidates = select_points(rows, np.ones(count, np.bool_), prepared_t,
-                                   cfg.refine_points)
+        candidates = select_points(rows, None, prepared_t, cfg.refine_points)
         for k, (stamp_k, image_k) in enumerate(neighbours):
             if image_k is None:
                 continue
@@ -804,13 +801,7 @@ class FlowFrontEnd:
 
     def _refine_image(self, stamp_ns: int, image: np.ndarray) -> RefineImage:
         """Return the image as the refinement samples it, cached per stamp."""
-        key = int(stamp_ns)
-        cached = self._refine_images.get(key)
-        if cached is not None and cached[0] is image:
-            return cached[1]
-        prepared = prepare_image(image)
-        self._refine_images[key] = (image, prepared)
-        return prepared
+        return _cached(self._refine_images, stamp_ns, image, prepare_image)
 
     def _gather_and_warp(self, projected: '_Projected',
                          neighbours: Sequence[tuple[int, 'np.ndarray | None']]
@@ -881,15 +872,7 @@ class FlowFrontEnd:
 
     def _source(self, stamp_ns: int, image: np.ndarray) -> np.ndarray:
         """Return the image as cv2.remap warps it fastest (RGB -> RGBA: 2x), cached."""
-        key = int(stamp_ns)
-        cached = self._sources.get(key)
-        if cached is not None and cached[0] is image:
-            return cached[1]
-        source = image
-        if image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
-            source = cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
-        self._sources[key] = (image, source)
-        return source
+        return _cached(self._sources, stamp_ns, image, _remap_source)
 
     def _trim_sources(self, stamp_t_ns: int, neighbour_stamps: list[int]) -> None:
         keep = 2 * (len(neighbour_stamps) + 1)
@@ -897,6 +880,23 @@ class FlowFrontEnd:
             if len(cache) > keep:
                 for stamp in sorted(cache, key=lambda s: abs(s - stamp_t_ns))[keep:]:
                     del cache[stamp]
+
+
+def _remap_source(image: np.ndarray) -> np.ndarray:
+    if image.ndim == 3 and image.shape[2] == 3 and image.dtype == np.uint8:
+        return cv2.cvtColor(image, cv2.COLOR_RGB2RGBA)
+    return image
+
+
+def _cached(cache: dict, stamp_ns: int, image: np.ndarray, make: 'Callable') -> Any:
+    """Return ``make(image)`` from a per-stamp cache (recomputed when the image changes)."""
+    key = int(stamp_ns)
+    cached = cache.get(key)
+    if cached is not None and cached[0] is image:
+        return cached[1]
+    made = make(image)
+    cache[key] = (image, made)
+    return made
 
 
 __all__ = ['CONFIDENCE_CUES', 'EgoMotionError', 'FlowFrontEnd', 'FlowResult', 'FrameFlows',

@@ -150,26 +150,28 @@ def _bilinear(gray, scale, u, v):  # pragma: no cover (compiled)
     return top + fv * (bottom - top), d_u, d_v
 
 
-def select_points(rows: np.ndarray, valid: np.ndarray, image_t: RefineImage,
+def select_points(rows: np.ndarray, valid: 'np.ndarray | None', image_t: RefineImage,
                   max_points: int) -> np.ndarray:
     """Return the indices of the valid points with the strongest grey gradient in frame t.
 
     Args:
         rows: (5, M) float32 rows x, y, z (camera t, m), u, v (frame t pixels).
-        valid: (M,) bool: the point's flow lands in frame k.
+        valid: (M,) bool: the point's flow lands in frame k; None: every point.
         image_t: Frame t's :class:`RefineImage`.
         max_points: At most this many.
 
     Returns:
         (N,) int64 indices into the points.
     """
-    index = np.flatnonzero(valid)
-    if index.size == 0 or min(image_t.gray.shape) < 3:
-        return index[:0]
     # At most a few times max_points are looked at (strided), at their nearest working
     # pixel, for the cost.
-    stride = max(1, index.size // (4 * max_points))
-    index = index[::stride]
+    if valid is None:
+        index = np.arange(0, rows.shape[1], max(1, rows.shape[1] // (4 * max_points)))
+    else:
+        index = np.flatnonzero(valid)
+        index = index[::max(1, index.size // (4 * max_points))]
+    if index.size == 0 or min(image_t.gray.shape) < 3:
+        return index[:0]
     gray = image_t.gray
     height, width = gray.shape
     col = np.clip(np.rint((rows[3, index] + 0.5) * image_t.scale - 0.5).astype(np.intp), 1,
@@ -265,13 +267,13 @@ def normal_equations(problem: _Problem, R: np.ndarray, t: np.ndarray, t_rot: np.
                                  np.ascontiguousarray(t, np.float64),
                                  np.ascontiguousarray(t_rot, np.float64), K[0, 0], K[1, 1],
                                  K[0, 2], K[1, 2], *problem.bounds, float(gain), float(bias),
-                                 float(delta), with_scale, H, g, residual)
+                                 float(delta), with_scale, MIN_DEPTH_M, H, g, residual)
     return H, g, (loss / count if count else 0.0), count, residual
 
 
 @numba.njit(cache=True, nogil=True)
 def _normal_kernel(gray, scale, X_t, target, R, t, t_rot, fx, fy, cx, cy, u_lo, u_hi, v_lo,
-                   v_hi, gain, bias, delta, with_scale, H, g,
+                   v_hi, gain, bias, delta, with_scale, min_depth, H, g,
                    residual):  # pragma: no cover (compiled)
     n_params = H.shape[0]
     a = np.empty(n_params)
@@ -282,7 +284,7 @@ def _normal_kernel(gray, scale, X_t, target, R, t, t_rot, fx, fy, cx, cy, u_lo, 
         y = R[1, 0] * X_t[i, 0] + R[1, 1] * X_t[i, 1] + R[1, 2] * X_t[i, 2] + t[1]
         z = R[2, 0] * X_t[i, 0] + R[2, 1] * X_t[i, 1] + R[2, 2] * X_t[i, 2] + t[2]
         residual[i] = np.nan
-        if not z > 0.1:
+        if not z > min_depth:
             continue
         xn, yn = x / z, y / z
         u, v = fx * xn + cx, fy * yn + cy

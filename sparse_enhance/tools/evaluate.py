@@ -248,15 +248,14 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     nets = _load_nets(task, weights_dir, warnings)
     plan = _plan_rows(task, nets, methods, sensitivity)
     wanted = _eval_frames(frames, nets, drive)
-    # The depth-flow fill Ours-M was trained with (none for older weights); it changes only
-    # the warp inputs, which single-frame, VEFusion and DIS-flow do not read from the samples.
+    # The depth-flow fill and ego-motion refinement Ours-M was trained with (none for older
+    # weights); they change only the warp inputs, which single-frame, VEFusion and DIS-flow
+    # do not read from the samples.
     ours_config = {'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})}
-    fill = fill_settings(ours_config)
-    # ... and the refinement of its ego-motion (core/refine.py).
-    fill['refine'] = refine_setting(ours_config)
+    flow_options = {**fill_settings(ours_config), 'refine': refine_setting(ours_config)}
     scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)
     specs = {used: dict(num_sweeps=used[0], block_size=used[1], seed=seed, blur=blur,
-                        degradation=degradation, **fill) for used in plan.settings()}
+                        degradation=degradation, **flow_options) for used in plan.settings()}
     _run_settings(drive, task, wanted, specs, scorer, progress)
     common, skipped = _common_frames(drive, wanted, plan.rows, scorer.per_frame)
     if skipped:
