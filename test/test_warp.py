@@ -126,3 +126,29 @@ def test_warp_frame_matches_warp_blocks_and_cv2_remap():
                     borderMode=cv2.BORDER_REPLICATE)
     np.testing.assert_array_equal(warped, ref)
     assert covered.any() and not covered.all() and valid.any()
+
+
+def test_warp_frame_optional_outputs_and_no_image():
+    from sparse_enhance.core.warp import warp_frame
+    rng = np.random.default_rng(6)
+    width, height = 40, 30
+    uv = np.stack([rng.uniform(0, width - 1, 200), rng.uniform(8, 20, 200)], 1)
+    flows = rng.uniform(-3, 3, (200, 2)).astype(np.float32)
+    ok = rng.random(200) < 0.7
+    depth = rng.uniform(1, 30, 200).astype(np.float32)
+    winners = block_winners(uv, depth, 5, (width, height))
+    assert winners.row0 > 0 and winners.row0 + winners.index.shape[0] < height
+    flow = np.full((height, width, 2), 7.0, np.float32)     # stale values must go
+    valid = np.ones((height, width), bool)
+    out_depth = np.full((height, width), 7.0, np.float32)
+    valid_float = np.full((height, width), 7.0, np.float32)
+    assert warp_frame(winners, np.concatenate([flows, [[0, 0]]]).astype(np.float32),
+                      np.concatenate([ok, [False]]), None, flow, valid,
+                      depth_table=np.concatenate([depth, [0]]).astype(np.float32),
+                      depth=out_depth, valid_float=valid_float) is None
+    ref_flow, _, ref_depth = warp_blocks(uv, flows, depth, 5, (width, height))
+    ref_valid = winners.gather(ok, empty=False)
+    np.testing.assert_array_equal(flow, ref_flow)
+    np.testing.assert_array_equal(valid, ref_valid)
+    np.testing.assert_array_equal(out_depth, ref_depth)
+    np.testing.assert_array_equal(valid_float, ref_valid.astype(np.float32))

@@ -265,22 +265,42 @@ def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid, sampl
     rows = index.shape[0]
     mapped = sample.shape[0] > 0
     with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
-    for y in range(height):
-        band = row0 <= y < row0 + rows
-        for x in range(width):
-            i = index[y - row0, x] if band else count
-            dx, dy = flow_table[i, 0], flow_table[i, 1]
-            flow[y, x, 0] = dx
-            flow[y, x, 1] = dy
-            valid[y, x] = valid_table[i]
-            if with_depth:
-                depth[y, x] = depth_table[i]
-            if with_float:
-                valid_float[y, x] = np.float32(1.0) if valid_table[i] else np.float32(0.0)
-            if band and mapped:
+    # Outside the band no block covers a pixel: plain fills (memsets).
+    for y0, y1 in ((0, row0), (row0 + rows, height)):
+        flow[y0:y1] = 0.0
+        valid[y0:y1] = False
+        if with_depth:
+            depth[y0:y1] = 0.0
+        if with_float:
+            valid_float[y0:y1] = 0.0
+    # The band, row by row: branch-free inner loops (the optional outputs in their own
+    # passes over the row, which stays in the cache).
+    for r in range(rows):
+        y = r + row0
+        yf = np.float32(y)
+        winner = index[r]
+        if mapped:
+            for x in range(width):
+                i = winner[x]
+                dx, dy = flow_table[i, 0], flow_table[i, 1]
+                flow[y, x, 0] = dx
+                flow[y, x, 1] = dy
+                valid[y, x] = valid_table[i]
                 # The sampling point as np.add(grid, flow) gives it (float32).
-                sample[y - row0, x, 0] = np.float32(x) + dx
-                sample[y - row0, x, 1] = np.float32(y) + dy
+                sample[r, x, 0] = np.float32(x) + dx
+                sample[r, x, 1] = yf + dy
+        else:
+            for x in range(width):
+                i = winner[x]
+                flow[y, x, 0] = flow_table[i, 0]
+                flow[y, x, 1] = flow_table[i, 1]
+                valid[y, x] = valid_table[i]
+        if with_depth:
+            for x in range(width):
+                depth[y, x] = depth_table[winner[x]]
+        if with_float:
+            for x in range(width):
+                valid_float[y, x] = np.float32(1.0) if valid[y, x] else np.float32(0.0)
 
 
 def warp_blocks(uv: np.ndarray, flow: np.ndarray, depth: np.ndarray, block: int,
