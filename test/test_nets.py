@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, count_parameters, VARIANTS
 from sparse_enhance.nets.blocks import (BicubicPhases, BilinearPhases, graph_export,
-                                        pack_padded, patch_embed)
+                                        pack_padded, patch_embed, SHARPEN_GAIN, UnsharpBand)
 from sparse_enhance.nets.input_modes import split_inputs
 import torch
 import torch.nn.functional as F
@@ -225,3 +225,36 @@ def test_confidence_gate_blends_by_confidence():
                           'confidence')
     with pytest.raises(ValueError, match='blend_gate'):
         build_net('denoise', 'ours_m', blend_gate='depth', **TINY)
+
+
+@pytest.mark.parametrize('height, width', [(16, 23), (3, 9)])
+def test_unsharp_band_is_the_frame_minus_cv2s_gaussian(height, width):
+    import cv2
+    x = np.random.default_rng(0).random((height, width, 3), dtype=np.float32)
+    band = UnsharpBand()(torch.from_numpy(x).permute(2, 0, 1)[None])[0].permute(1, 2, 0)
+    border = cv2.BORDER_REFLECT_101 if min(height, width) > 3 else cv2.BORDER_REPLICATE
+    ref = x - cv2.GaussianBlur(x, (7, 7), 1.0, borderType=border)
+    np.testing.assert_allclose(band.numpy(), ref, atol=1e-6, rtol=0)
+    flat = torch.full((1, 3, 8, 8), 0.3)
+    assert float(UnsharpBand()(flat).abs().max()) < 1e-6     # a flat frame has no high band
+
+
+def test_sharpen_adds_a_gated_unsharp_mask_and_starts_at_none():
+    torch.manual_seed(0)
+    net = build_net('deblur', 'single', sharpen=True, **TINY).eval()
+    plain = build_net('deblur', 'single', **TINY).eval()
+    assert net.sharpen is not None and plain.sharpen is None
+    assert build_net('sr', 'single', **TINY).sharpen is None      # upscale 1 only
+    inputs = _inputs(height=16, width=20)
+    with torch.no_grad():
+        np.testing.assert_array_equal(net(**inputs).numpy(), inputs['current'].numpy())
+        net.sharpen_gate.bias.fill_(0.05)                        # amount 0.05 * gain everywhere
+        out = net(**inputs)
+        cur = inputs['current']
+        ref = (cur + 0.05 * SHARPEN_GAIN * UnsharpBand()(cur)).clamp(0, 1)
+        np.testing.assert_allclose(out.numpy(), ref.numpy(), atol=1e-5, rtol=0)
+        with graph_export():
+            np.testing.assert_allclose(net(**inputs).numpy(), out.numpy(), atol=1e-6, rtol=0)
+    net.train()
+    net(**inputs).mean().backward()
+    assert float(net.sharpen_gate.weight.grad.abs().sum()) > 0

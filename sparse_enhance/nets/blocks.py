@@ -232,6 +232,48 @@ class BilinearPhases(_Phases):
         super().__init__(factor, channels, _linear, 1)
 
 
+#: The sharpening band of the deblur network (``sharpen``): ``x - G_sigma x``, a Gaussian of
+#: this sigma (px) and radius ceil(3 sigma), the blur of the unsharp-masking baseline
+#: (tools/live_eval.py: amount 8, sigma 1 is the best unsharp mask of a grid on training frames
+#: blurred with sigma 2).
+SHARPEN_SIGMA = 1.0
+#: The sharpening amount per unit of the gate: the zero-initialised gate reaches the tuned
+#: unsharp mask's amount (8) at 1.
+SHARPEN_GAIN = 8.0
+
+
+class UnsharpBand(nn.Module):
+    """The high band ``x - G x`` of a frame: a separable Gaussian, reflect-padded.
+
+    The padding is cv2's default border (``BORDER_REFLECT_101`` = torch's ``'reflect'``), so
+    ``x - UnsharpBand()(x)`` equals ``cv2.GaussianBlur(x, (2r + 1, 2r + 1), sigma)`` per channel
+    (replicate padding where a side is not longer than the radius).
+
+    Args:
+        channels: Image channels (default 3).
+        sigma: The Gaussian's sigma in px (default :data:`SHARPEN_SIGMA`).
+    """
+
+    def __init__(self, channels: int = 3, sigma: float = SHARPEN_SIGMA) -> None:
+        super().__init__()
+        self.channels = channels
+        self.radius = int(np.ceil(3 * sigma))
+        offsets = np.arange(-self.radius, self.radius + 1, dtype=np.float64)
+        taps = np.exp(-0.5 * (offsets / sigma) ** 2)
+        taps = torch.from_numpy(taps / taps.sum()).float().repeat(channels, 1)  # (C, K)
+        self.register_buffer('row_taps', taps[:, None, None, :], persistent=False)
+        self.register_buffer('column_taps', taps[:, None, :, None], persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Map (B, C, H, W) to its (B, C, H, W) high band."""
+        r = self.radius
+        mode = 'reflect' if min(x.shape[-2], x.shape[-1]) > r else 'replicate'
+        blurred = F.conv2d(F.pad(x, (r, r, r, r), mode=mode), self.row_taps,
+                           groups=self.channels)
+        blurred = F.conv2d(blurred, self.column_taps, groups=self.channels)
+        return x - blurred
+
+
 def patch_embed(parts: list[torch.Tensor], weight: torch.Tensor, bias: Optional[torch.Tensor],
                 scale: int) -> torch.Tensor:
     """Convolve concat(parts) with a scale x scale kernel at stride scale, reflect-padded.
@@ -376,11 +418,16 @@ class EnhancementNet(nn.Module):
             default, as the first shipped weights were trained) or ``'confidence'`` (the
             flow confidence, 0 where invalid, so that pixels the confidence cues reject, such
             as moving objects, and low-confidence filled pixels blend less).
+        sharpen: upscale 1 only: the output also adds ``SHARPEN_GAIN * g * (x - G x)`` of the
+            current frame x (:class:`UnsharpBand`), a per-pixel unsharp mask at full
+            resolution whose amount g the network predicts at 1/scale (its own
+            zero-initialised convolution, bilinearly upsampled): the fine detail a back-end at
+            1/scale does not easily restore through its pixel shuffle (default False).
     """
 
     def __init__(self, *, inputs: str, features: int, scale: int, upscale: int,
                  num_temporal: int = 2, temporal_blend: bool = False,
-                 blend_gate: str = 'mask') -> None:
+                 blend_gate: str = 'mask', sharpen: bool = False) -> None:
         super().__init__()
         if inputs not in INPUT_MODES:
             raise ValueError(f'inputs must be one of {INPUT_MODES}, got {inputs!r}')
@@ -408,6 +455,14 @@ class EnhancementNet(nn.Module):
         self.shuffle = nn.PixelShuffle(scale * upscale)
         nn.init.zeros_(self.tail.weight)
         nn.init.zeros_(self.tail.bias)
+        # The per-pixel unsharp mask: its own zero-initialised gate, so that it starts at no
+        # sharpening and weights trained without it keep their outputs.
+        self.sharpen = UnsharpBand() if sharpen and upscale == 1 else None
+        if self.sharpen is not None:
+            self.sharpen_gate = nn.Conv2d(features, 1, 3, padding=1)
+            nn.init.zeros_(self.sharpen_gate.weight)
+            nn.init.zeros_(self.sharpen_gate.bias)
+            self.sharpen_phases = BilinearPhases(scale, 1) if scale > 1 else None
 
     def baseline(self, current: torch.Tensor) -> torch.Tensor:
         """Return what the network adds its residual to: (B, 3, H*upscale, W*upscale)."""
@@ -439,15 +494,26 @@ class EnhancementNet(nn.Module):
         shared, frames = split_inputs(self.inputs, self.num_temporal, current, warped, unwarped,
                                       mask, confidence, depth)
         current_feat, temporal = self.front(shared, frames, self.num_temporal)
-        residual = self.tail(self.backend(current_feat, temporal))
+        features = self.backend(current_feat, temporal)
+        residual = self.tail(features)
         if self.phases is not None:
             # SR: the bicubic baseline is added in phase form, so one pixel shuffle makes both.
             out = self.shuffle(self.phases(current) + residual)
         else:
             out = self._restore(current, warped, mask, confidence, residual)
+            if self.sharpen is not None:
+                out = out + self.sharpened(current, features)
         if not self.training:
             out = out.clamp(0.0, 1.0)
         return out
+
+    def sharpened(self, current: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """Return ``SHARPEN_GAIN * g * (x - G x)`` (B, 3, h, w): g from ``features``, upsampled."""
+        height, width = current.shape[-2], current.shape[-1]
+        gate = self.sharpen_gate(features)
+        if self.sharpen_phases is not None:
+            gate = self.shuffle(self.sharpen_phases(gate))
+        return (SHARPEN_GAIN * gate[..., :height, :width]) * self.sharpen(current)
 
     def _restore(self, current: torch.Tensor, warped: Optional[torch.Tensor],
                  mask: Optional[torch.Tensor], confidence: Optional[torch.Tensor],

@@ -61,12 +61,15 @@ class DeblurNet(EnhancementNet):
             'flow' inputs only, see EnhancementNet).
         blend_gate: 'mask' (default) or 'confidence' switches the blend per pixel (see
             EnhancementNet).
+        sharpen: Add the per-pixel unsharp mask at full resolution (see EnhancementNet;
+            default False, as the weights trained before it).
     """
 
     def __init__(self, inputs: str = 'flow', features: int = 32, scale: int = 4,
                  growth: int = 16, num_layers: int = 2, num_temporal: int = 2,
-                 temporal_blend: bool = True, blend_gate: str = 'mask') -> None:
+                 temporal_blend: bool = True, blend_gate: str = 'mask',
+                 sharpen: bool = False) -> None:
         super().__init__(inputs=inputs, features=features, scale=scale, upscale=1,
                          num_temporal=num_temporal, temporal_blend=temporal_blend,
-                         blend_gate=blend_gate)
+                         blend_gate=blend_gate, sharpen=sharpen)
         self.backend = DeblurBackend(features, growth, num_layers)
