@@ -439,7 +439,13 @@ def test_family_sampler_is_seeded_and_spans_its_ranges(task: str) -> None:
         sigmas = [d.kernel_sigma for d in firsts if d.kernel == 'gauss']
         assert 0.8 <= min(sigmas) and max(sigmas) <= 2.4
     elif task == 'deblur':
-        assert all(len({d.blur_sigma for d in x}) == 3 for x in draws)   # per frame
+        # Each frame its own blur, or (about half the samples) frame t's for every frame.
+        steady = [len({d.blur_sigma for d in x}) == 1 for x in draws]
+        assert all(s or len({d.blur_sigma for d in x}) == 3 for s, x in zip(steady, draws))
+        assert 0.4 < np.mean(steady) < 0.6
+        # Frame t's draw does not depend on that choice (drawn after it).
+        assert all(x[0] == degrade.sample_degradation(task, np.random.default_rng(s))
+                   for s, x in enumerate(draws))
         sigmas = [d.blur_sigma for x in draws for d in x]
         assert 0.5 <= min(sigmas) < 0.6 and 2.9 < max(sigmas) <= 3.0
         motion = np.mean([d.motion_length > 0 for x in draws for d in x])

@@ -28,6 +28,8 @@ mode: centered
 # As Ours-M: starts as the single-frame network (train config/train/deblur_single.yaml first),
 # its temporal-frame convolution at zero (tools/train.py init_weights).
 init_weights: sparse_enhance/weights/deblur_single.pt
+# The per-pixel unsharp mask at full resolution (nets/blocks.py UnsharpBand, eleventh session).
+arch_kwargs: {sharpen: true}
 steps: 3000
 batch_size: 8
 crop: [96, 96]

@@ -25,6 +25,8 @@ degradation: family
 degradations_per_frame: 3
 egomotion: paper
 mode: centered
+# The per-pixel unsharp mask at full resolution (nets/blocks.py UnsharpBand, eleventh session).
+arch_kwargs: {sharpen: true}
 steps: 6000
 batch_size: 8
 crop: [96, 96]

@@ -46,9 +46,13 @@ tuned to) is a second, opt-in protocol: :func:`sample_degradation` draws a
   pixel i sits at HR 4 i + 1.5 + dx and the LR intrinsics are the fixed protocol's with
   ``cx' -= dx / 4``, ``cy' -= dy / 4``. The evaluation grid (``degradation_grid``) runs each
   kernel without shift, ``gauss`` at sigma 1.6 HR px (the 'BD' protocol of VSR papers).
-- ``deblur``: each frame its own Gaussian sigma U[0.5, 3.0] px and, with probability 1/3, a
-  short linear motion blur (length U[3, 9] px, angle U[0, 180) degrees: a line kernel,
-  anti-aliased, normalised) applied after it.
+- ``deblur``: a Gaussian sigma U[0.5, 3.0] px and, with probability 1/3, a short linear
+  motion blur (length U[3, 9] px, angle U[0, 180) degrees: a line kernel, anti-aliased,
+  normalised) applied after it; each frame its own draw (shake, speed, exposure change from
+  frame to frame), except in a share ``STEADY_BLUR_PROBABILITY`` (1/2) of the samples, where
+  every frame has frame t's blur (defocus, a steady speed: the temporal frames then are as
+  blurred as frame t, as under the evaluation grid and a user's one-kernel degradation, and
+  a network must learn not to blend them in where they carry nothing sharper).
 - ``denoise``: one noise level per sample (the frames of a video share a sensor and gain):
   Gaussian sigma U[0, 50] / 255 and, with probability 1/2, a signal-dependent (Poisson-
   Gaussian) part: the variance is ``sigma^2 + gain * x`` on the [0, 1] scale with gain
@@ -359,6 +363,8 @@ SR_GAUSS_SIGMA_EVAL = 1.6
 SR_MAX_SHIFT = 0.5
 BLUR_SIGMA_FAMILY = (0.5, 3.0)
 MOTION_PROBABILITY = 1.0 / 3.0
+#: Deblur family: the share of samples whose frames all have frame t's blur (module docstring).
+STEADY_BLUR_PROBABILITY = 0.5
 MOTION_LENGTH = (3.0, 9.0)
 NOISE_SIGMA_FAMILY = (0.0, 50 / 255)
 NOISE_GAIN_FAMILY = (0.0, 0.03)
@@ -456,7 +462,9 @@ def sample_degradations(task: str, rng: np.random.Generator,
 
     SR and denoise: one degradation for every frame (one camera, one resizer, one sensor
     gain; the noise itself is drawn anew per frame by :func:`apply_degradation`). Deblur: each
-    frame its own (a video's blur changes from frame to frame).
+    frame its own (a video's blur changes from frame to frame), except with probability
+    :data:`STEADY_BLUR_PROBABILITY`, frame t's for every frame (a steady blur). That choice is
+    drawn after frame t's degradation, so frame t's draw is the same as without it.
 
     Args:
         task: One of ``TASKS``.
@@ -467,7 +475,7 @@ def sample_degradations(task: str, rng: np.random.Generator,
         ``num_frames`` degradations.
     """
     first = sample_degradation(task, rng)
-    if task != 'deblur':
+    if task != 'deblur' or rng.random() < STEADY_BLUR_PROBABILITY:
         return [first] * num_frames
     return [first] + [sample_degradation(task, rng) for _ in range(num_frames - 1)]
 

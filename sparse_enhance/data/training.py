@@ -62,8 +62,9 @@ REFINE_VERSION = 1
 DEPTH_FLOW_VARIANTS = ('ours_s', 'ours_m')
 #: Deblurring protocols (data/degrade.py): each frame its own blur, or one for all.
 BLUR_PROTOCOLS = ('per-frame', 'fixed')
-#: Version of the degradation family (data/degrade.py), part of the cache key of its samples.
-FAMILY_VERSION = 1
+#: Version of the degradation family (data/degrade.py) per task, part of the cache key of its
+#: samples (deblur 2: the steady-blur share of the samples).
+FAMILY_VERSION = {'sr': 1, 'deblur': 2, 'denoise': 1}
 _KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
 
 
@@ -150,7 +151,7 @@ class SampleSpec:
             # Fixed-protocol samples keep the keys they had before the family existed.
             del fields['degradation'], fields['copies']
         else:
-            fields['family_version'] = FAMILY_VERSION
+            fields['family_version'] = FAMILY_VERSION[self.task]
             del fields['evaluation']
         if self.fill == 'none':
             # Samples without a fill keep the keys they had before the fill existed.
