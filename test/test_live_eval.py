@@ -198,3 +198,11 @@ def test_live_eval_runs_the_real_node(tiny_drive, tmp_path, capsys, monkeypatch)
     assert all(f['velocity_source'] == 'topic' for f in known), p['per_frame']
     assert p['node']['frames_in'] == '4' and p['node']['dropped_frames'] == '0'
     assert 'mean over' in printed
+
+
+def test_node_params_must_be_ros_overrides():
+    from sparse_enhance.errors import ConfigError
+    from sparse_enhance.tools.demo import check_node_params
+    check_node_params(['refine:=rotation', 'queue_size:=10'])
+    with pytest.raises(ConfigError, match='K:=V'):
+        check_node_params(['refine:=rotation', 'queue_size=10'])

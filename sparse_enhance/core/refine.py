@@ -165,11 +165,8 @@ def select_points(rows: np.ndarray, valid: 'np.ndarray | None', image_t: RefineI
     """
     # At most a few times max_points are looked at (strided), at their nearest working
     # pixel, for the cost.
-    if valid is None:
-        index = np.arange(0, rows.shape[1], max(1, rows.shape[1] // (4 * max_points)))
-    else:
-        index = np.flatnonzero(valid)
-        index = index[::max(1, index.size // (4 * max_points))]
+    index = np.arange(rows.shape[1]) if valid is None else np.flatnonzero(valid)
+    index = index[::max(1, index.size // (4 * max_points))]
     if index.size == 0 or min(image_t.gray.shape) < 3:
         return index[:0]
     gray = image_t.gray

@@ -230,7 +230,7 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
     row0, rows = winners.row0, winners.index.shape[0]
     sample = _sample_buffer(rows, flow.shape[1]) if image is not None else _NO_MAP
     none = _NO_IMAGE
-    _flow_kernel(winners.index, row0, winners.count, flow_table, valid_table, flow, valid,
+    _flow_kernel(winners.index, row0, flow_table, valid_table, flow, valid,
                  sample, depth_table if depth is not None else _NO_TABLE,
                  none if depth is None else depth, none if valid_float is None else valid_float)
     if image is None:
@@ -259,7 +259,7 @@ def _sample_buffer(rows: int, width: int) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _flow_kernel(index, row0, count, flow_table, valid_table, flow, valid, sample,
+def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
                  depth_table, depth, valid_float):  # pragma: no cover (compiled)
     height, width = flow.shape[:2]
     rows = index.shape[0]

@@ -475,7 +475,9 @@ def sample_degradations(task: str, rng: np.random.Generator,
         ``num_frames`` degradations.
     """
     first = sample_degradation(task, rng)
-    if task != 'deblur' or rng.random() < STEADY_BLUR_PROBABILITY:
+    if task != 'deblur':
+        return [first] * num_frames
+    if rng.random() < STEADY_BLUR_PROBABILITY:      # drawn after frame t's degradation
         return [first] * num_frames
     return [first] + [sample_degradation(task, rng) for _ in range(num_frames - 1)]
 

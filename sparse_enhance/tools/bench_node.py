@@ -435,12 +435,13 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
     from sparse_enhance.ros.bagio import convert_drive
     from sparse_enhance.data.kitti import KittiDrive
     from sparse_enhance.errors import ConfigError
-    from sparse_enhance.tools.demo import node_command, stop_node
+    from sparse_enhance.tools.demo import check_node_params, node_command, stop_node
     from sparse_enhance.tools.process import enhanced_topic
     from sparse_enhance.ros.transport import apply_transport_profile, transport_env
 
     if not seconds > 0 or not rate_hz > 0:
         raise ConfigError(f'--seconds and --rate must be > 0, got {seconds}, {rate_hz}')
+    check_node_params(params)
     image_topic = f'/kitti/camera_color_left/image_{task}_input'
     out_topic = enhanced_topic(image_topic, task)
     topics = [image_topic, f'{image_topic}/camera_info',
@@ -455,8 +456,6 @@ def bench_task(task: str, drive_dir: Path, *, seconds: float, rate_hz: float,
         if mode is not None:
             cmd += ['-p', f'mode:={mode}']
         for param in params:
-            if ':=' not in param:
-                raise ConfigError(f'--params takes K:=V, got {param!r}')
             cmd += ['-p', param]
         log_path = Path(tmp) / 'node.log'
         with open(log_path, 'w') as log:

@@ -13,7 +13,7 @@ Everything lands under ``--out`` (default ``out/demo``).
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from sparse_enhance.config import TASKS
 
@@ -65,6 +65,14 @@ def wait_until(predicate: Any, timeout_s: float, *, node: Any = None) -> bool:
             return False
         time.sleep(0.05)
     return bool(predicate())
+
+
+def check_node_params(params: Sequence[str]) -> None:
+    """Raise ConfigError unless every ``--params`` entry is a ROS ``K:=V`` override."""
+    from sparse_enhance.errors import ConfigError
+    for param in params:
+        if ':=' not in param:
+            raise ConfigError(f'--params entries are K:=V, got {param!r}')
 
 
 def stop_node(node: Any, timeout_s: float = 20.0) -> None:

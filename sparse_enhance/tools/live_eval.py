@@ -888,15 +888,14 @@ def comparison_lines(r: dict) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     """Run ``live-eval``, print the report, write the JSON."""
     from sparse_enhance.errors import ConfigError
+    from sparse_enhance.tools.demo import check_node_params
     from sparse_enhance.tools.evaluate import parse_frames
     frames = parse_frames(args.frames) if args.frames else None
     try:
         amount, sigma = (float(v) for v in args.unsharp.split(':'))
     except ValueError:
         raise ConfigError(f'--unsharp must be AMOUNT:SIGMA, got {args.unsharp!r}') from None
-    for p in args.params:
-        if ':=' not in p:
-            raise ConfigError(f'--params entries are K:=V, got {p!r}')
+    check_node_params(args.params)
     print(f'== live-eval {args.task}: {args.drive} ==', flush=True)
     result = live_eval(args.drive, args.task, frames=frames, rate_hz=args.rate,
                        velocity=args.velocity == 'on', imu_rate=args.imu_rate,
