@@ -15,7 +15,8 @@ enhance_node:
     task: deblur
     block_size: 7          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
-    mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
+    mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-1, t-2);
+                           # centered5 (t-1, t+1, t-2, t+2) needs 4-frame weights
     egomotion: paper       # paper (IMU integration) | velocity (measured velocity + gyro)
     velocity_source: auto  # auto: LiDAR odometry until a velocity / odometry topic speaks |
                            # topic | lidar

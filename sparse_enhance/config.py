@@ -16,8 +16,12 @@ from sparse_enhance.errors import ConfigError
 
 #: The enhancement tasks, in the paper's order: 4x super-resolution, deblurring, denoising.
 TASKS = ('sr', 'deblur', 'denoise')
-#: Temporal frames: centered (t-1, t+1) or causal (t-2, t-1); the enhancer's and front-end's.
-MODES = ('centered', 'causal')
+#: Temporal frames: centered (t-1, t+1; one frame of latency), causal (t-1, t-2) or centered5
+#: (t-1, t+1, t-2, t+2: five frames, two of latency); the enhancer's and front-end's.
+MODES = ('centered', 'causal', 'centered5')
+#: Frame offsets of the temporal slots of each mode, in slot order.
+MODE_OFFSETS: dict[str, tuple[int, ...]] = {'centered': (-1, 1), 'causal': (-1, -2),
+                                            'centered5': (-1, 1, -2, 2)}
 #: Where the ego-motion's velocity comes from (enhancer and front-end).
 VELOCITY_SOURCES = ('auto', 'topic', 'lidar')
 #: CPU runtimes of the networks (nets/runtime.py): eager PyTorch, a frozen jit trace, OpenVINO

@@ -142,9 +142,100 @@ def test_causal_is_immediate_and_uses_two_past_frames():
     assert [len(o) for o in outs] == [1, 1, 1, 1]
     assert outs[0][0].fallback == FALLBACK_NO_FRAMES
     assert outs[1][0].neighbour_stamps == (T0,)
-    assert outs[3][0].neighbour_stamps == (T0 + PERIOD, T0 + 2 * PERIOD)
+    # Slot order as in training (config.MODE_OFFSETS): t-1, then t-2.
+    assert outs[3][0].neighbour_stamps == (T0 + 2 * PERIOD, T0 + PERIOD)
     front = FakeFrontEnd.instances[-1]
-    assert front.calls[-1] == (T0 + 3 * PERIOD, (T0 + PERIOD, T0 + 2 * PERIOD))
+    assert front.calls[-1] == (T0 + 3 * PERIOD, (T0 + 2 * PERIOD, T0 + PERIOD))
+
+
+def test_centered5_has_two_frames_of_latency_and_fills_four_slots_in_training_order():
+    net = RecordingNet()
+    net.num_temporal = 4
+    enh, _ = make('centered5', net=net)
+    outs = [feed(enh, i) for i in range(5)]
+    assert [len(o) for o in outs] == [0, 0, 1, 1, 1]
+    first, third = outs[2][0], outs[4][0]
+    # Frame 0: no t-1, t-2; its slots t+1, t+2 are filled.
+    assert first.stamp_ns == T0 and first.neighbour_stamps == (T0 + PERIOD, T0 + 2 * PERIOD)
+    # Frame 2: t-1, t+1, t-2, t+2 (config.MODE_OFFSETS), as the training samples have them.
+    assert third.neighbour_stamps == (T0 + PERIOD, T0 + 3 * PERIOD, T0, T0 + 4 * PERIOD)
+    values = [float(net.last['unwarped'][0, k, 0, 0, 0]) * 255 for k in range(4)]
+    np.testing.assert_allclose(values, [10, 30, 0, 40], atol=1e-3)
+    assert net.last['mask'].shape == (1, 4, 1, H, W)
+    assert enh.lookahead_frames == 2
+    assert [e.stamp_ns for e in enh.flush()] == [T0 + 3 * PERIOD, T0 + 4 * PERIOD]
+    assert enh.counters['frames_out'] == 5 and enh.counters['dropped'] == 0
+
+
+def test_a_timed_out_centered5_frame_keeps_the_t_plus_1_it_has():
+    net = RecordingNet()
+    net.num_temporal = 4
+    clock = [0.0]
+    FakeFrontEnd.instances.clear()
+    enh = Enhancer(EnhancerConfig.for_task('deblur', mode='centered5'), camera(), net=net,
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), warn=lambda m: None,
+                   clock=lambda: clock[0])
+    for i in range(3):
+        feed(enh, i)
+    clock[0] = 10.0       # frame 1 waited long for t+2 (frame 3), which never comes
+    done = enh.poll(timeout_s=1.0)
+    assert done[0].stamp_ns == T0 + PERIOD
+    assert done[0].neighbour_stamps == (T0, T0 + 2 * PERIOD)
+    assert enh.counters['missing_neighbour_frames'] >= 1
+
+
+def test_without_ego_motion_out_to_t_plus_2_a_frame_keeps_t_minus_1_and_t_plus_1():
+    class NearOnly(FakeFrontEnd):     # no ego-motion beyond one frame from t (odometry behind)
+        def process(self, stamp_t, image_t, neighbours):
+            if any(abs(stamp - stamp_t) > 1.5 * PERIOD for stamp, _ in neighbours):
+                self.calls.append((stamp_t, tuple(stamp for stamp, _ in neighbours)))
+                raise EgoMotionError('no velocity at t+2 yet')
+            return super().process(stamp_t, image_t, neighbours)
+
+    net = RecordingNet()
+    net.num_temporal = 4
+    FakeFrontEnd.instances.clear()
+    enh = Enhancer(EnhancerConfig.for_task('deblur', mode='centered5'), camera(), net=net,
+                   front_end_factory=lambda c, cam: NearOnly(c, cam), warn=lambda m: None)
+    outs = []
+    for i in range(5):
+        outs += feed(enh, i)
+    frame2 = [o for o in outs if o.stamp_ns == T0 + 2 * PERIOD][0]
+    assert frame2.fallback == '' and frame2.neighbour_stamps == (T0 + PERIOD, T0 + 3 * PERIOD)
+    # The far slots (t-2, t+2) hold frame t with a zero mask, as for a frame that is missing.
+    assert float(net.last['mask'][0, 2].sum()) == 0 and float(net.last['mask'][0, 3].sum()) == 0
+    assert float(net.last['mask'][0, 0].sum()) > 0
+    assert enh.counters['far_frames_dropped'] == len(outs) and enh.counters['fallback_frames'] == 0
+
+
+def test_the_lookahead_wait_covers_every_future_frame_of_the_mode():
+    for mode, slots, frames in (('centered', 2, 1), ('centered5', 4, 2), ('causal', 2, 0)):
+        net = RecordingNet()
+        net.num_temporal = slots
+        enh, _ = make(mode, net=net)
+        for i in range(6):
+            feed(enh, i)
+        # 0.1 s frames, factor 2: 0.2 s a future frame (the floor for causal's none).
+        assert enh.lookahead_wait_s(0.05, 2.0, 5.0) == pytest.approx(0.2 * max(frames, 1))
+
+
+@pytest.mark.parametrize('mode, slots', [('centered5', 2), ('centered', 4), ('causal', 4)])
+def test_a_network_with_other_slots_than_the_mode_is_a_clear_error(mode, slots):
+    net = RecordingNet()
+    net.num_temporal = slots
+    with pytest.raises(ConfigError, match=f'mode {mode} feeds'):
+        make(mode, net=net)
+
+
+def test_weights_trained_in_another_mode_are_named_in_a_warning():
+    from sparse_enhance.pipeline.enhancer import mode_mismatch
+    meta = {'variant': 'ours_m', 'mode': 'centered'}
+    message = mode_mismatch(meta, 'causal', 'deblur_ours_m.pt')
+    assert 'trained in mode centered' in message and '(-1, 1)' in message
+    assert '(-1, -2)' in message
+    assert mode_mismatch(meta, 'centered', 'x') == ''
+    assert mode_mismatch({'variant': 'single', 'mode': 'centered'}, 'causal', 'x') == ''
+    assert mode_mismatch({'variant': 'ours_m'}, 'causal', 'x') == ''   # older weights
 
 
 def test_net_inputs_follow_the_contract():
@@ -158,10 +249,11 @@ def test_net_inputs_follow_the_contract():
     assert x['mask'].shape == (1, 2, 1, H, W) and x['confidence'].shape == (1, 2, 1, H, W)
     assert x['depth'].shape == (1, 1, H, W)
     np.testing.assert_allclose(x['current'].numpy(), 20 / 255, atol=1e-6)
-    np.testing.assert_allclose(x['unwarped'][0, 0].numpy(), 0.0, atol=1e-6)
-    np.testing.assert_allclose(x['unwarped'][0, 1].numpy(), 10 / 255, atol=1e-6)
+    # Slot 0 holds t-1 (frame 1), slot 1 t-2 (frame 0), the order of the training samples.
+    np.testing.assert_allclose(x['unwarped'][0, 0].numpy(), 10 / 255, atol=1e-6)
+    np.testing.assert_allclose(x['unwarped'][0, 1].numpy(), 0.0, atol=1e-6)
     # Constant images: the warp of a valid pixel reads the same value; invalid ones are 0.
-    np.testing.assert_allclose(x['warped'][0, 1, :, :, 2:W - 1].numpy(), 10 / 255, atol=1e-6)
+    np.testing.assert_allclose(x['warped'][0, 0, :, :, 2:W - 1].numpy(), 10 / 255, atol=1e-6)
     assert x['mask'][0, :, 0, :, :2].sum() == 0
     # Quantised as the training samples are (nets/inputs.py): round(0.5 x 255) / 255, and
     # float16(8 m / 80).
@@ -504,7 +596,7 @@ def test_without_a_velocity_topic_lidar_odometry_gives_the_temporal_path(
         kitti_drive_dir, egomotion):
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
-    config = EnhancerConfig.for_task('denoise', egomotion=egomotion,
+    config = EnhancerConfig.for_task('denoise', mode='centered', egomotion=egomotion,
                                      velocity_model='nonholonomic')
     enh = Enhancer(config, load_camera_model('kitti:2011_09_26'), net=RecordingNet())
     outs = []
@@ -524,8 +616,8 @@ def test_with_lidar_velocity_a_frame_waits_for_the_sweep_of_its_t_plus_1(kitti_d
     from sparse_enhance.ros.bagio import oxts_to_imu_sample
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
-    enh = Enhancer(EnhancerConfig.for_task('denoise'), load_camera_model('kitti:2011_09_26'),
-                   net=RecordingNet())
+    enh = Enhancer(EnhancerConfig.for_task('denoise', mode='centered'),
+                   load_camera_model('kitti:2011_09_26'), net=RecordingNet())
     outs = []
     for i in range(5):
         # Each image comes before its own sweep (a camera faster on the wire than the LiDAR).
@@ -543,8 +635,10 @@ def test_a_velocity_topic_takes_over_from_lidar_odometry(kitti_drive_dir):
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
     camera = load_camera_model('kitti:2011_09_26')
-    auto = Enhancer(EnhancerConfig.for_task('denoise'), camera, net=RecordingNet())
-    lidar_only = Enhancer(EnhancerConfig.for_task('denoise', velocity_source='lidar'), camera,
+    auto = Enhancer(EnhancerConfig.for_task('denoise', mode='centered'), camera,
+                    net=RecordingNet())
+    lidar_only = Enhancer(EnhancerConfig.for_task('denoise', mode='centered',
+                                                  velocity_source='lidar'), camera,
                           net=RecordingNet())
     for enh in (auto, lidar_only):
         for i in range(3):
@@ -561,20 +655,22 @@ def test_jit_runtime_gives_the_eager_output(task):
     from sparse_enhance.nets import build_net
     from sparse_enhance.nets.runtime import TracedNet
     torch.manual_seed(0)
-    net = build_net(task, 'ours_m', features=8)
+    slots = 4 if task == 'denoise' else 2     # centered5 for denoise: the 4-slot graph too
+    net = build_net(task, 'ours_m', features=8, num_temporal=slots)
     with torch.no_grad():
         for p in net.parameters():
             p.add_(0.05 * torch.randn_like(p))      # not the identity of a fresh net
     camera = load_camera_model('kitti:2011_09_26')
-    eager = Enhancer(EnhancerConfig.for_task(task), camera, net=net)
-    jit = Enhancer(EnhancerConfig.for_task(task, runtime='jit'), camera, net=net)
+    mode = 'centered5' if slots == 4 else 'centered'
+    eager = Enhancer(EnhancerConfig.for_task(task, mode=mode), camera, net=net)
+    jit = Enhancer(EnhancerConfig.for_task(task, mode=mode, runtime='jit'), camera, net=net)
     assert isinstance(jit._run_net, TracedNet) and jit._run_net.inputs == net.inputs
     size = (64, 24)
     assert jit.warm_up(size) > 0.0 and eager.warm_up(size) > 0.0
     h, w = size[1], size[0]
-    inputs = {'warped': torch.rand(1, 2, 3, h, w), 'unwarped': torch.rand(1, 2, 3, h, w),
-              'mask': torch.ones(1, 2, 1, h, w), 'confidence': torch.rand(1, 2, 1, h, w),
-              'depth': torch.rand(1, 1, h, w)}
+    inputs = {'warped': torch.rand(1, slots, 3, h, w), 'unwarped': torch.rand(1, slots, 3, h, w),
+              'mask': torch.ones(1, slots, 1, h, w),
+              'confidence': torch.rand(1, slots, 1, h, w), 'depth': torch.rand(1, 1, h, w)}
     current = torch.rand(1, 3, h, w)
     with torch.inference_mode():
         expected = eager._run_net(current, **inputs)
@@ -662,6 +758,29 @@ def test_shipped_weights_bring_the_shipped_single_frame_network():
                      depth=torch.zeros(1, 1, 24, 32))
     expected = (ref[0].clamp(0, 1) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).numpy()
     np.testing.assert_array_equal(out.image, expected)
+
+
+def test_the_shipped_weights_follow_the_mode():
+    from sparse_enhance.pipeline.networks import shipped_weights
+    assert shipped_weights('denoise').name == 'denoise_ours_m.pt'
+    assert shipped_weights('denoise', 'centered').name == 'denoise_ours_m.pt'
+    assert shipped_weights('denoise', 'causal').name == 'denoise_ours_m.pt'
+    assert shipped_weights('denoise', 'centered5').name == 'denoise_ours_m_t4.pt'
+    assert shipped_weights('sr', 'centered5').name == 'sr_ours_m.pt'   # none with 4 slots
+    for task in ('sr', 'deblur', 'denoise'):
+        enh = Enhancer(EnhancerConfig.for_task(task), camera((32, 24)),
+                       front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), warn=lambda m: None)
+        assert enh.network_name == f'{task}_ours_m.pt' and enh.num_temporal == 2
+        assert enh.weights_metadata['mode'] == enh.config.mode == 'centered'
+    five = Enhancer(EnhancerConfig.for_task('denoise', mode='centered5'), camera((32, 24)),
+                    front_end_factory=lambda c, cam: FakeFrontEnd(c, cam), warn=lambda m: None)
+    assert five.network_name == 'denoise_ours_m_t4.pt' and five.num_temporal == 4
+    assert five.weights_metadata['mode'] == 'centered5'
+    assert five.fallback_network_name == 'denoise_single.pt'
+    # No 4-frame SR weights ship: a clear error, not a silent mismatch.
+    with pytest.raises(ConfigError, match='mode centered5 feeds 4 temporal frames but '
+                                          'sr_ours_m.pt takes 2'):
+        Enhancer(EnhancerConfig.for_task('sr', mode='centered5'), camera((32, 24)))
 
 
 def test_user_weights_keep_their_own_fallback_unless_fallback_weights_is_set(tmp_path):
@@ -831,7 +950,7 @@ def test_the_network_thread_gives_the_frames_of_the_callers_thread(kitti_drive_d
     import threading
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
-    config = EnhancerConfig.for_task('denoise', velocity_model='nonholonomic')
+    config = EnhancerConfig.for_task('denoise', mode='centered', velocity_model='nonholonomic')
 
     class WarpedMean(RecordingNet):
         def forward(self, current, **kwargs):     # the output shows the flows and the mask

@@ -257,3 +257,21 @@ def test_trained_frames_tells_same_named_drives_apart(tmp_path):
     assert trained_frames(config, tmp_path / 'drive_0001_sync') is None
     assert trained_frames({'drives': [str(a)]}, a) == []
     assert trained_frames({'drives': [str(a)], 'drive_frames': [0, 4]}, a) == [0, 4]
+
+
+def test_weights_of_the_centered5_mode_are_scored_on_their_own_samples(tmp_path):
+    drive = synthetic.generate_drive(tmp_path / 'syn6', frames=6, seed=1001, progress=False,
+                                     config=SMALL)
+    weights = tmp_path / 'weights'
+    weights.mkdir()
+    net = build_net('denoise', 'ours_m', num_temporal=4)
+    save_weights(weights / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
+                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None,
+                 config={'mode': 'centered5'},
+                 extra={'mode': 'centered5'})
+    result = evaluate(drive, 'denoise', weights_dir=weights, methods=['single', 'dis', 'ours_m'])
+    # Every row on the frames with t-2 .. t+2: the widest mode of the loaded weights.
+    assert result.frames == [2, 3]
+    base = result.row('input')
+    for method in ('single', 'dis', 'ours_m'):   # zero-initialised: the input
+        np.testing.assert_allclose(result.row(method).psnr, base.psnr, rtol=0, atol=1e-6)

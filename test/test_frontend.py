@@ -92,6 +92,7 @@ def test_causal_mode_and_run_time_settings():
     config = FrontEndConfig(mode='causal')
     assert config.neighbour_offsets == (-1, -2)
     assert FrontEndConfig().neighbour_offsets == (-1, 1)
+    assert FrontEndConfig(mode='centered5').neighbour_offsets == (-1, 1, -2, 2)
     fe = _front_end(num_sweeps=2)
     assert len(fe.merged(200 * MS).stamps_ns) == 2
     fe.num_sweeps = 4

@@ -75,6 +75,17 @@ def test_openvino_with_more_temporal_frames():
     _assert_equal(net, OpenVINONet(net, threads=1), _inputs(3, temporal=3))
 
 
+def test_openvino_bf16_keeps_the_eager_output_of_the_4_frame_denoise_weights():
+    from sparse_enhance.pipeline.networks import shipped_weights
+    net, _ = load_weights(shipped_weights('denoise', 'centered5'), 'denoise', 'ours_m')
+    assert net.num_temporal == 4
+    run = wrap(net, 'openvino_bf16')
+    inputs = _inputs(4, h=64, w=96, temporal=4)
+    with torch.inference_mode():
+        diff = (run(**inputs) - net(**inputs)).abs()
+    assert float(diff.max()) < 8 / 255 and float(diff.mean()) < 0.5 / 255
+
+
 def test_openvino_gives_the_eager_output_of_shipped_weights():
     net, _ = load_weights(weights_path('deblur', 'ours_m'), 'deblur', 'ours_m')
     _assert_equal(net, wrap(net, 'openvino'), _inputs(4, h=64, w=96))

@@ -40,6 +40,8 @@ def _write(path: Path, text: str) -> Path:
     ('task: sr\nvariant: ours_m\ndrives: [a]\ncrop: [4, 64]\n', 'crop must be'),
     ('- just\n- a list\n', 'YAML mapping'),
     ('task: [unclosed\n', 'cannot read config'),
+    ('task: denoise\nvariant: ours_m\ndrives: [a]\nmode: centered5\n',
+     'mode centered5 has 4 temporal frames: set arch_kwargs num_temporal: 4'),
 ])
 def test_bad_configs_raise(tmp_path, text, match):
     with pytest.raises(ConfigError, match=match):
@@ -88,6 +90,65 @@ def test_depth_warp_aligns_temporal_frames(small_drive, tmp_path):
         err_warp = np.abs(sample['warped'][k][mask] - current[mask]).mean()
         err_none = np.abs(sample['unwarped'][k][mask] - current[mask]).mean()
         assert err_warp < 0.8 * err_none, (k, err_warp, err_none)
+
+
+def test_centered5_samples_warp_four_temporal_frames_in_slot_order(small_drive, tmp_path):
+    spec = SampleSpec('denoise', flow='depth', num_sweeps=3, block_size=3, egomotion='pose',
+                      mode='centered5')
+    assert spec.offsets == (-1, 1, -2, 2)
+    assert spec.key(small_drive) != SampleSpec('denoise', flow='depth', num_sweeps=3,
+                                               block_size=3, egomotion='pose').key(small_drive)
+    files = cache_samples(small_drive, spec, tmp_path)
+    # 5 frames: only t = 2 has t-2 .. t+2.
+    assert [f.name for f in files] == ['frame_000002.npz']
+    sample = load_sample(files[0])
+    assert sample['warped'].shape[0] == 4 and sample['unwarped'].shape[0] == 4
+    current = sample['current'].astype(np.float64)
+    for k in range(4):
+        mask = sample['mask'][k]
+        err_warp = np.abs(sample['warped'][k][mask] - current[mask]).mean()
+        err_none = np.abs(sample['unwarped'][k][mask] - current[mask]).mean()
+        assert err_warp < 0.8 * err_none, (k, err_warp, err_none)
+    # The farther frames (t-2, t+2) move more than the nearer ones (t-1, t+1).
+    moved = [np.abs(sample['unwarped'][k].astype(np.float64) - current).mean()
+             for k in range(4)]
+    assert moved[2] > moved[0] and moved[3] > moved[1]
+
+
+def test_missing_slots_are_one_side_from_a_depth_on():
+    from sparse_enhance.data.training import missing_slots
+    drawn = {tuple(missing_slots((-1, 1, -2, 2), np.random.default_rng(i))) for i in range(200)}
+    # The past (t-1 and t-2, or t-2), or the future (t+1 and t+2, or t+2).
+    assert drawn == {(0, 2), (2,), (1, 3), (3,)}
+    assert {tuple(missing_slots((-1, 1), np.random.default_rng(i)))
+            for i in range(100)} == {(0,), (1,)}
+    # Causal has no future: half of the draws lack nothing.
+    assert {tuple(missing_slots((-1, -2), np.random.default_rng(i)))
+            for i in range(100)} == {(), (0, 1), (1,)}
+
+
+def test_empty_slots_hold_what_the_node_feeds_for_a_missing_frame():
+    from sparse_enhance.data.training import empty_slots
+    from sparse_enhance.nets.inputs import quantize_inputs
+    rng = np.random.default_rng(0)
+    current = rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)
+    warped = rng.integers(0, 256, (4, 6, 8, 3), dtype=np.uint8)
+    unwarped = rng.integers(0, 256, (4, 6, 8, 3), dtype=np.uint8)
+    mask, confidence = rng.random((4, 6, 8)) > 0.3, rng.random((4, 6, 8))
+    depth = rng.random((6, 8)).astype(np.float32) * 40
+    sample = {k: np.copy(v) for k, v in
+              quantize_inputs(current, warped, unwarped, mask, confidence, depth).arrays().items()}
+    out = empty_slots(sample, [1, 3])
+    # The node's slots of a frame it lacks (pipeline/enhancer.py _Slots.of_frame).
+    warped[[1, 3]] = current
+    unwarped[[1, 3]] = current
+    mask[[1, 3]] = False
+    confidence[[1, 3]] = 0.0
+    node = quantize_inputs(current, warped, unwarped, mask, confidence, depth).arrays()
+    for key in node:
+        np.testing.assert_array_equal(out[key], node[key], err_msg=key)
+    assert sample['warped'][1].tobytes() != out['warped'][1].tobytes()   # not in place
+    assert empty_slots(sample, []) is sample
 
 
 def test_dis_flow_recovers_a_shift():

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from sparse_enhance.config import (BLOCK_RANGE, check_field, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta, MODES, SWEEPS_RANGE, VELOCITY_SOURCES)
+                                   field_meta, MODE_OFFSETS, MODES, SWEEPS_RANGE, VELOCITY_SOURCES)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -45,7 +45,7 @@ _LOG = logging.getLogger(__name__)
 FRONTEND_MODES = MODES
 ROTATION_SOURCES = ('gyro', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
-NEIGHBOUR_OFFSETS = {'centered': (-1, 1), 'causal': (-1, -2)}
+NEIGHBOUR_OFFSETS = MODE_OFFSETS
 
 
 @dataclass(frozen=True)
@@ -130,7 +130,8 @@ class FrontEndConfig:
     block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=field_meta(
         'blocked-warping block size (odd)', int_range=BLOCK_RANGE))
     mode: str = field(default='centered', metadata=field_meta(
-        'temporal frames: centered (t-1, t+1) or causal (t-1, t-2)', choices=FRONTEND_MODES))
+        'temporal frames: centered (t-1, t+1), causal (t-1, t-2) or centered5 (t-1, t+1, t-2, '
+        't+2)', choices=FRONTEND_MODES))
     egomotion: str = field(default='paper', metadata=field_meta(
         'ego-motion source', choices=EGOMOTION_MODES))
     initial_velocity: str = field(default='latest', metadata=field_meta(
@@ -187,8 +188,8 @@ class FrontEndConfig:
         check_fields(self)
 
     @property
-    def neighbour_offsets(self) -> tuple[int, int]:
-        """Frame offsets of the temporal frames: (-1, 1) centered, (-1, -2) causal."""
+    def neighbour_offsets(self) -> tuple[int, ...]:
+        """Frame offsets of the temporal frames, in slot order (config.MODE_OFFSETS)."""
         return NEIGHBOUR_OFFSETS[self.mode]
 
 

@@ -44,7 +44,7 @@ from typing import Iterator, Optional, Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.config import DEFAULT_BLOCK_SIZE
+from sparse_enhance.config import DEFAULT_BLOCK_SIZE, MODE_OFFSETS, MODES
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
@@ -78,7 +78,7 @@ class SampleSpec:
         num_sweeps: LiDAR sweeps the depth front-end merges (1 = Ours-S, 5 = Ours-M).
         block_size: Blocked-warping block b (odd).
         egomotion: Ego-motion source of the front-end ('paper', 'velocity' or 'pose').
-        mode: 'centered' (t-1, t+1) or 'causal' (t-1, t-2).
+        mode: 'centered' (t-1, t+1), 'causal' (t-1, t-2) or 'centered5' (t-1, t+1, t-2, t+2).
         seed: Seed of the degradations (one stream per sample, from (seed, frame)).
         evaluation: Use the evaluation degradations (see data/degrade.py) instead of the
             training ranges, for ``eval`` and validation.
@@ -130,17 +130,17 @@ class SampleSpec:
             raise ConfigError(f'blur must be one of {BLUR_PROTOCOLS}, got {self.blur!r}')
         if self.flow not in FLOW_SOURCES:
             raise ConfigError(f'flow must be one of {FLOW_SOURCES}, got {self.flow!r}')
-        if self.mode not in ('centered', 'causal'):
-            raise ConfigError(f"mode must be 'centered' or 'causal', got {self.mode!r}")
+        if self.mode not in MODES:
+            raise ConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
         if self.block_size < 1 or self.block_size % 2 != 1:
             raise ConfigError(f'block_size must be odd and positive, got {self.block_size}')
         if self.num_sweeps < 1:
             raise ConfigError(f'num_sweeps must be >= 1, got {self.num_sweeps}')
 
     @property
-    def offsets(self) -> tuple[int, int]:
-        """Frame offsets of the temporal frames."""
-        return (-1, 1) if self.mode == 'centered' else (-1, -2)
+    def offsets(self) -> tuple[int, ...]:
+        """Frame offsets of the temporal frames, in slot order (config.MODE_OFFSETS)."""
+        return MODE_OFFSETS[self.mode]
 
     def key(self, drive_dir: Path) -> str:
         """Return a short stable hash of this spec and a drive folder (the cache folder name)."""
@@ -477,6 +477,41 @@ def load_sample(path: 'Path | str') -> dict[str, np.ndarray]:
     if missing:
         raise DataError(path, f'sample lacks {missing}')
     return arrays
+
+
+def missing_slots(offsets: Sequence[int], rng: np.random.Generator) -> list[int]:
+    """Draw which temporal slots a stream lacks: those of one side, from a random depth on.
+
+    The start of a stream lacks the past (t-1 and t-2, or t-2 alone), its end or a frame
+    that did not come the future (t+1 and t+2, or t+2 alone).
+
+    Args:
+        offsets: Frame offsets of the slots (config.MODE_OFFSETS of the mode).
+        rng: Randomness (the side, then the depth: two draws).
+
+    Returns:
+        Slot indices (empty when the drawn side has no slot, e.g. the future of causal).
+    """
+    side = 1 if rng.random() < 0.5 else -1
+    depths = sorted({abs(o) for o in offsets if o * side > 0})
+    depth = depths[int(rng.integers(0, len(depths)))] if depths else 0
+    return [k for k, o in enumerate(offsets) if o * side > 0 and abs(o) >= depth > 0]
+
+
+def empty_slots(sample: dict[str, np.ndarray], slots: Sequence[int]) -> dict[str, np.ndarray]:
+    """Return a sample whose temporal ``slots`` hold what the node feeds for a missing frame.
+
+    Frame t in the warped and unwarped slot, mask and confidence 0, as the Enhancer's slots of
+    a frame it lacks (pipeline/enhancer.py); the other arrays are shared, not copied.
+    """
+    if not slots:
+        return sample
+    out = dict(sample)
+    for key in ('warped', 'unwarped', 'mask', 'confidence'):
+        out[key] = np.array(sample[key])
+        for k in slots:
+            out[key][k] = sample['current'] if key in ('warped', 'unwarped') else 0
+    return out
 
 
 def random_crop(sample: dict[str, np.ndarray], crop_hw: tuple[int, int], upscale: int,

@@ -3,7 +3,8 @@
 :class:`Enhancer` takes sensor data in arrival order (frames, LiDAR sweeps, IMU samples,
 velocities, all keyed by header stamp), decides when a frame can be enhanced, and returns the
 enhanced frame with its statistics. Per frame t it picks the temporal frames of the mode
-(``centered``: t-1 and t+1, as the paper, one frame of latency; ``causal``: t-2 and t-1), asks
+(``config.MODE_OFFSETS``; ``centered``: t-1 and t+1, as the paper, one frame of latency;
+``causal``: t-1 and t-2; ``centered5``: t-1, t+1, t-2 and t+2, two frames of latency), asks
 the depth flow front-end (:class:`FrontEnd`) for each one's flow and backward warp onto frame
 t, fills the pixels no LiDAR block covers (core/fill.py, where the weights trained so),
 assembles the network's input tensors (sparse_enhance/nets/inputs.py, quantised as the training
@@ -27,7 +28,7 @@ from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CH
 
 import numpy as np
 
-from sparse_enhance.config import MAX_SWEEPS
+from sparse_enhance.config import MAX_SWEEPS, MODE_OFFSETS
 from sparse_enhance.errors import ConfigError, EgoMotionError
 from sparse_enhance.pipeline.calibration import CameraModel
 from sparse_enhance.pipeline.enhancer_config import EnhancerConfig, UPSCALE
@@ -214,6 +215,36 @@ def refine_mismatch(weights_config: dict, refine: str, name: str) -> str:
             f'{refine}; set refine:={trained} to feed it what it was trained on')
 
 
+def check_slots(net: Any, mode: str, name: str) -> None:
+    """Raise ConfigError when a temporal network has another number of slots than the mode.
+
+    Args:
+        net: The task network (``num_temporal`` slots; single-frame networks take any mode).
+        mode: The run's ``EnhancerConfig.mode``.
+        name: The weights' name, for the message.
+    """
+    if getattr(net, 'inputs', 'flow') == 'none':
+        return
+    wanted, slots = len(MODE_OFFSETS[mode]), temporal_slots(net)
+    if slots != wanted:
+        modes = [m for m, offsets in MODE_OFFSETS.items() if len(offsets) == slots]
+        raise ConfigError(f'mode {mode} feeds {wanted} temporal frames but {name} takes {slots} '
+                          f'(modes {", ".join(modes) or "none"}): set mode to one of those or '
+                          'give weights trained for this mode')
+
+
+def mode_mismatch(metadata: dict, mode: str, name: str) -> str:
+    """Return a warning when temporal weights were trained in another mode, else ''."""
+    from sparse_enhance.data.training import DEPTH_FLOW_VARIANTS
+    trained = metadata.get('mode')
+    if metadata.get('variant') not in DEPTH_FLOW_VARIANTS + ('dis', 'vefusion') or not trained \
+            or trained == mode:
+        return ''
+    return (f'{name} was trained in mode {trained}, this run has mode {mode}: its temporal '
+            f'slots see other frames than in training (frame offsets '
+            f'{MODE_OFFSETS.get(trained)} there, {MODE_OFFSETS[mode]} here)')
+
+
 class Enhancer:
     """Buffers sensor data by stamp, schedules frames and enhances them.
 
@@ -279,17 +310,19 @@ class Enhancer:
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
-        mismatch = refine_mismatch(self.weights_metadata.get('config') or {}, config.refine,
-                                   self.network_name)
-        if mismatch:
-            self._warn(mismatch)
+        check_slots(self.net, config.mode, self.network_name)
+        for mismatch in (refine_mismatch(self.weights_metadata.get('config') or {},
+                                         config.refine, self.network_name),
+                         mode_mismatch(self.weights_metadata, config.mode, self.network_name)):
+            if mismatch:
+                self._warn(mismatch)
         self.max_pending = max_pending
         self._front: 'FrontEnd | None' = None
         self._pending_config: 'EnhancerConfig | None' = None
-        # The sweeps a rebuilt front-end is replayed: the most merged, frame t+1's (centered)
-        # and one arriving.
-        capacities = {'frames': max_pending + 3, 'points': MAX_SWEEPS + 2, 'imu': 4000,
-                      'velocity': 4000}
+        # Frames: those pending, frame t and its temporal frames. Sweeps, those a rebuilt
+        # front-end is replayed: the most merged, frame t+1's (centered) and one arriving.
+        capacities = {'frames': max_pending + 1 + len(MODE_OFFSETS[config.mode]),
+                      'points': MAX_SWEEPS + 2, 'imu': 4000, 'velocity': 4000}
         self.sync = TimeSync(capacities, warn=self._warn, clock=clock,
                              on_reset=self._on_reset, before_reset=self._before_reset,
                              on_discard=self._on_discard,
@@ -301,7 +334,7 @@ class Enhancer:
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
-                         'resets': 0, 'missing_neighbour_frames': 0}
+                         'resets': 0, 'missing_neighbour_frames': 0, 'far_frames_dropped': 0}
         # The frame interval, from the header stamps and from the arrival times (a bag played
         # slower than recorded spaces arrivals wider than stamps; a backlog, the other way).
         self._stamp_intervals = IntervalEstimator()
@@ -591,26 +624,38 @@ class Enhancer:
                              self._arrival_intervals.interval_s) if i is not None]
         return max(known) if known else None
 
-    def lookahead_wait_s(self, floor_s: float, factor: float, cap_s: float) -> float:
-        """Return the wall-clock wait for a frame's t+1 from the measured frame interval.
+    @property
+    def lookahead_frames(self) -> int:
+        """How many frames past frame t the mode waits for (0 causal, 1 centered, 2 centered5)."""
+        return max(0, *MODE_OFFSETS[self.config.mode])
 
-        ``max(floor_s, factor x frame_interval_s)``, at most ``cap_s`` (the wait, too, while
-        the interval is unknown); ``factor`` 0 gives the fixed ``floor_s``. See
-        timesync.lookahead_wait_s. Pass it to :meth:`poll` as ``timeout_s``.
+    def lookahead_wait_s(self, floor_s: float, factor: float, cap_s: float) -> float:
+        """Return the wall-clock wait for a frame's last future frame from the frame interval.
+
+        ``max(floor_s, factor x lookahead_frames x frame_interval_s)``, at most ``cap_s`` (the
+        wait, too, while the interval is unknown); ``factor`` 0 gives the fixed ``floor_s``.
+        See timesync.lookahead_wait_s. Pass it to :meth:`poll` as ``timeout_s``.
         """
-        return lookahead_wait_s(self.frame_interval_s, floor_s, factor, cap_s)
+        interval = self.frame_interval_s
+        if interval is not None:
+            interval *= max(1, self.lookahead_frames)
+        return lookahead_wait_s(interval, floor_s, factor, cap_s)
 
     def _neighbours(self, stamp_ns: int) -> tuple[list['_Frame | None'], bool]:
-        """Temporal frames of a frame; the bool is False while a centered t+1 is awaited."""
+        """Return the temporal frames of a frame, one per slot, and whether all are there.
+
+        Slots in the order of ``config.MODE_OFFSETS``, None where the stream has none; the
+        bool is False while a future one is awaited.
+        """
         frames = [f for _, f in self.sync['frames']]
         stamps = [f.stamp_ns for f in frames]
         i = stamps.index(stamp_ns)
-        if self.config.mode == 'causal':
-            before = frames[max(0, i - 2):i]
-            return [None] * (2 - len(before)) + before, True
-        prev = frames[i - 1] if i >= 1 else None
-        nxt = frames[i + 1] if i + 1 < len(frames) else None
-        return [prev, nxt], nxt is not None
+        slots, complete = [], True
+        for offset in MODE_OFFSETS[self.config.mode]:
+            j = i + offset
+            slots.append(frames[j] if 0 <= j < len(frames) else None)
+            complete = complete and (offset < 0 or j < len(frames))
+        return slots, complete
 
     def _velocity_from_lidar(self) -> bool:
         """Whether the ego-motion's velocity comes from LiDAR odometry (now, or once built)."""
@@ -671,9 +716,6 @@ class Enhancer:
                     break
             self._pending.pop(0)
             self._forced.discard(stamp)
-            if not complete:
-                neighbours = [n if n is not None and n.stamp_ns < stamp else None
-                              for n in neighbours]
             if any(n is None for n in neighbours):
                 self.counters['missing_neighbour_frames'] += 1
                 if not complete and not force:
@@ -720,6 +762,14 @@ class Enhancer:
                                        'of the frame')
         return FALLBACK_NONE, ''
 
+    def _nearest_only(self, neighbours: list['_Frame | None']) -> 'list[_Frame | None] | None':
+        """Return the slots with the frames beyond t-1 / t+1 emptied (None: there are none)."""
+        offsets = MODE_OFFSETS[self.config.mode]
+        if not any(n is not None and abs(o) > 1 for n, o in zip(neighbours, offsets)):
+            return None
+        near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
+        return near if any(n is not None for n in near) else None
+
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
         job = self._prepare(frame, neighbours)
         image, net_ms = self._network_job(job)
@@ -742,6 +792,18 @@ class Enhancer:
                 timings.update(self._front.last_timings_ms)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
+                near = self._nearest_only(neighbours)
+                if near is not None:
+                    # No ego-motion out to t-2 / t+2 (the LiDAR odometry behind, an IMU gap
+                    # at the far end): the frames next to t, the far slots empty.
+                    try:
+                        flows = self._flows(frame, [n for n in near if n is not None])
+                        timings.update(self._front.last_timings_ms)
+                        neighbours, fallback, reason = near, '', ''
+                        temporal = [n for n in near if n is not None]
+                        self.counters['far_frames_dropped'] += 1
+                    except EgoMotionError:
+                        pass
         timings['flow'] = (self._clock() - t0) * 1e3
         t1 = self._clock()
         run_net, slots, network = self._network_for(fallback)

@@ -47,7 +47,8 @@ class EnhancerConfig:
     num_sweeps: int = field(default=5, metadata=field_meta(
         'LiDAR sweeps registered into frame t (paper: 5)', int_range=SWEEPS_RANGE, live=True))
     mode: str = field(default='centered', metadata=field_meta(
-        'Temporal frames: centered (t-1, t+1; one frame of latency) or causal (t-2, t-1)',
+        'Temporal frames: centered (t-1, t+1; one frame of latency), causal (t-1, t-2) or '
+        'centered5 (t-1, t+1, t-2, t+2; two frames of latency; weights with 4 temporal slots)',
         choices=MODES))
     sync_tolerance: float = field(default=0.05, metadata=field_meta(
         'Largest stamp difference in seconds between a frame and its LiDAR sweep',

@@ -15,10 +15,38 @@ from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
 _LOG = logging.getLogger(__name__)
 
 
-def shipped_weights(task: str) -> Path:
-    """Return where the shipped weights of a task live (weights/<task>_ours_m.pt)."""
+def shipped_weights(task: str, mode: 'str | None' = None) -> Path:
+    """Return the shipped weights of a task for a mode.
+
+    ``weights/<task>_ours_m.pt`` are the weights of the default mode (centered); where that
+    file has other temporal slots than ``mode`` (config.MODE_OFFSETS) and
+    ``weights/<task>_ours_m_t<slots>.pt`` ships, that one (denoise: ``denoise_ours_m_t4.pt``,
+    4 frames, for centered5).
+
+    Args:
+        task: One of TASKS.
+        mode: The run's mode (None: the default mode's file).
+    """
+    from sparse_enhance.config import MODE_OFFSETS
     from sparse_enhance.nets.weights import weights_path
-    return weights_path(task, 'ours_m')
+    path = weights_path(task, 'ours_m')
+    if mode is None:
+        return path
+    slots = len(MODE_OFFSETS[mode])
+    other = path.with_name(f'{path.stem}_t{slots}{path.suffix}')
+    if other.is_file() and path.is_file() and _file_slots(path) != slots:
+        return other
+    return path
+
+
+def _file_slots(path: Path) -> int:
+    """Return the temporal slots of a weights file's network (its arch_kwargs; default 2)."""
+    import torch
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+        return int((payload.get('arch_kwargs') or {}).get('num_temporal', 2))
+    except Exception:   # unreadable: load_weights names the problem if it is the one used
+        return -1
 
 
 def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
@@ -35,13 +63,15 @@ def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:
         WeightsError: A named weights file is missing, corrupt, or for another task.
     """
     from sparse_enhance import nets
-    path = Path(config.weights) if config.weights else shipped_weights(config.task)
+    path = Path(config.weights) if config.weights else shipped_weights(config.task, config.mode)
     if not path.is_file():
         if config.weights:
             raise WeightsError(f'weights file {path} not found')
         _LOG.warning('no shipped %s weights at %s: running the untrained network (its '
                      'bicubic / identity baseline)', config.task, path)
-        return nets.build_net(config.task).eval(), {'untrained': True, 'task': config.task}
+        from sparse_enhance.config import MODE_OFFSETS
+        net = nets.build_net(config.task, num_temporal=len(MODE_OFFSETS[config.mode]))
+        return net.eval(), {'untrained': True, 'task': config.task}
     from sparse_enhance.nets.weights import load_weights
     net, metadata = load_weights(path, expected_task=config.task)
     return net.eval(), {**metadata, 'file': path.name}

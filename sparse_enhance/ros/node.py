@@ -232,7 +232,7 @@ class EnhanceNode(Node):
         self._factory = msgconv.RclpyFactory()
         self._worker = threading.Thread(target=self._work, name='enhance_worker', daemon=True)
         self._worker.start()
-        weights = self.config.weights or str(shipped_weights(task))
+        weights = self.config.weights or str(shipped_weights(task, self.config.mode))
         if net is not None:
             weights = 'given by the caller'
         elif self.enhancer.weights_metadata.get('untrained'):
@@ -468,6 +468,7 @@ class EnhanceNode(Node):
                   'frames_out': str(counters['frames_out']),
                   'fallback_frames': str(counters['fallback_frames']),
                   'missing_neighbour_frames': str(counters['missing_neighbour_frames']),
+                  'far_frames_dropped': str(counters['far_frames_dropped']),
                   'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
                   'lookahead_wait_s': f'{wait:.3f}',
                   'resets': str(counters['resets']), 'network': network or 'none',

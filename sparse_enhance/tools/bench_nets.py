@@ -15,7 +15,7 @@ from the torch network for this frame size (their one-off set-up time is printed
 import argparse
 import json
 import sys
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from sparse_enhance.config import RUNTIMES as CONFIG_RUNTIMES, TASKS
 
@@ -177,12 +177,16 @@ def run_nets_bench(args: argparse.Namespace) -> int:
           f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s} '
           f'{"x" + ref + " wall":>10s} {"cpu":>5s} {"setup s":>7s}')
     for task in args.tasks:
-        inputs, quantized = _inputs(task)
+        by_slots: dict[int, Any] = {}
         for variant in args.variants:
             # The shipped architecture (its arch_kwargs, e.g. SR num_blocks) where weights exist.
             path = weights_path(task, variant, getattr(args, 'weights_dir', None))
             net = (load_weights(path, task, variant)[0] if path.is_file()
                    else build_net(task, variant)).eval()
+            slots = int(getattr(net, 'num_temporal', 2))
+            if slots not in by_slots:   # inputs for the network's temporal slots
+                by_slots[slots] = _inputs(task, num_temporal=slots)
+            inputs, quantized = by_slots[slots]
             params = count_parameters(net)
             size_mb = sum(t.numel() * t.element_size() for t in net.state_dict().values()) / 1e6
             runs, setup = {}, {}

@@ -44,7 +44,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import MODES, TASKS
 from sparse_enhance.tools.demo import wait_until as _wait
 
 HELP = 'Run the real node on a looped drive at 10 Hz over DDS: rate, latency, CPU, RSS, stages.'
@@ -78,7 +78,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the arguments of ``bench node``."""
     parser.add_argument('--task', choices=TASKS + ('all',), default='all',
                         help='task to run (default: all three, one after the other)')
-    parser.add_argument('--mode', choices=('centered', 'causal'), default=None,
+    parser.add_argument('--mode', choices=MODES, default=None,
                         help="temporal frames (default: the task config's)")
     parser.add_argument('--seconds', type=float, default=60.0,
                         help='seconds of playback per task (default 60; 600 = the soak)')

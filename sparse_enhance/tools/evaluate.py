@@ -40,7 +40,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from sparse_enhance import metrics
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import MODE_OFFSETS, TASKS
 
 HELP = 'Evaluate the enhancement methods on a drive: PSNR, SSIM, time (Tables 1-3 and 5)'
 
@@ -254,8 +254,9 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     ours_config = {'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})}
     flow_options = {**fill_settings(ours_config), 'refine': refine_setting(ours_config)}
     scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)
-    specs = {used: dict(num_sweeps=used[0], block_size=used[1], seed=seed, blur=blur,
-                        degradation=degradation, **flow_options) for used in plan.settings()}
+    specs = {used: dict(num_sweeps=used[0], block_size=used[1], mode=used[2], seed=seed,
+                        blur=blur, degradation=degradation, **flow_options)
+             for used in plan.settings()}
     _run_settings(drive, task, wanted, specs, scorer, progress)
     common, skipped = _common_frames(drive, wanted, plan.rows, scorer.per_frame)
     if skipped:
@@ -269,8 +270,9 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
 
 #: A loaded network: (module, weights metadata, weights path, trained).
 _Net = tuple[Any, dict[str, Any], str, bool]
-#: A front-end setting: (num_sweeps, block_size).
-_Setting = tuple[int, int]
+#: A front-end setting: (num_sweeps, block_size, mode); the mode (config.MODE_OFFSETS) is the
+#: one the weights were trained in.
+_Setting = tuple[int, int, str]
 
 
 def _load_nets(task: str, weights_dir: 'Path | str | None',
@@ -302,7 +304,13 @@ def _net_setting(nets: dict[str, _Net], task: str, variant: str,
 
     meta = nets[variant][1]
     return (int(meta.get('num_sweeps') or default_sweeps),
-            int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]))
+            int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]),
+            str(meta.get('mode') or 'centered'))
+
+
+def _net_mode(nets: dict[str, _Net], variant: str) -> str:
+    """Return the mode a variant's weights were trained in ('centered' for older files)."""
+    return str(nets[variant][1].get('mode') or 'centered') if variant in nets else 'centered'
 
 
 def _eval_frames(frames: Optional[tuple[int, int]], nets: dict[str, _Net],
@@ -323,10 +331,13 @@ def _eval_frames(frames: Optional[tuple[int, int]], nets: dict[str, _Net],
                 # Without a frame range the whole drive was trained on: nothing is held out.
                 start = max(start, int(span[1]) if len(span) == 2 else drive.num_frames)
         frames = (start, drive.num_frames)
-    wanted = [t for t in range(frames[0], min(frames[1], drive.num_frames - 1)) if t >= 1]
+    # Frames whose temporal frames exist in the widest mode of the loaded weights.
+    reach = max(max(abs(o) for o in MODE_OFFSETS[_net_mode(nets, v)]) for v in nets)
+    wanted = [t for t in range(frames[0], min(frames[1], drive.num_frames - reach))
+              if t >= reach]
     if not wanted:
-        raise ConfigError(f'--frames {frames[0]}:{frames[1]} leaves no frame t with both '
-                          f'temporal frames in a drive of {drive.num_frames} frames')
+        raise ConfigError(f'--frames {frames[0]}:{frames[1]} leaves no frame t with every '
+                          f'temporal frame in a drive of {drive.num_frames} frames')
     return wanted
 
 
@@ -355,14 +366,17 @@ def _plan_rows(task: str, nets: dict[str, _Net], methods: Optional[Sequence[str]
     """Plan the rows: which network and front-end setting each method runs."""
     from sparse_enhance.nets import DEFAULT_NUM_SWEEPS
 
-    sweeps_m, block_m = _net_setting(nets, task, 'ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
-    main_setting = (sweeps_m, block_m)
-    used_by = {'ours_s': (1, block_m),
-               'ours_s_own': (_net_setting(nets, task, 'ours_s', 1) if 'ours_s' in nets
-                              else (0, 0)),
-               'vefusion': (_net_setting(nets, task, 'vefusion',
-                                         DEFAULT_NUM_SWEEPS['vefusion'])[0], block_m),
-               'ours_m': main_setting}
+    sweeps_m, block_m, mode_m = _net_setting(nets, task, 'ours_m', DEFAULT_NUM_SWEEPS['ours_m'])
+    main_setting = (sweeps_m, block_m, mode_m)
+    # Each temporal method on the samples of the mode its weights were trained in
+    # (single-frame reads frame t alone: Ours-M's samples).
+    used_by: dict[str, Optional[_Setting]] = {'dis': (sweeps_m, block_m, _net_mode(nets, 'dis'))}
+    used_by.update({
+        'ours_s': (1, block_m, mode_m),
+        'ours_s_own': (_net_setting(nets, task, 'ours_s', 1) if 'ours_s' in nets else None),
+        'vefusion': (_net_setting(nets, task, 'vefusion', DEFAULT_NUM_SWEEPS['vefusion'])[0],
+                     block_m, _net_mode(nets, 'vefusion')),
+        'ours_m': main_setting})
     rows: list[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
     if task == 'sr':
         rows.append(Row('input_pil', 'Bicubic (PIL)'))
@@ -371,19 +385,20 @@ def _plan_rows(task: str, nets: dict[str, _Net], methods: Optional[Sequence[str]
         if variant not in nets or (methods is not None and method not in methods):
             continue
         _, _, path, trained = nets[variant]
-        used = used_by.get(method, (0, 0))
-        plan[method] = (variant, used if used != (0, 0) else main_setting)
+        used = used_by.get(method)
+        plan[method] = (variant, used if used is not None else main_setting)
+        front = used[:2] if used is not None and method != 'dis' else (0, 0)
         rows.append(Row(method, label + ('' if trained else ' [untrained (no weights)]'),
-                        path, trained, *used))
+                        path, trained, *front))
     if sensitivity:
         _, _, path, trained = nets['ours_m']
         tag = '' if trained else ' [untrained (no weights)]'
         for b in SENSITIVITY_VALUES:
-            plan[f'ours_m_b{b}'] = ('ours_m', (sweeps_m, b))
+            plan[f'ours_m_b{b}'] = ('ours_m', (sweeps_m, b, mode_m))
             rows.append(Row(f'ours_m_b{b}', f'Ours-M b={b}, {sweeps_m} sweeps{tag}', path,
                             trained, sweeps_m, b, sensitivity=True))
         for s in SENSITIVITY_VALUES:
-            plan[f'ours_m_s{s}'] = ('ours_m', (s, block_m))
+            plan[f'ours_m_s{s}'] = ('ours_m', (s, block_m, mode_m))
             rows.append(Row(f'ours_m_s{s}', f'Ours-M {s} sweeps, b={block_m}{tag}', path,
                             trained, s, block_m, sensitivity=True))
     return _Plan(rows, plan, main_setting)

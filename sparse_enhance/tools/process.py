@@ -16,7 +16,7 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
-from sparse_enhance.config import RUNTIMES, TASKS
+from sparse_enhance.config import MODES, RUNTIMES, TASKS
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
@@ -64,7 +64,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='leave a sensor stream out (repeatable; e.g. --ignore imu: every '
                              'frame takes the single-frame fallback)')
     parser.add_argument('--runtime', default='eager', choices=RUNTIMES)
-    parser.add_argument('--mode', default='centered', choices=('centered', 'causal'))
+    parser.add_argument('--mode', default='centered', choices=MODES,
+                        help='temporal frames (default centered; centered5 takes the shipped '
+                             '4-frame weights where they exist: denoise)')
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))

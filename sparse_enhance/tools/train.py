@@ -41,7 +41,7 @@ import sys
 import typing
 from typing import Any, Optional
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import MODE_OFFSETS, MODES, TASKS
 
 HELP = 'Train an enhancement network from a YAML config (checkpoints, resume, validation PSNR).'
 
@@ -79,7 +79,8 @@ class TrainConfig:
         num_sweeps: Sweeps of the depth front-end (default: 1 for ours_s, else 5).
         block_size: Blocked-warp block (default: 3 for SR, 7 otherwise).
         egomotion: Ego-motion source of the front-end ('paper', 'velocity', 'pose').
-        mode: 'centered' or 'causal' temporal frames.
+        mode: Temporal frames: 'centered', 'causal' or 'centered5' (config.MODE_OFFSETS; the
+            network needs ``num_temporal`` = its slots in ``arch_kwargs``).
         fill: Depth-flow variants only: fill of the pixels without a LiDAR block
             (``core.fill``: 'none', 'rotation' or 'column'); eval and the node read it from
             the weights' metadata.
@@ -104,6 +105,10 @@ class TrainConfig:
         lr: Initial Adam learning rate (cosine decay to ``lr_min``).
         lr_min: Final learning rate.
         loss: 'l1' or 'charbonnier'.
+        missing_frames: Share of the training crops whose temporal frames of one side are
+            missing beyond a random depth, filled as the node fills a frame it lacks (frame t,
+            mask 0; data/training.py ``empty_slots``): the first and last frames of a stream,
+            a frame that did not come. 0 (default): every crop has every temporal frame.
         val_every: Validate every this many steps.
         checkpoint_every: Write checkpoint.pt every this many steps.
         seed: Seed of initialisation, sampling and degradations.
@@ -142,6 +147,7 @@ class TrainConfig:
     lr: float = 1e-3
     lr_min: float = 1e-5
     loss: str = 'l1'
+    missing_frames: float = 0.0
     val_every: int = 200
     checkpoint_every: int = 200
     seed: int = 0
@@ -178,7 +184,11 @@ class TrainConfig:
         need(0.0 <= self.val_fraction < 1.0, 'val_fraction must be in [0, 1)')
         need(self.egomotion in ('paper', 'velocity', 'pose'),
              f"egomotion must be 'paper', 'velocity' or 'pose', got {self.egomotion!r}")
-        need(self.mode in ('centered', 'causal'), f'bad mode {self.mode!r}')
+        need(self.mode in MODES, f'mode must be one of {MODES}, got {self.mode!r}')
+        slots = len(MODE_OFFSETS[self.mode]) if self.mode in MODES else 2
+        need(self.variant == 'single' or int(self.arch_kwargs.get('num_temporal', 2)) == slots,
+             f'mode {self.mode} has {slots} temporal frames: set arch_kwargs num_temporal: '
+             f'{slots}')
         need(self.fill in ('none', 'rotation', 'column'),
              f"fill must be 'none', 'rotation' or 'column', got {self.fill!r}")
         need(0.0 <= self.fill_confidence <= 1.0, 'fill_confidence must be in [0, 1]')
@@ -187,6 +197,7 @@ class TrainConfig:
         need(self.steps >= 1 and self.batch_size >= 1, 'steps and batch_size must be >= 1')
         need(len(self.crop) == 2 and min(self.crop) >= 8, 'crop must be [height, width] >= 8')
         need(self.lr > 0 and 0 <= self.lr_min <= self.lr, 'need lr > 0 and 0 <= lr_min <= lr')
+        need(0.0 <= self.missing_frames <= 1.0, 'missing_frames must be in [0, 1]')
         need(self.loss in ('l1', 'charbonnier'),
              f"loss must be 'l1' or 'charbonnier', got {self.loss!r}")
         need(self.val_every >= 1 and self.checkpoint_every >= 1,
@@ -376,12 +387,14 @@ def _batch(files: list[Path], config: TrainConfig, upscale: int, rng: Any,
            device: Any) -> tuple[dict[str, Any], Any]:
     import numpy as np
 
-    from sparse_enhance.data.training import load_sample, random_crop
+    from sparse_enhance.data.training import empty_slots, load_sample, missing_slots, random_crop
     items = []
     for index in rng.integers(0, len(files), config.batch_size):
         crop = random_crop(load_sample(files[int(index)]), tuple(config.crop), upscale, rng)
         if rng.random() < 0.5:  # A mirrored drive is a drive; flows mirror with the images.
             crop = {k: np.flip(v, axis=-2 if k in _IMAGE_KEYS else -1) for k, v in crop.items()}
+        if config.missing_frames > 0 and rng.random() < config.missing_frames:
+            crop = empty_slots(crop, missing_slots(MODE_OFFSETS[config.mode], rng))
         items.append(crop)
     return _to_tensors(items, device)
 
