@@ -6,8 +6,9 @@
 # (ros2 param set /enhance_node block_size 5).
 # weights and calibration are not set here: an entry for enhance_node in a params file
 # beats a -p override given before --params-file (the ROS rule), so pass them with -p:
-#   -p weights:=my_denoise.pt (default: the shipped weights/denoise_ours_m.pt; untrained net
-#   if absent), -p calibration:=DIR_OR_YAML (default kitti:2011_09_26).
+#   -p weights:=my_denoise.pt (default: the shipped weights/denoise_ours_m.pt, _t4.pt for
+#   centered5; untrained net if absent), -p calibration:=DIR_OR_YAML (default
+#   kitti:2011_09_26).
 # Likewise each entry below: to change one per run, give -p after --params-file. The
 # node logs the weights file it loaded.
 enhance_node:
@@ -15,7 +16,10 @@ enhance_node:
     task: denoise
     block_size: 7          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
-    mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-2, t-1)
+    mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-1, t-2) |
+                           # centered5 (t-1, t+1, t-2, t+2; two frames of latency; the shipped
+                           # denoise_ours_m_t4.pt: +0.3 / +1.2 dB through the node, ~1.4x the
+                           # CPU a frame, not 10 Hz on 2 cores; docs/results.md)
     egomotion: paper       # paper (IMU integration) | velocity (measured velocity + gyro)
     velocity_source: auto  # auto: LiDAR odometry until a velocity / odometry topic speaks |
                            # topic | lidar
