@@ -42,10 +42,14 @@ def test_user_profile_is_kept(tmp_path):
     assert transport_env(env, enabled=False)[PROFILES_ENV] == str(mine)
 
 
-def test_qos_from_xml_warns(caplog):
+def test_qos_from_xml_warns(monkeypatch):
+    # The logger's call itself (caplog depends on the logging set-up earlier tests leave).
+    from sparse_enhance.ros import transport
+    warned = []
+    monkeypatch.setattr(transport._LOG, 'warning', lambda msg, *a: warned.append(msg % a))
     env = {'RMW_FASTRTPS_USE_QOS_FROM_XML': '1'}
     apply_transport_profile(env)
-    assert 'ignore the ROS QoS' in caplog.text
+    assert len(warned) == 1 and 'ignore the ROS QoS' in warned[0]
 
 
 @pytest.mark.parametrize('name, reliable', [
