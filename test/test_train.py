@@ -83,9 +83,13 @@ def test_cached_samples_shapes_and_determinism(small_drive, tmp_path, task, flow
 def test_depth_warp_aligns_temporal_frames(small_drive, tmp_path):
     # On a static synthetic street the depth flow must align frame k with frame t.
     spec = SampleSpec('denoise', flow='depth', num_sweeps=3, block_size=3, egomotion='pose')
-    sample = load_sample(cache_samples(small_drive, spec, tmp_path)[1])
+    _assert_warps_align(load_sample(cache_samples(small_drive, spec, tmp_path)[1]), 2)
+
+
+def _assert_warps_align(sample, slots):
+    """Each slot's warp is nearer frame t than its unwarped frame, where its mask holds."""
     current = sample['current'].astype(np.float64)
-    for k in range(2):
+    for k in range(slots):
         mask = sample['mask'][k]
         err_warp = np.abs(sample['warped'][k][mask] - current[mask]).mean()
         err_none = np.abs(sample['unwarped'][k][mask] - current[mask]).mean()
@@ -103,12 +107,8 @@ def test_centered5_samples_warp_four_temporal_frames_in_slot_order(small_drive, 
     assert [f.name for f in files] == ['frame_000002.npz']
     sample = load_sample(files[0])
     assert sample['warped'].shape[0] == 4 and sample['unwarped'].shape[0] == 4
+    _assert_warps_align(sample, 4)
     current = sample['current'].astype(np.float64)
-    for k in range(4):
-        mask = sample['mask'][k]
-        err_warp = np.abs(sample['warped'][k][mask] - current[mask]).mean()
-        err_none = np.abs(sample['unwarped'][k][mask] - current[mask]).mean()
-        assert err_warp < 0.8 * err_none, (k, err_warp, err_none)
     # The farther frames (t-2, t+2) move more than the nearer ones (t-1, t+1).
     moved = [np.abs(sample['unwarped'][k].astype(np.float64) - current).mean()
              for k in range(4)]
