@@ -45,7 +45,6 @@ _LOG = logging.getLogger(__name__)
 FRONTEND_MODES = MODES
 ROTATION_SOURCES = ('gyro', 'lidar')
 CONFIDENCE_CUES = ('none', 'sweeps', 'photometric', 'both')
-NEIGHBOUR_OFFSETS = MODE_OFFSETS
 
 
 @dataclass(frozen=True)
@@ -190,7 +189,7 @@ class FrontEndConfig:
     @property
     def neighbour_offsets(self) -> tuple[int, ...]:
         """Frame offsets of the temporal frames, in slot order (config.MODE_OFFSETS)."""
-        return NEIGHBOUR_OFFSETS[self.mode]
+        return MODE_OFFSETS[self.mode]
 
 
 @dataclass(frozen=True)

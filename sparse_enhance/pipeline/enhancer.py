@@ -235,10 +235,9 @@ def check_slots(net: Any, mode: str, name: str) -> None:
 
 def mode_mismatch(metadata: dict, mode: str, name: str) -> str:
     """Return a warning when temporal weights were trained in another mode, else ''."""
-    from sparse_enhance.data.training import DEPTH_FLOW_VARIANTS
+    from sparse_enhance.nets.input_modes import VARIANTS
     trained = metadata.get('mode')
-    if metadata.get('variant') not in DEPTH_FLOW_VARIANTS + ('dis', 'vefusion') or not trained \
-            or trained == mode:
+    if VARIANTS.get(metadata.get('variant'), 'none') == 'none' or not trained or trained == mode:
         return ''
     return (f'{name} was trained in mode {trained}, this run has mode {mode}: its temporal '
             f'slots see other frames than in training (frame offsets '
@@ -762,13 +761,26 @@ class Enhancer:
                                        'of the frame')
         return FALLBACK_NONE, ''
 
-    def _nearest_only(self, neighbours: list['_Frame | None']) -> 'list[_Frame | None] | None':
-        """Return the slots with the frames beyond t-1 / t+1 emptied (None: there are none)."""
-        offsets = MODE_OFFSETS[self.config.mode]
-        if not any(n is not None and abs(o) > 1 for n, o in zip(neighbours, offsets)):
-            return None
-        near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
-        return near if any(n is not None for n in near) else None
+    def _temporal_flows(self, frame: _Frame, neighbours: list['_Frame | None']
+                        ) -> tuple['FrameFlows', list['_Frame | None']]:
+        """Return the flows of a frame's temporal frames and the slots they fill.
+
+        Without ego-motion out to t-2 / t+2 (the LiDAR odometry behind, an IMU gap at the far
+        end) the frames next to t, the far slots empty (``far_frames_dropped``).
+
+        Raises:
+            EgoMotionError: Not even to the frames next to t.
+        """
+        try:
+            return self._flows(frame, [n for n in neighbours if n is not None]), neighbours
+        except EgoMotionError:
+            offsets = MODE_OFFSETS[self.config.mode]
+            near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
+            if all(a is b for a, b in zip(near, neighbours)) or all(n is None for n in near):
+                raise
+            flows = self._flows(frame, [n for n in near if n is not None])
+            self.counters['far_frames_dropped'] += 1
+            return flows, near
 
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
         job = self._prepare(frame, neighbours)
@@ -788,22 +800,11 @@ class Enhancer:
         flows = None
         if not fallback and self.input_mode != 'none':
             try:
-                flows = self._flows(frame, temporal)
+                flows, neighbours = self._temporal_flows(frame, neighbours)
+                temporal = [n for n in neighbours if n is not None]
                 timings.update(self._front.last_timings_ms)
             except EgoMotionError as exc:
                 fallback, reason = FALLBACK_EGOMOTION, str(exc)
-                near = self._nearest_only(neighbours)
-                if near is not None:
-                    # No ego-motion out to t-2 / t+2 (the LiDAR odometry behind, an IMU gap
-                    # at the far end): the frames next to t, the far slots empty.
-                    try:
-                        flows = self._flows(frame, [n for n in near if n is not None])
-                        timings.update(self._front.last_timings_ms)
-                        neighbours, fallback, reason = near, '', ''
-                        temporal = [n for n in near if n is not None]
-                        self.counters['far_frames_dropped'] += 1
-                    except EgoMotionError:
-                        pass
         timings['flow'] = (self._clock() - t0) * 1e3
         t1 = self._clock()
         run_net, slots, network = self._network_for(fallback)

@@ -18,10 +18,9 @@ _LOG = logging.getLogger(__name__)
 def shipped_weights(task: str, mode: 'str | None' = None) -> Path:
     """Return the shipped weights of a task for a mode.
 
-    ``weights/<task>_ours_m.pt`` are the weights of the default mode (centered); where that
-    file has other temporal slots than ``mode`` (config.MODE_OFFSETS) and
-    ``weights/<task>_ours_m_t<slots>.pt`` ships, that one (denoise: ``denoise_ours_m_t4.pt``,
-    4 frames, for centered5).
+    ``weights/<task>_ours_m_t<slots>.pt`` where it ships for the mode's number of temporal
+    frames (config.MODE_OFFSETS; denoise: ``denoise_ours_m_t4.pt``, 4 frames, for centered5),
+    else ``weights/<task>_ours_m.pt``, the 2-frame weights of the default mode (centered).
 
     Args:
         task: One of TASKS.
@@ -32,21 +31,8 @@ def shipped_weights(task: str, mode: 'str | None' = None) -> Path:
     path = weights_path(task, 'ours_m')
     if mode is None:
         return path
-    slots = len(MODE_OFFSETS[mode])
-    other = path.with_name(f'{path.stem}_t{slots}{path.suffix}')
-    if other.is_file() and path.is_file() and _file_slots(path) != slots:
-        return other
-    return path
-
-
-def _file_slots(path: Path) -> int:
-    """Return the temporal slots of a weights file's network (its arch_kwargs; default 2)."""
-    import torch
-    try:
-        payload = torch.load(path, map_location='cpu', weights_only=True)
-        return int((payload.get('arch_kwargs') or {}).get('num_temporal', 2))
-    except Exception:   # unreadable: load_weights names the problem if it is the one used
-        return -1
+    other = path.with_name(f'{path.stem}_t{len(MODE_OFFSETS[mode])}{path.suffix}')
+    return other if other.is_file() else path
 
 
 def load_network(config: EnhancerConfig) -> tuple[Any, dict[str, Any]]:

@@ -304,8 +304,7 @@ def _net_setting(nets: dict[str, _Net], task: str, variant: str,
 
     meta = nets[variant][1]
     return (int(meta.get('num_sweeps') or default_sweeps),
-            int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]),
-            str(meta.get('mode') or 'centered'))
+            int(meta.get('block_size') or DEFAULT_BLOCK_SIZE[task]), _net_mode(nets, variant))
 
 
 def _net_mode(nets: dict[str, _Net], variant: str) -> str:
