@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from sparse_enhance.core.area import depth_means
 from sparse_enhance.core.flow import photometric_confidence
 
 FILL_MODES = ('none', 'rotation', 'column')
@@ -64,12 +65,9 @@ def coarse_inverse_depth(depth: np.ndarray, scale: int) -> tuple[np.ndarray, np.
     """
     height, width = depth.shape
     wc, hc = coarse_size((width, height), scale)
-    depth = np.ascontiguousarray(depth, np.float32)
-    covered = cv2.threshold(depth, 0.0, 1.0, cv2.THRESH_BINARY)[1]
-    # Cell means of depth * covered and of covered: the covered pixels' mean depth, whose
-    # inverse is the cell's inverse depth (no full-resolution division).
-    mean_depth = cv2.resize(depth * covered, (wc, hc), interpolation=cv2.INTER_AREA)
-    share = cv2.resize(covered, (wc, hc), interpolation=cv2.INTER_AREA)
+    # Cell means of depth * covered and of covered (core.area, as two INTER_AREA resizes):
+    # the covered pixels' mean depth, whose inverse is the cell's (no full-resolution pass).
+    mean_depth, share = depth_means(np.asarray(depth, np.float32), (wc, hc))
     known = (share > 0) & (mean_depth > 0)
     rho = np.divide(share, mean_depth, out=np.zeros_like(share), where=known)
     return rho, known

@@ -19,6 +19,8 @@ import cv2
 import numba
 import numpy as np
 
+from sparse_enhance.core.area import area_means, masked_gray_means
+
 
 def depth_flow(points_cam_t: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
                size: 'tuple[int, int] | None' = None, *, min_depth_m: float = 0.1
@@ -187,24 +189,17 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
     # strided bool -> float cast is several times slower.
     weight_u8 = np.ascontiguousarray(mask, np.uint8 if mask.dtype == np.uint8 else np.bool_
                                      ).view(np.uint8)
-    # The weight and both weighted grey images as one 3-channel image: one resize (OpenCV
-    # resamples each channel alike, so the means are those of three separate resizes).
+    small = (max(width // scale, 1), max(height // scale, 1))
+    # The cell means of the weight and of both weighted grey images (core.area: what one
+    # INTER_AREA resize of the three planes gives, without building them).
     if image_t.dtype == warped_k.dtype == np.uint8 and image_t.ndim == warped_k.ndim == 3:
-        # Grey levels and the 0/1 weight are small integers: the weighted planes in uint8,
-        # cast once, are exactly the float32 products.
-        gray_t = cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
-        gray_k = cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY)
-        np.multiply(gray_t, weight_u8, out=gray_t)
-        np.multiply(gray_k, weight_u8, out=gray_k)
-        planes = cv2.merge([weight_u8, gray_t, gray_k]).astype(np.float32)
+        means = masked_gray_means(cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY),
+                                  cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY), weight_u8, small)
         weight = None
     else:
         weight = weight_u8.astype(np.float32)
-        planes = cv2.merge([weight, gray_float(image_t) * weight,
-                            gray_float(warped_k) * weight])
-    small = (max(width // scale, 1), max(height // scale, 1))
-    means = cv2.resize(planes, small, interpolation=cv2.INTER_AREA).reshape(
-        small[1], small[0], 3)
+        means = area_means(cv2.merge([weight, gray_float(image_t) * weight,
+                                      gray_float(warped_k) * weight]), small)
     w, mean_t, mean_k = means[..., 0], means[..., 1], means[..., 2]
     diff = np.abs(mean_t - mean_k) / np.maximum(w, 1e-3)
     diff = cv2.blur(diff, (3, 3))
