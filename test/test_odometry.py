@@ -163,9 +163,10 @@ def test_front_end_registers_every_second_sweep_once_its_track_runs():
     # Sweeps 1-3 start the track; of sweeps 4-8 the even ones (4, 6, 8) are registered.
     assert front.odometry.counters['registered'] == 6
     assert front.velocity_status()['velocity_source'] == 'lidar'
-    # A caller that is behind skips the registration of a sweep (a newer one waits).
-    front.add_sweep(900 * MS, _drive(5.0, 1)[0][1], register=False)
-    front.add_sweep(1000 * MS, _drive(5.0, 1)[0][1], register=False)
+    # A caller that is behind skips the registration of a sweep (a newer one waits) while
+    # the last one registered is recent (sweep 8 at 700 ms; half the 0.25 s velocity gap).
+    front.add_sweep(750 * MS, _drive(5.0, 1)[0][1], register=False)
+    front.add_sweep(800 * MS, _drive(5.0, 1)[0][1], register=False)
     assert front.odometry.counters['registered'] == 6
     # /diagnostics counts both: 6 registered; skipped the stride's 5 and 7 and these two.
     status = front.velocity_status()
@@ -173,6 +174,29 @@ def test_front_end_registers_every_second_sweep_once_its_track_runs():
     # Velocity mode covers every sweep's stamp (the velocity is held between registrations),
     # and the motion between the unregistered sweep 7 and sweep 6 is the car's 0.5 m.
     T = front.integrator.relative_pose(600 * MS, 700 * MS)
+    np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.5, atol=0.03)
+
+
+def test_a_caller_that_stays_behind_still_registers_every_few_sweeps():
+    from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
+    K = np.array([[500.0, 0, 160], [0, 500.0, 48], [0, 0, 1]])
+    T_cam_lidar = np.array([[0.0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]])
+    front = FlowFrontEnd(FrontEndConfig(egomotion='velocity'), K, (320, 96), T_cam_lidar,
+                         np.eye(4))
+    for ms in range(0, 2001, 10):
+        front.add_imu(ms * MS, np.zeros(3), np.array([0.0, 0.0, 9.80665]))
+    drive = _drive(5.0, 16)
+    for stamp, points, _ in drive[:4]:
+        front.add_sweep(stamp, points)
+    # From here the caller is always behind: a registration every 0.125 s at most, never
+    # none (before, the LiDAR velocity froze at the last registration for good).
+    for stamp, points, _ in drive[4:]:
+        front.add_sweep(stamp, points, register=False)
+    status = front.velocity_status()
+    # Sweeps 0-3 registered; of 4-15 (100 ms apart) every second one is overdue.
+    assert (status['odometry_registered'], status['odometry_skipped']) == (4 + 6, 6)
+    # The velocity follows the drive to its end: the 5 m/s of the last sweeps.
+    T = front.integrator.relative_pose(1300 * MS, 1400 * MS)
     np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.5, atol=0.03)
 
 
@@ -313,10 +337,13 @@ def test_odometry_process_gives_frame_t_the_registrations_up_to_its_own_stamp():
     # Paper mode starts each pair from the latest velocity at or before its earlier stamp:
     # frame 5 took the registrations of sweeps 0-5; those of 6-8 (merged unflagged) wait.
     assert [s for s, _ in threaded._odometry_pending] == [600 * MS, 700 * MS, 800 * MS]
-    # The same as registering sweeps 0-5 on arrival, 6-8 not at all.
+    # The same as registering sweeps 0-5 on arrival, 6-8 not at all (only buffered).
     reference = _paper_front()
     for stamp, points, _ in drive:
-        reference.add_sweep(stamp, points, register=stamp <= 500 * MS)
+        if stamp <= 500 * MS:
+            reference.add_sweep(stamp, points)
+        else:
+            reference.sweeps.add(stamp, points)
     expected = reference.process(500 * MS, None, [(400 * MS, None), (600 * MS, None)])
     assert flows.sweeps_used == expected.sweeps_used
     assert flows.num_points == expected.num_points

@@ -73,7 +73,9 @@ class FrontEndConfig:
             (the velocity fit spans the registered ones; the sweeps between carry no
             moving-point flags). Default 1: every 2nd cost the synthetic drive (11.6 m/s)
             0.96 px of end-point error against 0.28 px (``flow-eval``); the node instead skips
-            a registration when it is behind (``add_sweep(register=False)``).
+            a registration when it is behind (``add_sweep(register=False)``), though never
+            while the last sweep sent to the odometry is more than ``max_imu_gap_ns / 2``
+            older (under load the registrations thin out; the LiDAR velocity never freezes).
         odometry_process: Register the sweeps in a child process
             (:class:`~sparse_enhance.core.odometry_process.OdometryProcess`: KISS-ICP keeps
             the interpreter lock while it registers), waited for on a thread, beside the
@@ -339,6 +341,7 @@ class FlowFrontEnd:
         self.ignored_velocities = 0
         self._sweeps_seen = 0
         self._sweeps_unregistered = 0
+        self._last_registered_ns: 'int | None' = None
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
         # odometry_process: the registrations in flight, (stamp, future or None), in order.
         self._odometry_pool = (ThreadPoolExecutor(1, thread_name_prefix='odometry')
@@ -391,16 +394,24 @@ class FlowFrontEnd:
         """Add a LiDAR sweep (N x 3+ float, LiDAR frame); returns the points kept.
 
         With LiDAR odometry the sweep is registered first (every ``odometry_stride``-th, and
-        only if ``register``): its velocities feed the ego-motion (while LiDAR is the
-        velocity source) and its moving points are left out of the merged sweeps
+        only if ``register`` or the last sweep sent to the odometry is more than
+        ``max_imu_gap_ns / 2`` older): its velocities feed the ego-motion (while LiDAR is
+        the velocity source) and its moving points are left out of the merged sweeps
         (``drop_moving``).
         """
         self._sweeps_seen += 1
         lidar = self.odometry is not None and self.velocity_in_use == 'lidar'
         rotation = self.config.rotation_source == 'lidar'
-        registers = (lidar or rotation) and register and (
+        # A caller that is behind skips registrations (register=False), but never so many
+        # that the LiDAR velocity goes stale: once the last sweep sent to the odometry is
+        # half the longest velocity gap old, this one is registered all the same.
+        overdue = self._last_registered_ns is None or not (
+            0 <= stamp_ns - self._last_registered_ns <= self.config.max_imu_gap_ns // 2)
+        registers = (lidar or rotation) and (register or overdue) and (
             rotation or self.odometry.track_length + len(self._odometry_pending) < 3
             or self._sweeps_seen % self.config.odometry_stride == 0)
+        if registers:
+            self._last_registered_ns = int(stamp_ns)
         # Stored first: the odometry flags moving points only where the buffer keeps any
         # (the frustum), and they leave the stored copy once known.
         kept = self.sweeps.add(stamp_ns, points_lidar)

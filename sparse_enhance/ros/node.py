@@ -344,7 +344,8 @@ class EnhanceNode(Node):
                 # A frame still in the inbox may be the t+1 that a pending frame waits for.
                 frames_queued = self._inbox_frames > 0
                 # A newer sweep already waiting: the worker is behind, this one is buffered
-                # without its LiDAR-odometry registration (the newer one gives the velocity).
+                # without its LiDAR-odometry registration (the newer one gives the velocity;
+                # FlowFrontEnd.add_sweep registers it all the same once the last is too old).
                 sweep_behind = item is not None and item[0] == 'points' and \
                     self._inbox_sweeps > 0
                 updates, self._updates = self._updates, {}
