@@ -105,10 +105,13 @@ def graph_export() -> Iterator[None]:
     """Within this context the networks are written as plain ops for a graph compiler.
 
     For OpenVINO, which fuses them and picks its own layouts: pack_padded as torch.cat +
-    reflect F.pad (its buffer's slice assignments would become scatter updates), the front-end's
-    patch embeddings as one convolution of that padded concatenation (not per part,
-    :func:`patch_embed`) and the full-resolution blend in NCHW (not on channels-innermost
-    views). The same values within float32 rounding; eager torch and jit keep the fast forms.
+    reflect F.pad (its buffer's slice assignments would become scatter updates) and the
+    full-resolution blend in NCHW (not on channels-innermost views). The same values within
+    float32 rounding; eager torch and jit keep the fast forms. The front-end's patch
+    embeddings stay per part (:func:`patch_embed`) in both: one convolution of the padded
+    concatenation made OpenVINO run the full-resolution concatenation and reflect padding in
+    its reference code (denoise Ours-M 53.4 against 50.5 ms a frame on an AVX2 CPU,
+    docs/results.md).
     """
     previous, _GRAPH_EXPORT[0] = _GRAPH_EXPORT[0], True
     try:
@@ -361,7 +364,7 @@ class TemporalFrontEnd(nn.Module):
         self.frame = make(frame_channels) if frame_channels else None
 
     def _conv(self, conv: nn.Conv2d, parts: list[torch.Tensor]) -> torch.Tensor:
-        if self.scale == 1 or _GRAPH_EXPORT[0]:
+        if self.scale == 1:
             return conv(pack_padded(parts, self.scale))
         return patch_embed(parts, conv.weight, conv.bias, self.scale)
 
