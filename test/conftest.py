@@ -11,6 +11,19 @@ KITTI_SAMPLE_DRIVE = (
     SHARED / 'data' / 'kitti_raw_sample' / '2011_09_26' / '2011_09_26_drive_0052_sync')
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """Give every DDS participant of the test process the shipped Fast DDS transport profile.
+
+    Fast DDS reads FASTRTPS_DEFAULT_PROFILES_FILE once per process, at its first participant,
+    and the tools set it before ``rclpy.init`` (ros/transport.py). A test that started rclpy
+    first without it (test_node's private contexts) left the demo's in-process player on Fast
+    DDS defaults, which lose 1242x375 images: test_demo got 1-2 of its 4 frames back whenever
+    it ran after test_node.
+    """
+    from sparse_enhance.ros.transport import apply_transport_profile
+    apply_transport_profile()
+
+
 @pytest.fixture(scope='session')
 def kitti_drive_dir() -> Path:
     """Return the real KITTI sample drive in ../shared, or skip."""
