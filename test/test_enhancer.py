@@ -238,6 +238,16 @@ def test_weights_trained_in_another_mode_are_named_in_a_warning():
     assert mode_mismatch({'variant': 'ours_m'}, 'causal', 'x') == ''   # older weights
 
 
+def test_a_depth_network_gets_the_sparse_depth_quantised():
+    net = RecordingNet()
+    net.inputs = 'depth'    # VEFusion's mode: the sparse depth is an input
+    enh, _ = make('causal', net=net)
+    for i in range(3):
+        feed(enh, i)
+    # float16(8 m / 80), as the training samples store it (nets/inputs.py).
+    np.testing.assert_array_equal(net.last['depth'].numpy(), np.float32(np.float16(8.0 / 80.0)))
+
+
 def test_net_inputs_follow_the_contract():
     net = RecordingNet()
     enh, _ = make('causal', net=net)
@@ -259,7 +269,8 @@ def test_net_inputs_follow_the_contract():
     # float16(8 m / 80).
     np.testing.assert_allclose(x['confidence'][0, 1, 0, :, 2:W - 1].numpy(), 128 / 255,
                                rtol=1e-6)
-    np.testing.assert_array_equal(x['depth'].numpy(), np.float32(np.float16(8.0 / 80.0)))
+    # A depth-flow network does not read the sparse depth: it gets the zero image.
+    np.testing.assert_array_equal(x['depth'].numpy(), 0.0)
     assert all(v.dtype == torch.float32 for v in x.values())
 
 

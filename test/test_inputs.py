@@ -165,9 +165,12 @@ def test_the_enhancer_feeds_what_training_stores(drive, task):
     assert outs[index].fallback == '' and outs[index].flow_coverage > 0.1
     fed, stored = net.calls[index], input_tensors(sample)
     assert set(fed) == set(stored)
-    for key in stored:
+    for key in set(stored) - {'depth'}:
         assert torch.equal(fed[key], stored[key]), key
-    assert (fed['depth'] > 0).any() and (fed['confidence'] > 0).any()
+    assert (fed['confidence'] > 0).any() and (stored['depth'] > 0).any()
+    # The sparse depth only reaches networks that read it (VEFusion's 'depth' mode); this
+    # depth-flow network ignores its depth input and gets the zero image.
+    assert not fed['depth'].any()
 
 
 def test_a_fallback_frame_feeds_frame_t_everywhere_and_no_depth(drive):

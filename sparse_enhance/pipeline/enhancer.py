@@ -22,6 +22,7 @@ import collections
 from concurrent.futures import ThreadPoolExecutor
 import dataclasses
 from dataclasses import dataclass
+import functools
 import logging
 import time
 from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
@@ -171,12 +172,15 @@ def _warm_up_scene(T_cam_lidar: np.ndarray
     return imu_stamps, [(k * _WARM_PERIOD_NS, wall_lidar) for k in (1, 2, 3)]
 
 
-def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
+def default_front_end(config: EnhancerConfig, camera: CameraModel, *,
+                      sparse_depth: bool = True) -> FrontEnd:
     """Build core's FlowFrontEnd for a config and camera.
 
     Args:
         config: Enhancer config (num_sweeps, block_size, mode, egomotion are used).
         camera: Input camera geometry.
+        sparse_depth: Also project frame t's nearest-point depth image (what VEFusion's
+            network and debug/depth read; ~4 ms of CPU a KITTI frame otherwise spent).
 
     Returns:
         The front-end.
@@ -189,7 +193,7 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel) -> FrontEnd:
                                         velocity_model=config.velocity_model,
                                         odometry_process=config.odometry_process,
                                         velocity_carry=config.velocity_carry,
-                                        refine=config.refine)
+                                        refine=config.refine, sparse_depth=sparse_depth)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
 
@@ -305,7 +309,9 @@ class Enhancer:
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
-        self._factory = front_end_factory or default_front_end
+        # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth.
+        self._factory = front_end_factory or functools.partial(
+            default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug)
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
@@ -816,7 +822,9 @@ class Enhancer:
         self._note_fallback(fallback, reason)
         t2 = self._clock()
         depth = flows.sparse_depth if flows is not None else None
-        quantized = inputs.quantized(frame.image, depth)
+        # Only the 'depth' networks (VEFusion) read it; the others get the zero image (one
+        # full-resolution float16 conversion less a frame; debug/depth keeps the metres).
+        quantized = inputs.quantized(frame.image, depth if self.input_mode == 'depth' else None)
         timings['quantize'] = (self._clock() - t2) * 1e3
         return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
                     float(inputs.mask.mean()) if not fallback else 0.0, depth,
