@@ -212,14 +212,17 @@ def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp
         SampleSpec('deblur', refine='yes')
 
 
-def test_densify_equals_the_direct_definition_bit_for_bit():
-    # densify remaps mostly filled rows whole and the holes of the band as a list, and
-    # builds the photometric cue in uint8: the results must be exactly those of one remap of
-    # frame k at p + flow and of flow.photometric_confidence (what the weights trained on).
+@pytest.mark.parametrize('mode, size', [('rotation', SIZE), ('column', SIZE),
+                                        ('rotation', (158, 61))])   # fractional cells
+def test_densify_equals_the_direct_definition_bit_for_bit(mode, size):
+    # densify's kernels upsample the coarse flow and the mask themselves, remap mostly filled
+    # rows whole and the holes of the band as a list, and build the photometric cue in uint8:
+    # the results must be exactly those of fill_flow (cv2.resize), one remap of frame k at
+    # p + flow and flow.photometric_confidence (what the weights trained on).
     import cv2
     from sparse_enhance.core.flow import photometric_confidence
     rng = np.random.default_rng(3)
-    height, width = SIZE[1], SIZE[0]
+    height, width = size[1], size[0]
     T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
     image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
     image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
@@ -231,10 +234,13 @@ def test_densify_equals_the_direct_definition_bit_for_bit():
     confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
     ref_warped, ref_confidence = warped.copy(), confidence.copy()
     out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
-                  fill_confidence=0.5)
+                  mode=mode, fill_confidence=0.5)
     warped, confidence, filled = out.warped, out.confidence, out.filled
     assert filled[:24].mean() > 0.5 and filled[24:].any()
-    flow = fill_flow(depth, T, K).flow
+    reference = fill_flow(depth, T, K, mode=mode)
+    np.testing.assert_array_equal(filled, reference.mask & ~mask)
+    np.testing.assert_array_equal(out.mask, mask | filled)
+    flow = reference.flow
     grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)
     full = cv2.remap(image_k, flow + grid, None, cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE)

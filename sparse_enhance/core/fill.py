@@ -13,12 +13,19 @@ resolution (``1/scale``) and bilinearly upsampled:
 3. Eq. 1 in inverse depth, ``p_k ~ K (R K^-1 p_t + t rho)``, gives the flow of every cell.
 
 Filled pixels are flagged by their own mask, so a caller can give them a lower confidence than
-the LiDAR pixels and a network can tell the two apart. No ROS; numpy and OpenCV only.
+the LiDAR pixels and a network can tell the two apart. No ROS.
+
+:func:`fill_flow` is the plain reference (``cv2.resize`` of the coarse flow and mask);
+:func:`densify`, what the Enhancer and the training samples run, upsamples them in numba
+kernels that give the same values bit for bit (OpenCV's bilinear coefficients and order of
+operations) and only where a pixel is filled, then warps with ``cv2.remap``.
 """
 
 from dataclasses import dataclass
+import functools
 
 import cv2
+import numba
 import numpy as np
 
 from sparse_enhance.core.area import depth_means
@@ -194,6 +201,21 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
     elif dense.shape != coarse_size((width, height), scale)[::-1]:
         raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
                          f'{scale}-pixel grid of a {width}x{height} depth')
+    coarse, inside = _coarse_fill(dense, T_camk_camt, K, (width, height))
+    if coarse.shape[:2] != (height, width):
+        # cv2.resize maps pixel centres to cell centres, the convention of the coarse grid.
+        flow = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_LINEAR)
+        inside = cv2.resize(inside, (width, height), interpolation=cv2.INTER_NEAREST)
+    else:
+        flow = coarse
+    mask = np.logical_and(depth <= 0, inside.view(np.bool_))
+    return FilledFlow(flow, mask)
+
+
+def _coarse_fill(dense: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
+                 size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Return the coarse cells' flow (hc, wc, 2) float32 and 0/1 uint8 'lands inside frame k'."""
+    width, height = size
     hc, wc = dense.shape
     cell = (width / wc, height / hc)
     coarse = inverse_depth_flow(dense, T_camk_camt, K, cell)
@@ -203,14 +225,7 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
     target_v = centre_v[:, None] + coarse[..., 1]
     inside = ((target_u >= -0.5) & (target_u < width - 0.5) & (target_v >= -0.5)
               & (target_v < height - 0.5)).view(np.uint8)
-    if (hc, wc) != (height, width):
-        # cv2.resize maps pixel centres to cell centres, the convention of the coarse grid.
-        flow = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_LINEAR)
-        inside = cv2.resize(inside, (width, height), interpolation=cv2.INTER_NEAREST)
-    else:
-        flow = coarse
-    mask = np.logical_and(depth <= 0, inside.view(np.bool_))
-    return FilledFlow(flow, mask)
+    return coarse, inside
 
 
 @dataclass(frozen=True)
@@ -286,10 +301,18 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
         The :class:`Densified` warp, mask, confidence and filled pixels.
 
     Raises:
-        ValueError: ``in_place`` with arrays it cannot write into.
+        ValueError: ``in_place`` with arrays it cannot write into, a scale < 1, or a
+            ``dense`` of another grid.
     """
-    filled = fill_flow(np.ascontiguousarray(frame.depth, np.float32), frame.T_camk_camt,
-                       frame.K, mode=mode, scale=scale, dense=dense)
+    if scale < 1:
+        raise ValueError(f'scale must be >= 1, got {scale}')
+    depth = np.ascontiguousarray(frame.depth, np.float32)
+    height, width = depth.shape
+    if dense is None:
+        dense = dense_inverse_depth(depth, scale, mode)
+    elif dense.shape != coarse_size((width, height), scale)[::-1]:
+        raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
+                         f'{scale}-pixel grid of a {width}x{height} depth')
     if in_place:
         warped, confidence = frame.warped, frame.confidence
         if not (isinstance(warped, np.ndarray) and warped.dtype == np.uint8
@@ -301,66 +324,149 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
     else:
         warped = np.array(frame.warped, order='C')
         confidence = np.array(frame.confidence, np.float32)
-    mask = np.array(frame.mask, np.bool_)
-    fill_mask = filled.mask
-    fill_mask &= ~mask
-    rows = np.flatnonzero(fill_mask.any(axis=1))
+    coarse, inside = _coarse_fill(dense, frame.T_camk_camt, frame.K, (width, height))
+    hc, wc = inside.shape
+    tables = _resize_tables((wc, hc), (width, height))
+    fill_mask = np.empty((height, width), np.bool_)
+    mask = np.empty((height, width), np.bool_)
+    counts = np.empty(height, np.int64)
+    _fill_masks(inside, depth, np.asarray(frame.mask, np.bool_), tables[3], tables[7],
+                fill_mask, mask, counts)
+    rows = np.flatnonzero(counts)
     if rows.size == 0:
         return Densified(warped, mask, confidence, fill_mask)
     row0, row1 = int(rows[0]), int(rows[-1]) + 1
-    height, width = fill_mask.shape
-    image_k = frame.image_k
-    grid = _pixel_grid(width, height)
     # Rows mostly filled (above the LiDAR band) are remapped whole; below the last of them
     # only the filled pixels (holes of the band) are, as one list. cv2.remap samples each
     # pixel from its own map entry alone, so both give the values of one remap of the band.
-    dense = np.flatnonzero(np.count_nonzero(fill_mask[row0:row1], axis=1) * 2 >= width)
-    split = row0 + int(dense[-1]) + 1 if dense.size else row0
+    dense_rows = np.flatnonzero(counts[row0:row1] * 2 >= width)
+    split = row0 + int(dense_rows[-1]) + 1 if dense_rows.size else row0
+    count = int(counts[split:row1].sum())
+    sample = np.empty((split - row0, width, 2), np.float32)
+    # The list as rows of 1024 points (cv2.remap wants maps under 32767 x 32767).
+    points = np.zeros((-(-count // 1024) * 1024, 2), np.float32)
+    index = np.empty(count, np.int64)
+    # The sampling points p + flow, the flow upsampled as fill_flow's cv2.resize does it.
+    _fill_maps(coarse, *tables, fill_mask, row0, split, row1, sample, points, index)
+    image_k = frame.image_k
     if split > row0:
-        # Sample points p + flow: one add of a cached pixel grid (float32, as p + flow was).
-        sample = cv2.add(filled.flow[row0:split], grid[row0:split])
         band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
         # cv2.copyTo writes into the (row-contiguous) view in place.
         cv2.copyTo(band, fill_mask[row0:split].view(np.uint8), warped[row0:split])
-    if split < row1:
-        index = np.flatnonzero(fill_mask[split:row1])
-        count = index.size
-        # The list as rows of 1024 points (cv2.remap wants maps under 32767 x 32767).
-        points = np.zeros((-(-count // 1024) * 1024, 2), np.float32)
-        np.take(filled.flow[split:row1].reshape(-1, 2), index, axis=0, out=points[:count])
-        points[:count, 0] += (index % width).astype(np.float32)
-        points[:count, 1] += (index // width + split).astype(np.float32)
+    if count:
         values = cv2.remap(image_k, points.reshape(-1, 1024, 2), None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
-        values = values.reshape((points.shape[0],) + warped.shape[2:])[:count]
-        # warped is C-contiguous (a copy), so the reshaped rows are a view of it.
-        warped[split:row1].reshape((-1,) + warped.shape[2:])[index] = values
+        # warped is C-contiguous (a copy or checked), so the reshaped image is a view of it.
+        _scatter(values.reshape(points.shape[0], -1), index,
+                 warped.reshape(height * width, -1))
     where_u8 = fill_mask[row0:row1].view(np.uint8)
     photometric = photometric_confidence(frame.image_t[row0:row1], warped[row0:row1], where_u8,
                                          scale=photometric_scale, sigma=photometric_sigma,
                                          masked=False)
     photometric *= np.float32(fill_confidence)
     cv2.copyTo(photometric, where_u8, confidence[row0:row1])
-    mask |= fill_mask
     return Densified(warped, mask, confidence, fill_mask)
 
 
-_GRIDS = {}
+@functools.lru_cache(maxsize=16)
+def _resize_tables(coarse: tuple[int, int], size: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """Return cv2.resize's upsampling coefficients from a coarse (w, h) grid to (W, H).
+
+    Per image column, then per image row: the bilinear source cell and the weights of it and
+    the next, and the nearest-neighbour cell (eight read-only arrays).
+
+    OpenCV's coefficients: ``f = float((d + 0.5) * src / dst - 0.5)``, ``s = floor(f)``,
+    weights ``1 - (f - s)`` and ``f - s``, both clamped to the edge cell at the borders;
+    nearest: ``min(floor(d * src / dst), src - 1)``.
+    """
+    tables = []
+    for src, dst in zip(coarse, size):
+        scale = 1.0 / (dst / src)
+        f = ((np.arange(dst) + 0.5) * scale - 0.5).astype(np.float32)
+        first = np.floor(f).astype(np.int32)
+        frac = f - first.astype(np.float32)
+        low, high = first < 0, first >= src - 1
+        frac[low | high] = 0.0
+        first[low] = 0
+        first[high] = src - 1
+        nearest = np.minimum(np.floor(np.arange(dst) * scale), src - 1).astype(np.int32)
+        tables += [first, np.float32(1.0) - frac, frac, nearest]
+    for table in tables:
+        table.flags.writeable = False
+    return tuple(tables)
 
 
-def _pixel_grid(width: int, height: int) -> np.ndarray:
-    """Return the cached (height, width, 2) float32 pixel coordinates (x, y); read only."""
-    grid = _GRIDS.get((width, height))
-    if grid is None:
-        grid = np.empty((height, width, 2), np.float32)
-        grid[..., 0] = np.arange(width, dtype=np.float32)[None, :]
-        grid[..., 1] = np.arange(height, dtype=np.float32)[:, None]
-        grid.flags.writeable = False
-        if len(_GRIDS) > 8:
-            _GRIDS.clear()
-        _GRIDS[(width, height)] = grid
-    return grid
+@numba.njit(cache=True, nogil=True)
+def _scatter(values, index, out):  # pragma: no cover (compiled)
+    for n in range(index.shape[0]):
+        out[index[n]] = values[n]
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_masks(inside, depth, lidar, xnear, ynear, fill, union,
+                counts):  # pragma: no cover (compiled)
+    # fill_flow's mask (no block, cell lands in frame k; nearest-upsampled), without LiDAR.
+    height, width = depth.shape
+    near = np.empty(width, np.bool_)
+    last = -1
+    for y in range(height):
+        if ynear[y] != last:    # the cell row's flags across the image, once per cell row
+            last = ynear[y]
+            for x in range(width):
+                near[x] = inside[last, xnear[x]] != 0
+        count = 0
+        for x in range(width):
+            on = near[x] & (depth[y, x] <= 0) & ~lidar[y, x]
+            fill[y, x] = on
+            union[y, x] = on | lidar[y, x]
+            count += on
+        counts[y] = count
+
+
+@numba.njit(cache=True, nogil=True)
+def _across(coarse, row, x0s, xa0, xa1, out):  # pragma: no cover (compiled)
+    # One cell row interpolated across the image (cv2.resize's horizontal pass).
+    wc = coarse.shape[1]
+    for x in range(x0s.shape[0]):
+        cx0 = x0s[x]
+        cx1 = min(cx0 + 1, wc - 1)
+        for c in range(2):
+            out[x, c] = coarse[row, cx0, c] * xa0[x] + coarse[row, cx1, c] * xa1[x]
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_maps(coarse, x0s, xa0, xa1, xnear, y0s, yb0, yb1, ynear, fill, row0, split, row1,
+               sample, points, index):  # pragma: no cover (compiled)
+    # The sampling points p + flow, the flow as cv2.resize(INTER_LINEAR) of float32 gives it:
+    # each cell row across the image, then the two rows around a pixel row down.
+    hc = coarse.shape[0]
+    width = fill.shape[1]
+    upper = np.empty((width, 2), np.float32)
+    lower = np.empty((width, 2), np.float32)
+    rows = (-1, -1)
+    n = 0
+    for y in range(row0, row1):
+        cy0 = y0s[y]
+        cy1 = min(cy0 + 1, hc - 1)
+        if (cy0, cy1) != rows:
+            _across(coarse, cy0, x0s, xa0, xa1, upper)
+            _across(coarse, cy1, x0s, xa0, xa1, lower)
+            rows = (cy0, cy1)
+        b0, b1 = yb0[y], yb1[y]
+        yf = np.float32(y)
+        if y < split:
+            band = sample[y - row0]
+            for x in range(width):
+                band[x, 0] = np.float32(x) + (upper[x, 0] * b0 + lower[x, 0] * b1)
+                band[x, 1] = yf + (upper[x, 1] * b0 + lower[x, 1] * b1)
+            continue
+        for x in range(width):
+            if fill[y, x]:
+                points[n, 0] = np.float32(x) + (upper[x, 0] * b0 + lower[x, 0] * b1)
+                points[n, 1] = yf + (upper[x, 1] * b0 + lower[x, 1] * b1)
+                index[n] = y * width + x
+                n += 1
 
 
 __all__ = ['Densified', 'FILL_MODES', 'FILL_SCALE', 'FilledFlow', 'FillInput',
