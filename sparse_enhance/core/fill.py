@@ -193,14 +193,8 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
     Raises:
         ValueError: Unknown mode or scale < 1.
     """
-    if scale < 1:
-        raise ValueError(f'scale must be >= 1, got {scale}')
     height, width = depth.shape
-    if dense is None:
-        dense = dense_inverse_depth(depth, scale, mode)
-    elif dense.shape != coarse_size((width, height), scale)[::-1]:
-        raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
-                         f'{scale}-pixel grid of a {width}x{height} depth')
+    dense = _checked_dense(depth, scale, mode, dense)
     coarse, inside = _coarse_fill(dense, T_camk_camt, K, (width, height))
     if coarse.shape[:2] != (height, width):
         # cv2.resize maps pixel centres to cell centres, the convention of the coarse grid.
@@ -210,6 +204,20 @@ def fill_flow(depth: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray, *,
         flow = coarse
     mask = np.logical_and(depth <= 0, inside.view(np.bool_))
     return FilledFlow(flow, mask)
+
+
+def _checked_dense(depth: np.ndarray, scale: int, mode: str,
+                   dense: 'np.ndarray | None') -> np.ndarray:
+    """Return ``dense`` (computed from ``depth`` if None), checked against the scale's grid."""
+    if scale < 1:
+        raise ValueError(f'scale must be >= 1, got {scale}')
+    height, width = depth.shape
+    if dense is None:
+        return dense_inverse_depth(depth, scale, mode)
+    if dense.shape != coarse_size((width, height), scale)[::-1]:
+        raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
+                         f'{scale}-pixel grid of a {width}x{height} depth')
+    return dense
 
 
 def _coarse_fill(dense: np.ndarray, T_camk_camt: np.ndarray, K: np.ndarray,
@@ -304,15 +312,9 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
         ValueError: ``in_place`` with arrays it cannot write into, a scale < 1, or a
             ``dense`` of another grid.
     """
-    if scale < 1:
-        raise ValueError(f'scale must be >= 1, got {scale}')
     depth = np.ascontiguousarray(frame.depth, np.float32)
     height, width = depth.shape
-    if dense is None:
-        dense = dense_inverse_depth(depth, scale, mode)
-    elif dense.shape != coarse_size((width, height), scale)[::-1]:
-        raise ValueError(f'dense inverse depth of shape {dense.shape} is not the '
-                         f'{scale}-pixel grid of a {width}x{height} depth')
+    dense = _checked_dense(depth, scale, mode, dense)
     if in_place:
         warped, confidence = frame.warped, frame.confidence
         if not (isinstance(warped, np.ndarray) and warped.dtype == np.uint8
