@@ -198,6 +198,10 @@ def test_a_caller_that_stays_behind_still_registers_every_few_sweeps():
     # The velocity follows the drive to its end: the 5 m/s of the last sweeps.
     T = front.integrator.relative_pose(1300 * MS, 1400 * MS)
     np.testing.assert_allclose(np.linalg.norm(T[:3, 3]), 0.5, atol=0.03)
+    # /diagnostics tells how much older than a frame the newest registered velocity is:
+    # sweep 15 (1.5 s, registered) for a frame at 1.6 s.
+    front.process(1600 * MS, None, [(1500 * MS, None)])
+    assert front.velocity_status()['lidar_velocity_age_ms'] == pytest.approx(100.0)
 
 
 def test_point_times_follow_the_clockwise_spin_from_behind():

@@ -342,6 +342,10 @@ class FlowFrontEnd:
         self._sweeps_seen = 0
         self._sweeps_unregistered = 0
         self._last_registered_ns: 'int | None' = None
+        # The newest velocity a registration gave (not one held to a later sweep), and how
+        # old it was at each of the last frames: the LiDAR velocity's staleness.
+        self._registered_velocity_ns: 'int | None' = None
+        self._velocity_ages_ms: deque = deque(maxlen=100)
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
         # odometry_process: the registrations in flight, (stamp, future or None), in order.
         self._odometry_pool = (ThreadPoolExecutor(1, thread_name_prefix='odometry')
@@ -475,6 +479,8 @@ class FlowFrontEnd:
             for stamp, velocity in velocities:
                 self.integrator.add_velocity(stamp, velocity)
                 self._last_lidar_velocity = (stamp, velocity)
+                self._registered_velocity_ns = max(int(stamp), self._registered_velocity_ns
+                                                   or int(stamp))
         if self.config.rotation_source == 'lidar' and step.T_odom_lidar is not None:
             self._lidar_poses[stamp_ns] = (self.odometry.counters['tracks'], step.T_odom_lidar)
             while len(self._lidar_poses) > 64:
@@ -586,9 +592,11 @@ class FlowFrontEnd:
             gave the velocity (``register=False``: the caller was behind, or
             ``odometry_stride``), 'odometry_ms' / 'odometry_cpu_ms': median wall / CPU time of
             the last 50 registrations (in the odometry's process with ``odometry_process``),
-            'ignored_velocities': n, 'refine_fits' / 'refine_accepted': photometric
-            refinements tried / taken, 'refine_deg': median rotation correction of the last
-            50 taken, degrees}``.
+            'lidar_velocity_age_ms': 90th percentile over the last 100 frames of how much
+            older than frame t the newest registered LiDAR velocity was (0.0 before any; a
+            velocity held to later sweeps does not count as new), 'ignored_velocities': n,
+            'refine_fits' / 'refine_accepted': photometric refinements tried / taken,
+            'refine_deg': median rotation correction of the last 50 taken, degrees}``.
         """
         odo = self.odometry
         return {'velocity_source': self.velocity_in_use,
@@ -601,6 +609,8 @@ class FlowFrontEnd:
                                 if self._odometry_ms else 0.0),
                 'odometry_cpu_ms': (float(np.median([c for _, c in self._odometry_ms]))
                                     if self._odometry_ms else 0.0),
+                'lidar_velocity_age_ms': (float(np.percentile(self._velocity_ages_ms, 90))
+                                          if self._velocity_ages_ms else 0.0),
                 'ignored_velocities': self.ignored_velocities,
                 'refine_fits': self._refine_counts['fits'],
                 'refine_accepted': self._refine_counts['accepted'],
@@ -710,6 +720,9 @@ class FlowFrontEnd:
                 # first one): take the later sweeps' registrations too.
                 self.settle()
         t_settled = clock()
+        if self.velocity_in_use == 'lidar' and self._registered_velocity_ns is not None:
+            self._velocity_ages_ms.append(
+                max(int(stamp_t_ns) - self._registered_velocity_ns, 0) / 1e6)
         poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
         t_poses = clock()
         merged = self.merged(stamp_t_ns)

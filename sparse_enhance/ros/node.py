@@ -485,6 +485,7 @@ class EnhanceNode(Node):
                   'lidar_odometry_skipped': str(ego.get('odometry_skipped', 0)),
                   'lidar_odometry_ms': f"{ego.get('odometry_ms', 0.0):.1f}",
                   'lidar_odometry_cpu_ms': f"{ego.get('odometry_cpu_ms', 0.0):.1f}",
+                  'lidar_velocity_age_ms': f"{ego.get('lidar_velocity_age_ms', 0.0):.0f}",
                   'refine': self.config.refine,
                   'refine_accepted': f"{ego.get('refine_accepted', 0)}/"
                                      f"{ego.get('refine_fits', 0)}",

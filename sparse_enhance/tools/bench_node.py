@@ -543,8 +543,9 @@ def _summarize(task: str, mode: str, sent: dict[int, int], received: list, diag:
                                            'lidar_odometry_failures',
                                            'lidar_odometry_registered',
                                            'lidar_odometry_skipped', 'lidar_odometry_ms',
-                                           'lidar_odometry_cpu_ms', 'refine', 'refine_accepted',
-                                           'refine_deg') if k in diag},
+                                           'lidar_odometry_cpu_ms', 'lidar_velocity_age_ms',
+                                           'refine', 'refine_accepted', 'refine_deg')
+                      if k in diag},
         'task': task, 'mode': mode, 'frames_in': len(sent), 'frames_out': len(pairs),
         'frames_not_returned': len(sent) - len(pairs),
         'out_ratio': len(pairs) / max(len(sent), 1),
@@ -605,7 +606,10 @@ def report_lines(r: dict[str, Any]) -> list[str]:
                      + (f"; a registration {ego['lidar_odometry_ms']} ms "
                         f"({ego.get('lidar_odometry_cpu_ms', '?')} ms CPU), median"
                         if 'lidar_odometry_ms' in ego
-                        and ego.get('lidar_odometry_registered') not in ('0', 0) else ''))
+                        and ego.get('lidar_odometry_registered') not in ('0', 0) else '')
+                     + (f"; the newest registered velocity {ego['lidar_velocity_age_ms']} ms "
+                        'older than the frame (90th percentile, last 100 frames)'
+                        if ego.get('lidar_velocity_age_ms') not in (None, '0') else ''))
     if ego.get('refine', 'none') != 'none':
         lines.append(f"  photometric refinement ({ego['refine']}): fits taken / tried "
                      f"{ego.get('refine_accepted', '?')}, median correction "
