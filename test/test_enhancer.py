@@ -238,6 +238,20 @@ def test_weights_trained_in_another_mode_are_named_in_a_warning():
     assert mode_mismatch({'variant': 'ours_m'}, 'causal', 'x') == ''   # older weights
 
 
+def test_a_stale_lidar_velocity_is_warned_once_and_the_frame_still_enhanced():
+    enh, warnings = make('causal')
+    for i in range(3):
+        feed(enh, i)
+    assert not any('LiDAR velocity' in w for w in warnings)
+    FakeFrontEnd.instances[-1].velocity_age_ms = 800.0     # older than stale_after (0.5 s)
+    outs = []
+    for i in range(3, 6):
+        outs += feed(enh, i)
+    stale = [w for w in warnings if 'LiDAR velocity is 0.80 s older' in w]
+    assert len(stale) == 1 and 'lidar_velocity_age_ms' in stale[0]    # throttled
+    assert outs and all(o.fallback == '' for o in outs)
+
+
 def test_a_depth_network_gets_the_sparse_depth_quantised():
     net = RecordingNet()
     net.inputs = 'depth'    # VEFusion's mode: the sparse depth is an input

@@ -346,6 +346,8 @@ class FlowFrontEnd:
         # old it was at each of the last frames: the LiDAR velocity's staleness.
         self._registered_velocity_ns: 'int | None' = None
         self._velocity_ages_ms: deque = deque(maxlen=100)
+        #: At the last processed frame, ms (None: the velocity does not come from LiDAR).
+        self.velocity_age_ms: 'float | None' = None
         self._last_lidar_velocity: 'tuple[int, np.ndarray] | None' = None
         # odometry_process: the registrations in flight, (stamp, future or None), in order.
         self._odometry_pool = (ThreadPoolExecutor(1, thread_name_prefix='odometry')
@@ -720,9 +722,10 @@ class FlowFrontEnd:
                 # first one): take the later sweeps' registrations too.
                 self.settle()
         t_settled = clock()
+        self.velocity_age_ms = None
         if self.velocity_in_use == 'lidar' and self._registered_velocity_ns is not None:
-            self._velocity_ages_ms.append(
-                max(int(stamp_t_ns) - self._registered_velocity_ns, 0) / 1e6)
+            self.velocity_age_ms = max(int(stamp_t_ns) - self._registered_velocity_ns, 0) / 1e6
+            self._velocity_ages_ms.append(self.velocity_age_ms)
         poses = [self.camera_pose(stamp_t_ns, stamp) for stamp, _ in neighbours]
         t_poses = clock()
         merged = self.merged(stamp_t_ns)

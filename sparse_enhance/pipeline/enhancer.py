@@ -778,7 +778,9 @@ class Enhancer:
             EgoMotionError: Not even to the frames next to t.
         """
         try:
-            return self._flows(frame, [n for n in neighbours if n is not None]), neighbours
+            flows = self._flows(frame, [n for n in neighbours if n is not None])
+            self._check_velocity_age()
+            return flows, neighbours
         except EgoMotionError:
             offsets = MODE_OFFSETS[self.config.mode]
             near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
@@ -787,6 +789,15 @@ class Enhancer:
             flows = self._flows(frame, [n for n in near if n is not None])
             self.counters['far_frames_dropped'] += 1
             return flows, near
+
+    def _check_velocity_age(self) -> None:
+        """Warn (throttled) when the LiDAR velocity a frame used is older than stale_after."""
+        age_ms = getattr(self._front, 'velocity_age_ms', None)
+        if age_ms is not None and age_ms > self.config.stale_after * 1e3:
+            self._throttle('velocity_age', f'the LiDAR velocity is {age_ms / 1e3:.2f} s older '
+                           'than the frame (the odometry is behind or failing: lidar_odometry '
+                           'and lidar_velocity_age_ms in /diagnostics); the ego-motion holds '
+                           'it')
 
     def _enhance(self, frame: _Frame, neighbours: list['_Frame | None']) -> Enhanced:
         job = self._prepare(frame, neighbours)
