@@ -212,9 +212,10 @@ def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp
         SampleSpec('deblur', refine='yes')
 
 
-@pytest.mark.parametrize('mode, size', [('rotation', SIZE), ('column', SIZE),
-                                        ('rotation', (158, 61))])   # fractional cells
-def test_densify_equals_the_direct_definition_bit_for_bit(mode, size):
+@pytest.mark.parametrize('mode, size, scale', [
+    ('rotation', SIZE, 4), ('column', SIZE, 4), ('rotation', (158, 61), 4),  # fractional cells
+    ('column', SIZE, 1)])                                                    # no coarse grid
+def test_densify_equals_the_direct_definition_bit_for_bit(mode, size, scale):
     # densify's kernels upsample the coarse flow and the mask themselves, remap mostly filled
     # rows whole and the holes of the band as a list, and build the photometric cue in uint8:
     # the results must be exactly those of fill_flow (cv2.resize), one remap of frame k at
@@ -234,10 +235,10 @@ def test_densify_equals_the_direct_definition_bit_for_bit(mode, size):
     confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
     ref_warped, ref_confidence = warped.copy(), confidence.copy()
     out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
-                  mode=mode, fill_confidence=0.5)
+                  mode=mode, scale=scale, fill_confidence=0.5)
     warped, confidence, filled = out.warped, out.confidence, out.filled
     assert filled[:24].mean() > 0.5 and filled[24:].any()
-    reference = fill_flow(depth, T, K, mode=mode)
+    reference = fill_flow(depth, T, K, mode=mode, scale=scale)
     np.testing.assert_array_equal(filled, reference.mask & ~mask)
     np.testing.assert_array_equal(out.mask, mask | filled)
     flow = reference.flow
