@@ -36,6 +36,35 @@ def test_add_culls_to_the_frustum_once_with_margin():
                                atol=1e-6)
 
 
+@pytest.mark.parametrize('dtype, columns', [(np.float32, 4), (np.float64, 3)])
+@pytest.mark.parametrize('margin_px, min_depth_m', [(0.0, 0.5), (7.3, 0.1)])
+def test_add_stores_what_transform_rows_and_cull_to_frustum_give_bit_for_bit(
+        dtype, columns, margin_px, min_depth_m):
+    from sparse_enhance.core.projection import cull_to_frustum, transform_rows
+    rng = np.random.default_rng(0)
+    # Points around the frustum's edges and the near plane, a rotated and shifted mounting.
+    points = np.c_[rng.uniform(-1.0, 12.0, 5000), rng.uniform(-3.0, 3.0, 5000),
+                   rng.uniform(-1.5, 1.5, 5000), rng.random((5000, columns - 3))].astype(dtype)
+    points[:4, :3] = [[np.nan, 0, 0], [10, np.nan, 0], [0.1, 0, 0], [min_depth_m, 0, 0]]
+    T = T_CAM_LIDAR.copy()
+    T[:3, :3] = T[:3, :3] @ np.array([[0.995, -0.0998, 0.0], [0.0998, 0.995, 0.0], [0, 0, 1]])
+    T[:3, 3] = [0.05, -0.1, 0.27]
+    buffer = SweepBuffer(1, K, SIZE, T, margin_px=margin_px, min_depth_m=min_depth_m)
+    count = buffer.add(0, points)
+    expected = transform_rows(T, points[:, :3].T.astype(np.float32))
+    keep = np.flatnonzero(cull_to_frustum(expected.T, K, SIZE, margin_px=margin_px,
+                                          min_depth_m=min_depth_m))
+    assert 0 < count == len(keep) < len(points)
+    np.testing.assert_array_equal(buffer.source_rows(0), keep)
+    np.testing.assert_array_equal(buffer.merged(0, lambda a, b: np.eye(4)).points_cam,
+                                  expected[:, keep])
+
+
+def test_add_refuses_a_sweep_that_is_not_points():
+    with pytest.raises(ValueError, match='N, 3'):
+        _buffer().add(0, np.zeros((5, 2), np.float32))
+
+
 def test_ring_buffer_keeps_the_newest_and_resizes():
     buffer = _buffer(3)
     for i in range(5):

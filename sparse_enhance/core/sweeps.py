@@ -3,8 +3,9 @@
 The paper's multi-sweep registration (Sec. 3.2): the last N sweeps are moved into the camera
 frame of the current image with the ego-motion and concatenated ("Ours-M"; N = 1 is
 "Ours-S"). Each sweep is moved into its own camera frame and culled to the camera frustum
-(plus a margin for ego-motion) once, when it arrives; merging then costs one rigid transform
-per stored sweep.
+(plus a margin for ego-motion) once, when it arrives (one numba pass, bit for bit what
+``projection.transform_rows`` and ``projection.cull_to_frustum`` give); merging then costs one
+rigid transform per stored sweep.
 """
 
 from collections import deque
@@ -12,9 +13,10 @@ from dataclasses import dataclass
 import logging
 from typing import Callable
 
+import numba
 import numpy as np
 
-from sparse_enhance.core.projection import cull_to_frustum, transform_rows
+from sparse_enhance.core.projection import transform_rows
 from sparse_enhance.errors import ConfigError, EgoMotionError
 
 _LOG = logging.getLogger(__name__)
@@ -119,20 +121,35 @@ class SweepBuffer:
         Returns:
             The number of points kept.
         """
-        xyz = np.asarray(points_lidar)[:, :3]
-        points_cam = transform_rows(self.T_cam_lidar, xyz.T.astype(np.float32))
-        keep = cull_to_frustum(points_cam.T, self.K, self.size, margin_px=self.margin_px,
-                               min_depth_m=self.min_depth_m)
-        kept = np.flatnonzero(keep)
+        points_cam, kept = self._into_camera(np.asarray(points_lidar))
         # Stored as (3, N) rows: every later transform is nine row-wise multiply-adds.
-        self._sweeps.append((int(stamp_ns), np.ascontiguousarray(points_cam[:, kept])))
-        self._source_rows.append(kept.astype(np.int32))
+        self._sweeps.append((int(stamp_ns), points_cam))
+        self._source_rows.append(kept)
         if len(self._sweeps) > self._capacity:
             self._sweeps.popleft()
             self._source_rows.popleft()
         if moving is not None:
             self._drop(len(self._sweeps) - 1, np.asarray(moving, bool))
         return self._sweeps[-1][1].shape[1]
+
+    def _into_camera(self, points_lidar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return a sweep's (3, M) float32 camera-frame points in the frustum and their rows.
+
+        One numba pass over the points: :func:`~sparse_enhance.core.projection.transform_rows`
+        (float32) and :func:`~sparse_enhance.core.projection.cull_to_frustum` (float64) with
+        the same operations in the same order, so the same points and values, bit for bit.
+        """
+        if points_lidar.ndim != 2 or points_lidar.shape[1] < 3:
+            raise ValueError(f'a sweep is (N, 3+) points, got shape {points_lidar.shape}')
+        T = self.T_cam_lidar
+        out = np.empty((3, len(points_lidar)), np.float32)
+        rows = np.empty(len(points_lidar), np.int32)
+        width, height = self.size
+        count = _sweep_kernel(points_lidar, T[:3, :3].astype(np.float32),
+                              T[:3, 3].astype(np.float32), self.K, float(width),
+                              float(height), self.margin_px, np.float32(self.min_depth_m),
+                              out, rows)
+        return np.ascontiguousarray(out[:, :count]), rows[:count].copy()
 
     def source_rows(self, stamp_ns: int) -> 'np.ndarray | None':
         """Return the rows of the stored points of the newest sweep of a stamp.
@@ -214,3 +231,28 @@ class SweepBuffer:
         sweep_id = np.repeat(np.arange(len(parts), dtype=np.int16), counts)
         reference = int(np.argmin([abs(s - stamp_ns) for s in stamps]))
         return MergedSweeps(out, sweep_id, tuple(stamps), reference, stamp_ns)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sweep_kernel(points, R, t, K, width, height, margin, min_depth, out,
+                  rows):  # pragma: no cover (compiled)
+    # transform_rows: ((x R0 + t) + y R1) + z R2 per row, float32; cull_to_frustum: z >
+    # min_depth in float32, u and v in float64 from the float32 coordinates.
+    u_lo, u_hi = -0.5 - margin, width - 0.5 + margin
+    v_lo, v_hi = -0.5 - margin, height - 0.5 + margin
+    n = 0
+    for i in range(points.shape[0]):
+        x, y, z = np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(points[i, 2])
+        px = ((x * R[0, 0] + t[0]) + y * R[0, 1]) + z * R[0, 2]
+        py = ((x * R[1, 0] + t[1]) + y * R[1, 1]) + z * R[1, 2]
+        pz = ((x * R[2, 0] + t[2]) + y * R[2, 1]) + z * R[2, 2]
+        if not pz > min_depth:
+            continue
+        zs = np.float64(pz)
+        u = (K[0, 0] * np.float64(px) + K[0, 1] * np.float64(py)) / zs + K[0, 2]
+        v = K[1, 1] * np.float64(py) / zs + K[1, 2]
+        if u >= u_lo and u < u_hi and v >= v_lo and v < v_hi:
+            out[0, n], out[1, n], out[2, n] = px, py, pz
+            rows[n] = i
+            n += 1
+    return n
