@@ -328,11 +328,11 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
         confidence = np.array(frame.confidence, np.float32)
     coarse, inside = _coarse_fill(dense, frame.T_camk_camt, frame.K, (width, height))
     hc, wc = inside.shape
-    tables = _resize_tables((wc, hc), (width, height))
+    across, down = _resize_tables((wc, hc), (width, height))
     fill_mask = np.empty((height, width), np.bool_)
     mask = np.empty((height, width), np.bool_)
     counts = np.empty(height, np.int64)
-    _fill_masks(inside, depth, np.asarray(frame.mask, np.bool_), tables[3], tables[7],
+    _fill_masks(inside, depth, np.asarray(frame.mask, np.bool_), across[3], down[3],
                 fill_mask, mask, counts)
     rows = np.flatnonzero(counts)
     if rows.size == 0:
@@ -349,7 +349,8 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
     points = np.zeros((-(-count // 1024) * 1024, 2), np.float32)
     index = np.empty(count, np.int64)
     # The sampling points p + flow, the flow upsampled as fill_flow's cv2.resize does it.
-    _fill_maps(coarse, *tables, fill_mask, row0, split, row1, sample, points, index)
+    _fill_maps(coarse, *across[:3], *down[:3], fill_mask, row0, split, row1, sample, points,
+               index)
     image_k = frame.image_k
     if split > row0:
         band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR,
@@ -372,11 +373,12 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
 
 
 @functools.lru_cache(maxsize=16)
-def _resize_tables(coarse: tuple[int, int], size: tuple[int, int]) -> tuple[np.ndarray, ...]:
+def _resize_tables(coarse: tuple[int, int], size: tuple[int, int]
+                   ) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
     """Return cv2.resize's upsampling coefficients from a coarse (w, h) grid to (W, H).
 
-    Per image column, then per image row: the bilinear source cell and the weights of it and
-    the next, and the nearest-neighbour cell (eight read-only arrays).
+    ``(across, down)``, per image column and per image row: the bilinear source cell, the
+    weights of it and of the next, and the nearest-neighbour cell (read-only arrays).
 
     OpenCV's coefficients: ``f = float((d + 0.5) * src / dst - 0.5)``, ``s = floor(f)``,
     weights ``1 - (f - s)`` and ``f - s``, both clamped to the edge cell at the borders;
@@ -393,10 +395,12 @@ def _resize_tables(coarse: tuple[int, int], size: tuple[int, int]) -> tuple[np.n
         first[low] = 0
         first[high] = src - 1
         nearest = np.minimum(np.floor(np.arange(dst) * scale), src - 1).astype(np.int32)
-        tables += [first, np.float32(1.0) - frac, frac, nearest]
-    for table in tables:
-        table.flags.writeable = False
-    return tuple(tables)
+        for table in (first, frac, nearest):
+            table.flags.writeable = False
+        weight0 = np.float32(1.0) - frac
+        weight0.flags.writeable = False
+        tables.append((first, weight0, frac, nearest))
+    return tables[0], tables[1]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -438,8 +442,8 @@ def _across(coarse, row, x0s, xa0, xa1, out):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True, nogil=True)
-def _fill_maps(coarse, x0s, xa0, xa1, xnear, y0s, yb0, yb1, ynear, fill, row0, split, row1,
-               sample, points, index):  # pragma: no cover (compiled)
+def _fill_maps(coarse, x0s, xa0, xa1, y0s, yb0, yb1, fill, row0, split, row1, sample, points,
+               index):  # pragma: no cover (compiled)
     # The sampling points p + flow, the flow as cv2.resize(INTER_LINEAR) of float32 gives it:
     # each cell row across the image, then the two rows around a pixel row down.
     hc = coarse.shape[0]

@@ -481,8 +481,8 @@ class FlowFrontEnd:
             for stamp, velocity in velocities:
                 self.integrator.add_velocity(stamp, velocity)
                 self._last_lidar_velocity = (stamp, velocity)
-                self._registered_velocity_ns = max(int(stamp), self._registered_velocity_ns
-                                                   or int(stamp))
+                if self._registered_velocity_ns is None or stamp > self._registered_velocity_ns:
+                    self._registered_velocity_ns = int(stamp)
         if self.config.rotation_source == 'lidar' and step.T_odom_lidar is not None:
             self._lidar_poses[stamp_ns] = (self.odometry.counters['tracks'], step.T_odom_lidar)
             while len(self._lidar_poses) > 64:

@@ -778,9 +778,7 @@ class Enhancer:
             EgoMotionError: Not even to the frames next to t.
         """
         try:
-            flows = self._flows(frame, [n for n in neighbours if n is not None])
-            self._check_velocity_age()
-            return flows, neighbours
+            return self._flows(frame, [n for n in neighbours if n is not None]), neighbours
         except EgoMotionError:
             offsets = MODE_OFFSETS[self.config.mode]
             near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
@@ -908,9 +906,12 @@ class Enhancer:
         """
         front = self._front_end()
         if self.input_mode == 'flow':
-            return front.process(frame.stamp_ns, frame.image,
-                                 [(n.stamp_ns, n.image) for n in temporal])
-        return front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
+            flows = front.process(frame.stamp_ns, frame.image,
+                                  [(n.stamp_ns, n.image) for n in temporal])
+        else:
+            flows = front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
+        self._check_velocity_age()
+        return flows
 
     def _network_for(self, fallback: str) -> tuple[Any, int, str]:
         """Return (run, temporal slots, name) of the network that enhances a frame."""
