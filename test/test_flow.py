@@ -172,6 +172,9 @@ def test_photometric_confidence_uint8_path_equals_the_float_path():
     fast = photometric_confidence(first, warped, mask)
     plain = photometric_confidence(gray_float(first), gray_float(warped), mask)
     np.testing.assert_array_equal(fast, plain)
+    # Frame t's uint8 grey, converted once for several k (the front-end's), the same again.
+    once = photometric_confidence(cv2.cvtColor(first, cv2.COLOR_RGB2GRAY), warped, mask)
+    np.testing.assert_array_equal(once, plain)
     loose = photometric_confidence(first, warped, mask.view(np.uint8), masked=False)
     np.testing.assert_array_equal(loose[mask], plain[mask])
     assert (plain[~mask] == 0).all() and (loose[~mask] > 0).any()

@@ -224,6 +224,28 @@ def test_process_matches_a_brute_force_reference(block, threads, mode):
         assert (result.warped != warped).mean() < 0.01
 
 
+@pytest.mark.parametrize('confidence', ['none', 'both'])
+def test_without_the_dense_flow_the_warps_and_confidences_are_the_same(confidence):
+    rng = np.random.default_rng(1)
+    fronts = [FlowFrontEnd(FrontEndConfig(egomotion='pose', block_size=5, confidence=confidence,
+                                          dense_flow=dense), K, (W, H), T_CAM_LIDAR, T_CAM_LIDAR)
+              for dense in (True, False)]
+    sweeps = [_scene_lidar(rng) for _ in range(6)]
+    for fe in fronts:
+        for i in range(6):
+            fe.add_pose(i * 100 * MS, _turning_pose(i))
+            fe.add_sweep(i * 100 * MS, sweeps[i])
+    frames = [rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for _ in range(6)]
+    with_flow, without = (fe.process(300 * MS, frames[3], [(200 * MS, frames[2]),
+                                                           (400 * MS, frames[4])])
+                          for fe in fronts)
+    for a, b in zip(with_flow.results, without.results):
+        assert a.flow.shape == (H, W, 2) and np.abs(a.flow).max() > 0.5 and b.flow is None
+        for name in ('valid', 'confidence', 'depth', 'warped', 'T_camk_camt'):
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+    np.testing.assert_array_equal(without.sparse_depth, with_flow.sparse_depth)
+
+
 @pytest.mark.parametrize('threads', [1, 2])
 def test_process_reports_the_time_of_each_stage(threads):
     import time

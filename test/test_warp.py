@@ -126,6 +126,12 @@ def test_warp_frame_matches_warp_blocks_and_cv2_remap():
                     borderMode=cv2.BORDER_REPLICATE)
     np.testing.assert_array_equal(warped, ref)
     assert covered.any() and not covered.all() and valid.any()
+    # Without the dense flow (flow=None): the same warp and validity, nothing else written.
+    valid_only = np.zeros((height, width), bool)
+    without = warp_frame(winners, np.concatenate([flows, [[0, 0]]]).astype(np.float32),
+                         np.concatenate([ok, [False]]), image, None, valid_only)
+    np.testing.assert_array_equal(without, warped)
+    np.testing.assert_array_equal(valid_only, valid)
 
 
 def test_warp_frame_optional_outputs_and_no_image():
@@ -152,3 +158,12 @@ def test_warp_frame_optional_outputs_and_no_image():
     np.testing.assert_array_equal(valid, ref_valid)
     np.testing.assert_array_equal(out_depth, ref_depth)
     np.testing.assert_array_equal(valid_float, ref_valid.astype(np.float32))
+    # Neither an image nor a flow: the validity (and the optional outputs) alone.
+    valid[:] = True
+    out_depth[:] = 7.0
+    assert warp_frame(winners, np.concatenate([flows, [[0, 0]]]).astype(np.float32),
+                      np.concatenate([ok, [False]]), None, None, valid,
+                      depth_table=np.concatenate([depth, [0]]).astype(np.float32),
+                      depth=out_depth) is None
+    np.testing.assert_array_equal(valid, ref_valid)
+    np.testing.assert_array_equal(out_depth, ref_depth)

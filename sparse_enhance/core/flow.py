@@ -171,8 +171,9 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
     smoothed over 3x3 coarse pixels: ``confidence = exp(-(diff / sigma)^2)``.
 
     Args:
-        image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is), or its
-            :func:`gray_float` (computed once for several temporal frames).
+        image_t: (H, W, 3) or (H, W) uint8 frame t (as degraded as the input is; RGBA also
+            taken), its uint8 grey (``cv2.COLOR_RGB2GRAY``) or its :func:`gray_float` (either
+            computed once for several temporal frames).
         warped_k: Same shape, frame k warped onto frame t (RGBA also taken).
         mask: (H, W) bool validity of the warp (a 0/1 uint8 image also taken).
         scale: Averaging size in pixels.
@@ -192,9 +193,10 @@ def photometric_confidence(image_t: np.ndarray, warped_k: np.ndarray, mask: np.n
     small = (max(width // scale, 1), max(height // scale, 1))
     # The cell means of the weight and of both weighted grey images (core.area: what one
     # INTER_AREA resize of the three planes gives, without building them).
-    if image_t.dtype == warped_k.dtype == np.uint8 and image_t.ndim == warped_k.ndim == 3:
-        means = masked_gray_means(cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY),
-                                  cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY), weight_u8, small)
+    if image_t.dtype == warped_k.dtype == np.uint8 and warped_k.ndim == 3:
+        gray_t = image_t if image_t.ndim == 2 else cv2.cvtColor(image_t, cv2.COLOR_RGB2GRAY)
+        means = masked_gray_means(gray_t, cv2.cvtColor(warped_k, cv2.COLOR_RGB2GRAY),
+                                  weight_u8, small)
         weight = None
     else:
         weight = weight_u8.astype(np.float32)

@@ -122,6 +122,9 @@ class FrontEndConfig:
         photometric_scale: Averaging size of the photometric cue, pixels.
         photometric_sigma: Grey-level tolerance of the photometric cue (fraction of 255).
         sparse_depth: Also return the nearest-point depth image (b = 1) of frame t.
+        dense_flow: Also return each temporal frame's dense (H, W, 2) flow
+            (``FlowResult.flow``; off: None, where only the warps are read, as the Enhancer's
+            networks read them: the warp samples its map without it).
         threads: Worker threads that gather and warp the temporal frames concurrently
             (1: in the calling thread; 2 measured no faster on the loaded 2-core machine).
     """
@@ -182,6 +185,8 @@ class FrontEndConfig:
         'photometric grey tolerance (fraction of 255)', float_range=(0.001, 1.0)))
     sparse_depth: bool = field(default=True, metadata=field_meta(
         'also return the nearest-point depth image'))
+    dense_flow: bool = field(default=True, metadata=field_meta(
+        'also return the dense flow of each temporal frame'))
     threads: int = field(default=1, metadata=field_meta(
         'threads for the temporal frames (1: none)', int_range=(1, 8, 1)))
 
@@ -201,7 +206,7 @@ class FlowResult:
     Attributes:
         stamp_ns: Stamp of frame k.
         flow: (H, W, 2) float32 (dx, dy): pixel p of frame t is seen at p + flow in frame k;
-            0 where invalid.
+            0 where invalid. None where ``FrontEndConfig.dense_flow`` is off.
         valid: (H, W) bool: a point's block covers the pixel and its flow lands in frame k.
         confidence: (H, W) float32 in [0, 1], 0 where invalid (1 on valid pixels without
             cues).
@@ -217,7 +222,7 @@ class FlowResult:
     """
 
     stamp_ns: int
-    flow: np.ndarray
+    flow: 'np.ndarray | None'
     valid: np.ndarray
     confidence: np.ndarray
     depth: np.ndarray
@@ -261,7 +266,7 @@ class _Projected:
     valid_tables: np.ndarray
     depth_table: np.ndarray
     depth: np.ndarray
-    flows: list[np.ndarray]
+    flows: list['np.ndarray | None']
     valids: list[np.ndarray]
     plains: list['np.ndarray | None']
 
@@ -789,7 +794,8 @@ class FlowFrontEnd:
         # The cue-free confidence is the validity as float32, written with it.
         return _Projected(
             points, winners, single, flow_tables, valid_tables, depth_table, depth,
-            flows=[np.empty((height, width, 2), np.float32) for _ in range(n_k)],
+            flows=[np.empty((height, width, 2), np.float32) if cfg.dense_flow else None
+                   for _ in range(n_k)],
             valids=[np.empty((height, width), np.bool_) for _ in range(n_k)],
             plains=[np.empty((height, width), np.float32) if cue_free else None
                     for _ in range(n_k)])
@@ -858,10 +864,10 @@ class FlowFrontEnd:
         gray_t = None
         if image_t is not None and cfg.confidence in ('photometric', 'both'):
             source_t = self._source(stamp_t_ns, image_t)
-            # uint8 frames take photometric_confidence's uint8 path (the same values); other
-            # types are converted to grey once for every k.
-            gray_t = source_t if source_t.dtype == np.uint8 and source_t.ndim == 3 \
-                else gray_float(source_t)
+            # Frame t's grey once for every k: uint8 frames take photometric_confidence's
+            # uint8 path (the same values), other types its float one.
+            gray_t = cv2.cvtColor(source_t, cv2.COLOR_RGB2GRAY) \
+                if source_t.dtype == np.uint8 and source_t.ndim == 3 else gray_float(source_t)
         results = []
         for k, ((stamp_k, image_k), T) in enumerate(zip(neighbours, poses)):
             valid, warped_source = projected.valids[k], warps[k]

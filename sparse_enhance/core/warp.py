@@ -202,7 +202,7 @@ def _decode(keys, count, out):  # pragma: no cover (compiled)
 
 
 def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.ndarray,
-               image: 'np.ndarray | None', flow: np.ndarray, valid: np.ndarray, *,
+               image: 'np.ndarray | None', flow: 'np.ndarray | None', valid: np.ndarray, *,
                depth_table: 'np.ndarray | None' = None, depth: 'np.ndarray | None' = None,
                valid_float: 'np.ndarray | None' = None) -> 'np.ndarray | None':
     """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
@@ -218,7 +218,8 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         valid_table: (M + 1,) bool per-point validity, row M False.
         image: (H, W, C) or (H, W) frame k (any type cv2.remap takes; RGBA uint8 warps
             fastest), or None (no warp).
-        flow: (H, W, 2) C-contiguous float32 output: the dense flow.
+        flow: (H, W, 2) C-contiguous float32 output: the dense flow, or None (not written:
+            the warp needs only the sampling map).
         valid: (H, W) bool output: the validity.
         depth_table: (M + 1,) float32 per-point depth, row M zero (with ``depth``).
         depth: Optional (H, W) float32 output: the depth of each pixel's winning point.
@@ -228,10 +229,11 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         Frame k warped onto frame t (its shape and dtype), or None without an image.
     """
     row0, rows = winners.row0, winners.index.shape[0]
-    sample = _sample_buffer(rows, flow.shape[1]) if image is not None else _NO_MAP
+    sample = _sample_buffer(rows, valid.shape[1]) if image is not None else _NO_MAP
     none = _NO_IMAGE
-    _flow_kernel(winners.index, row0, flow_table, valid_table, flow, valid,
-                 sample, depth_table if depth is not None else _NO_TABLE,
+    _flow_kernel(winners.index, row0, flow_table, valid_table,
+                 _NO_FLOW if flow is None else flow, valid, sample,
+                 depth_table if depth is not None else _NO_TABLE,
                  none if depth is None else depth, none if valid_float is None else valid_float)
     if image is None:
         return None
@@ -245,6 +247,7 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
 
 
 _NO_MAP = np.zeros((0, 0, 2), np.float32)
+_NO_FLOW = _NO_MAP
 _NO_IMAGE = np.zeros((0, 0), np.float32)
 _NO_TABLE = np.zeros(0, np.float32)
 _SAMPLE_BUFFERS = threading.local()
@@ -261,13 +264,15 @@ def _sample_buffer(rows: int, width: int) -> np.ndarray:
 @numba.njit(cache=True, nogil=True)
 def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
                  depth_table, depth, valid_float):  # pragma: no cover (compiled)
-    height, width = flow.shape[:2]
+    height, width = valid.shape
     rows = index.shape[0]
     mapped = sample.shape[0] > 0
+    with_flow = flow.shape[0] > 0
     with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
     # Outside the band no block covers a pixel: plain fills (memsets).
     for y0, y1 in ((0, row0), (row0 + rows, height)):
-        flow[y0:y1] = 0.0
+        if with_flow:
+            flow[y0:y1] = 0.0
         valid[y0:y1] = False
         if with_depth:
             depth[y0:y1] = 0.0
@@ -279,7 +284,7 @@ def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
         y = r + row0
         yf = np.float32(y)
         winner = index[r]
-        if mapped:
+        if mapped and with_flow:
             for x in range(width):
                 i = winner[x]
                 dx, dy = flow_table[i, 0], flow_table[i, 1]
@@ -289,6 +294,15 @@ def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
                 # The sampling point as np.add(grid, flow) gives it (float32).
                 sample[r, x, 0] = np.float32(x) + dx
                 sample[r, x, 1] = yf + dy
+        elif mapped:
+            for x in range(width):
+                i = winner[x]
+                valid[y, x] = valid_table[i]
+                sample[r, x, 0] = np.float32(x) + flow_table[i, 0]
+                sample[r, x, 1] = yf + flow_table[i, 1]
+        elif not with_flow:
+            for x in range(width):
+                valid[y, x] = valid_table[winner[x]]
         else:
             for x in range(width):
                 i = winner[x]

@@ -173,7 +173,7 @@ def _warm_up_scene(T_cam_lidar: np.ndarray
 
 
 def default_front_end(config: EnhancerConfig, camera: CameraModel, *,
-                      sparse_depth: bool = True) -> FrontEnd:
+                      sparse_depth: bool = True, dense_flow: bool = True) -> FrontEnd:
     """Build core's FlowFrontEnd for a config and camera.
 
     Args:
@@ -181,6 +181,8 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel, *,
         camera: Input camera geometry.
         sparse_depth: Also project frame t's nearest-point depth image (what VEFusion's
             network and debug/depth read; ~4 ms of CPU a KITTI frame otherwise spent).
+        dense_flow: Also write each temporal frame's dense flow (what debug/flow reads; the
+            networks read the warps).
 
     Returns:
         The front-end.
@@ -193,7 +195,8 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel, *,
                                         velocity_model=config.velocity_model,
                                         odometry_process=config.odometry_process,
                                         velocity_carry=config.velocity_carry,
-                                        refine=config.refine, sparse_depth=sparse_depth)
+                                        refine=config.refine, sparse_depth=sparse_depth,
+                                        dense_flow=dense_flow)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)
 
@@ -309,9 +312,11 @@ class Enhancer:
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
-        # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth.
+        # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth;
+        # the dense flow only for debug/flow.
         self._factory = front_end_factory or functools.partial(
-            default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug)
+            default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug,
+            dense_flow=config.debug)
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)

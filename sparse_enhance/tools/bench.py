@@ -31,6 +31,11 @@ ODOMETRY = 'lidar odometry (a sweep)'
 """bench flow's row: core.odometry registering one full sweep (no velocity topic)."""
 ODOMETRY_FRUSTUM = 'lidar odometry (frustum flags)'
 """... flagging moving points only where the sweep buffer keeps any, as the front-end does."""
+NODE_FRONTEND = 'frontend as in the node'
+"""bench flow's row: the front-end as the Enhancer runs it for Ours-M (both cues, the warps
+only: no sparse depth image, no dense flow)."""
+FILL = 'fill (denoise)'
+FULL = 'full (node + fill)'
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -86,15 +91,17 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
 
     Per frame t the front-end registers 5 sweeps, projects them, z-buffers, fills 3 x 3 blocks
     and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end); a
-    second configuration adds both confidence cues and the sparse depth; ``fill (denoise)`` is
-    core.fill.densify of both temporal frames on that configuration's outputs (what denoise
-    Ours-M adds, outside the front-end's own time); a third adds the photometric ego-motion
-    refinement (core/refine.py, the deblur / denoise configs). DIS computes the two
-    flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and warps the
-    same two frames. ``lidar odometry (a sweep)`` registers each full sweep with
-    core.odometry, flagging moving points over the whole sweep; ``lidar odometry (frustum
-    flags)`` flags them only in the camera's frustum (the rows the sweep buffer keeps), as
-    the front-end and the node do without a velocity topic.
+    second configuration adds both confidence cues and the sparse depth; a third adds the
+    photometric ego-motion refinement (core/refine.py); ``frontend as in the node`` is the
+    second without the outputs Ours-M does not read (the sparse depth image and the dense
+    flows: the Enhancer's configuration); ``fill (denoise)`` is core.fill.densify of both
+    temporal frames on its outputs (what denoise Ours-M adds, outside the front-end's own
+    time), and ``full (node + fill)`` the two together, frame by frame (denoise's whole
+    front-end). DIS computes the two flows (t -> t-1, t -> t+1) from the RGB frames (grey
+    conversion included) and warps the same two frames. ``lidar odometry (a sweep)``
+    registers each full sweep with core.odometry, flagging moving points over the whole
+    sweep; ``lidar odometry (frustum flags)`` flags them only in the camera's frustum (the
+    rows the sweep buffer keeps), as the front-end and the node do without a velocity topic.
 
     Args:
         data: KITTI drive folder.
@@ -124,11 +131,13 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                'frontend+confidence+depth': FrontEndConfig(egomotion='velocity',
                                                            confidence='both'),
                'frontend+confidence+depth+refine': FrontEndConfig(
-                   egomotion='velocity', confidence='both', refine='rotation')}
+                   egomotion='velocity', confidence='both', refine='rotation'),
+               NODE_FRONTEND: FrontEndConfig(egomotion='velocity', confidence='both',
+                                             sparse_depth=False, dense_flow=False)}
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
-    times: dict[str, list] = {name: [] for name in list(configs) + ['fill (denoise)']
+    times: dict[str, list] = {name: [] for name in list(configs) + [FILL, FULL]
                               + list(dis) + [ODOMETRY, ODOMETRY_FRUSTUM]}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
@@ -173,9 +182,10 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                                         (stamps[2], images[2])])
                 times[name].append((time.perf_counter() - start) * 1e3)
                 cpu[name].append((time.process_time() - start_cpu) * 1e3)
-                if name == 'frontend+confidence+depth':
-                    _time_fill(out, images, drive.K, times['fill (denoise)'],
-                               cpu['fill (denoise)'])
+                if name == NODE_FRONTEND:
+                    _time_fill(out, images, drive.K, times[FILL], cpu[FILL])
+                    times[FULL].append(times[name][-1] + times[FILL][-1])
+                    cpu[FULL].append(cpu[name][-1] + cpu[FILL][-1])
             points.append(out.num_points)
             if profiler is not None and _ == 0:
                 profiler.enable()
@@ -203,6 +213,9 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                                  / result['frontend']['median_ms'])
         result[f'cpu_ratio_{name}_over_frontend'] = (result[name]['cpu_median_ms']
                                                      / result['frontend']['cpu_median_ms'])
+    # Issue 11's target: the whole front-end (node + fill) 3x faster than DIS ultrafast (CPU).
+    result['cpu_ratio_dis_ultrafast_over_full'] = (result['dis_ultrafast']['cpu_median_ms']
+                                                   / result[FULL]['cpu_median_ms'])
     return result
 
 
@@ -244,7 +257,7 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth',
-                 'frontend+confidence+depth+refine', 'fill (denoise)', ODOMETRY,
+                 'frontend+confidence+depth+refine', NODE_FRONTEND, FILL, FULL, ODOMETRY,
                  ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:33s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
@@ -252,7 +265,8 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'  DIS medium / front-end: {result["ratio_dis_medium_over_frontend"]:.1f}x, '
           f'DIS ultrafast / front-end: {result["ratio_dis_ultrafast_over_frontend"]:.1f}x '
           f'(CPU time: {result["cpu_ratio_dis_medium_over_frontend"]:.1f}x, '
-          f'{result["cpu_ratio_dis_ultrafast_over_frontend"]:.1f}x)')
+          f'{result["cpu_ratio_dis_ultrafast_over_frontend"]:.1f}x); DIS ultrafast / full '
+          f'(node + fill), CPU time: {result["cpu_ratio_dis_ultrafast_over_full"]:.2f}x')
     if 'profile' in result:
         print("  where the front-end's time goes (cProfile, own time per frame, profiled run):")
         for name, ms in result['profile']:
