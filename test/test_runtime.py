@@ -128,18 +128,30 @@ def test_openvino_on_quantized_inputs_gives_the_image_of_the_float_path(task, va
     diff = np.abs(got.astype(int) - expected)
     assert diff.max() <= 1 and diff.mean() < 0.01
     assert len(run._quantized) == 1 and not run._traces     # no float-path model made
-    run_image(run, _quantized(7))
-    assert len(run._quantized) == 1                         # one shape, compiled once
+    # A second frame of that shape: compiled once, its planar images in the same buffers.
+    second = _quantized(7)
+    diff = np.abs(run_image(run, second).astype(int) - run_image(net, second))
+    assert diff.max() <= 1 and diff.mean() < 0.01
+    assert len(run._quantized) == 1
 
 
-def test_quantized_arrays_are_views_in_the_compiled_layout():
+def test_quantized_arrays_are_in_the_compiled_layout():
     inputs = _quantized(8)
     arrays = quantized_arrays(inputs)
-    assert arrays['current'].shape == (1, H, W, 3) and arrays['warped'].shape == (1, 2, H, W, 3)
+    # The images planar (channels first), the rest views.
+    assert arrays['current'].shape == (1, 3, H, W) and arrays['warped'].shape == (1, 2, 3, H, W)
+    np.testing.assert_array_equal(arrays['current'][0], inputs.current.transpose(2, 0, 1))
+    for name in ('warped', 'unwarped'):
+        np.testing.assert_array_equal(arrays[name][0], getattr(inputs, name).transpose(0, 3, 1, 2))
     assert arrays['mask'].dtype == np.uint8 and arrays['mask'].shape == (1, 2, 1, H, W)
     assert arrays['confidence'].shape == (1, 2, 1, H, W) and arrays['depth'].shape == (1, 1, H, W)
-    assert np.shares_memory(arrays['warped'], inputs.warped)
+    assert np.shares_memory(arrays['confidence'], inputs.confidence)
     np.testing.assert_array_equal(arrays['mask'][0, :, 0], inputs.mask)
+    # Into given buffers of the right shapes (reused), new arrays for others.
+    buffers = {'warped': np.zeros((1, 2, 3, H, W), np.uint8), 'current': np.zeros((1, 3, 2, 2))}
+    again = quantized_arrays(_quantized(9), buffers)
+    assert again['warped'] is buffers['warped'] and again['current'] is not buffers['current']
+    np.testing.assert_array_equal(again['warped'][0], _quantized(9).warped.transpose(0, 3, 1, 2))
 
 
 def test_uint8_image_rounds_and_clips_as_the_torch_expression():

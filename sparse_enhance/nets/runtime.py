@@ -13,10 +13,11 @@ levels of float32's (PSNR on held-out real frames within 0.003 dB, docs/results.
 
 The Enhancer runs every runtime through :func:`run_image`, from one frame's quantised inputs
 (nets/inputs.py) to the uint8 image: eager and jit on the float tensors of ``input_tensors``,
-OpenVINO on the quantised arrays as they are (``OpenVINONet.run_quantized``: the uint8 -> float
-conversion and the layout changes are preprocessing inside the compiled graph, and the output
-comes channels-innermost), which in the node took the network stage of deblurring from 68 to
-54 ms a frame (docs/results.md).
+OpenVINO on the quantised arrays (``OpenVINONet.run_quantized``: the uint8 -> float conversion
+is preprocessing inside the compiled graph, and the output comes channels-innermost), which in
+the node took the network stage of deblurring from 68 to 54 ms a frame (docs/results.md). The
+images go in planar (channels first, split by OpenCV): OpenVINO's CPU plugin ran their layout
+change in its reference transpose, several times slower.
 
 No runtime keeps state between calls: the recurrent back-ends (SR, deblur) carry their hidden
 state over the T temporal frames within one call (blocks.RecurrentBackend), so one trace or
@@ -28,6 +29,7 @@ import threading
 from typing import Any, Optional
 import warnings
 
+import cv2
 import numpy as np
 from sparse_enhance.config import RUNTIMES
 from sparse_enhance.nets.blocks import graph_export
@@ -127,9 +129,8 @@ def compile_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...],
     return _compile_model(_convert_openvino(net, args), threads, precision)
 
 
-#: Layout changes of the quantised inputs (channels innermost) to the network's (NCHW).
-_QUANTIZED_LAYOUTS = {'current': [0, 3, 1, 2], 'warped': [0, 1, 4, 2, 3],
-                      'unwarped': [0, 1, 4, 2, 3]}
+#: The quantised inputs that are images (channels innermost; fed planar, :func:`quantized_arrays`).
+_IMAGE_INPUTS = ('current', 'warped', 'unwarped')
 #: Divisors of the quantised inputs (nets/inputs.py: images / 255, confidence / 255).
 _QUANTIZED_SCALES = {'current': 255.0, 'warped': 255.0, 'unwarped': 255.0,
                      'confidence': float(CONFIDENCE_SCALE)}
@@ -140,10 +141,10 @@ def compile_openvino_quantized(net: torch.nn.Module, inputs: NetworkInputs,
     """Compile ``net`` for one frame's quantised inputs (:class:`NetworkInputs`) as they are.
 
     The float32 conversion that :func:`~sparse_enhance.nets.inputs.input_tensors` does in
-    torch (uint8 -> float / 255, channels innermost -> NCHW) becomes OpenVINO preprocessing
-    inside the compiled graph, and the output is channels-innermost: no full-resolution float
-    copy of the inputs is made outside it. The values the network sees are those of
-    ``input_tensors`` (within float32 rounding of the division).
+    torch (uint8 -> float / 255) becomes OpenVINO preprocessing inside the compiled graph, and
+    the output is channels-innermost: no full-resolution float copy of the inputs is made
+    outside it. The images come planar (:func:`quantized_arrays`). The values the network
+    sees are those of ``input_tensors`` (within float32 rounding of the division).
 
     Args:
         net: An EnhancementNet in eval mode on the CPU (not modified).
@@ -169,28 +170,39 @@ def compile_openvino_quantized(net: torch.nn.Module, inputs: NetworkInputs,
         stage = ppp.input(name)
         stage.tensor().set_element_type(types[name])
         steps = stage.preprocess().convert_element_type(openvino.Type.f32)
-        if name in _QUANTIZED_LAYOUTS:
-            steps = steps.convert_layout(_QUANTIZED_LAYOUTS[name])
         if name in _QUANTIZED_SCALES:
             steps.scale(_QUANTIZED_SCALES[name])
     ppp.output(0).postprocess().convert_layout([0, 2, 3, 1])
     return _compile_model(ppp.build(), threads, precision)
 
 
-def quantized_arrays(inputs: NetworkInputs) -> dict[str, np.ndarray]:
+def quantized_arrays(inputs: NetworkInputs,
+                     buffers: Optional[dict[str, np.ndarray]] = None) -> dict[str, np.ndarray]:
     """Return one frame's inputs batched as :func:`compile_openvino_quantized` takes them.
 
-    Views, no copies: (1, h, w, 3) / (1, T, h, w, 3) uint8 images, (1, T, 1, h, w) uint8
-    mask (0 / 1) and confidence (x 255), (1, 1, h, w) float16 depth.
+    The images planar: (1, 3, h, w) / (1, T, 3, h, w) uint8, their channels split by
+    ``cv2.split`` (a fraction of the time numpy's or OpenVINO's transpose takes) into
+    ``buffers`` where given (arrays of those shapes, reused), else into new arrays; the rest
+    views, no copies: (1, T, 1, h, w) uint8 mask (0 / 1) and confidence (x 255), (1, 1, h, w)
+    float16 depth.
     """
     def batch(array: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(array)[None]
 
-    return {'current': batch(inputs.current), 'warped': batch(inputs.warped),
-            'unwarped': batch(inputs.unwarped),
-            'mask': batch(inputs.mask).view(np.uint8)[:, :, None],
-            'confidence': batch(inputs.confidence)[:, :, None],
-            'depth': batch(inputs.depth)[:, None]}
+    arrays = {'mask': batch(inputs.mask).view(np.uint8)[:, :, None],
+              'confidence': batch(inputs.confidence)[:, :, None],
+              'depth': batch(inputs.depth)[:, None]}
+    for name in _IMAGE_INPUTS:
+        images = np.ascontiguousarray(getattr(inputs, name))     # (h, w, 3) or (T, h, w, 3)
+        shape = (1,) + images.shape[:-3] + (3,) + images.shape[-3:-1]
+        out = buffers.get(name) if buffers is not None else None
+        if out is None or out.shape != shape:
+            out = np.empty(shape, np.uint8)
+        planes = out.reshape(-1, 3, *shape[-2:])
+        for k, image in enumerate(images.reshape(-1, *images.shape[-3:])):
+            cv2.split(image, list(planes[k]))
+        arrays[name] = out
+    return arrays
 
 
 def uint8_image(image: np.ndarray) -> np.ndarray:
@@ -326,16 +338,17 @@ class OpenVINONet(_PerShapeNet):
         conversion inside the graph): the image :func:`run_image` gives through the float
         tensors, within float32 rounding, at less CPU time.
         """
-        arrays = quantized_arrays(inputs)
-
         def make() -> tuple:
             model = compile_openvino_quantized(self.net, inputs, self.threads, self.precision)
             return (model.create_infer_request(),
-                    [port.get_any_name() for port in model.inputs])
+                    [port.get_any_name() for port in model.inputs], {})
 
-        request, names = self._cached(self._quantized, tuple(a.shape for a in arrays.values()),
-                                      make)
+        shapes = tuple(np.shape(getattr(inputs, name)) for name in INPUT_NAMES)
+        request, names, buffers = self._cached(self._quantized, shapes, make)
         with self._lock:
+            # The planar images go into this shape's buffers (one frame at a time).
+            arrays = quantized_arrays(inputs, buffers)
+            buffers.update((name, arrays[name]) for name in _IMAGE_INPUTS)
             request.infer({name: arrays[name] for name in names}, share_inputs=True)
             return uint8_image(request.get_output_tensor(0).data[0])
 
