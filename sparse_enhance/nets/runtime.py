@@ -101,8 +101,13 @@ def _convert_openvino(net: torch.nn.Module, args: tuple[torch.Tensor, ...]) -> A
 def _compile_model(model: Any, threads: Optional[int], precision: str) -> Any:
     import openvino
     threads = torch.get_num_threads() if threads is None else threads
+    # TBB's auto partitioner splits each node's work dynamically (the default splits it
+    # statically, so a node waits for a thread that another thread of the node's process, or
+    # another process, holds off its core): the same outputs bit for bit, 5-10 % less time a
+    # frame in calls 100 ms apart beside other work (docs/results.md, fourteenth session).
     config = {'INFERENCE_PRECISION_HINT': precision, 'PERFORMANCE_HINT': 'LATENCY',
-              'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads)}
+              'NUM_STREAMS': 1, 'INFERENCE_NUM_THREADS': int(threads),
+              'TBB_PARTITIONER': 'AUTO'}
     return openvino.Core().compile_model(model, 'CPU', config)
 
 
