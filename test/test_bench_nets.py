@@ -34,6 +34,37 @@ def test_runtimes_take_turns():
     assert [len(times[k]['wall']) for k in 'ab'] == [2, 2]
 
 
+def test_runs_sleep_the_gap_between_them(monkeypatch):
+    import time
+    slept = []
+    monkeypatch.setattr(time, 'sleep', slept.append)
+    bench_nets.time_runtimes({'a': lambda: None, 'b': lambda: None}, count=2, warmup=1,
+                             gap_s=0.05)
+    assert slept == [0.05] * 6      # after every run, warm-up ones included
+
+
+def test_background_load_runs_a_child_while_in_the_context():
+    with bench_nets.background_load(0.0) as none:
+        assert none is None
+    with bench_nets.background_load(0.3) as proc:
+        assert proc.is_alive()
+    assert not proc.is_alive()
+    import pytest
+    with pytest.raises(ValueError, match='load must be in'):
+        with bench_nets.background_load(1.5):
+            pass
+
+
+def test_bench_nets_records_the_gap_and_the_load(tmp_path, capsys):
+    out = tmp_path / 'nets.json'
+    assert bench_nets.main(['--tasks', 'sr', '--variants', 'single', '--runs', '1',
+                            '--warmup', '0', '--runtimes', 'eager', '--gap-ms', '5',
+                            '--load', '0.2', '--json', str(out)]) == 0
+    row = json.loads(out.read_text())[0]
+    assert row['gap_ms'] == 5.0 and row['load'] == 0.2
+    assert '5 ms between calls; one core 20 % busy' in capsys.readouterr().out
+
+
 def test_bench_nets_times_the_architecture_of_the_weights(tmp_path):
     from sparse_enhance.nets import build_net, count_parameters, save_weights
     net = build_net('sr', 'single', features=8, num_blocks=2)

@@ -10,12 +10,18 @@ threads x the latency on idle cores) and both medians as a ratio to the referenc
 (jit when timed). The runtimes take turns run by run, so that the load of other processes on a
 shared machine falls on each alike. torch stays the source of truth: jit and OpenVINO are made
 from the torch network for this frame size (their one-off set-up time is printed too).
+
+Back to back on idle cores is not how the node calls a network: once a frame period, beside
+its front-end, its odometry and other processes. ``--gap-ms`` sleeps between the calls and
+``--load`` keeps one core that busy from a child process of its own while the networks run,
+so that the time the node sees can be approached here (docs/results.md, fourteenth session).
 """
 
 import argparse
+import contextlib
 import json
 import sys
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 from sparse_enhance.config import RUNTIMES as CONFIG_RUNTIMES, TASKS
 
@@ -47,6 +53,12 @@ def add_nets_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--budget-ms', type=float, default=40.0,
                         help='budget of the network per frame in ms (default 40, issue 11)')
     parser.add_argument('--json', type=str, default=None, help='also write the results here')
+    parser.add_argument('--gap-ms', type=float, default=0.0,
+                        help='sleep this long between calls, as a node calls once a frame '
+                        '(default 0: back to back)')
+    parser.add_argument('--load', type=float, default=0.0,
+                        help='keep one core this busy (0..1) from a child process while timing '
+                        '(default 0)')
     parser.add_argument('--weights-dir', default=None,
                         help='time the architecture of <task>_<variant>.pt here (default: the '
                         'shipped weights; the default architecture where none exists)')
@@ -118,13 +130,14 @@ def prepare(net: 'object', inputs: dict[str, 'object'], runtime: str,
 
 
 def time_runtimes(runs: 'dict[str, Callable[[], object]]', count: int,
-                  warmup: int) -> dict[str, dict[str, list[float]]]:
+                  warmup: int, gap_s: float = 0.0) -> dict[str, dict[str, list[float]]]:
     """Time several runtimes of one network, taking turns run by run.
 
     Args:
         runs: Runtime name -> function that runs the network once (see prepare).
         count: Timed runs of each.
         warmup: Untimed runs of each before.
+        gap_s: Sleep after each run (untimed), s.
 
     Returns:
         Runtime name -> {'wall': latencies in ms, 'cpu': process CPU times in ms (all
@@ -142,7 +155,48 @@ def time_runtimes(runs: 'dict[str, Callable[[], object]]', count: int,
                 if i >= warmup:
                     times[name]['wall'].append((time.perf_counter() - start) * 1e3)
                     times[name]['cpu'].append((time.process_time() - cpu_start) * 1e3)
+                if gap_s > 0:
+                    time.sleep(gap_s)
     return times
+
+
+def _busy(stop: Any, duty: float, period_s: float = 0.1) -> None:
+    """Spin ``duty`` of every period until ``stop`` is set (a child process's target)."""
+    import time
+    while not stop.is_set():
+        start = time.perf_counter()
+        while time.perf_counter() - start < duty * period_s:
+            pass
+        stop.wait((1.0 - duty) * period_s)
+
+
+@contextlib.contextmanager
+def background_load(duty: float) -> Iterator[Any]:
+    """Keep one core ``duty`` busy (0..1) from a child process within the context.
+
+    Yields the process (None for a duty of 0); it is stopped and joined on exit.
+
+    Raises:
+        ValueError: A duty outside [0, 1].
+    """
+    if not 0.0 <= duty <= 1.0:
+        raise ValueError(f'load must be in [0, 1], got {duty}')
+    if duty == 0.0:
+        yield None
+        return
+    import multiprocessing
+    ctx = multiprocessing.get_context('spawn')   # no fork of OpenVINO's or OpenCV's threads
+    stop = ctx.Event()
+    proc = ctx.Process(target=_busy, args=(stop, duty), daemon=True)
+    proc.start()
+    try:
+        yield proc
+    finally:
+        stop.set()
+        proc.join(timeout=5.0)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join()
 
 
 def _reference(runtimes: Sequence[str]) -> str:
@@ -169,10 +223,13 @@ def run_nets_bench(args: argparse.Namespace) -> int:
     runtimes = list(dict.fromkeys(args.runtimes))
     ref = _reference(runtimes)
     results = []
+    gap_ms, load = float(getattr(args, 'gap_ms', 0.0)), float(getattr(args, 'load', 0.0))
     print(f'torch {torch.__version__}, {torch.get_num_threads()} threads, {args.runs} runs '
           f'after {args.warmup} warm-up, runtimes in turn; KITTI frame {KITTI_HW[1]}x'
           f'{KITTI_HW[0]} (SR: {SR_LR_HW[1]}x{SR_LR_HW[0]} -> {4 * SR_LR_HW[1]}x'
-          f'{4 * SR_LR_HW[0]}); x{ref}: median wall / cpu as a ratio to those of {ref}')
+          f'{4 * SR_LR_HW[0]}); x{ref}: median wall / cpu as a ratio to those of {ref}'
+          + (f'; {gap_ms:g} ms between calls' if gap_ms else '')
+          + (f'; one core {100 * load:.0f} % busy beside them' if load else ''))
     print(f'{"task":8s} {"method":9s} {"params":>8s} {"MB":>5s} {"runtime":14s} '
           f'{"median ms":>9s} {"p90 ms":>7s} {"min ms":>7s} {"cpu ms":>7s} '
           f'{"x" + ref + " wall":>10s} {"cpu":>5s} {"setup s":>7s}')
@@ -194,7 +251,8 @@ def run_nets_bench(args: argparse.Namespace) -> int:
                 start = time.perf_counter()
                 runs[runtime] = prepare(net, inputs, runtime, args.threads, quantized[0])
                 setup[runtime] = time.perf_counter() - start
-            times = time_runtimes(runs, args.runs, args.warmup)
+            with background_load(load):
+                times = time_runtimes(runs, args.runs, args.warmup, gap_ms / 1e3)
             ref_wall = float(np.median(times[ref]['wall']))
             ref_cpu = float(np.median(times[ref]['cpu']))
             for runtime in runtimes:
@@ -211,7 +269,8 @@ def run_nets_bench(args: argparse.Namespace) -> int:
                                 'p90_ms': p90, 'min_ms': fastest, 'cpu_ms': cpu_ms,
                                 'reference': ref, 'wall_ratio': median / ref_wall,
                                 'cpu_ratio': cpu_ms / ref_cpu, 'setup_s': setup[runtime],
-                                'runs': args.runs, 'threads': args.threads})
+                                'runs': args.runs, 'threads': args.threads,
+                                'gap_ms': gap_ms, 'load': load})
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as f:
             json.dump(results, f, indent=2)
