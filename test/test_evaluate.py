@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 # Full height: the road and every LiDAR point lie in the lower part of the frame.
 SMALL = synthetic.SynthConfig(width=256, height=375, lidar_columns=720)
-MAIN = ['single', 'vefusion', 'dis', 'ours_s', 'ours_m']
+MAIN = ['single', 'vefusion', 'dis', 'ours_s', 'ours_m', 'ours_m_alone']
 
 
 @pytest.fixture(scope='module')
@@ -147,7 +147,7 @@ def test_cli_prints_table_and_writes_json_and_png(small_drive, no_weights, tmp_p
                             'block_size', 'sensitivity', 'psnr_db', 'ssim', 'time_ms',
                             'time_rel_ours_m', 'per_frame'}
         assert len(row['per_frame']) == 1 and row['per_frame'][0]['frame'] == 2
-    assert data['rows'][-1]['time_rel_ours_m'] == 1.0
+    assert next(r for r in data['rows'] if r['method'] == 'ours_m')['time_rel_ours_m'] == 1.0
     assert out_png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     with Image.open(out_png) as image:
         assert image.mode == 'RGB' and image.size[0] > 0
@@ -213,7 +213,8 @@ def test_degradation_grid_rows_kernels_and_cli(small_drive, no_weights, tmp_path
     drive = KittiDrive(small_drive)
     for entry in deg.degradation_grid('sr'):
         (result,) = grid.results[entry.name]
-        assert [r.method for r in result.rows] == ['input', 'input_pil', 'single', 'ours_m']
+        assert [r.method for r in result.rows] == ['input', 'input_pil', 'single', 'ours_m',
+                                                   'ours_m_alone']
         # Known answer: the PIL bicubic row is a direct PSNR of that kernel's LR input.
         expected = []
         for t in result.frames:
@@ -229,6 +230,7 @@ def test_degradation_grid_rows_kernels_and_cli(small_drive, no_weights, tmp_path
     assert len({round(v, 6) for v in means.values()}) == len(means)
     table = format_grid(grid)
     assert all(n in table for n in grid.degradations) and 'M-single' in table
+    assert 'M-alone' in table
     out_json = tmp_path / 'grid.json'
     assert cli.main(['eval', str(small_drive), '--task', 'sr', '--degradation-grid',
                      '--weights-dir', str(no_weights), '--json', str(out_json),
@@ -275,3 +277,22 @@ def test_weights_of_the_centered5_mode_are_scored_on_their_own_samples(tmp_path)
     base = result.row('input')
     for method in ('single', 'dis', 'ours_m'):   # zero-initialised: the input
         np.testing.assert_allclose(result.row(method).psnr, base.psnr, rtol=0, atol=1e-6)
+
+
+def test_ours_m_alone_runs_the_network_without_its_temporal_frames(small_drive, tmp_path):
+    # Known answer: a denoise net that only blends its warped frames in (blend weight 0.5 per
+    # frame, nothing else) returns frame t itself when every slot is empty (mask 0), and
+    # something else with the real temporal frames.
+    import torch
+    weights = tmp_path / 'weights'
+    weights.mkdir()
+    net = build_net('denoise', 'ours_m')
+    with torch.no_grad():
+        net.tail.bias[3 * net.scale ** 2:] = 0.5
+    save_weights(weights / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
+                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None)
+    result = evaluate(small_drive, 'denoise', weights_dir=weights, methods=['ours_m',
+                                                                            'ours_m_alone'])
+    base = result.row('input')
+    np.testing.assert_allclose(result.row('ours_m_alone').psnr, base.psnr, rtol=0, atol=1e-9)
+    assert np.all(np.abs(np.array(result.row('ours_m').psnr) - base.psnr) > 0.01)

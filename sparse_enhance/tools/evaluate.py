@@ -50,7 +50,8 @@ _LOG = logging.getLogger(__name__)
 _MAIN_ROWS = (('single', 'single', 'Single-frame'), ('vefusion', 'vefusion', 'VEFusion'),
               ('dis', 'dis', 'DIS-flow'),
               ('ours_s', 'ours_m', 'Ours-S (Ours-M weights, 1 sweep)'),
-              ('ours_s_own', 'ours_s', 'Ours-S (own weights)'), ('ours_m', 'ours_m', 'Ours-M'))
+              ('ours_s_own', 'ours_s', 'Ours-S (own weights)'), ('ours_m', 'ours_m', 'Ours-M'),
+              ('ours_m_alone', 'ours_m', 'Ours-M, temporal slots empty'))
 #: Table 5 values.
 SENSITIVITY_VALUES = (1, 3, 5, 7)
 
@@ -61,7 +62,9 @@ class Row:
 
     Attributes:
         method: Key ('input', 'input_pil', 'single', 'vefusion', 'dis', 'ours_s', 'ours_s_own',
-            'ours_m', 'ours_m_b<b>', 'ours_m_s<s>').
+            'ours_m', 'ours_m_alone' (the Ours-M network with frame t in every temporal slot,
+            mask and confidence 0: what the node feeds for missing frames, so Ours-M minus it
+            is what the temporal frames add), 'ours_m_b<b>', 'ours_m_s<s>').
         label: Table label.
         weights: Weights file used ('' when the row needs none).
         trained: False for a network evaluated untrained (no weights file).
@@ -375,7 +378,7 @@ def _plan_rows(task: str, nets: dict[str, _Net], methods: Optional[Sequence[str]
         'ours_s_own': (_net_setting(nets, task, 'ours_s', 1) if 'ours_s' in nets else None),
         'vefusion': (_net_setting(nets, task, 'vefusion', DEFAULT_NUM_SWEEPS['vefusion'])[0],
                      block_m, _net_mode(nets, 'vefusion')),
-        'ours_m': main_setting})
+        'ours_m': main_setting, 'ours_m_alone': main_setting})
     rows: list[Row] = [Row('input', 'Bicubic' if task == 'sr' else 'Degraded input')]
     if task == 'sr':
         rows.append(Row('input_pil', 'Bicubic (PIL)'))
@@ -448,6 +451,12 @@ class _Scorer:
             variant = self.plan.methods[method][0]
             if method == 'dis':
                 self.per_frame[method][t] = self._run_dis(variant, t, sample)
+                continue
+            if method == 'ours_m_alone':
+                from sparse_enhance.data.training import empty_slots
+                alone = empty_slots(sample, range(len(sample['mask'])))
+                output, net_s = self._run_net(variant, input_tensors(alone, 'cpu'))
+                self.per_frame[method][t] = self._score(method, t, output, target, net_s)
                 continue
             # Main rows come first in the plan, so a main row never reuses a Table 5
             # row's result (which keeps no figure crop).
@@ -600,8 +609,9 @@ class GridResult:
         return float(np.mean(values)) if values else math.nan
 
 
-#: Methods of the degradation grid: the input rows, single-frame and Ours-M.
-GRID_METHODS = ('single', 'ours_m')
+#: Methods of the degradation grid: the input rows, single-frame, Ours-M and the Ours-M network
+#: without its temporal frames.
+GRID_METHODS = ('single', 'ours_m', 'ours_m_alone')
 
 
 def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
@@ -647,10 +657,14 @@ def format_grid(grid: GridResult) -> str:
                        f't {r.frames[0]}..{r.frames[-1]}' for r in first)
     methods = [r.method for r in first[0].rows]
     labels = {'input': 'Bicubic' if grid.task == 'sr' else 'Input',
-              'input_pil': 'Bic.PIL', 'single': 'Single', 'ours_m': 'Ours-M'}
+              'input_pil': 'Bic.PIL', 'single': 'Single', 'ours_m': 'Ours-M',
+              'ours_m_alone': 'M alone'}
     lines = [f'{grid.task} degradation grid, PSNR dB: {drives}']
     header = f'{"degradation":<16}' + ''.join(f'{labels.get(m, m):>9}' for m in methods)
     header += f'{"M-input":>9}{"M-single":>9}'
+    alone = 'ours_m_alone' in methods
+    if alone:   # what the temporal frames add to the Ours-M network
+        header += f'{"M-alone":>9}'
     lines += [header, '-' * len(header)]
     for name in grid.degradations:
         values = {m: grid.mean_psnr(name, m) for m in methods}
@@ -658,6 +672,8 @@ def format_grid(grid: GridResult) -> str:
         line += f'{values["ours_m"] - values["input"]:+9.2f}' if 'ours_m' in values else ''
         if 'ours_m' in values and 'single' in values:
             line += f'{values["ours_m"] - values["single"]:+9.2f}'
+        if alone and 'ours_m' in values:
+            line += f'{values["ours_m"] - values["ours_m_alone"]:+9.2f}'
         lines.append(line)
     return '\n'.join(lines)
 
