@@ -27,7 +27,7 @@ egomotion: paper
 mode: centered
 # As Ours-M: starts as the single-frame network (train config/train/sr_single.yaml first):
 # the weights below, with the temporal-frame convolution at zero (tools/train.py init_weights).
-init_weights: sparse_enhance/weights/sr_single.pt
+init_weights: out/train/sr_single/sr_single.pt
 arch_kwargs: {num_blocks: 6}
 steps: 6000
 batch_size: 8

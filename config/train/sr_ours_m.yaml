@@ -28,7 +28,7 @@ mode: centered
 # weights below, with the temporal-frame convolution at zero (tools/train.py init_weights),
 # then learns to use the warped frames; from scratch it stayed 0.0-0.2 dB below single-frame
 # after 2000 steps (docs/results.md).
-init_weights: sparse_enhance/weights/sr_single.pt
+init_weights: out/train/sr_single/sr_single.pt
 arch_kwargs: {num_blocks: 6}
 steps: 6000
 batch_size: 8

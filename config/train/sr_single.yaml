@@ -1,4 +1,6 @@
-# sr: single-frame baseline (current frame only).
+# sr: single-frame baseline (current frame only), its first 2000 steps from scratch: the start of
+# every SR network (config/train/sr_ours_m.yaml, sr_dis.yaml, sr_ours_s.yaml and
+# sr_single_more.yaml, which gives the shipped weights/sr_single.pt). Train this first.
 # sparse-enhance train --config config/train/sr_single.yaml [--resume] [--device cuda]
 # Schema and GPU / multi-GPU notes: sparse_enhance/tools/train.py (TrainConfig).
 task: sr
@@ -38,4 +40,4 @@ checkpoint_every: 100
 seed: 0
 cache_dir: ~/.cache/sparse_enhance/train
 out_dir: out/train/sr_single
-weights_out: sparse_enhance/weights/sr_single.pt
+weights_out: out/train/sr_single/sr_single.pt
