@@ -345,15 +345,17 @@ class OpenVINONet(_PerShapeNet):
         """
         def make() -> tuple:
             model = compile_openvino_quantized(self.net, inputs, self.threads, self.precision)
+            # The planar images of this shape's first frame: the buffers of every later one.
+            planar = quantized_arrays(inputs)
             return (model.create_infer_request(),
-                    [port.get_any_name() for port in model.inputs], {})
+                    [port.get_any_name() for port in model.inputs],
+                    {name: planar[name] for name in _IMAGE_INPUTS})
 
         shapes = tuple(np.shape(getattr(inputs, name)) for name in INPUT_NAMES)
         request, names, buffers = self._cached(self._quantized, shapes, make)
         with self._lock:
             # The planar images go into this shape's buffers (one frame at a time).
             arrays = quantized_arrays(inputs, buffers)
-            buffers.update((name, arrays[name]) for name in _IMAGE_INPUTS)
             request.infer({name: arrays[name] for name in names}, share_inputs=True)
             return uint8_image(request.get_output_tensor(0).data[0])
 

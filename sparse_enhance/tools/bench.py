@@ -35,7 +35,9 @@ NODE_FRONTEND = 'frontend as in the node'
 """bench flow's row: the front-end as the Enhancer runs it for Ours-M (both cues, the warps
 only: no sparse depth image, no dense flow)."""
 FILL = 'fill (denoise)'
+"""... core.fill.densify of both temporal frames on that row's outputs (denoise Ours-M)."""
 FULL = 'full (node + fill)'
+"""... the two, frame by frame: issue 11's full front-end against DIS ultrafast."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
