@@ -35,6 +35,8 @@ enhance_node:
     runtime: openvino_bf16 # eager | jit | openvino | openvino_bf16 (OpenVINO CPU, from the torch net
                            # per frame size; bf16: bfloat16 arithmetic where the CPU has it, outputs
                            # within a few 8-bit levels, ~0.6-0.8x jit's CPU time; docs/results.md)
+    feedback: 0.0          # recursive temporal feedback (denoise.yaml): off, it costs deblurring
+                           # PSNR (its errors are the same in every frame; docs/results.md)
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
     network_thread: true   # the network on its own thread while the next frame is prepared

@@ -38,6 +38,10 @@ enhance_node:
     runtime: openvino_bf16 # eager | jit | openvino | openvino_bf16 (OpenVINO CPU, from the torch net
                            # per frame size; bf16: bfloat16 arithmetic where the CPU has it, outputs
                            # within a few 8-bit levels, ~0.6-0.8x jit's CPU time; docs/results.md)
+    feedback: 0.75         # recursive temporal feedback: the previous output, warped with the
+                           # t-1 flow, clamped and blended in where it agrees (0: off; live-eval
+                           # on drive 0052: +0.8 / +1.3 dB; docs/results.md)
+    feedback_clamp: 4      # levels the feedback may pull beyond frame t's 3x3 range
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
     network_thread: true   # the network on its own thread while the next frame is prepared

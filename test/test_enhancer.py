@@ -441,7 +441,8 @@ def test_sr_input_size_scales_camera_and_output_k():
 
 
 def test_untrained_real_net_returns_its_baseline():
-    config = EnhancerConfig.for_task('denoise', mode='causal', weights='')
+    # feedback 0: the network's own output (the feedback would blend earlier frames in).
+    config = EnhancerConfig.for_task('denoise', mode='causal', weights='', feedback=0.0)
     from sparse_enhance.nets import build_net
     # Built here, not loaded: the shipped weights are trained, the zero-init net is the baseline.
     enh = Enhancer(config, camera(), net=build_net('denoise').eval(),
@@ -1017,3 +1018,78 @@ def test_weights_trained_with_another_refinement_are_warned_about():
     # Single-frame and image-flow weights read no depth flow.
     assert refine_mismatch({'variant': 'single'}, 'rotation', 'z.pt') == ''
     assert refine_mismatch({}, 'rotation', 'z.pt') == ''
+
+
+def _noisy(i):
+    # Frames that agree within a few levels (a static scene under noise), all different.
+    return np.full((H, W, 3), 100 + 3 * (i % 3), np.uint8)
+
+
+@pytest.mark.parametrize('network_thread', [False, True])
+def test_feedback_blends_the_previous_output_warped_with_the_t_minus_1_flow(network_thread):
+    # The identity net returns frame t; each output is then frame t with the previous
+    # *output* (recursion) warped by the t-1 slot's map (the fake's dx = 1) blended in where
+    # that slot has a flow: exactly core.feedback on the slot's map and mask.
+    from sparse_enhance.core.feedback import temporal_feedback
+    FakeFrontEnd.instances.clear()
+    config = EnhancerConfig.for_task('deblur', feedback=0.6, feedback_clamp=4)
+    enh = Enhancer(config, camera(), net=RecordingNet(),
+                   front_end_factory=lambda c, cam: FakeFrontEnd(c, cam),
+                   network_thread=network_thread)
+    outs = []
+    for i in range(6):
+        stamp = T0 + i * PERIOD
+        enh.add_imu(stamp, np.zeros(3), np.array([0, 0, 9.81]))
+        enh.add_sweep(stamp + 2 * MS, np.ones((4, 3)))
+        enh.add_frame(stamp, _noisy(i))
+        outs += enh.poll()
+    outs += enh.flush()
+    assert [o.stamp_ns for o in outs] == [T0 + i * PERIOD for i in range(6)]
+    x, y = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    sample = np.dstack([x + 1.0, y]).astype(np.float32)
+    valid = np.ones((H, W), bool)
+    valid[:, :2] = False
+    valid[:, -1] = False        # dx = 1 leaves frame k there
+    expected = _noisy(0)
+    np.testing.assert_array_equal(outs[0].image, expected)   # no t-1: no feedback
+    for i in range(1, 6):
+        expected = temporal_feedback(_noisy(i), expected, sample, valid, 0.6, 4)
+        np.testing.assert_array_equal(outs[i].image, expected)
+        assert 'feedback' in outs[i].timings_ms
+    assert (outs[3].image != _noisy(3)).any()
+    assert enh.counters['feedback_frames'] == 5
+    enh.close()
+
+
+def test_feedback_needs_the_output_of_the_frame_just_before():
+    # A frame after a single-frame fallback gets the fallback's output; after a reset (the
+    # bag starts over) the first frame has no previous output of its t-1, so none.
+    enh, _ = make('causal', feedback=0.6)
+    outs = [o for i in range(3) for o in feed(enh, i)]
+    FakeFrontEnd.instances[-1].fail = True          # no ego-motion: frame 3 falls back
+    outs += feed(enh, 3)
+    FakeFrontEnd.instances[-1].fail = False
+    outs += [o for i in range(4, 6) for o in feed(enh, i)]
+    outs += enh.flush()
+    by_stamp = {o.stamp_ns: o for o in outs}
+    assert by_stamp[T0 + 3 * PERIOD].fallback == FALLBACK_EGOMOTION
+    assert 'feedback' not in by_stamp[T0].timings_ms
+    assert 'feedback' in by_stamp[T0 + 2 * PERIOD].timings_ms
+    assert 'feedback' not in by_stamp[T0 + 3 * PERIOD].timings_ms
+    assert 'feedback' in by_stamp[T0 + 4 * PERIOD].timings_ms
+    count = enh.counters['feedback_frames']
+    outs = [o for i in range(2) for o in feed(enh, i)] + enh.flush()
+    assert enh.counters['resets'] >= 1
+    assert 'feedback' not in outs[0].timings_ms
+    assert enh.counters['feedback_frames'] == count + sum('feedback' in o.timings_ms
+                                                          for o in outs)
+
+
+def test_feedback_is_on_for_denoising_only_and_not_for_sr():
+    assert EnhancerConfig.for_task('denoise').feedback == 0.75
+    assert EnhancerConfig.for_task('deblur').feedback == 0.0
+    assert EnhancerConfig.for_task('sr').feedback == 0.0
+    with pytest.raises(ConfigError, match='feedback'):
+        EnhancerConfig.for_task('sr', feedback=0.5)
+    with pytest.raises(ConfigError, match='feedback'):
+        EnhancerConfig.for_task('denoise', feedback=0.99)

@@ -252,3 +252,37 @@ def test_densify_equals_the_direct_definition_bit_for_bit(mode, size, scale):
     cue = photometric_confidence(image_t[band], ref_warped[band], filled[band]) * np.float32(0.5)
     ref_confidence[band][filled[band]] = cue[filled[band]]
     np.testing.assert_array_equal(confidence, ref_confidence)
+
+
+def test_densify_writes_the_filled_pixels_sampling_points_into_sample_out():
+    # The feedback warps the previous output with the slot's whole map: the fill's sampling
+    # points must be fill_flow's p + flow (within float32 rounding: the kernel adds in its own
+    # order), the LiDAR pixels' entries untouched, and a remap of frame k with the map must
+    # give densify's warp on every filled pixel bit for bit.
+    import cv2
+    rng = np.random.default_rng(5)
+    width, height = SIZE
+    T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
+    image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    depth = np.zeros((height, width), np.float32)
+    depth[24:] = rng.uniform(5.0, 30.0, (height - 24, width))
+    depth[24:][rng.random((height - 24, width)) < 0.1] = 0.0    # holes inside the band
+    mask = depth > 0
+    warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
+    sample = np.full((height, width, 2), -7.0, np.float32)
+    out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
+                  mode='column', scale=4, sample_out=sample)
+    filled = out.filled
+    assert filled[:24].mean() > 0.5 and filled[24:].any()
+    grid = np.stack(np.meshgrid(np.arange(width), np.arange(height)), -1).astype(np.float32)
+    expected = fill_flow(depth, T, K, mode='column', scale=4).flow + grid
+    np.testing.assert_allclose(sample[filled], expected[filled], rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(sample[~filled], -7.0)
+    rewarped = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+    np.testing.assert_array_equal(rewarped[filled], out.warped[filled])
+    with pytest.raises(ValueError, match='sample_out'):
+        densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
+                sample_out=np.zeros((height, width, 2), np.float64))

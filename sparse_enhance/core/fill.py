@@ -282,7 +282,7 @@ class Densified:
 def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE,
             fill_confidence: float = 0.5, photometric_scale: int = 4,
             photometric_sigma: float = 0.08, dense: 'np.ndarray | None' = None,
-            in_place: bool = False) -> Densified:
+            in_place: bool = False, sample_out: 'np.ndarray | None' = None) -> Densified:
     """Complete one temporal frame's warp, mask and confidence with the filled flow.
 
     Filled pixels get frame k warped with :func:`fill_flow`'s flow, mask 1 and the
@@ -304,13 +304,18 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
         in_place: Write the warp and the confidence into ``frame.warped`` and
             ``frame.confidence`` (C-contiguous uint8 and float32 arrays; a caller's own
             buffers) instead of copies; the values are the same.
+        sample_out: Optional (H, W, 2) C-contiguous float32 sampling map ``p + flow`` of
+            the LiDAR pixels (``flow_to_map`` of their flow); the filled pixels' sampling
+            points are written into it (the others are left as they are), so that
+            ``cv2.remap`` of frame k with it gives the filled warp (core/feedback.py warps
+            the previous output so).
 
     Returns:
         The :class:`Densified` warp, mask, confidence and filled pixels.
 
     Raises:
-        ValueError: ``in_place`` with arrays it cannot write into, a scale < 1, or a
-            ``dense`` of another grid.
+        ValueError: ``in_place`` or ``sample_out`` with arrays it cannot write into, a
+            scale < 1, or a ``dense`` of another grid.
     """
     depth = np.ascontiguousarray(frame.depth, np.float32)
     height, width = depth.shape
@@ -326,6 +331,12 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
     else:
         warped = np.array(frame.warped, order='C')
         confidence = np.array(frame.confidence, np.float32)
+    if sample_out is not None and not (
+            isinstance(sample_out, np.ndarray) and sample_out.dtype == np.float32
+            and sample_out.shape == (height, width, 2) and sample_out.flags.c_contiguous
+            and sample_out.flags.writeable):
+        raise ValueError(f'densify sample_out must be a C-contiguous writeable float32 '
+                         f'({height}, {width}, 2) array')
     coarse, inside = _coarse_fill(dense, frame.T_camk_camt, frame.K, (width, height))
     hc, wc = inside.shape
     across, down = _resize_tables((wc, hc), (width, height))
@@ -351,6 +362,8 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
     # The sampling points p + flow, the flow upsampled as fill_flow's cv2.resize does it.
     _fill_maps(coarse, *across[:3], *down[:3], fill_mask, row0, split, row1, sample, points,
                index)
+    if sample_out is not None:
+        _write_samples(fill_mask, row0, sample, points, index, sample_out)
     image_k = frame.image_k
     if split > row0:
         band = cv2.remap(image_k, sample, None, cv2.INTER_LINEAR,
@@ -401,6 +414,23 @@ def _resize_tables(coarse: tuple[int, int], size: tuple[int, int]
         weight0.flags.writeable = False
         tables.append((first, weight0, frac, nearest))
     return tables[0], tables[1]
+
+
+@numba.njit(cache=True, nogil=True)
+def _write_samples(fill, row0, sample, points, index, out):  # pragma: no cover (compiled)
+    # The filled pixels' sampling points into a whole-image map: the rows remapped whole,
+    # then the band's holes (their flat pixel index).
+    for r in range(sample.shape[0]):
+        y = row0 + r
+        for x in range(fill.shape[1]):
+            if fill[y, x]:
+                out[y, x, 0] = sample[r, x, 0]
+                out[y, x, 1] = sample[r, x, 1]
+    width = out.shape[1]
+    for n in range(index.shape[0]):
+        y, x = divmod(index[n], width)
+        out[y, x, 0] = points[n, 0]
+        out[y, x, 1] = points[n, 1]
 
 
 @numba.njit(cache=True, nogil=True)

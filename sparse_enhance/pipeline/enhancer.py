@@ -118,6 +118,19 @@ class _Job:
     first_flow: 'np.ndarray | None'
     timings: dict[str, float]
     prepare_ms: float
+    feedback: '_Feedback | None' = None
+    generation: int = 0
+
+
+@dataclass(frozen=True)
+class _Feedback:
+    """What the recursive feedback of one frame needs (core/feedback.py), its own arrays."""
+
+    previous_stamp_ns: int    # frame t-1: the output it blends in must be of this frame
+    sample_map: np.ndarray    # (H, W, 2) float32 where frame t's pixels are seen in t-1
+    valid: np.ndarray         # (H, W) bool: the pixels with a flow to t-1 (LiDAR or fill)
+    gain: float
+    clamp: int
 
 
 @dataclass
@@ -131,6 +144,7 @@ class _Slots:
     first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
     fill_s: float = 0.0                      # seconds spent in core.fill
     fill_dense: 'np.ndarray | None' = None   # frame t's coarse inverse depth of the fill
+    feedback: '_Feedback | None' = None      # the slot of t-1's, with feedback on
 
     @classmethod
     def of_frame(cls, current: np.ndarray, slots: int) -> '_Slots':
@@ -313,10 +327,10 @@ class Enhancer:
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
         # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth;
-        # the dense flow only for debug/flow.
+        # the dense flow only for debug/flow and the feedback's sampling map.
         self._factory = front_end_factory or functools.partial(
             default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug,
-            dense_flow=config.debug)
+            dense_flow=config.debug or config.feedback > 0)
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
@@ -344,7 +358,12 @@ class Enhancer:
         self._watermark: 'int | None' = None
         self._last_fallback: 'str | None' = None
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
-                         'resets': 0, 'missing_neighbour_frames': 0, 'far_frames_dropped': 0}
+                         'resets': 0, 'missing_neighbour_frames': 0, 'far_frames_dropped': 0,
+                         'feedback_frames': 0}
+        # The recursive feedback: the last output (stamp, generation, image), touched only
+        # where the networks run (_network_job); a reset starts a new generation.
+        self._feedback_last: 'tuple[int, int, np.ndarray] | None' = None
+        self._generation = 0
         # The frame interval, from the header stamps and from the arrival times (a bag played
         # slower than recorded spaces arrivals wider than stamps; a backlog, the other way).
         self._stamp_intervals = IntervalEstimator()
@@ -475,6 +494,7 @@ class Enhancer:
             front.close()
 
     def _on_reset(self) -> None:
+        self._generation += 1
         self._drop_front_end()
         self._pending.clear()
         self._forced.clear()
@@ -842,23 +862,44 @@ class Enhancer:
         timings['quantize'] = (self._clock() - t2) * 1e3
         return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
                     float(inputs.mask.mean()) if not fallback else 0.0, depth,
-                    inputs.first_flow, timings, (self._clock() - t0) * 1e3)
+                    inputs.first_flow, timings, (self._clock() - t0) * 1e3,
+                    inputs.feedback if not fallback else None, self._generation)
 
     def _network_job(self, job: _Job) -> tuple[np.ndarray, float]:
         """Run a prepared frame's network; returns (image, ms).
 
-        It touches nothing else of the Enhancer: it may run on the network thread.
+        It touches nothing else of the Enhancer but the feedback's last output, which only
+        this method reads and writes (frames reach it one at a time, in order): it may run
+        on the network thread. The recursive feedback (``feedback`` > 0) is part of it.
         """
         from sparse_enhance.nets.runtime import run_image
         t0 = self._clock()
         image = run_image(job.run_net, job.quantized, self.device)
+        if self.config.feedback > 0:
+            image = self._feed_back(job, image)
         return image, (self._clock() - t0) * 1e3
+
+    def _feed_back(self, job: _Job, image: np.ndarray) -> np.ndarray:
+        """Blend the last output into this frame's (when it is frame t-1's); keep this one."""
+        from sparse_enhance.core.feedback import temporal_feedback
+        last, feedback = self._feedback_last, job.feedback
+        if (feedback is not None and last is not None
+                and last[:2] == (feedback.previous_stamp_ns, job.generation)
+                and last[2].shape == image.shape):
+            t0 = self._clock()
+            image = temporal_feedback(image, last[2], feedback.sample_map, feedback.valid,
+                                      feedback.gain, feedback.clamp)
+            job.timings['feedback'] = (self._clock() - t0) * 1e3
+        self._feedback_last = (job.frame.stamp_ns, job.generation, image)
+        return image
 
     def _complete(self, job: _Job, image: np.ndarray, net_ms: float, busy_ms: float
                   ) -> Enhanced:
         """Count a frame whose network has run and return its :class:`Enhanced`."""
         timings = dict(job.timings, net=net_ms, total=job.prepare_ms + net_ms)
         self._count_frame(job.fallback, busy_ms)
+        if 'feedback' in timings:
+            self.counters['feedback_frames'] += 1
         from sparse_enhance.data.degrade import scale_intrinsics
         frame, debug = job.frame, self.config.debug
         return Enhanced(
@@ -929,18 +970,33 @@ class Enhancer:
                     neighbours: list['_Frame | None'], results: Sequence['FlowResult']) -> None:
         """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0)."""
         remaining = iter(results)   # one per temporal frame, in order
+        offsets = MODE_OFFSETS[self.config.mode]
         for slot, n in enumerate(neighbours[:len(inputs.mask)]):
             if n is None:
                 continue
             result = next(remaining)
             inputs.unwarped[slot] = n.image
             if self.input_mode == 'flow':
-                self._warp_slot(inputs, slot, current, n.image, result)
+                feedback = self.config.feedback > 0 and offsets[slot] == -1
+                sample_map = self._warp_slot(inputs, slot, current, n.image, result,
+                                             feedback=feedback)
+                if sample_map is not None:
+                    inputs.feedback = _Feedback(n.stamp_ns, sample_map, inputs.mask[slot] > 0,
+                                                self.config.feedback,
+                                                self.config.feedback_clamp)
 
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
-                   result: 'FlowResult') -> None:
-        """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on)."""
+                   result: 'FlowResult', *, feedback: bool = False) -> 'np.ndarray | None':
+        """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on).
+
+        With ``feedback``, return the sampling map of that warp, fill included: (H, W, 2)
+        float32 ``p + flow`` (``p`` where the slot has no flow), else None.
+        """
         mask = result.valid
+        sample_map = None
+        if feedback and result.flow is not None:
+            from sparse_enhance.core.warp import flow_to_map
+            sample_map = flow_to_map(result.flow)
         inputs.warped[slot] = result.warped
         # 0 where the warp is invalid (the front-end's confidence already is; a product of a
         # bool is one fast pass where np.where made a temporary).
@@ -958,12 +1014,13 @@ class Enhancer:
                                      self.camera.K),
                            mode=self.fill['fill'], scale=FILL_SCALE,
                            fill_confidence=self.fill['fill_confidence'],
-                           dense=inputs.fill_dense, in_place=True)
+                           dense=inputs.fill_dense, in_place=True, sample_out=sample_map)
             mask = done.mask
             inputs.fill_s += self._clock() - t_fill
         inputs.mask[slot] = mask
         if inputs.first_flow is None:
             inputs.first_flow = result.flow
+        return sample_map
 
     def _count_frame(self, fallback: str, busy_ms: float) -> None:
         self._busy_s += busy_ms / 1e3

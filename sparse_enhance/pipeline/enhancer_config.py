@@ -21,6 +21,9 @@ DEVICES = ('cpu', 'cuda')
 EGOMOTIONS = tuple(m for m in EGOMOTION_MODES if m != 'pose')
 #: Output / input size ratio per task.
 UPSCALE = {'sr': 4, 'deblur': 1, 'denoise': 1}
+#: The feedback gain per task (EnhancerConfig.feedback): on for denoising, where it pays
+#: (docs/results.md, "Recursive temporal feedback"); off (0) elsewhere.
+FEEDBACK_DEFAULTS = {'sr': 0.0, 'deblur': 0.0, 'denoise': 0.75}
 
 
 @dataclass(frozen=True)
@@ -95,6 +98,16 @@ class EnhancerConfig:
         'rotation (a small rotation of the temporal camera: the offset a coarse gyro leaves) '
         'or rotation_scale (and the scale of the translation); core/refine.py',
         choices=REFINE_MODES))
+    feedback: float = field(default=0.0, metadata=field_meta(
+        'Recursive temporal feedback (deblur / denoise): the previous enhanced frame, warped '
+        "onto frame t with the flow to t-1 and clamped to the range of frame t's output "
+        'around each pixel, blended into the output with this weight times their '
+        'photometric agreement; 0: off (core/feedback.py; measured in docs/results.md)',
+        float_range=(0.0, 0.95), task_defaults=FEEDBACK_DEFAULTS))
+    feedback_clamp: int = field(default=4, metadata=field_meta(
+        'Levels (of 255) the clamp range of the feedback is widened by: how far the previous '
+        "output may pull a pixel beyond its neighbours' range in frame t's output",
+        int_range=(0, 255, 1)))
     debug: bool = field(default=False, metadata=field_meta(
         'Also return (publish) the projected depth and the flow of frame t'))
 
@@ -132,4 +145,7 @@ class EnhancerConfig:
             ConfigError: Naming the first invalid field and why.
         """
         check_fields(self)
+        if self.feedback and UPSCALE[self.task] != 1:
+            raise ConfigError(f'feedback works on tasks whose output is the input size, not '
+                              f'{self.task} (set feedback: 0.0)')
         return self

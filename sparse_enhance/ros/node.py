@@ -470,6 +470,8 @@ class EnhanceNode(Node):
                   'fallback_frames': str(counters['fallback_frames']),
                   'missing_neighbour_frames': str(counters['missing_neighbour_frames']),
                   'far_frames_dropped': str(counters['far_frames_dropped']),
+                  'feedback_frames': str(counters['feedback_frames']),
+                  'feedback': f'{self.config.feedback:.2f}',
                   'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
                   'lookahead_wait_s': f'{wait:.3f}',
                   'resets': str(counters['resets']), 'network': network or 'none',

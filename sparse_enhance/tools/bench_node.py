@@ -69,6 +69,7 @@ STAGES = (('deserialize', 'deserialize (Image -> numpy)'),
           ('warp', 'temporal slots (fill included)'),
           ('quantize', 'network inputs (quantised)'),
           ('net', 'network'),
+          ('feedback', '  of which the recursive feedback'),
           ('total', '= enhance total'),
           ('serialize', 'serialize (numpy -> Image)'),
           ('publish', 'publish (rclpy + DDS write)'))

@@ -740,7 +740,7 @@ def score_pass(frames: Sequence[Frame], result: dict, classical_psnr: Sequence[f
                                     'missing_neighbour_frames', 'dropped_frames', 'resets',
                                     'missing_image', 'missing_points', 'missing_imu',
                                     'missing_velocity', 'fallback_network',
-                                    'lidar_odometry_failures') if k in final}
+                                    'lidar_odometry_failures', 'feedback_frames') if k in final}
     summary = summarize(per_frame)
     summary['frames_in'] = len(result['sent'])
     temporal = [r for r in per_frame if r['psnr_out'] is not None
@@ -845,7 +845,8 @@ def pass_lines(p: dict) -> list[str]:
     lines = [f"  {p['label']}: frames in {s['frames_in']}, out {s['frames_out']} (node: "
              f"dropped {node.get('dropped_frames', '?')}, fallback "
              f"{node.get('fallback_frames', '?')}, without a neighbour "
-             f"{node.get('missing_neighbour_frames', '?')}, missing in transit image/points/"
+             f"{node.get('missing_neighbour_frames', '?')}, with the feedback "
+             f"{node.get('feedback_frames', '?')}, missing in transit image/points/"
              f"imu {node.get('missing_image', '?')}/{node.get('missing_points', '?')}/"
              f"{node.get('missing_imu', '?')})",
              '    frame  input  classical  output   gain  network                 fallback'

@@ -69,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              '4-frame weights where they exist: denoise)')
     parser.add_argument('--block-size', type=int, default=None, help='default: per task')
     parser.add_argument('--num-sweeps', type=int, default=5)
+    parser.add_argument('--feedback', type=float, default=None, metavar='GAIN',
+                        help='recursive temporal feedback gain (default: per task, denoise '
+                             '0.3; 0: off)')
+    parser.add_argument('--feedback-clamp', type=int, default=None, metavar='LEVELS',
+                        help='levels the feedback clamp is widened by (default 8)')
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))
     parser.add_argument('--velocity-source', default='auto', choices=('auto', 'topic', 'lidar'),
                         help='auto: LiDAR odometry until the bag gives a velocity; lidar: '
@@ -95,8 +100,9 @@ def run(args: argparse.Namespace) -> int:
                'device': args.device, 'weights': args.weights,
                'fallback_weights': args.fallback_weights, 'runtime': args.runtime,
                'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source}
-    if args.block_size is not None:
-        options['block_size'] = args.block_size
+    for name in ('block_size', 'feedback', 'feedback_clamp'):
+        if getattr(args, name) is not None:
+            options[name] = getattr(args, name)
     config = EnhancerConfig.for_task(task, **options)
     topics = {'input': args.input_topic, 'points': args.points_topic, 'imu': args.imu_topic,
               'velocity': args.velocity_topic}
