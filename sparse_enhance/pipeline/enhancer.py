@@ -360,8 +360,8 @@ class Enhancer:
         self.counters = {'frames_in': 0, 'frames_out': 0, 'dropped': 0, 'fallback_frames': 0,
                          'resets': 0, 'missing_neighbour_frames': 0, 'far_frames_dropped': 0,
                          'feedback_frames': 0}
-        # The recursive feedback: the last output (stamp, generation, image), touched only
-        # where the networks run (_network_job); a reset starts a new generation.
+        # The recursive feedback: the last output (stamp, generation, image), touched only in
+        # _complete (the caller's thread, frame order); a reset starts a new generation.
         self._feedback_last: 'tuple[int, int, np.ndarray] | None' = None
         self._generation = 0
         # The frame interval, from the header stamps and from the arrival times (a bag played
@@ -868,19 +868,20 @@ class Enhancer:
     def _network_job(self, job: _Job) -> tuple[np.ndarray, float]:
         """Run a prepared frame's network; returns (image, ms).
 
-        It touches nothing else of the Enhancer but the feedback's last output, which only
-        this method reads and writes (frames reach it one at a time, in order): it may run
-        on the network thread. The recursive feedback (``feedback`` > 0) is part of it.
+        It touches nothing else of the Enhancer: it may run on the network thread.
         """
         from sparse_enhance.nets.runtime import run_image
         t0 = self._clock()
         image = run_image(job.run_net, job.quantized, self.device)
-        if self.config.feedback > 0:
-            image = self._feed_back(job, image)
         return image, (self._clock() - t0) * 1e3
 
-    def _feed_back(self, job: _Job, image: np.ndarray) -> np.ndarray:
-        """Blend the last output into this frame's (when it is frame t-1's); keep this one."""
+    def _feed_back(self, job: _Job, image: np.ndarray, timings: dict[str, float]
+                   ) -> np.ndarray:
+        """Blend the last output into this frame's (when it is frame t-1's); keep this one.
+
+        On the caller's thread, in frame order (:meth:`_complete`): the network thread, which
+        paces a loaded node, does not wait for it.
+        """
         from sparse_enhance.core.feedback import temporal_feedback
         last, feedback = self._feedback_last, job.feedback
         if (feedback is not None and last is not None
@@ -889,15 +890,19 @@ class Enhancer:
             t0 = self._clock()
             image = temporal_feedback(image, last[2], feedback.sample_map, feedback.valid,
                                       feedback.gain, feedback.clamp)
-            job.timings['feedback'] = (self._clock() - t0) * 1e3
+            timings['feedback'] = (self._clock() - t0) * 1e3
         self._feedback_last = (job.frame.stamp_ns, job.generation, image)
         return image
 
     def _complete(self, job: _Job, image: np.ndarray, net_ms: float, busy_ms: float
                   ) -> Enhanced:
         """Count a frame whose network has run and return its :class:`Enhanced`."""
-        timings = dict(job.timings, net=net_ms, total=job.prepare_ms + net_ms)
-        self._count_frame(job.fallback, busy_ms)
+        timings = dict(job.timings, net=net_ms)
+        if self.config.feedback > 0:
+            image = self._feed_back(job, image, timings)
+        feedback_ms = timings.get('feedback', 0.0)
+        timings['total'] = job.prepare_ms + net_ms + feedback_ms
+        self._count_frame(job.fallback, busy_ms + feedback_ms)
         if 'feedback' in timings:
             self.counters['feedback_frames'] += 1
         from sparse_enhance.data.degrade import scale_intrinsics

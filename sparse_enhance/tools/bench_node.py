@@ -69,7 +69,7 @@ STAGES = (('deserialize', 'deserialize (Image -> numpy)'),
           ('warp', 'temporal slots (fill included)'),
           ('quantize', 'network inputs (quantised)'),
           ('net', 'network'),
-          ('feedback', '  of which the recursive feedback'),
+          ('feedback', 'recursive feedback (after the network)'),
           ('total', '= enhance total'),
           ('serialize', 'serialize (numpy -> Image)'),
           ('publish', 'publish (rclpy + DDS write)'))
