@@ -67,6 +67,11 @@ def test_the_previous_output_is_sampled_where_the_map_says():
     np.testing.assert_array_equal(out[inside], output[inside] + 1)
     wrong = temporal_feedback(output, previous, _grid(), _valid(), 0.5, 4)
     assert np.abs(wrong.astype(int) - output).mean() < 0.5
+    # In place (out=output): the same values.
+    inplace = output.copy()
+    assert temporal_feedback(inplace, previous, _grid(3.0), _valid(), 0.5, 4,
+                             out=inplace) is inplace
+    np.testing.assert_array_equal(inplace, out)
 
 
 @pytest.mark.parametrize('change, match', [
@@ -76,6 +81,7 @@ def test_the_previous_output_is_sampled_where_the_map_says():
     ({'valid': np.zeros((H + 1, W), bool)}, 'do not fit'),
     ({'gain': 1.0}, 'gain'),
     ({'clamp': -1}, 'clamp'),
+    ({'out': np.zeros((H, W, 3), np.float32)}, 'out must'),
 ])
 def test_bad_arguments_are_clear_errors(change, match):
     args = {'output': _flat(1), 'previous': _flat(1), 'sample_map': _grid(),

@@ -54,7 +54,8 @@ AGREEMENT_SCALE = 2
 
 
 def temporal_feedback(output: np.ndarray, previous: np.ndarray, sample_map: np.ndarray,
-                      valid: np.ndarray, gain: float, clamp: int) -> np.ndarray:
+                      valid: np.ndarray, gain: float, clamp: int, *,
+                      out: 'np.ndarray | None' = None) -> np.ndarray:
     """Blend the previous enhanced frame, warped onto frame t and clamped, into frame t's output.
 
     ``warped = previous(sample_map)`` (bilinear, border replicated), clamped per channel to
@@ -72,9 +73,13 @@ def temporal_feedback(output: np.ndarray, previous: np.ndarray, sample_map: np.n
         valid: (H, W) bool: the pixels with a flow to frame t-1 (LiDAR or fill).
         gain: Largest blend weight, in [0, 1).
         clamp: Levels the clamp range is widened by, >= 0.
+        out: Optional C-contiguous writeable (H, W, 3) uint8 array for the result; may be
+            ``output`` itself (the clamp range is taken first and each pixel is read before
+            it is written): no new full-resolution array, whose page faults cost as much as
+            the blend.
 
     Returns:
-        (H, W, 3) uint8 frame t with the feedback (a new array).
+        (H, W, 3) uint8 frame t with the feedback (``out``, or a new array).
 
     Raises:
         ValueError: On shapes or types that do not match.
@@ -92,6 +97,9 @@ def temporal_feedback(output: np.ndarray, previous: np.ndarray, sample_map: np.n
         raise ValueError(f'clamp must be >= 0, got {clamp}')
     if not 0.0 <= gain < 1.0:
         raise ValueError(f'feedback gain must be in [0, 1), got {gain}')
+    if out is not None and not (out.shape == output.shape and out.dtype == np.uint8
+                                and out.flags.c_contiguous and out.flags.writeable):
+        raise ValueError('out must be a C-contiguous writeable uint8 array of the output shape')
     output = np.ascontiguousarray(output)
     scratch = _scratch(height, width)
     # RGBA: cv2.remap reads four channels about 2.5x faster than three (the agreement and
@@ -105,7 +113,8 @@ def temporal_feedback(output: np.ndarray, previous: np.ndarray, sample_map: np.n
     weight *= np.float32(gain)
     low = cv2.erode(output, _KERNEL, dst=scratch['low'], borderType=cv2.BORDER_REPLICATE)
     high = cv2.dilate(output, _KERNEL, dst=scratch['high'], borderType=cv2.BORDER_REPLICATE)
-    out = np.empty_like(output)
+    if out is None:
+        out = np.empty_like(output)
     _blend_kernel(output, warped, low, high, np.ascontiguousarray(weight, np.float32),
                   np.int32(min(clamp, 255)), out)
     return out

@@ -888,8 +888,11 @@ class Enhancer:
                 and last[:2] == (feedback.previous_stamp_ns, job.generation)
                 and last[2].shape == image.shape):
             t0 = self._clock()
+            # In place: the network's output is this frame's own array.
+            own = image.flags.c_contiguous and image.flags.writeable
             image = temporal_feedback(image, last[2], feedback.sample_map, feedback.valid,
-                                      feedback.gain, feedback.clamp)
+                                      feedback.gain, feedback.clamp,
+                                      out=image if own else None)
             timings['feedback'] = (self._clock() - t0) * 1e3
         self._feedback_last = (job.frame.stamp_ns, job.generation, image)
         return image
