@@ -212,6 +212,21 @@ def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp
         SampleSpec('deblur', refine='yes')
 
 
+def _random_fill_case(seed, size):
+    # Random frames, a LiDAR band from row 24 with holes, a random warp and confidence.
+    rng = np.random.default_rng(seed)
+    width, height = size
+    T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
+    image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    depth = np.zeros((height, width), np.float32)
+    depth[24:] = rng.uniform(5.0, 30.0, (height - 24, width))
+    depth[24:][rng.random((height - 24, width)) < 0.1] = 0.0    # holes inside the band
+    warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
+    return image_t, image_k, warped, depth > 0, confidence, depth, T
+
+
 @pytest.mark.parametrize('mode, size, scale', [
     ('rotation', SIZE, 4), ('column', SIZE, 4), ('rotation', (158, 61), 4),  # fractional cells
     ('column', SIZE, 1)])                                                    # no coarse grid
@@ -222,17 +237,8 @@ def test_densify_equals_the_direct_definition_bit_for_bit(mode, size, scale):
     # p + flow and flow.photometric_confidence (what the weights trained on).
     import cv2
     from sparse_enhance.core.flow import photometric_confidence
-    rng = np.random.default_rng(3)
     height, width = size[1], size[0]
-    T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
-    image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    depth = np.zeros((height, width), np.float32)
-    depth[24:] = rng.uniform(5.0, 30.0, (height - 24, width))
-    depth[24:][rng.random((height - 24, width)) < 0.1] = 0.0    # holes inside the band
-    mask = depth > 0
-    warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
+    image_t, image_k, warped, mask, confidence, depth, T = _random_fill_case(3, size)
     ref_warped, ref_confidence = warped.copy(), confidence.copy()
     out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
                   mode=mode, scale=scale, fill_confidence=0.5)
@@ -260,17 +266,8 @@ def test_densify_writes_the_filled_pixels_sampling_points_into_sample_out():
     # order), the LiDAR pixels' entries untouched, and a remap of frame k with the map must
     # give densify's warp on every filled pixel bit for bit.
     import cv2
-    rng = np.random.default_rng(5)
     width, height = SIZE
-    T = _pose((0.3, -0.8, 0.2), (0.1, 0.0, 0.4))
-    image_t = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    image_k = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    depth = np.zeros((height, width), np.float32)
-    depth[24:] = rng.uniform(5.0, 30.0, (height - 24, width))
-    depth[24:][rng.random((height - 24, width)) < 0.1] = 0.0    # holes inside the band
-    mask = depth > 0
-    warped = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
-    confidence = rng.uniform(0.0, 1.0, (height, width)).astype(np.float32)
+    image_t, image_k, warped, mask, confidence, depth, T = _random_fill_case(5, SIZE)
     sample = np.full((height, width, 2), -7.0, np.float32)
     out = densify(FillInput(image_t, image_k, warped, mask, confidence, depth, T, K),
                   mode='column', scale=4, sample_out=sample)

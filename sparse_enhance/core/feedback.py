@@ -16,8 +16,9 @@ Two guards keep a wrong flow (a moving vehicle, a depth edge, a wrong fill) from
   pixel only towards what frame t's own output allows.
 
 What it buys is measured in docs/results.md ("Recursive temporal feedback"): denoising gains;
-deblurring and super-resolution, whose remaining errors are the same in every frame, lose (the
-warp's interpolation only blurs them), so the option ships on for denoising only. No ROS.
+deblurring loses and super-resolution gains nothing (their remaining errors are the same in
+every frame, and the warp's interpolation only blurs them), so the option ships on for
+denoising only. No ROS.
 """
 
 import threading
