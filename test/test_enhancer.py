@@ -1093,3 +1093,40 @@ def test_feedback_is_on_for_denoising_only_and_not_for_sr():
         EnhancerConfig.for_task('sr', feedback=0.5)
     with pytest.raises(ConfigError, match='feedback'):
         EnhancerConfig.for_task('denoise', feedback=0.99)
+
+
+def test_dis_flow_weights_run_on_the_dis_front_end_as_they_were_trained():
+    # The shipped DIS-flow weights: the Enhancer's flows are DIS between the images (the
+    # variant's training samples: backward warps, 0 where the flow leaves frame k, confidence
+    # = mask), not depth warps.
+    import cv2
+    from sparse_enhance.data.training import dis_flow
+    from sparse_enhance.pipeline.dis_front_end import DisFrontEnd
+    from sparse_enhance.nets.weights import weights_path
+    config = EnhancerConfig.for_task('denoise', weights=str(weights_path('denoise', 'dis')),
+                                     feedback=0.0)
+    enh = Enhancer(config, camera((64, 48)))
+    assert enh.weights_metadata['variant'] == 'dis'
+    assert isinstance(enh._front_end(), DisFrontEnd)
+    rng = np.random.default_rng(1)
+    base = cv2.GaussianBlur(rng.integers(0, 256, (48, 80, 3), dtype=np.uint8), (0, 0), 2.0)
+    frames = [np.ascontiguousarray(base[:, 8 - i:72 - i]) for i in range(3)]  # 1 px a frame
+    flows = DisFrontEnd(config, None).process(T0 + PERIOD, frames[1],
+                                              [(T0, frames[0]), (T0 + 2 * PERIOD, frames[2])])
+    for result, image_k in zip(flows.results, (frames[0], frames[2])):
+        flow, valid = dis_flow(frames[1], image_k)
+        np.testing.assert_array_equal(result.flow, flow)
+        warped, mask = backward_warp(image_k, flow, valid)
+        np.testing.assert_array_equal(result.warped, warped)
+        np.testing.assert_array_equal(result.confidence, mask.astype(np.float32))
+    # The shift is found: frame t-1 is frame t moved 1 px right, so p is seen at p - 1 there.
+    assert abs(np.median(flows.results[0].flow[8:-8, 8:-8, 0]) + 1.0) < 0.2
+    outs = []
+    for i, image in enumerate(frames):
+        feed_stamp = T0 + i * PERIOD
+        enh.add_imu(feed_stamp, np.zeros(3), np.array([0, 0, 9.81]))
+        enh.add_sweep(feed_stamp + 2 * MS, np.ones((4, 3)))
+        enh.add_frame(feed_stamp, image)
+        outs += enh.poll()
+    outs += enh.flush()
+    assert [o.fallback for o in outs] == ['', '', '']

@@ -326,6 +326,12 @@ class Enhancer:
         from sparse_enhance.data.training import fill_settings
         # The depth-flow fill the weights were trained with (core.fill; none for older ones).
         self.fill = fill_settings(self.weights_metadata.get('config') or {})
+        if front_end_factory is None and self.weights_metadata.get('variant') == 'dis':
+            # DIS-flow weights run on the image flow they were trained on, not on depth warps.
+            from sparse_enhance.pipeline.dis_front_end import DisFrontEnd
+            front_end_factory = DisFrontEnd
+            _LOG.info('%s: DIS-flow weights, the flows are OpenCV DIS optical flow between '
+                      'the frames (pipeline/dis_front_end.py)', self.network_name)
         # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth;
         # the dense flow only for debug/flow and the feedback's sampling map.
         self._factory = front_end_factory or functools.partial(
