@@ -1020,9 +1020,14 @@ def test_weights_trained_with_another_refinement_are_warned_about():
     assert refine_mismatch({}, 'rotation', 'z.pt') == ''
 
 
+_PATTERN = np.clip(np.random.default_rng(7).normal(100, 25, (H, W + 8, 3)), 0, 255)
+
+
 def _noisy(i):
-    # Frames that agree within a few levels (a static scene under noise), all different.
-    return np.full((H, W, 3), 100 + 3 * (i % 3), np.uint8)
+    # A noise-like texture (the feedback's noise estimate reads it as strong noise: the whole
+    # gain) moving 1 px left a frame, as the fake's flow (dx = 1) says, and a few levels
+    # brighter or darker each frame, so that the warped previous output agrees with frame t.
+    return np.clip(_PATTERN[:, i:i + W] + 3 * (i % 3), 0, 255).astype(np.uint8)
 
 
 @pytest.mark.parametrize('network_thread', [False, True])
@@ -1065,11 +1070,19 @@ def test_feedback_needs_the_output_of_the_frame_just_before():
     # A frame after a single-frame fallback gets the fallback's output; after a reset (the
     # bag starts over) the first frame has no previous output of its t-1, so none.
     enh, _ = make('causal', feedback=0.6)
-    outs = [o for i in range(3) for o in feed(enh, i)]
+
+    def feed_noisy(i):
+        stamp = T0 + i * PERIOD
+        enh.add_imu(stamp, np.zeros(3), np.array([0, 0, 9.81]))
+        enh.add_sweep(stamp + 2 * MS, np.ones((4, 3)))
+        enh.add_frame(stamp, _noisy(i))
+        return enh.poll()
+
+    outs = [o for i in range(3) for o in feed_noisy(i)]
     FakeFrontEnd.instances[-1].fail = True          # no ego-motion: frame 3 falls back
-    outs += feed(enh, 3)
+    outs += feed_noisy(3)
     FakeFrontEnd.instances[-1].fail = False
-    outs += [o for i in range(4, 6) for o in feed(enh, i)]
+    outs += [o for i in range(4, 6) for o in feed_noisy(i)]
     outs += enh.flush()
     by_stamp = {o.stamp_ns: o for o in outs}
     assert by_stamp[T0 + 3 * PERIOD].fallback == FALLBACK_EGOMOTION
@@ -1078,11 +1091,21 @@ def test_feedback_needs_the_output_of_the_frame_just_before():
     assert 'feedback' not in by_stamp[T0 + 3 * PERIOD].timings_ms
     assert 'feedback' in by_stamp[T0 + 4 * PERIOD].timings_ms
     count = enh.counters['feedback_frames']
-    outs = [o for i in range(2) for o in feed(enh, i)] + enh.flush()
+    assert enh.feedback_state['gain'] == 0.6    # a noisy input: the whole gain
+    outs = [o for i in range(2) for o in feed_noisy(i)] + enh.flush()
     assert enh.counters['resets'] >= 1
     assert 'feedback' not in outs[0].timings_ms
     assert enh.counters['feedback_frames'] == count + sum('feedback' in o.timings_ms
                                                           for o in outs)
+
+
+def test_feedback_is_off_on_a_clean_input():
+    # Flat frames read as no noise: the gain ramps to 0 and the outputs are the net's own.
+    enh, _ = make('causal', feedback=0.6)
+    outs = [o for i in range(4) for o in feed(enh, i)] + enh.flush()
+    assert [np.array_equal(o.image, image(i)) for i, o in enumerate(outs)] == [True] * 4
+    assert enh.counters['feedback_frames'] == 0 and enh.feedback_state['gain'] == 0.0
+    assert 'feedback' in outs[2].timings_ms      # estimated, not blended
 
 
 def test_feedback_is_on_for_denoising_only_and_not_for_sr():

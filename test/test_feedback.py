@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from sparse_enhance.core.feedback import AGREEMENT_SIGMA, temporal_feedback
+from sparse_enhance.core.feedback import (AGREEMENT_SIGMA, noise_gain, NOISE_KERNEL,
+                                          noise_level, NOISE_RAMP, temporal_feedback)
 
 H, W = 24, 32
 
@@ -72,6 +73,31 @@ def test_the_previous_output_is_sampled_where_the_map_says():
     assert temporal_feedback(inplace, previous, _grid(3.0), _valid(), 0.5, 4,
                              out=inplace) is inplace
     np.testing.assert_array_equal(inplace, out)
+
+
+def test_the_noise_estimate_reads_white_noise_and_ignores_planes():
+    # A ramp (a plane) reads 0; white noise of sigma 10 per channel reads its grey share,
+    # 10 x sqrt(0.299^2 + 0.587^2 + 0.114^2) = 6.68 levels.
+    x, y = np.meshgrid(np.arange(320.0), np.arange(240.0))
+    plane = np.repeat((40 + 0.3 * x + 0.2 * y)[..., None], 3, axis=2)
+    assert noise_level(np.rint(plane).astype(np.uint8)) < 0.6
+    noisy = np.random.default_rng(0).normal(plane, 10.0)
+    noisy = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    level = noise_level(noisy)
+    assert abs(level - 6.68) < 0.35
+    # The kernel's definition, through OpenCV: the same mean absolute response.
+    import cv2
+    grey = cv2.cvtColor(noisy, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    response = cv2.filter2D(grey, cv2.CV_32F, NOISE_KERNEL.astype(np.float32))[1:-1, 1:-1]
+    assert level == pytest.approx(np.sqrt(np.pi / 2) / 6 * np.abs(response).mean(), rel=1e-5)
+    assert abs(noise_level(noisy, row_step=4) - level) < 0.2
+
+
+def test_the_gain_ramps_with_the_noise():
+    low, high = NOISE_RAMP
+    assert noise_gain(0.0) == noise_gain(low) == 0.0
+    assert noise_gain(high) == noise_gain(50.0) == 1.0
+    assert noise_gain((low + high) / 2) == pytest.approx(0.5)
 
 
 @pytest.mark.parametrize('change, match', [

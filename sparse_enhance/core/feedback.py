@@ -15,6 +15,11 @@ Two guards keep a wrong flow (a moving vehicle, a depth edge, a wrong fill) from
   3 x 3 neighbourhood widened by ``clamp`` levels (neighbourhood clamping), so it can pull a
   pixel only towards what frame t's own output allows.
 
+The gain follows the noise of the input (:func:`noise_level`, :func:`noise_gain`): averaging
+pays where the noise is strong, while at low noise the sub-pixel errors of the warp blur more
+detail than the averaging removes noise (drive 0052 at sigma 5: -0.64 dB with the full gain),
+so the gain ramps from 0 to all of it between :data:`NOISE_RAMP` grey levels of the estimate.
+
 What it buys is measured in docs/results.md ("Recursive temporal feedback"): denoising gains;
 deblurring loses and super-resolution gains nothing (their remaining errors are the same in
 every frame, and the warp's interpolation only blurs them), so the option ships on for
@@ -46,6 +51,60 @@ def _scratch(height: int, width: int) -> dict[str, np.ndarray]:
             'low': np.empty((height, width, 3), np.uint8),
             'high': np.empty((height, width, 3), np.uint8)}
     return buffers
+
+
+#: The noise estimate (grey levels, :func:`noise_level`) below which the feedback is off and
+#: above which it has its whole gain, linear between: tuned on drive 0052 (its Gaussian noise
+#: sigma 5 / 10 / 15 per channel reads 3.6 / 6.5 / 9.4 there, the clean frames 1.2;
+#: docs/results.md).
+NOISE_RAMP = (4.0, 9.0)
+#: Immerkaer's noise-estimation kernel (a difference of two Laplacians, blind to planes;
+#: ``_noise_kernel`` applies it, this is its definition for tests and readers).
+NOISE_KERNEL = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.int32)
+
+
+def noise_level(image: np.ndarray, row_step: int = 1) -> float:
+    """Estimate the noise sigma of a uint8 RGB frame's grey image, in grey levels.
+
+    Immerkaer's fast estimate (1996): ``sqrt(pi / 2) / 6`` times the mean absolute response
+    of the grey image to :data:`NOISE_KERNEL` (borders left out; a numba kernel, ~0.4 ms at
+    KITTI size). Texture adds a little (about 1.2 levels on clean KITTI frames); white noise of
+    sigma s per channel reads about 0.67 s (the grey weights average it).
+
+    Args:
+        image: (H, W, 3) uint8 RGB frame (H, W >= 3).
+        row_step: Measure every ``row_step``-th row only (1: every row).
+
+    Returns:
+        The estimate, grey levels of 255.
+    """
+    grey = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
+    total, count = _noise_kernel(grey, row_step)
+    return float(np.sqrt(np.pi / 2) / 6 * total / max(count, 1))
+
+
+@numba.njit(cache=True, nogil=True)
+def _noise_kernel(grey, row_step):  # pragma: no cover (compiled)
+    # Sum of |response to [1, -2, 1] across times [1, -2, 1] down| over every row_step-th
+    # interior row, and the number of pixels summed.
+    height, width = grey.shape
+    total = 0
+    count = 0
+    for y in range(1, height - 1, row_step):
+        for x in range(1, width - 1):
+            r = np.int32(0)
+            for dy, wy in ((-1, 1), (0, -2), (1, 1)):
+                row = grey[y + dy]
+                r += wy * (np.int32(row[x - 1]) - 2 * np.int32(row[x]) + np.int32(row[x + 1]))
+            total += abs(r)
+            count += 1
+    return total, count
+
+
+def noise_gain(level: float) -> float:
+    """Return the share of the feedback gain at a noise estimate: 0 .. 1 along NOISE_RAMP."""
+    low, high = NOISE_RAMP
+    return float(min(max((level - low) / (high - low), 0.0), 1.0))
 
 
 #: Grey-level tolerance of the agreement check (fraction of 255) and its cell, pixels: tuned on

@@ -370,6 +370,8 @@ class Enhancer:
         # _complete (the caller's thread, frame order); a reset starts a new generation.
         self._feedback_last: 'tuple[int, int, np.ndarray] | None' = None
         self._generation = 0
+        #: The last frame's noise estimate (grey levels) and the feedback gain it gave.
+        self.feedback_state: dict[str, float] = {}
         # The frame interval, from the header stamps and from the arrival times (a bag played
         # slower than recorded spaces arrivals wider than stamps; a backlog, the other way).
         self._stamp_intervals = IntervalEstimator()
@@ -888,17 +890,22 @@ class Enhancer:
         On the caller's thread, in frame order (:meth:`_complete`): the network thread, which
         paces a loaded node, does not wait for it.
         """
-        from sparse_enhance.core.feedback import temporal_feedback
+        from sparse_enhance.core.feedback import noise_gain, noise_level, temporal_feedback
         last, feedback = self._feedback_last, job.feedback
         if (feedback is not None and last is not None
                 and last[:2] == (feedback.previous_stamp_ns, job.generation)
                 and last[2].shape == image.shape):
             t0 = self._clock()
-            # In place: the network's output is this frame's own array.
-            own = image.flags.c_contiguous and image.flags.writeable
-            image = temporal_feedback(image, last[2], feedback.sample_map, feedback.valid,
-                                      feedback.gain, feedback.clamp,
-                                      out=image if own else None)
+            # The gain follows the input's noise (none at low noise, where it would blur).
+            level = noise_level(job.frame.image)
+            gain = feedback.gain * noise_gain(level)
+            self.feedback_state = {'noise': level, 'gain': gain}
+            if gain > 0:
+                # In place: the network's output is this frame's own array.
+                own = image.flags.c_contiguous and image.flags.writeable
+                image = temporal_feedback(image, last[2], feedback.sample_map, feedback.valid,
+                                          gain, feedback.clamp, out=image if own else None)
+                self.counters['feedback_frames'] += 1
             timings['feedback'] = (self._clock() - t0) * 1e3
         self._feedback_last = (job.frame.stamp_ns, job.generation, image)
         return image
@@ -912,8 +919,6 @@ class Enhancer:
         feedback_ms = timings.get('feedback', 0.0)
         timings['total'] = job.prepare_ms + net_ms + feedback_ms
         self._count_frame(job.fallback, busy_ms + feedback_ms)
-        if 'feedback' in timings:
-            self.counters['feedback_frames'] += 1
         from sparse_enhance.data.degrade import scale_intrinsics
         frame, debug = job.frame, self.config.debug
         return Enhanced(

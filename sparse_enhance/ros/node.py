@@ -472,6 +472,8 @@ class EnhanceNode(Node):
                   'far_frames_dropped': str(counters['far_frames_dropped']),
                   'feedback_frames': str(counters['feedback_frames']),
                   'feedback': f'{self.config.feedback:.2f}',
+                  'feedback_gain': f"{self.enhancer.feedback_state.get('gain', 0.0):.2f}",
+                  'feedback_noise': f"{self.enhancer.feedback_state.get('noise', 0.0):.1f}",
                   'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
                   'lookahead_wait_s': f'{wait:.3f}',
                   'resets': str(counters['resets']), 'network': network or 'none',
