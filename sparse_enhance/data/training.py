@@ -260,6 +260,27 @@ def dis_flow(image_t: np.ndarray, image_k: np.ndarray) -> tuple[np.ndarray, np.n
     return flow, valid
 
 
+def dis_warp(image_t: np.ndarray, image_k: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the DIS-flow variant's inputs of one temporal frame: its flow, warp and mask.
+
+    What the variant's samples, ``eval``'s DIS-flow row and the Enhancer's DIS front-end all
+    feed the network (its confidence is the mask).
+
+    Args:
+        image_t: (H, W, 3) uint8 frame t.
+        image_k: (H, W, 3) uint8 temporal frame k.
+
+    Returns:
+        ``(flow, warped, mask)``: :func:`dis_flow`'s flow, frame k backward-warped onto frame t
+        (``core.warp.backward_warp``: 0 where the flow leaves frame k) and its (H, W) bool mask.
+    """
+    from sparse_enhance.core.warp import backward_warp
+    flow, valid = dis_flow(image_t, image_k)
+    warped, mask = backward_warp(image_k, flow, valid)
+    return flow, warped, mask
+
+
 def _degrade_family(images: Sequence[np.ndarray], task: str, rng: np.random.Generator,
                     degradation: str) -> tuple[list[np.ndarray], 'deg.Degradation']:
     """Degrade the frames of one sample by the family or one grid entry (data/degrade.py).
@@ -311,7 +332,6 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         One dict of arrays per sample (see the module docstring).
     """
     from sparse_enhance.core.fill import densify, FillInput
-    from sparse_enhance.core.warp import backward_warp
     from sparse_enhance.nets.inputs import quantize_inputs
     offsets = spec.offsets
     lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
@@ -369,8 +389,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                     if timings is not None:
                         timings[-1] += time.perf_counter() - start
             elif spec.flow == 'dis':
-                flow, valid = dis_flow(current, image_k)
-                warped[k], mask[k] = backward_warp(image_k, flow, valid)
+                _, warped[k], mask[k] = dis_warp(current, image_k)
                 confidence[k] = mask[k]
         inputs = quantize_inputs(current, warped, np.stack(temporal), mask, confidence,
                                  flows.sparse_depth)

@@ -2,12 +2,13 @@
 
 Weights of the ``dis`` variant were trained on OpenCV DIS optical flow (medium preset) between
 frame t and each temporal frame, backward warps, a mask where the flow lands inside frame k and
-the mask as the confidence (``data/training.py``, the ``'dis'`` branch of the samples; ``eval``'s
-DIS-flow row). :class:`DisFrontEnd` gives the Enhancer exactly those inputs, so that the node
-and ``process`` run such weights as they were trained, not on depth warps, and the DIS-flow
-variant can be compared with Ours-M through the node. It ignores the IMU and the LiDAR (the
-Enhancer still waits for them, as for every network). DIS medium costs ~60-100 ms of CPU a
-frame pair on a 2-core machine: a baseline for offline comparison, not the 10 Hz path.
+the mask as the confidence (``data.training.dis_warp``, which the variant's samples and
+``eval``'s DIS-flow row use too). :class:`DisFrontEnd` gives the Enhancer exactly those
+inputs, so that the node and ``process`` run such weights as they were trained, not on depth
+warps, and the DIS-flow variant can be compared with Ours-M through the node. It ignores the
+IMU and the LiDAR (the Enhancer still waits for them, as for every network). DIS medium costs
+~60-100 ms of CPU a frame pair on a 2-core machine: a baseline for offline comparison, not the
+10 Hz path.
 """
 
 import time
@@ -16,8 +17,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from sparse_enhance.core.frontend import FlowResult, FrameFlows
-from sparse_enhance.core.warp import backward_warp
-from sparse_enhance.data.training import dis_flow
+from sparse_enhance.data.training import dis_warp
 
 
 class DisFrontEnd:
@@ -66,8 +66,7 @@ class DisFrontEnd:
         height, width = image_t.shape[:2]
         results = []
         for stamp_k, image_k in neighbours:
-            flow, valid = dis_flow(image_t, image_k)
-            warped, mask = backward_warp(image_k, flow, valid)
+            flow, warped, mask = dis_warp(image_t, image_k)
             results.append(FlowResult(int(stamp_k), flow, mask, mask.astype(np.float32),
                                       np.zeros((height, width), np.float32), np.eye(4),
                                       warped))

@@ -871,7 +871,7 @@ class Enhancer:
         return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
                     float(inputs.mask.mean()) if not fallback else 0.0, depth,
                     inputs.first_flow, timings, (self._clock() - t0) * 1e3,
-                    inputs.feedback if not fallback else None, self._generation)
+                    inputs.feedback, self._generation)
 
     def _network_job(self, job: _Job) -> tuple[np.ndarray, float]:
         """Run a prepared frame's network; returns (image, ms).

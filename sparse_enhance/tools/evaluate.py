@@ -491,8 +491,7 @@ class _Scorer:
     def _run_dis(self, variant: str, t: int,
                  sample: dict[str, np.ndarray]) -> tuple[float, float, float]:
         """Run DIS-flow: DIS flows + backward warps replace the sample's depth warps."""
-        from sparse_enhance.core.warp import backward_warp
-        from sparse_enhance.data.training import dis_flow
+        from sparse_enhance.data.training import dis_warp
         from sparse_enhance.nets.inputs import input_tensors, quantize_confidence
 
         start = time.perf_counter()
@@ -500,8 +499,7 @@ class _Scorer:
         warped = np.zeros_like(sample['warped'])
         mask = np.zeros_like(sample['mask'])
         for k, image_k in enumerate(sample['unwarped']):
-            flow, valid = dis_flow(sample['current'], image_k)
-            warped[k], mask[k] = backward_warp(image_k, flow, valid)
+            _, warped[k], mask[k] = dis_warp(sample['current'], image_k)
         flow_s = time.perf_counter() - start
         dis_inputs.update(warped=warped, mask=mask, confidence=quantize_confidence(mask))
         output, net_s = self._run_net(variant, input_tensors(dis_inputs, 'cpu'))
