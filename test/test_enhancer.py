@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from sparse_enhance.core.frontend import FlowResult, FrameFlows
-from sparse_enhance.core.warp import backward_warp
+from sparse_enhance.core.warp import backward_warp, flow_to_map
 from sparse_enhance.errors import ConfigError, EgoMotionError
 from sparse_enhance.pipeline.calibration import CameraModel, load_camera_model
 from sparse_enhance.pipeline.enhancer import default_front_end, Enhancer, FrontEnd
@@ -33,6 +33,7 @@ class FakeFrontEnd:
         self.block_size, self.num_sweeps = config.block_size, config.num_sweeps
         self.velocity_in_use, self.last_timings_ms = 'topic', {}
         self.imu, self.vel, self.sweeps, self.calls = [], [], [], []
+        self.sample_maps = []
         FakeFrontEnd.instances.append(self)
 
     def add_imu(self, stamp_ns, gyro, accel, orientation=None):
@@ -48,8 +49,9 @@ class FakeFrontEnd:
     def velocity_status(self):
         return {'velocity_source': self.velocity_in_use, 'odometry': ''}
 
-    def process(self, stamp_t, image_t, neighbours):
+    def process(self, stamp_t, image_t, neighbours, *, sample_maps=()):
         self.calls.append((stamp_t, tuple(stamp for stamp, _ in neighbours)))
+        self.sample_maps.append(tuple(sample_maps))
         if self.fail:
             raise EgoMotionError('IMU gap')
         w, h = self.camera.size
@@ -59,10 +61,11 @@ class FakeFrontEnd:
         valid[:, :2] = False
         depth = np.full((h, w), 8.0, np.float32)
         results = []
-        for stamp, image in neighbours:
+        for k, (stamp, image) in enumerate(neighbours):
             warped, mask = (None, valid) if image is None else backward_warp(image, flow, valid)
             results.append(FlowResult(stamp, flow, mask, np.where(mask, 0.5, 0.0).astype(
-                np.float32), depth, np.eye(4), warped))
+                np.float32), depth, np.eye(4), warped,
+                flow_to_map(flow) if k in sample_maps else None))
         return FrameFlows(stamp_t, results, depth, 0, ())
 
 
@@ -186,11 +189,11 @@ def test_a_timed_out_centered5_frame_keeps_the_t_plus_1_it_has():
 
 def test_without_ego_motion_out_to_t_plus_2_a_frame_keeps_t_minus_1_and_t_plus_1():
     class NearOnly(FakeFrontEnd):     # no ego-motion beyond one frame from t (odometry behind)
-        def process(self, stamp_t, image_t, neighbours):
+        def process(self, stamp_t, image_t, neighbours, *, sample_maps=()):
             if any(abs(stamp - stamp_t) > 1.5 * PERIOD for stamp, _ in neighbours):
                 self.calls.append((stamp_t, tuple(stamp for stamp, _ in neighbours)))
                 raise EgoMotionError('no velocity at t+2 yet')
-            return super().process(stamp_t, image_t, neighbours)
+            return super().process(stamp_t, image_t, neighbours, sample_maps=sample_maps)
 
     net = RecordingNet()
     net.num_temporal = 4
@@ -1063,6 +1066,9 @@ def test_feedback_blends_the_previous_output_warped_with_the_t_minus_1_flow(netw
         assert 'feedback' in outs[i].timings_ms
     assert (outs[3].image != _noisy(3)).any()
     assert enh.counters['feedback_frames'] == 5
+    # Only the t-1 frame's sampling map was asked for: none for frame 0 (its one temporal
+    # frame is t+1), the first of (t-1, t+1) after it.
+    assert FakeFrontEnd.instances[-1].sample_maps == [()] + [(0,)] * 5
     enh.close()
 
 

@@ -244,6 +244,20 @@ def test_without_the_dense_flow_the_warps_and_confidences_are_the_same(confidenc
         for name in ('valid', 'confidence', 'depth', 'warped', 'T_camk_camt'):
             np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
     np.testing.assert_array_equal(without.sparse_depth, with_flow.sparse_depth)
+    assert all(r.sample_map is None for r in with_flow.results + without.results)
+    # The sampling map of one frame k asked for: flow_to_map of its flow, bit for bit, and
+    # nothing else changes.
+    from sparse_enhance.core.warp import flow_to_map
+    mapped = fronts[1].process(300 * MS, frames[3], [(200 * MS, frames[2]),
+                                                     (400 * MS, frames[4])], sample_maps=[1])
+    assert mapped.results[0].sample_map is None
+    np.testing.assert_array_equal(mapped.results[1].sample_map,
+                                  flow_to_map(with_flow.results[1].flow))
+    for a, b in zip(with_flow.results, mapped.results):
+        for name in ('valid', 'confidence', 'warped'):
+            np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+    with pytest.raises(ValueError, match='sample_maps'):
+        fronts[1].process(300 * MS, frames[3], [(200 * MS, frames[2])], sample_maps=[1])
 
 
 @pytest.mark.parametrize('threads', [1, 2])

@@ -167,3 +167,33 @@ def test_warp_frame_optional_outputs_and_no_image():
                       depth=out_depth) is None
     np.testing.assert_array_equal(valid, ref_valid)
     np.testing.assert_array_equal(out_depth, ref_depth)
+
+
+@pytest.mark.parametrize('with_image', [True, False])
+def test_warp_frame_sample_out_is_flow_to_map_of_the_flow_bit_for_bit(with_image):
+    # The whole image's sampling map without the dense flow (the feedback's): p + flow in
+    # the band, p above and below it, and the warp read from it the same.
+    from sparse_enhance.core.warp import flow_to_map, warp_frame
+    rng = np.random.default_rng(8)
+    width, height = 40, 30
+    uv = np.stack([rng.uniform(0, width - 1, 200), rng.uniform(8, 20, 200)], 1)
+    table = np.concatenate([rng.uniform(-3, 3, (200, 2)), [[0, 0]]]).astype(np.float32)
+    ok = np.concatenate([rng.random(200) < 0.7, [False]])
+    winners = block_winners(uv, rng.uniform(1, 30, 200).astype(np.float32), 3,
+                            (width, height))
+    assert winners.row0 > 0 and winners.row0 + winners.index.shape[0] < height
+    image = rng.integers(0, 256, (height, width, 4), np.uint8) if with_image else None
+    flow = np.empty((height, width, 2), np.float32)
+    reference = warp_frame(winners, table, ok, image, flow, np.empty((height, width), bool))
+    sample = np.full((height, width, 2), 7.0, np.float32)    # stale values must go
+    warped = warp_frame(winners, table, ok, image, None, np.empty((height, width), bool),
+                        sample_out=sample)
+    np.testing.assert_array_equal(sample, flow_to_map(flow))
+    assert sample[0, 3].tolist() == [3.0, 0.0] and (flow != 0).any()
+    if with_image:
+        np.testing.assert_array_equal(warped, reference)
+    else:
+        assert warped is None
+    with pytest.raises(ValueError, match='sample_out'):
+        warp_frame(winners, table, ok, image, None, np.empty((height, width), bool),
+                   sample_out=np.empty((height, width, 2), np.float64))

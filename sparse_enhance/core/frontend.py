@@ -18,7 +18,7 @@ from concurrent.futures import Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 import logging
 import time
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 import cv2
 import numpy as np
@@ -216,6 +216,9 @@ class FlowResult:
         warped: (H, W, C) frame k warped onto frame t (bilinear) where ``valid``; elsewhere
             frame k unwarped (the flow there is 0), so mask it with ``valid``. None when no
             image was given.
+        sample_map: (H, W, 2) float32 sampling map of that warp, ``p + flow`` (``p`` where
+            invalid), for the frames :meth:`FlowFrontEnd.process` was asked for it
+            (``sample_maps``); else None. The caller's own array (a new one each call).
 
     ``warped`` may be a strided view (of an RGBA warp); ``np.ascontiguousarray`` it where a
     contiguous array is needed.
@@ -228,6 +231,7 @@ class FlowResult:
     depth: np.ndarray
     T_camk_camt: np.ndarray
     warped: 'np.ndarray | None' = None
+    sample_map: 'np.ndarray | None' = None
 
 
 @dataclass(frozen=True)
@@ -255,8 +259,9 @@ class _Projected:
     """Frame t's merged points in the image, their blocks and their flows to each frame k.
 
     The tables hold one row per point and an empty last row (the pixels no block covers);
-    ``flows``, ``valids``, ``depth`` and ``plains`` (the cue-free confidence, or None) are
-    the per-pixel outputs, one per k, that the gather writes.
+    ``flows``, ``valids``, ``depth``, ``plains`` (the cue-free confidence, or None) and
+    ``maps`` (the sampling maps asked for, or None) are the per-pixel outputs, one per k,
+    that the gather writes.
     """
 
     points: ProjectedPoints
@@ -269,6 +274,7 @@ class _Projected:
     flows: list['np.ndarray | None']
     valids: list[np.ndarray]
     plains: list['np.ndarray | None']
+    maps: list['np.ndarray | None']
 
     @property
     def count(self) -> int:
@@ -696,7 +702,8 @@ class FlowFrontEnd:
         return self.sweeps.merged(stamp_t_ns, self.camera_pose, self._num_sweeps)
 
     def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
-                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> FrameFlows:
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']], *,
+                sample_maps: Collection[int] = ()) -> FrameFlows:
         """Flows of frame t towards each temporal frame, and the warped temporal frames.
 
         The stages, in order: ego-motion, merged sweeps, projection with the blocks' winners
@@ -708,13 +715,20 @@ class FlowFrontEnd:
             image_t: (H, W, 3) uint8 frame t (for the photometric cue), or None.
             neighbours: ``(stamp_ns, image)`` of each temporal frame k; an image of None
                 skips its warp. Images are (H, W, 3) uint8 RGB (or any type cv2.remap takes).
+            sample_maps: Indices into ``neighbours`` whose whole-image sampling map to
+                return (``FlowResult.sample_map``; written by the warp's kernel, without the
+                dense flow).
 
         Returns:
             The :class:`FrameFlows`.
 
         Raises:
             EgoMotionError: Where the ego-motion from t to a temporal frame is unknown.
+            ValueError: A ``sample_maps`` index that is not a neighbour's.
         """
+        if any(not 0 <= k < len(neighbours) for k in sample_maps):
+            raise ValueError(f'sample_maps {tuple(sample_maps)} must index the '
+                             f'{len(neighbours)} neighbours')
         clock = time.perf_counter
         t_start = clock()
         if self._odometry_pending:
@@ -735,7 +749,8 @@ class FlowFrontEnd:
         t_poses = clock()
         merged = self.merged(stamp_t_ns)
         t_merged = clock()
-        projected = self._project_and_flow(merged, poses, self._cue_free(image_t, merged))
+        projected = self._project_and_flow(merged, poses, self._cue_free(image_t, merged),
+                                           sample_maps)
         t_flowed = clock()
         self._refine(stamp_t_ns, image_t, neighbours, poses, projected)
         t_projected = clock()
@@ -765,7 +780,7 @@ class FlowFrontEnd:
             image_t is None and (cfg.confidence == 'photometric' or len(merged.stamps_ns) < 2))
 
     def _project_and_flow(self, merged: MergedSweeps, poses: list[np.ndarray],
-                          cue_free: bool) -> '_Projected':
+                          cue_free: bool, sample_maps: Collection[int] = ()) -> '_Projected':
         """Project the merged points, pick each block's winner, and flow each point to each k.
 
         The per-pixel outputs are allocated here and written by :meth:`_gather_and_warp`.
@@ -798,7 +813,9 @@ class FlowFrontEnd:
                    for _ in range(n_k)],
             valids=[np.empty((height, width), np.bool_) for _ in range(n_k)],
             plains=[np.empty((height, width), np.float32) if cue_free else None
-                    for _ in range(n_k)])
+                    for _ in range(n_k)],
+            maps=[np.empty((height, width, 2), np.float32) if k in sample_maps else None
+                  for k in range(n_k)])
 
     def _refine(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
                 neighbours: Sequence[tuple[int, 'np.ndarray | None']],
@@ -847,7 +864,7 @@ class FlowFrontEnd:
                               projected.valid_tables[k], source, projected.flows[k],
                               projected.valids[k], depth_table=projected.depth_table,
                               depth=projected.depth if k == 0 else None,
-                              valid_float=projected.plains[k])
+                              valid_float=projected.plains[k], sample_out=projected.maps[k])
 
         # The kernels release the GIL: the temporal frames overlap.
         if self._pool is not None and len(neighbours) > 1:
@@ -890,7 +907,7 @@ class FlowFrontEnd:
                 confidence = flow_confidence(geometric=geometric, photometric=photometric,
                                              valid=valid if photometric is None else None)
             results.append(FlowResult(int(stamp_k), projected.flows[k], valid, confidence,
-                                      projected.depth, T, warped))
+                                      projected.depth, T, warped, projected.maps[k]))
         return results
 
     def _sweep_cue(self, merged: MergedSweeps, points: ProjectedPoints) -> 'np.ndarray | None':

@@ -204,7 +204,8 @@ def _decode(keys, count, out):  # pragma: no cover (compiled)
 def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.ndarray,
                image: 'np.ndarray | None', flow: 'np.ndarray | None', valid: np.ndarray, *,
                depth_table: 'np.ndarray | None' = None, depth: 'np.ndarray | None' = None,
-               valid_float: 'np.ndarray | None' = None) -> 'np.ndarray | None':
+               valid_float: 'np.ndarray | None' = None,
+               sample_out: 'np.ndarray | None' = None) -> 'np.ndarray | None':
     """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
 
     Each pixel takes the flow and validity of its winning point (0 and False where no block
@@ -224,12 +225,32 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         depth_table: (M + 1,) float32 per-point depth, row M zero (with ``depth``).
         depth: Optional (H, W) float32 output: the depth of each pixel's winning point.
         valid_float: Optional (H, W) float32 output: the validity as 0 / 1.
+        sample_out: Optional (H, W, 2) C-contiguous float32 output: the whole image's
+            sampling map, ``flow_to_map(flow)`` bit for bit (``p`` where no block covers the
+            pixel), without the dense flow (what core/feedback.py warps the previous output
+            with); the warp then reads its band.
 
     Returns:
         Frame k warped onto frame t (its shape and dtype), or None without an image.
+
+    Raises:
+        ValueError: A ``sample_out`` of another shape or type.
     """
     row0, rows = winners.row0, winners.index.shape[0]
-    sample = _sample_buffer(rows, valid.shape[1]) if image is not None else _NO_MAP
+    if sample_out is not None:
+        height, width = valid.shape
+        if not (isinstance(sample_out, np.ndarray) and sample_out.dtype == np.float32
+                and sample_out.shape == (height, width, 2) and sample_out.flags.c_contiguous
+                and sample_out.flags.writeable):
+            raise ValueError(f'warp_frame sample_out must be a C-contiguous writeable float32 '
+                             f'({height}, {width}, 2) array')
+        _grid_rows(sample_out, 0, row0)
+        _grid_rows(sample_out, row0 + rows, height)
+        sample = sample_out[row0:row0 + rows]
+    elif image is not None:
+        sample = _sample_buffer(rows, valid.shape[1])
+    else:
+        sample = _NO_MAP
     none = _NO_IMAGE
     _flow_kernel(winners.index, row0, flow_table, valid_table,
                  _NO_FLOW if flow is None else flow, valid, sample,
@@ -259,6 +280,17 @@ def _sample_buffer(rows: int, width: int) -> np.ndarray:
     if buffer is None or buffer.shape[1] != width or buffer.shape[0] < rows:
         buffer = _SAMPLE_BUFFERS.map = np.empty((max(rows, 1), width, 2), np.float32)
     return buffer[:rows]
+
+
+@numba.njit(cache=True, nogil=True)
+def _grid_rows(sample, y0, y1):  # pragma: no cover (compiled)
+    # The sampling map of rows y0..y1 without a flow: each pixel's own coordinates.
+    width = sample.shape[1]
+    for y in range(y0, y1):
+        yf = np.float32(y)
+        for x in range(width):
+            sample[y, x, 0] = np.float32(x)
+            sample[y, x, 1] = yf
 
 
 @numba.njit(cache=True, nogil=True)

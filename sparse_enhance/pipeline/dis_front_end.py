@@ -12,11 +12,12 @@ IMU and the LiDAR (the Enhancer still waits for them, as for every network). DIS
 """
 
 import time
-from typing import Any, Sequence
+from typing import Any, Collection, Sequence
 
 import numpy as np
 
 from sparse_enhance.core.frontend import FlowResult, FrameFlows
+from sparse_enhance.core.warp import flow_to_map
 from sparse_enhance.data.training import dis_warp
 
 
@@ -51,11 +52,13 @@ class DisFrontEnd:
         return {'velocity_source': 'none (DIS image flow)', 'odometry': ''}
 
     def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
-                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> FrameFlows:
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']], *,
+                sample_maps: Collection[int] = ()) -> FrameFlows:
         """Return the DIS flow of frame t towards each temporal frame and its warp.
 
         As the DIS-variant training samples have them: ``warped`` 0 where the flow leaves
-        frame k, the confidence the mask.
+        frame k, the confidence the mask; ``sample_maps``: the neighbours whose sampling map
+        (``flow_to_map`` of the flow) to return too.
 
         Raises:
             ValueError: Without the images (the image flow needs frame t and each frame k).
@@ -65,10 +68,10 @@ class DisFrontEnd:
         start = time.perf_counter()
         height, width = image_t.shape[:2]
         results = []
-        for stamp_k, image_k in neighbours:
+        for k, (stamp_k, image_k) in enumerate(neighbours):
             flow, warped, mask = dis_warp(image_t, image_k)
             results.append(FlowResult(int(stamp_k), flow, mask, mask.astype(np.float32),
                                       np.zeros((height, width), np.float32), np.eye(4),
-                                      warped))
+                                      warped, flow_to_map(flow) if k in sample_maps else None))
         self.last_timings_ms = {'dis_flow': (time.perf_counter() - start) * 1e3}
         return FrameFlows(int(stamp_t_ns), results, None, 0, ())

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import functools
 import logging
 import time
-from typing import Any, Callable, Protocol, runtime_checkable, Sequence, TYPE_CHECKING
+from typing import (Any, Callable, Collection, Protocol, runtime_checkable, Sequence,
+                    TYPE_CHECKING)
 
 import numpy as np
 
@@ -82,11 +83,14 @@ class FrontEnd(Protocol):
         """Add one LiDAR sweep (N x 3, LiDAR frame); ``register=False`` skips its odometry."""
 
     def process(self, stamp_t_ns: int, image_t: 'np.ndarray | None',
-                neighbours: Sequence[tuple[int, 'np.ndarray | None']]) -> 'FrameFlows':
+                neighbours: Sequence[tuple[int, 'np.ndarray | None']], *,
+                sample_maps: Collection[int] = ()) -> 'FrameFlows':
         """Return the flows of frame t towards each temporal frame, and their warps.
 
         One ``FlowResult`` per ``(stamp_k, image_k)``, in that order, with ``warped`` set
-        where an image is given; EgoMotionError is raised without ego-motion to a frame k.
+        where an image is given and ``sample_map`` (the warp's whole-image sampling map)
+        for the indices in ``sample_maps``; EgoMotionError is raised without ego-motion to a
+        frame k.
         """
 
     def velocity_status(self) -> dict[str, Any]:
@@ -336,7 +340,7 @@ class Enhancer:
         # the dense flow only for debug/flow and the feedback's sampling map.
         self._factory = front_end_factory or functools.partial(
             default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug,
-            dense_flow=config.debug or config.feedback > 0)
+            dense_flow=config.debug)
         self._clock = clock
         self._warn = warn if warn is not None else _LOG.warning
         self._throttle = Throttle(5.0, log=self._warn, clock=clock)
@@ -811,13 +815,13 @@ class Enhancer:
             EgoMotionError: Not even to the frames next to t.
         """
         try:
-            return self._flows(frame, [n for n in neighbours if n is not None]), neighbours
+            return self._flows(frame, neighbours), neighbours
         except EgoMotionError:
             offsets = MODE_OFFSETS[self.config.mode]
             near = [n if abs(o) == 1 else None for n, o in zip(neighbours, offsets)]
             if all(a is b for a, b in zip(near, neighbours)) or all(n is None for n in near):
                 raise
-            flows = self._flows(frame, [n for n in near if n is not None])
+            flows = self._flows(frame, near)
             self.counters['far_frames_dropped'] += 1
             return flows, near
 
@@ -963,16 +967,23 @@ class Enhancer:
         """Frames handed to the network thread and not yet returned by poll()."""
         return len(self._inflight)
 
-    def _flows(self, frame: _Frame, temporal: list[_Frame]) -> 'FrameFlows':
+    def _flows(self, frame: _Frame, slots: list['_Frame | None']) -> 'FrameFlows':
         """Ask the front-end for the flows (and, for flow networks, the warps) of a frame.
+
+        ``slots``: the temporal frames in slot order (``MODE_OFFSETS``), None where empty.
 
         Raises:
             EgoMotionError: Without ego-motion from frame t to a temporal frame.
         """
         front = self._front_end()
+        temporal = [n for n in slots if n is not None]
         if self.input_mode == 'flow':
+            # The feedback warps the previous output with the t-1 slot's sampling map.
+            previous = [n for n, offset in zip(slots, MODE_OFFSETS[self.config.mode])
+                        if offset == -1 and n is not None and self.config.feedback > 0]
+            maps = [k for k, n in enumerate(temporal) if any(n is p for p in previous)]
             flows = front.process(frame.stamp_ns, frame.image,
-                                  [(n.stamp_ns, n.image) for n in temporal])
+                                  [(n.stamp_ns, n.image) for n in temporal], sample_maps=maps)
         else:
             flows = front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
         self._check_velocity_age()
@@ -1012,10 +1023,8 @@ class Enhancer:
         float32 ``p + flow`` (``p`` where the slot has no flow), else None.
         """
         mask = result.valid
-        sample_map = None
-        if feedback and result.flow is not None:
-            from sparse_enhance.core.warp import flow_to_map
-            sample_map = flow_to_map(result.flow)
+        # The front-end's own array, new each frame: the fill writes into it.
+        sample_map = result.sample_map if feedback else None
         inputs.warped[slot] = result.warped
         # 0 where the warp is invalid (the front-end's confidence already is; a product of a
         # bool is one fast pass where np.where made a temporary).
