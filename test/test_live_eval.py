@@ -42,7 +42,7 @@ def test_blur_is_a_sigma_2_gaussian_with_a_13_tap_kernel():
     assert (spread * ys ** 2).sum() / spread.sum() == pytest.approx(4.0, rel=0.03)
 
 
-@pytest.mark.parametrize('kernel', le.KERNELS)
+@pytest.mark.parametrize('kernel', le.KERNELS['sr'])
 def test_sr_crops_top_left_and_downscales_4x(kernel):
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (375, 1242, 3), dtype=np.uint8)
@@ -52,6 +52,59 @@ def test_sr_crops_top_left_and_downscales_4x(kernel):
     flat = np.full((8, 8, 3), 77, np.uint8)
     np.testing.assert_array_equal(le.downscale(flat, kernel), np.full((2, 2, 3), 77))
     assert le.input_reference('sr', lr).shape == clean.shape
+
+
+def test_the_blur_kernels_outside_training_known_answers():
+    # The disk: symmetric, sum 1, flat inside radius - 0.5, nothing beyond radius + 0.5.
+    disk = le.disk_kernel(3.0)
+    assert disk.shape == (7, 7) and disk.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(disk, disk.T)
+    np.testing.assert_allclose(disk, disk[::-1, ::-1])
+    assert disk[3, 3] == disk[3, 1] and disk[0, 0] == 0.0 and disk[0, 3] > 0
+    # The motion blur: sum 1, point-symmetric, its taps along the 22-degree line through the
+    # centre (the second moments' principal axis), 11 px long.
+    motion = le.motion_kernel(11, 22.0)
+    assert motion.shape == (11, 11) and motion.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(motion, motion[::-1, ::-1], atol=1e-6)
+    y, x = np.mgrid[:11, :11] - 5.0
+    y = -y     # image rows grow downwards; the angle is counted upwards
+    cxx, cyy, cxy = ((motion * x * x).sum(), (motion * y * y).sum(), (motion * x * y).sum())
+    assert math.degrees(0.5 * math.atan2(2 * cxy, cxx - cyy)) == pytest.approx(22.0, abs=2.0)
+    # What the frames get: a constant image stays, an impulse spreads into the kernel.
+    flat = np.full((20, 20, 3), 90, np.uint8)
+    for kernel in ('disk', 'motion'):
+        out, clean = le.degrade_frame('deblur', flat, index=0, kernel=kernel)
+        np.testing.assert_array_equal(out, flat)
+        assert clean is flat
+    impulse = np.zeros((31, 31), np.float32)
+    impulse[15, 15] = 1.0
+    np.testing.assert_allclose(le.filter_blur(impulse, motion)[10:21, 10:21], motion[::-1, ::-1],
+                               atol=1e-7)
+
+
+def test_poisson_noise_grows_with_the_signal():
+    rng = np.random.default_rng(0)
+    dark = le.add_poisson_noise(np.full((300, 300, 3), 20, np.uint8), rng).astype(np.float64)
+    bright = le.add_poisson_noise(np.full((300, 300, 3), 200, np.uint8),
+                                  rng).astype(np.float64)
+    # Variance x / photons + read^2: 20 / 0.3 + 25 = 91.7, 200 / 0.3 + 25 = 691.7.
+    assert dark.var() == pytest.approx(20 / 0.3 + 25, rel=0.05)
+    assert bright.var() == pytest.approx(200 / 0.3 + 25, rel=0.05)
+    assert dark.mean() == pytest.approx(20, abs=0.3)
+    assert bright.mean() == pytest.approx(200, abs=0.3)
+    first, _ = le.degrade_frame('denoise', np.full((50, 50, 3), 128, np.uint8), index=3,
+                                kernel='poisson')
+    again, _ = le.degrade_frame('denoise', np.full((50, 50, 3), 128, np.uint8), index=3,
+                                kernel='poisson')
+    np.testing.assert_array_equal(first, again)
+    assert 'Poisson' in le.degradation_name('denoise', 'poisson', 0)
+    assert 'Gaussian noise sigma 25' in le.degradation_name('denoise', None, 0)
+
+
+def test_a_kernel_of_another_task_is_refused(tmp_path):
+    from sparse_enhance.errors import ConfigError
+    with pytest.raises(ConfigError, match='--kernel for deblur'):
+        le.live_eval(tmp_path, 'deblur', kernel='area')
 
 
 def test_area_downscale_is_the_block_mean():
@@ -158,7 +211,7 @@ def test_cli_registers_live_eval():
     args = cli.build_parser().parse_args(['live-eval', 'DRIVE', '--task', 'sr', '--compare',
                                           'single', 'velocity', '--params', 'num_sweeps:=3'])
     assert args.compare == ['single', 'velocity'] and args.params == ['num_sweeps:=3']
-    assert args.rate == 2.0 and args.velocity == 'off' and args.kernel == 'cubic'
+    assert args.rate == 2.0 and args.velocity == 'off' and args.kernel is None
 
 
 def test_read_drive_of_a_synthetic_drive(tiny_drive):

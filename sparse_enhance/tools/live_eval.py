@@ -8,11 +8,17 @@ The check of issues 9 and 10, as a new user would run it: no converter bag is in
   :mod:`sparse_enhance.data.kitti`. Frame ``i`` is stamped ``s0 + i x 100 ms`` exactly, with
   ``s0`` the least-squares regular grid through the OXTS stamps at frame 0 (frame ``i``'s OXTS
   record is taken at frame ``i``'s stamp).
-* **Degradations** (this module's own, not :mod:`sparse_enhance.data.degrade`): denoise,
-  Gaussian noise sigma 25/255 (seeded per frame index); deblur, ``cv2.GaussianBlur`` sigma
-  2 px, kernel ``2 ceil(3 sigma) + 1``; SR, the top-left 1240x372 crop downscaled 4x with
-  ``cv2.resize`` and the chosen kernel (``cubic``: ``INTER_CUBIC``, aliased; ``area``;
-  ``lanczos``; ``linear``), the crop being the clean target.
+* **Degradations** (this module's own, not :mod:`sparse_enhance.data.degrade`), by
+  ``--kernel``: denoise, Gaussian noise sigma 25/255 (``gaussian``, the default) or
+  Poisson-Gaussian noise (``poisson``: 0.3 photons per grey level, read noise sigma 5/255;
+  sigma 20.7 at grey 128), seeded per frame index; deblur, ``cv2.GaussianBlur`` sigma 2 px,
+  kernel ``2 ceil(3 sigma) + 1`` (``gaussian``), a defocus disk of radius 3 px (``disk``) or
+  an 11-pixel linear motion blur at 22 degrees (``motion``); SR, the top-left 1240x372 crop
+  downscaled 4x with ``cv2.resize`` and the chosen kernel (``cubic``: ``INTER_CUBIC``,
+  aliased, the default; ``area``; ``lanczos``; ``linear``), the crop being the clean target.
+  The disk, the motion blur and Poisson noise are none of the training degradations' kinds
+  (:mod:`sparse_enhance.data.degrade`: Gaussian and short motion blurs, Gaussian and
+  Poisson-Gaussian noise of other parameters).
 * **Publisher**: rclpy in a private context with the shipped Fast DDS profile, reliable, paced
   at ``--rate`` camera frames per wall second: rgb8 Image, CameraInfo (K = P_rect_02[:3, :3],
   scaled for the SR input), PointCloud2 (x/y/z/intensity float32, the image's stamp), Imu at
@@ -50,10 +56,20 @@ from sparse_enhance.tools.demo import wait_until as _wait
 HELP = ('Score the real node live over DDS on a KITTI drive with an independent publisher '
         '(own reader and degradations; issues 9, 10).')
 
-KERNELS = ('cubic', 'area', 'lanczos', 'linear')
+#: The degradation kernels of each task (``--kernel``), the first the default.
+KERNELS = {'sr': ('cubic', 'area', 'lanczos', 'linear'),
+           'deblur': ('gaussian', 'disk', 'motion'),
+           'denoise': ('gaussian', 'poisson')}
 SR_SCALE = 4
 NOISE_SIGMA = 25.0
 BLUR_SIGMA = 2.0
+#: Defocus disk radius (px), motion blur length (px) and angle (degrees).
+DISK_RADIUS = 3.0
+MOTION_LENGTH = 11
+MOTION_ANGLE = 22.0
+#: Poisson-Gaussian noise: photons per grey level, read noise sigma (of 255).
+POISSON_PHOTONS = 0.3
+READ_NOISE = 5.0
 FRAME_PERIOD_NS = 100_000_000
 #: fastNlMeansDenoisingColoredMulti: h = hColor, template and search windows. h is the best of
 #: 8, 10, 12, 15, 18, 21, 25, 30 on training frames 2, 5, 8 of drive 0052 at sigma 25 (21: 25.44
@@ -87,8 +103,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              'Image + PointCloud2 + Imu only)')
     parser.add_argument('--imu-rate', type=float, default=100.0, metavar='HZ',
                         help='Imu (and velocity) messages per second of drive time (default 100)')
-    parser.add_argument('--kernel', choices=KERNELS, default='cubic',
-                        help='SR downscale kernel (default cubic: cv2.INTER_CUBIC, aliased)')
+    parser.add_argument('--kernel', default=None,
+                        choices=sorted({k for ks in KERNELS.values() for k in ks}),
+                        help='the degradation: SR downscale ' + '|'.join(KERNELS['sr']) +
+                             ' (default cubic: cv2.INTER_CUBIC, aliased), deblur ' +
+                             '|'.join(KERNELS['deblur']) + ', denoise ' +
+                             '|'.join(KERNELS['denoise']) + ' (default gaussian)')
     parser.add_argument('--weights', default=None,
                         help="the node's weights file (default: the shipped Ours-M weights)")
     parser.add_argument('--params', nargs='+', default=[], metavar='K:=V',
@@ -266,6 +286,41 @@ def add_noise(image: np.ndarray, sigma: float, rng: np.random.Generator) -> np.n
     return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
 
 
+def add_poisson_noise(image: np.ndarray, rng: np.random.Generator,
+                      photons: float = POISSON_PHOTONS, read: float = READ_NOISE
+                      ) -> np.ndarray:
+    """Poisson-Gaussian noise: ``Poisson(photons x) / photons + N(0, read)``, uint8."""
+    shot = rng.poisson(image.astype(np.float64) * photons) / photons
+    return np.clip(np.rint(shot + rng.normal(0.0, read, image.shape)), 0, 255).astype(np.uint8)
+
+
+def disk_kernel(radius: float = DISK_RADIUS) -> np.ndarray:
+    """Return the defocus disk: each tap its pixel's area inside the circle (about), sum 1."""
+    n = 2 * int(math.ceil(radius)) + 1
+    y, x = np.mgrid[:n, :n] - n // 2
+    kernel = np.clip(radius + 0.5 - np.hypot(x, y), 0.0, 1.0)
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+def motion_kernel(length: int = MOTION_LENGTH, angle_deg: float = MOTION_ANGLE) -> np.ndarray:
+    """Return a linear motion blur: an anti-aliased line of ``length`` px through the centre."""
+    import cv2
+    kernel = np.zeros((length, length), np.float32)
+    c, half = length // 2, (length - 1) / 2
+    dx, dy = half * math.cos(math.radians(angle_deg)), half * math.sin(math.radians(angle_deg))
+    shift = 8   # sub-pixel end points (cv2.line's fixed point)
+    ends = [(int(round((c + sx * dx) * 2 ** shift)), int(round((c - sx * dy) * 2 ** shift)))
+            for sx in (-1, 1)]
+    cv2.line(kernel, ends[0], ends[1], 1.0, 1, cv2.LINE_AA, shift)
+    return kernel / kernel.sum()
+
+
+def filter_blur(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Convolve with ``kernel`` (``cv2.filter2D``, reflected borders), as the input's type."""
+    import cv2
+    return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_REFLECT_101)
+
+
 def blur(image: np.ndarray, sigma: float) -> np.ndarray:
     """Apply ``cv2.GaussianBlur``: ``sigma`` px in x and y, a ``2 ceil(3 sigma) + 1`` kernel."""
     import cv2
@@ -297,7 +352,7 @@ def upscale_bicubic(image: np.ndarray, scale: int = SR_SCALE) -> np.ndarray:
 
 
 def degrade_frame(task: str, image: np.ndarray, *, index: int, seed: int = 0,
-                  kernel: str = 'cubic') -> tuple[np.ndarray, np.ndarray]:
+                  kernel: 'str | None' = None) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(input, clean)`` of one frame for a task (this tool's degradations).
 
     Args:
@@ -306,14 +361,22 @@ def degrade_frame(task: str, image: np.ndarray, *, index: int, seed: int = 0,
         index: Frame index (seeds the noise with ``[seed, index]``, so a frame's noise does
             not depend on the frame range).
         seed: Noise seed.
-        kernel: SR downscale kernel.
+        kernel: One of the task's :data:`KERNELS` (None: its first).
 
     Returns:
         uint8 input (SR: (H // 4, W // 4, 3)) and the clean target (SR: the crop).
     """
+    kernel = kernel or KERNELS[task][0]
     if task == 'denoise':
-        return add_noise(image, NOISE_SIGMA, np.random.default_rng([seed, index])), image
+        rng = np.random.default_rng([seed, index])
+        if kernel == 'poisson':
+            return add_poisson_noise(image, rng), image
+        return add_noise(image, NOISE_SIGMA, rng), image
     if task == 'deblur':
+        if kernel == 'disk':
+            return filter_blur(image, disk_kernel()), image
+        if kernel == 'motion':
+            return filter_blur(image, motion_kernel()), image
         return blur(image, BLUR_SIGMA), image
     clean = sr_crop(image)
     return downscale(clean, kernel), clean
@@ -695,7 +758,7 @@ def run_pass(frames: Sequence[Frame], drive: LiveDrive, task: str, *, velocity: 
 
 # ---------------------------------------------------------------------- the evaluation
 def load_frames(drive: LiveDrive, task: str, start: int, stop: int, *, seed: int = 0,
-                kernel: str = 'cubic') -> list[Frame]:
+                kernel: 'str | None' = None) -> list[Frame]:
     """Read and degrade frames ``start <= t < stop`` of the drive.
 
     Raises:
@@ -753,7 +816,7 @@ def score_pass(frames: Sequence[Frame], result: dict, classical_psnr: Sequence[f
 
 def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = None,
               rate_hz: float = 2.0, velocity: bool = False, imu_rate: float = 100.0,
-              kernel: str = 'cubic', weights: 'str | None' = None,
+              kernel: 'str | None' = None, weights: 'str | None' = None,
               params: Sequence[str] = (), compare: Sequence[str] = (), seed: int = 0,
               nlm_h: float = NLM_PARAMS['h'],
               unsharp: tuple[float, float] = (UNSHARP_AMOUNT, UNSHARP_SIGMA),
@@ -768,7 +831,7 @@ def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = 
         rate_hz: Camera frames per wall second.
         velocity: Publish the OXTS velocity (TwistStamped) in the main pass.
         imu_rate: Imu messages per second of drive time.
-        kernel: SR downscale kernel.
+        kernel: One of the task's :data:`KERNELS` (None: its first, the default).
         weights: The node's weights (default its shipped Ours-M).
         params: More ``K:=V`` node parameters.
         compare: ``single`` (a pass with the shipped single-frame weights), ``velocity`` (a
@@ -788,8 +851,11 @@ def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = 
     """
     from sparse_enhance.errors import ConfigError
     say = progress or (lambda line: None)
-    if task not in TASKS or kernel not in KERNELS:
-        raise ConfigError(f'task must be one of {TASKS}, kernel one of {KERNELS}')
+    if task not in TASKS:
+        raise ConfigError(f'task must be one of {TASKS}, got {task!r}')
+    kernel = kernel or KERNELS[task][0]
+    if kernel not in KERNELS[task]:
+        raise ConfigError(f'--kernel for {task} must be one of {KERNELS[task]}, got {kernel!r}')
     drive = read_drive(drive_dir)
     start, stop = frames if frames is not None else (0, len(drive.image_paths))
     if stop > len(drive.image_paths) or stop - start < 3:
@@ -827,10 +893,19 @@ def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = 
             'cpus': os.cpu_count(), 'load_after': list(os.getloadavg())}
 
 
-def degradation_name(task: str, kernel: str, seed: int) -> str:
+def degradation_name(task: str, kernel: 'str | None', seed: int) -> str:
     """Describe this tool's degradation of a task."""
+    kernel = kernel or KERNELS[task][0]
+    if task == 'denoise' and kernel == 'poisson':
+        return (f'Poisson-Gaussian noise, {POISSON_PHOTONS:g} photons per grey level, read '
+                f'noise sigma {READ_NOISE:g}/255, seed [{seed}, frame index]')
     if task == 'denoise':
         return f'Gaussian noise sigma {NOISE_SIGMA:g}/255, seed [{seed}, frame index]'
+    if task == 'deblur' and kernel == 'disk':
+        return f'defocus disk, radius {DISK_RADIUS:g} px (cv2.filter2D)'
+    if task == 'deblur' and kernel == 'motion':
+        return (f'linear motion blur, {MOTION_LENGTH} px at {MOTION_ANGLE:g} degrees '
+                '(cv2.filter2D)')
     if task == 'deblur':
         return (f'cv2.GaussianBlur sigma {BLUR_SIGMA:g} px, kernel '
                 f'{blur_kernel_size(BLUR_SIGMA)}')
