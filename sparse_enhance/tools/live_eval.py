@@ -16,9 +16,11 @@ The check of issues 9 and 10, as a new user would run it: no converter bag is in
   an 11-pixel linear motion blur at 22 degrees (``motion``); SR, the top-left 1240x372 crop
   downscaled 4x with ``cv2.resize`` and the chosen kernel (``cubic``: ``INTER_CUBIC``,
   aliased, the default; ``area``; ``lanczos``; ``linear``), the crop being the clean target.
-  The disk, the motion blur and Poisson noise are none of the training degradations' kinds
-  (:mod:`sparse_enhance.data.degrade`: Gaussian and short motion blurs, Gaussian and
-  Poisson-Gaussian noise of other parameters).
+  Against the training family (:mod:`sparse_enhance.data.degrade`: a Gaussian blur, a third of
+  the samples with a 3-9 px motion blur after it; Gaussian noise up to sigma 50, half the
+  samples with a signal-dependent part of gain up to 0.03): the disk is a kind it never saw,
+  the 11 px motion blur alone is longer than any, and the Poisson-Gaussian noise (gain 0.013,
+  read sigma 5) lies inside it.
 * **Publisher**: rclpy in a private context with the shipped Fast DDS profile, reliable, paced
   at ``--rate`` camera frames per wall second: rgb8 Image, CameraInfo (K = P_rect_02[:3, :3],
   scaled for the SR input), PointCloud2 (x/y/z/intensity float32, the image's stamp), Imu at
