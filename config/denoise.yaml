@@ -42,6 +42,9 @@ enhance_node:
                            # t-1 flow, clamped and blended in where it agrees (0: off; live-eval
                            # on drive 0052: +0.8 / +1.3 dB; docs/results.md)
     feedback_clamp: 4      # levels the feedback may pull beyond frame t's 3x3 range
+    fill_search: true      # the fill's inverse depth searched along epipolar lines with both
+                           # temporal frames, LiDAR pixels refilled where it matches clearly
+                           # better (moving traffic); docs/results.md
     debug: false           # also publish debug/depth and debug/flow
     image_qos: sensor_data # sensor_data | reliable | best_effort
     network_thread: true   # the network on its own thread while the next frame is prepared

@@ -564,8 +564,9 @@ def test_warm_up_runs_the_net_at_the_expected_input_size():
     assert net.last['warped'].shape == (1, 2, 3, 93, 310)
 
 
-@pytest.mark.parametrize('fill', ['none', 'rotation'])
-def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill):
+@pytest.mark.parametrize('fill, search', [('none', False), ('rotation', False),
+                                          ('rotation', True)])
+def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill, search):
     from sparse_enhance.data import degrade
     from sparse_enhance.data.kitti import KittiDrive
     drive = KittiDrive(kitti_drive_dir)
@@ -573,7 +574,8 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
     cam = CameraModel(K=cal.K, size=cal.image_size, T_cam_lidar=cal.T_cam2_velo,
                       T_cam_imu=cal.T_cam2_imu)
     net = RecordingNet()
-    enh = Enhancer(EnhancerConfig.for_task('denoise', mode='centered'), cam, net=net)
+    enh = Enhancer(EnhancerConfig.for_task('denoise', mode='centered', fill_search=search),
+                   cam, net=net)
     enh.fill = {'fill': fill, 'fill_confidence': 0.5}
     outs = []
     for i in range(3):
@@ -596,6 +598,13 @@ def test_depth_flow_fill_covers_the_image_above_the_lidar(kitti_drive_dir, fill)
         # Filled pixels: a flow and a confidence of at most fill_confidence.
         assert middle.flow_coverage > 0.9 and top.mean() > 0.9
         assert confidence[:, :60][top > 0].max() <= 0.5 + 1e-6
+    # The epipolar search (fill_search) took cells and refilled LiDAR pixels, on the real
+    # drive's traffic; without it (or without a fill) it did not run.
+    if search:
+        assert 0.05 < enh.fill_state['searched'] < 1.0
+        assert 0.0 < enh.fill_state['refilled'] < 1.0
+    else:
+        assert enh.fill_state == {}
 
 
 def test_velocity_model_reaches_the_ego_motion():

@@ -178,13 +178,22 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     # 'degradation' and 'copies' came with the degradation family: fixed-protocol keys leave
     # them out, as they leave the fill out.
     legacy = {k: v for k, v in dataclasses.asdict(spec).items()
-              if k not in ('fill', 'fill_confidence', 'blur', 'degradation', 'copies', 'refine')}
+              if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
+                           'copies', 'refine')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
                       sort_keys=True)
     assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
     assert SampleSpec('denoise', fill='rotation').key(tmp_path) != spec.key(tmp_path)
     assert fill_settings({'variant': 'ours_m', 'fill': 'column', 'fill_confidence': 0.3}) == {
-        'fill': 'column', 'fill_confidence': 0.3}
+        'fill': 'column', 'fill_confidence': 0.3, 'fill_search': False}
+    # The epipolar search: only with a fill, its own key, none for the samples before it.
+    assert fill_settings({'variant': 'ours_m', 'fill': 'rotation', 'fill_search': True})[
+        'fill_search'] is True
+    assert fill_settings({'variant': 'ours_m', 'fill_search': True})['fill_search'] is False
+    filled = SampleSpec('denoise', fill='rotation')
+    assert SampleSpec('denoise', fill='rotation', fill_search=True).key(tmp_path) != \
+        filled.key(tmp_path)
+    assert SampleSpec('denoise', fill_search=True).key(tmp_path) == spec.key(tmp_path)
     assert fill_settings({'variant': 'dis', 'fill': 'column'})['fill'] == 'none'
     assert fill_settings({})['fill'] == 'none'
 
@@ -199,7 +208,7 @@ def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp
     # A filled spec keeps the key it had before the refinement existed.
     filled = SampleSpec('denoise', fill='rotation')
     legacy = {k: v for k, v in dataclasses.asdict(filled).items()
-              if k not in ('blur', 'degradation', 'copies', 'refine')}
+              if k not in ('blur', 'degradation', 'copies', 'refine', 'fill_search')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy,
                        'fill_version': FILL_VERSION}, sort_keys=True)
     assert filled.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]

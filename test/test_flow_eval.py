@@ -163,6 +163,8 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     assert result['cpu_ratio_dis_medium_over_frontend'] > 0.0
     assert result['frontend']['cpu_median_ms'] > 0.0
     assert result['fill (denoise)']['frames'] == 2 and result['fill (denoise)']['median_ms'] > 0
+    searched = result['fill + epipolar search']
+    assert searched['frames'] == 2 and searched['median_ms'] > 0
     full, node = result['full (node + fill)'], result['frontend as in the node']
     assert full['frames'] == 2 and full['cpu_median_ms'] > node['cpu_median_ms'] > 0
     assert result['cpu_ratio_dis_ultrafast_over_full'] > 0.0

@@ -141,16 +141,21 @@ def _enhancer(drive, net, spec, size):
     return Enhancer(config, camera, net=net, warn=lambda m: None)
 
 
-@pytest.mark.parametrize('task', ['deblur', 'sr'])
-def test_the_enhancer_feeds_what_training_stores(drive, task):
+@pytest.mark.parametrize('task, fill', [('deblur', 'none'), ('sr', 'none'),
+                                        ('denoise', 'search')])
+def test_the_enhancer_feeds_what_training_stores(drive, task, fill):
     # The Enhancer, fed the degraded frames of one cached sample with the drive's IMU and
-    # sweeps, gives its network the very tensors training makes of that sample.
-    spec = SampleSpec(task, flow='depth', num_sweeps=2, block_size=3 if task == 'sr' else 7)
+    # sweeps, gives its network the very tensors training makes of that sample (denoise: with
+    # the fill and its epipolar search, as the node runs it).
+    spec = SampleSpec(task, flow='depth', num_sweeps=2, block_size=3 if task == 'sr' else 7,
+                      fill='rotation' if fill == 'search' else 'none',
+                      fill_search=fill == 'search')
     t = 2
     (sample,) = build_samples(drive, spec, [t])
     h, w = sample['current'].shape[:2]
     net = RecordingNet()
     enh = _enhancer(drive, net, spec, (w, h))
+    enh.fill = {'fill': spec.fill, 'fill_confidence': spec.fill_confidence}
     feed_oxts(enh, *drive.imu_stream())
     for i in range(t + 2):
         enh.add_sweep(int(drive.velodyne_stamps_ns[i]), drive.scan(i)[:, :3])
@@ -168,6 +173,8 @@ def test_the_enhancer_feeds_what_training_stores(drive, task):
     for key in set(stored) - {'depth'}:
         assert torch.equal(fed[key], stored[key]), key
     assert (fed['confidence'] > 0).any() and (stored['depth'] > 0).any()
+    if fill == 'search':
+        assert enh.fill_state['refilled'] > 0
     # The sparse depth only reaches networks that read it (VEFusion's 'depth' mode); this
     # depth-flow network ignores its depth input and gets the zero image.
     assert not fed['depth'].any()

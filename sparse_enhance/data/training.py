@@ -55,6 +55,9 @@ FLOW_SOURCES = ('depth', 'dis', 'none')
 SAMPLE_VERSION = 2
 #: Version of core.fill's output, part of the cache key of filled samples.
 FILL_VERSION = 1
+#: Version of the fill's epipolar search (core/epipolar.py), part of the cache key of samples
+#: made with it.
+SEARCH_VERSION = 1
 #: Version of the photometric ego-motion refinement (core/refine.py), part of the cache key of
 #: samples made with it.
 REFINE_VERSION = 1
@@ -85,6 +88,9 @@ class SampleSpec:
         fill: Depth flow only: how pixels without a LiDAR block get a flow
             (``core.fill``): ``'none'`` (they stay invalid), ``'rotation'`` or ``'column'``.
         fill_confidence: Largest confidence of a filled pixel (``core.fill.densify``).
+        fill_search: With a fill: its inverse depth searched along epipolar lines, LiDAR
+            pixels refilled where the search matches clearly better (``core.epipolar``, as
+            the Enhancer's ``fill_search``).
         blur: Deblurring only: ``'per-frame'`` (each frame its own blur sigma, the default)
             or ``'fixed'`` (one sigma for all frames; see data/degrade.py).
         degradation: ``'fixed'`` (the fixed protocol; ``evaluation`` and ``blur`` apply),
@@ -105,6 +111,7 @@ class SampleSpec:
     evaluation: bool = False
     fill: str = 'none'
     fill_confidence: float = 0.5
+    fill_search: bool = False
     blur: str = 'per-frame'
     degradation: str = 'fixed'
     copies: int = 1
@@ -158,6 +165,10 @@ class SampleSpec:
             del fields['fill'], fields['fill_confidence']
         else:
             fields['fill_version'] = FILL_VERSION
+        if not (self.fill_search and self.fill != 'none'):
+            del fields['fill_search']    # samples before the search keep their keys
+        else:
+            fields['search_version'] = SEARCH_VERSION
         if self.refine == 'none':
             del fields['refine']     # likewise before the refinement existed
         else:
@@ -178,7 +189,8 @@ def fill_settings(config: dict) -> dict:
             ``config`` entry of a weights file's metadata).
 
     Returns:
-        ``{'fill': ..., 'fill_confidence': ...}``.
+        ``{'fill': ..., 'fill_confidence': ..., 'fill_search': ...}`` (the search only with a
+        fill; configs written before it existed: off).
     """
     fill = config.get('fill') or 'none'
     confidence = config.get('fill_confidence')
@@ -186,7 +198,8 @@ def fill_settings(config: dict) -> dict:
         fill = 'none'
     if fill == 'none' or confidence is None:
         confidence = SampleSpec.fill_confidence
-    return {'fill': fill, 'fill_confidence': float(confidence)}
+    return {'fill': fill, 'fill_confidence': float(confidence),
+            'fill_search': fill != 'none' and bool(config.get('fill_search', False))}
 
 
 def refine_setting(config: dict) -> str:
@@ -331,6 +344,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
     Yields:
         One dict of arrays per sample (see the module docstring).
     """
+    from sparse_enhance.core.epipolar import search_fill
     from sparse_enhance.core.fill import densify, FillInput
     from sparse_enhance.nets.inputs import quantize_inputs
     offsets = spec.offsets
@@ -373,18 +387,30 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
         if timings is not None:
             timings.append(elapsed)
         num = len(offsets)
+        searched = None
+        if spec.flow == 'depth' and spec.fill != 'none' and spec.fill_search:
+            start = time.perf_counter()
+            searched = search_fill(flows.results[0].depth, current,
+                                   [(image_k, r.T_camk_camt)
+                                    for image_k, r in zip(temporal, flows.results)],
+                                   K, spec.fill)
+            if timings is not None:
+                timings[-1] += time.perf_counter() - start
         warped = np.zeros((num, height, width, 3), np.uint8)
         mask = np.zeros((num, height, width), bool)
         confidence = np.zeros((num, height, width), np.float32)
         for k, (image_k, result) in enumerate(zip(temporal, flows.results)):
             if spec.flow == 'depth':
-                warped[k], mask[k] = result.warped, result.valid
-                confidence[k] = np.where(result.valid, result.confidence, 0.0)
+                valid = result.valid if searched is None else searched.lidar_mask(result.valid)
+                warped[k], mask[k] = result.warped, valid
+                confidence[k] = np.where(valid, result.confidence, 0.0)
                 if spec.fill != 'none':
                     start = time.perf_counter()
+                    depth = result.depth if searched is None else searched.depth
                     done = densify(FillInput(current, image_k, warped[k], mask[k], confidence[k],
-                                             result.depth, result.T_camk_camt, K),
-                                   mode=spec.fill, fill_confidence=spec.fill_confidence)
+                                             depth, result.T_camk_camt, K),
+                                   mode=spec.fill, fill_confidence=spec.fill_confidence,
+                                   dense=None if searched is None else searched.dense)
                     warped[k], mask[k], confidence[k] = done.warped, done.mask, done.confidence
                     if timings is not None:
                         timings[-1] += time.perf_counter() - start

@@ -148,6 +148,7 @@ class _Slots:
     first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
     fill_s: float = 0.0                      # seconds spent in core.fill
     fill_dense: 'np.ndarray | None' = None   # frame t's coarse inverse depth of the fill
+    searched: 'Any | None' = None            # its epipolar search (core.epipolar.SearchedFill)
     feedback: '_Feedback | None' = None      # the slot of t-1's, with feedback on
 
     @classmethod
@@ -376,6 +377,8 @@ class Enhancer:
         self._generation = 0
         #: The last frame's noise estimate (grey levels) and the feedback gain it gave.
         self.feedback_state: dict[str, float] = {}
+        #: The last frame's epipolar search of the fill: shares of cells taken, pixels refilled.
+        self.fill_state: dict[str, float] = {}
         # The frame interval, from the header stamps and from the arrival times (a bag played
         # slower than recorded spaces arrivals wider than stamps; a backlog, the other way).
         self._stamp_intervals = IntervalEstimator()
@@ -1001,6 +1004,9 @@ class Enhancer:
         """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0)."""
         remaining = iter(results)   # one per temporal frame, in order
         offsets = MODE_OFFSETS[self.config.mode]
+        if self.fill['fill'] != 'none' and self.config.fill_search and self.input_mode == 'flow' \
+                and results:
+            self._search_fill(inputs, current, neighbours, results)
         for slot, n in enumerate(neighbours[:len(inputs.mask)]):
             if n is None:
                 continue
@@ -1015,6 +1021,24 @@ class Enhancer:
                                                 self.config.feedback,
                                                 self.config.feedback_clamp)
 
+    def _search_fill(self, inputs: _Slots, current: np.ndarray,
+                     neighbours: list['_Frame | None'], results: Sequence['FlowResult']
+                     ) -> None:
+        """Search frame t's fill along epipolar lines with every temporal frame (core/epipolar.py).
+
+        The fill of each slot then takes its inverse depth and refills the LiDAR pixels of the
+        cells the search took.
+        """
+        from sparse_enhance.core.epipolar import search_fill
+        t_search = self._clock()
+        present = [n for n in neighbours[:len(inputs.mask)] if n is not None]
+        searched = search_fill(results[0].depth, current,
+                               [(n.image, r.T_camk_camt) for n, r in zip(present, results)],
+                               self.camera.K, self.fill['fill'])
+        inputs.searched, inputs.fill_dense = searched, searched.dense
+        self.fill_state = {'searched': searched.taken, 'refilled': float(searched.refill.mean())}
+        inputs.fill_s += self._clock() - t_search
+
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
                    result: 'FlowResult', *, feedback: bool = False) -> 'np.ndarray | None':
         """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on).
@@ -1022,7 +1046,9 @@ class Enhancer:
         With ``feedback``, return the sampling map of that warp, fill included: (H, W, 2)
         float32 ``p + flow`` (``p`` where the slot has no flow), else None.
         """
-        mask = result.valid
+        # The LiDAR pixels the epipolar search refills leave the LiDAR mask.
+        mask = result.valid if inputs.searched is None else inputs.searched.lidar_mask(
+            result.valid)
         # The front-end's own array, new each frame: the fill writes into it.
         sample_map = result.sample_map if feedback else None
         inputs.warped[slot] = result.warped
@@ -1033,7 +1059,8 @@ class Enhancer:
             from sparse_enhance.core.fill import (dense_inverse_depth, densify, FILL_SCALE,
                                                   FillInput)
             t_fill = self._clock()
-            depth = np.ascontiguousarray(result.depth, np.float32)
+            depth = np.ascontiguousarray(result.depth if inputs.searched is None
+                                         else inputs.searched.depth, np.float32)
             if inputs.fill_dense is None:   # frame t's: the same for every temporal frame
                 inputs.fill_dense = dense_inverse_depth(depth, FILL_SCALE, self.fill['fill'])
             # Into the slot's own buffers (in place): the values of a copy.

@@ -108,6 +108,10 @@ class EnhancerConfig:
         'Levels (of 255) the clamp range of the feedback is widened by: how far the previous '
         "output may pull a pixel beyond its neighbours' range in frame t's output",
         int_range=(0, 255, 1)))
+    fill_search: bool = field(default=True, metadata=field_meta(
+        "Search the fill's inverse depth along epipolar lines with both temporal frames and "
+        'take it where it matches clearly better: moving traffic, pixels above the LiDAR '
+        'band (networks whose weights fill, i.e. denoise; core/epipolar.py)'))
     debug: bool = field(default=False, metadata=field_meta(
         'Also return (publish) the projected depth and the flow of frame t'))
 

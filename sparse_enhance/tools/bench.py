@@ -36,8 +36,11 @@ NODE_FRONTEND = 'frontend as in the node'
 only: no sparse depth image, no dense flow)."""
 FILL = 'fill (denoise)'
 """... core.fill.densify of both temporal frames on that row's outputs (denoise Ours-M)."""
+SEARCHED = 'fill + epipolar search'
+"""... the fill with its epipolar search (core/epipolar.py), as the node runs denoise."""
 FULL = 'full (node + fill)'
-"""... the two, frame by frame: issue 11's full front-end against DIS ultrafast."""
+"""... the node's front-end and the searched fill, frame by frame: issue 11's full front-end
+against DIS ultrafast."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,9 +101,11 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     second without the outputs Ours-M does not read (the sparse depth image and the dense
     flows: the Enhancer's configuration); ``fill (denoise)`` is core.fill.densify of both
     temporal frames on its outputs (what denoise Ours-M adds, outside the front-end's own
-    time), and ``full (node + fill)`` the two together, frame by frame (denoise's whole
-    front-end). DIS computes the two flows (t -> t-1, t -> t+1) from the RGB frames (grey
-    conversion included) and warps the same two frames. ``lidar odometry (a sweep)``
+    time), ``fill + epipolar search`` the same with the fill's search along epipolar lines
+    (core/epipolar.py: the node's default), and ``full (node + fill)`` the node's front-end
+    and the searched fill together, frame by frame (denoise's whole front-end). DIS computes
+    the two flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and
+    warps the same two frames. ``lidar odometry (a sweep)``
     registers each full sweep with core.odometry, flagging moving points over the whole
     sweep; ``lidar odometry (frustum flags)`` flags them only in the camera's frustum (the
     rows the sweep buffer keeps), as the front-end and the node do without a velocity topic.
@@ -139,7 +144,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
-    times: dict[str, list] = {name: [] for name in list(configs) + [FILL, FULL]
+    times: dict[str, list] = {name: [] for name in list(configs) + [FILL, SEARCHED, FULL]
                               + list(dis) + [ODOMETRY, ODOMETRY_FRUSTUM]}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
@@ -186,8 +191,10 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                 cpu[name].append((time.process_time() - start_cpu) * 1e3)
                 if name == NODE_FRONTEND:
                     _time_fill(out, images, drive.K, times[FILL], cpu[FILL])
-                    times[FULL].append(times[name][-1] + times[FILL][-1])
-                    cpu[FULL].append(cpu[name][-1] + cpu[FILL][-1])
+                    _time_fill(out, images, drive.K, times[SEARCHED], cpu[SEARCHED],
+                               search=True)
+                    times[FULL].append(times[name][-1] + times[SEARCHED][-1])
+                    cpu[FULL].append(cpu[name][-1] + cpu[SEARCHED][-1])
             points.append(out.num_points)
             if profiler is not None and _ == 0:
                 profiler.enable()
@@ -221,23 +228,34 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     return result
 
 
-def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list) -> None:
+def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list, *,
+               search: bool = False) -> None:
     """Time core.fill.densify of both temporal frames (what denoise Ours-M adds per frame).
 
-    As the Enhancer runs it: frame t's coarse inverse depth once for both frames, each frame
-    densified in place in its own buffers (copied before the clock starts, as the Enhancer's
-    temporal slots are).
+    As the Enhancer runs it: frame t's coarse inverse depth once for both frames (with
+    ``search``: core.epipolar.search_fill, and the refilled pixels out of each LiDAR mask),
+    each frame densified in place in its own buffers (copied before the clock starts, as the
+    Enhancer's temporal slots are).
     """
+    from sparse_enhance.core.epipolar import search_fill
     from sparse_enhance.core.fill import dense_inverse_depth, densify, FILL_SCALE, FillInput
     depth = np.ascontiguousarray(out.results[0].depth, np.float32)
-    frames = [FillInput(images[1], image_k, result.warped.copy(),
-                        result.valid, np.array(result.confidence, np.float32), depth,
-                        result.T_camk_camt, K)
-              for result, image_k in zip(out.results, (images[0], images[2]))]
+    buffers = [(result.warped.copy(), np.array(result.confidence, np.float32))
+               for result in out.results]
+    temporal = (images[0], images[2])
     start, start_cpu = time.perf_counter(), time.process_time()
-    dense = dense_inverse_depth(depth, FILL_SCALE, 'rotation')
-    for frame in frames:
-        densify(frame, dense=dense, in_place=True)
+    if search:
+        frames = [(image_k, r.T_camk_camt) for image_k, r in zip(temporal, out.results)]
+        searched = search_fill(depth, images[1], frames, K, 'rotation')
+        dense, depth = searched.dense, searched.depth
+        masks = [searched.lidar_mask(result.valid) for result in out.results]
+    else:
+        dense = dense_inverse_depth(depth, FILL_SCALE, 'rotation')
+        masks = [result.valid for result in out.results]
+    for (warped, confidence), mask, result, image_k in zip(buffers, masks, out.results,
+                                                           temporal):
+        densify(FillInput(images[1], image_k, warped, mask, confidence, depth,
+                          result.T_camk_camt, K), dense=dense, in_place=True)
     times.append((time.perf_counter() - start) * 1e3)
     cpu.append((time.process_time() - start_cpu) * 1e3)
 
@@ -259,7 +277,8 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth',
-                 'frontend+confidence+depth+refine', NODE_FRONTEND, FILL, FULL, ODOMETRY,
+                 'frontend+confidence+depth+refine', NODE_FRONTEND, FILL, SEARCHED, FULL,
+                 ODOMETRY,
                  ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:33s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '

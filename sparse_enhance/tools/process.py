@@ -71,9 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--num-sweeps', type=int, default=5)
     parser.add_argument('--feedback', type=float, default=None, metavar='GAIN',
                         help='recursive temporal feedback gain (default: per task, denoise '
-                             '0.3; 0: off)')
+                             '0.75; 0: off)')
     parser.add_argument('--feedback-clamp', type=int, default=None, metavar='LEVELS',
-                        help='levels the feedback clamp is widened by (default 8)')
+                        help='levels the feedback clamp is widened by (default 4)')
+    parser.add_argument('--fill-search', default='on', choices=('on', 'off'),
+                        help="the fill's epipolar search (default on; core/epipolar.py)")
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))
     parser.add_argument('--velocity-source', default='auto', choices=('auto', 'topic', 'lidar'),
                         help='auto: LiDAR odometry until the bag gives a velocity; lidar: '
@@ -99,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     options = {'mode': args.mode, 'num_sweeps': args.num_sweeps, 'egomotion': args.egomotion,
                'device': args.device, 'weights': args.weights,
                'fallback_weights': args.fallback_weights, 'runtime': args.runtime,
-               'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source}
+               'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source,
+               'fill_search': args.fill_search == 'on'}
     for name in ('block_size', 'feedback', 'feedback_clamp'):
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)

@@ -85,6 +85,8 @@ class TrainConfig:
             (``core.fill``: 'none', 'rotation' or 'column'); eval and the node read it from
             the weights' metadata.
         fill_confidence: Largest confidence of a filled pixel.
+        fill_search: With a fill, its epipolar search (core/epipolar.py, the Enhancer's
+            ``fill_search``) in the samples too.
         refine: Depth-flow variants only: the front-end's photometric ego-motion refinement
             (``core.refine``: 'none', 'rotation', 'rotation_scale'); eval reads it from the
             weights' metadata, the node's ``refine`` parameter should match it.
@@ -135,6 +137,7 @@ class TrainConfig:
     mode: str = 'centered'
     fill: str = 'none'
     fill_confidence: float = 0.5
+    fill_search: bool = False
     refine: str = 'none'
     blur: str = 'per-frame'
     degradation: str = 'fixed'
