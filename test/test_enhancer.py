@@ -982,6 +982,28 @@ def test_warm_up_runs_a_throwaway_front_end_on_a_scene_it_sees(task):
     assert len(results) == 2 and all(0.05 < r.valid.mean() < 0.95 for r in results)
 
 
+def test_warm_up_runs_the_fill_its_search_and_the_feedback_once(monkeypatch):
+    # Their kernels load on first use too: a denoise warm-up runs each once.
+    import sparse_enhance.core.epipolar as epipolar
+    import sparse_enhance.core.feedback as feedback
+    import sparse_enhance.core.fill as fill
+    calls = []
+    for module, name in ((epipolar, 'search_fill'), (fill, 'densify'),
+                         (feedback, 'temporal_feedback')):
+        original = getattr(module, name)
+        monkeypatch.setattr(module, name, lambda *a, _f=original, _n=name, **k:
+                            calls.append(_n) or _f(*a, **k))
+    cam = load_camera_model('kitti:2011_09_26')
+    enh = Enhancer(EnhancerConfig.for_task('denoise'), cam, net=RecordingNet())
+    enh.fill = {'fill': 'rotation', 'fill_confidence': 0.5}
+    enh.warm_up()
+    assert calls == ['search_fill', 'densify', 'temporal_feedback']
+    calls.clear()
+    off = Enhancer(EnhancerConfig.for_task('deblur'), cam, net=RecordingNet())
+    off.warm_up()      # no fill, no feedback
+    assert calls == []
+
+
 def test_the_network_thread_gives_the_frames_of_the_callers_thread(kitti_drive_dir):
     # network_thread=True: poll() prepares a due frame and hands its network over, returning
     # it from a later poll (or flush); the same frames, in the same order.

@@ -456,10 +456,39 @@ class Enhancer:
             for stamp_ns, points in sweeps:
                 front.add_sweep(stamp_ns, points)
             image = np.full((size[1], size[0], 3), 128, np.uint8)
-            front.process(2 * _WARM_PERIOD_NS, image,
-                          [(_WARM_PERIOD_NS, image), (3 * _WARM_PERIOD_NS, image)])
+            flows = front.process(2 * _WARM_PERIOD_NS, image,
+                                  [(_WARM_PERIOD_NS, image), (3 * _WARM_PERIOD_NS, image)],
+                                  sample_maps=[0] if self.config.feedback > 0 else [])
+            self._warm_after_front_end(image, camera, flows.results)
         except Exception as exc:  # noqa: B902 - a warm-up must never stop the node
             _LOG.debug(f'front-end warm-up skipped: {exc}')
+
+    def _warm_after_front_end(self, image: np.ndarray, camera: CameraModel,
+                              results: Sequence['FlowResult']) -> None:
+        """Run the fill, its epipolar search and the feedback once, as a frame would."""
+        if self.input_mode != 'flow' or not results:
+            return
+        from sparse_enhance.core.fill import dense_inverse_depth, densify, FILL_SCALE, FillInput
+        result = results[0]
+        if self.fill['fill'] != 'none':
+            depth, dense, mask = result.depth, None, result.valid
+            if self.config.fill_search:
+                from sparse_enhance.core.epipolar import search_fill
+                searched = search_fill(depth, image, [(image, r.T_camk_camt) for r in results],
+                                       camera.K, self.fill['fill'])
+                depth, dense, mask = (searched.depth, searched.dense,
+                                      searched.lidar_mask(result.valid))
+            dense = dense if dense is not None else dense_inverse_depth(
+                np.ascontiguousarray(depth, np.float32), FILL_SCALE, self.fill['fill'])
+            densify(FillInput(image, image, np.array(result.warped), mask,
+                              np.array(result.confidence, np.float32), depth,
+                              result.T_camk_camt, camera.K),
+                    mode=self.fill['fill'], dense=dense, sample_out=result.sample_map)
+        if self.config.feedback > 0 and result.sample_map is not None:
+            from sparse_enhance.core.feedback import noise_level, temporal_feedback
+            noise_level(image)
+            temporal_feedback(image, image, result.sample_map, result.valid,
+                              self.config.feedback, self.config.feedback_clamp)
 
     # ------------------------------------------------------------------ configuration
     def update(self, **changes: Any) -> EnhancerConfig:
