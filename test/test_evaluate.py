@@ -296,3 +296,23 @@ def test_ours_m_alone_runs_the_network_without_its_temporal_frames(small_drive, 
     base = result.row('input')
     np.testing.assert_allclose(result.row('ours_m_alone').psnr, base.psnr, rtol=0, atol=1e-9)
     assert np.all(np.abs(np.array(result.row('ours_m').psnr) - base.psnr) > 0.01)
+
+
+def test_fill_search_scores_ours_m_the_nodes_way_or_as_trained(small_drive, tmp_path):
+    # A blend-only denoise net trained (per its metadata) with the rotation fill and no
+    # search: by default eval scores it so; --fill-search on feeds it the node's searched
+    # fill, which moves its output; off is the default here.
+    import torch
+    weights = tmp_path / 'weights'
+    weights.mkdir()
+    net = build_net('denoise', 'ours_m')
+    with torch.no_grad():
+        net.tail.bias[3 * net.scale ** 2:] = 0.5
+    save_weights(weights / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
+                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None,
+                 config={'fill': 'rotation', 'fill_confidence': 0.5})
+    scores = {search: evaluate(small_drive, 'denoise', weights_dir=weights, methods=['ours_m'],
+                               fill_search=search).row('ours_m').psnr
+              for search in (None, False, True)}
+    assert scores[None] == scores[False]
+    assert np.abs(np.array(scores[True]) - scores[False]).max() > 1e-3

@@ -205,7 +205,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
              sensitivity: bool = False, weights_dir: 'Path | str | None' = None,
              crop: Optional[int] = None, seed: int = 0, figure: bool = False,
              progress: bool = False, blur: str = 'per-frame', degradation: str = 'fixed',
-             methods: Optional[Sequence[str]] = None) -> EvalResult:
+             methods: Optional[Sequence[str]] = None,
+             fill_search: Optional[bool] = None) -> EvalResult:
     """Evaluate every method of one task on one drive.
 
     Args:
@@ -225,6 +226,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
             run.
         figure: Keep a labelled crop of each method's output on the middle frame.
         progress: Show a tqdm bar on stderr.
+        fill_search: The depth-flow rows' fill with (True) or without (False) the node's
+            epipolar search (core/epipolar.py); None: as Ours-M's weights were trained.
 
     Returns:
         The :class:`EvalResult`.
@@ -256,6 +259,8 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     # do not read from the samples.
     ours_config = {'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})}
     flow_options = {**fill_settings(ours_config), 'refine': refine_setting(ours_config)}
+    if fill_search is not None and flow_options['fill'] != 'none':
+        flow_options['fill_search'] = fill_search     # the node's way (its default: on)
     scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)
     specs = {used: dict(num_sweeps=used[0], block_size=used[1], mode=used[2], seed=seed,
                         blur=blur, degradation=degradation, **flow_options)
@@ -615,7 +620,8 @@ GRID_METHODS = ('single', 'ours_m', 'ours_m_alone')
 def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
                   frames: 'Optional[Sequence[Optional[tuple[int, int]]]]' = None,
                   weights_dir: 'Path | str | None' = None, crop: Optional[int] = None,
-                  seed: int = 0, progress: bool = False) -> GridResult:
+                  seed: int = 0, progress: bool = False,
+                  fill_search: Optional[bool] = None) -> GridResult:
     """Evaluate the input, single-frame and Ours-M under each degradation of the task's grid.
 
     Each entry of ``degrade.degradation_grid(task)`` (SR: each downscaling kernel, no shift)
@@ -630,6 +636,7 @@ def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
         crop: Border crop in target pixels (default 8 for SR, 0 otherwise).
         seed: Degradation seed (the noise).
         progress: Show tqdm bars on stderr.
+        fill_search: See :func:`evaluate`.
 
     Returns:
         The :class:`GridResult`.
@@ -643,7 +650,8 @@ def evaluate_grid(drive_dirs: Sequence['Path | str'], task: str, *,
                           f'{len(drive_dirs)} drives')
     results = {name: [evaluate(d, task, frames=f, weights_dir=weights_dir, crop=crop,
                                seed=seed, progress=progress, degradation=name,
-                               methods=GRID_METHODS) for d, f in zip(drive_dirs, frames)]
+                               methods=GRID_METHODS, fill_search=fill_search)
+                      for d, f in zip(drive_dirs, frames)]
                for name in names}
     return GridResult(task, names, results)
 
@@ -797,6 +805,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='evaluate input, single-frame and Ours-M under each degradation '
                         "of the task's grid (SR: each downscaling kernel; data/degrade.py) "
                         'over every DATA drive')
+    parser.add_argument('--fill-search', choices=('on', 'off'), default=None,
+                        help="Ours-M's fill with or without the node's epipolar search "
+                             '(core/epipolar.py; default: as the weights were trained)')
     parser.add_argument('--no-progress', action='store_true', help='hide the progress bar')
 
 
@@ -816,13 +827,15 @@ def run(args: argparse.Namespace) -> int:
     if len(ranges) > 1 and len(ranges) != len(args.data):
         raise ConfigError(f'--frames: give it once, or once per DATA drive ({len(args.data)})')
     frames = ranges[0] if ranges else None
+    search = None if args.fill_search is None else args.fill_search == 'on'
     start = time.perf_counter()
     if args.degradation_grid:
         if args.figure or args.sensitivity:
             raise ConfigError('--degradation-grid takes neither --figure nor --sensitivity')
         per_drive = ranges if len(ranges) > 1 else [frames] * len(args.data)
         grid = evaluate_grid(args.data, args.task, frames=per_drive, weights_dir=args.weights_dir,
-                             crop=args.crop, seed=args.seed, progress=not args.no_progress)
+                             crop=args.crop, seed=args.seed, progress=not args.no_progress,
+                             fill_search=search)
         for line in sorted({w for rs in grid.results.values() for r in rs for w in r.warnings}):
             print(f'warning: {line}')
         print(format_grid(grid))
@@ -835,7 +848,7 @@ def run(args: argparse.Namespace) -> int:
     result = evaluate(args.data[0], args.task, frames=frames, sensitivity=args.sensitivity,
                       weights_dir=args.weights_dir, crop=args.crop, seed=args.seed,
                       figure=bool(args.figure), progress=not args.no_progress,
-                      blur=args.blur)
+                      blur=args.blur, fill_search=search)
     for line in result.warnings:
         print(f'warning: {line}')
     print(format_table(result))
