@@ -279,18 +279,22 @@ def test_weights_of_the_centered5_mode_are_scored_on_their_own_samples(tmp_path)
         np.testing.assert_allclose(result.row(method).psnr, base.psnr, rtol=0, atol=1e-6)
 
 
-def test_ours_m_alone_runs_the_network_without_its_temporal_frames(small_drive, tmp_path):
-    # Known answer: a denoise net that only blends its warped frames in (blend weight 0.5 per
-    # frame, nothing else) returns frame t itself when every slot is empty (mask 0), and
-    # something else with the real temporal frames.
-    import torch
-    weights = tmp_path / 'weights'
-    weights.mkdir()
+def _blend_only_denoise_weights(folder: Path, config: 'dict | None' = None) -> Path:
+    # A denoise Ours-M net that only blends its warped frames in (blend weight 0.5 per frame,
+    # nothing else), saved as the folder's denoise_ours_m.pt.
+    folder.mkdir()
     net = build_net('denoise', 'ours_m')
     with torch.no_grad():
         net.tail.bias[3 * net.scale ** 2:] = 0.5
-    save_weights(weights / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
-                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None)
+    save_weights(folder / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
+                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None, config=config)
+    return folder
+
+
+def test_ours_m_alone_runs_the_network_without_its_temporal_frames(small_drive, tmp_path):
+    # Known answer: the blend-only net returns frame t itself when every slot is empty (mask
+    # 0), and something else with the real temporal frames.
+    weights = _blend_only_denoise_weights(tmp_path / 'weights')
     result = evaluate(small_drive, 'denoise', weights_dir=weights, methods=['ours_m',
                                                                             'ours_m_alone'])
     base = result.row('input')
@@ -302,15 +306,8 @@ def test_fill_search_scores_ours_m_the_nodes_way_or_as_trained(small_drive, tmp_
     # A blend-only denoise net trained (per its metadata) with the rotation fill and no
     # search: by default eval scores it so; --fill-search on feeds it the node's searched
     # fill, which moves its output; off is the default here.
-    import torch
-    weights = tmp_path / 'weights'
-    weights.mkdir()
-    net = build_net('denoise', 'ours_m')
-    with torch.no_grad():
-        net.tail.bias[3 * net.scale ** 2:] = 0.5
-    save_weights(weights / 'denoise_ours_m.pt', net, task='denoise', variant='ours_m',
-                 block_size=7, num_sweeps=5, training_data=[], val_psnr=None,
-                 config={'fill': 'rotation', 'fill_confidence': 0.5})
+    weights = _blend_only_denoise_weights(tmp_path / 'weights',
+                                          {'fill': 'rotation', 'fill_confidence': 0.5})
     scores = {search: evaluate(small_drive, 'denoise', weights_dir=weights, methods=['ours_m'],
                                fill_search=search).row('ours_m').psnr
               for search in (None, False, True)}
