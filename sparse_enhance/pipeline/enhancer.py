@@ -338,7 +338,7 @@ class Enhancer:
             _LOG.info('%s: DIS-flow weights, the flows are OpenCV DIS optical flow between '
                       'the frames (pipeline/dis_front_end.py)', self.network_name)
         # The sparse depth only where it is read: a 'depth' network (VEFusion) or debug/depth;
-        # the dense flow only for debug/flow and the feedback's sampling map.
+        # the dense flow only for debug/flow (the feedback asks for one sampling map instead).
         self._factory = front_end_factory or functools.partial(
             default_front_end, sparse_depth=self.input_mode == 'depth' or config.debug,
             dense_flow=config.debug)
