@@ -109,3 +109,27 @@ def test_bad_inputs_raise():
         epipolar_inverse_depth(image, [(image[:50], POSES[0])], K, own)
     with pytest.raises(ValueError, match='even steps'):
         epipolar_inverse_depth(image, [(image, POSES[0])], K, own, rhos=(0.0, 0.1, 0.3))
+
+
+def test_no_search_without_parallax():
+    # A car at a standstill (and a pure rotation): no hypothesis moves any point, so nothing
+    # is searched and the fill is the plain one; a translation of 0.2 m moves the corners by
+    # pixels.
+    from sparse_enhance.core.epipolar import parallax
+    from sparse_enhance.core.fill import dense_inverse_depth
+    from sparse_enhance.core.geometry import euler_to_matrix
+    rotation = np.eye(4)
+    rotation[:3, :3] = euler_to_matrix(*np.radians([0.5, 1.0, 0.0]))
+    assert parallax(np.eye(4), K, SIZE) == 0.0
+    assert parallax(rotation, K, SIZE) < 1e-6
+    # A corner (160, 60) px from the centre, 0.2 m along the axis, rho -0.1 .. 0.4: the
+    # corner's distance from the centre scales by 1 / (1 + 0.2 rho).
+    assert parallax(_pose([0.0, 0.0, 0.2]), K, SIZE) == pytest.approx(
+        np.hypot(160, 60) * abs(1 / (1 + 0.2 * 0.4) - 1 / (1 - 0.2 * 0.1)), rel=0.05)
+    image = _texture()
+    depth = np.full((SIZE[1], SIZE[0]), 8.0, np.float32)
+    still = search_fill(depth, image, [(_seen_from(image, POSES[0], 0.3), np.eye(4)),
+                                       (image, rotation)], K, 'rotation')
+    assert not still.refill.any() and still.taken == 0.0
+    np.testing.assert_array_equal(still.dense, dense_inverse_depth(depth, FILL_SCALE,
+                                                                   'rotation'))

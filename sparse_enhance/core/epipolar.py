@@ -47,6 +47,10 @@ SEARCH_GAIN = 0.9
 #: ... and at least this much below it (grey levels, summed over the temporal frames): ties
 #: of a flat or well-fitted cell stay with its own.
 SEARCH_MARGIN = 0.5
+#: No search where no temporal frame moves any image corner by this much (pixels) over the
+#: hypotheses: a car at a standstill has no parallax to search (traffic around it moves, but
+#: not along epipolar lines).
+SEARCH_MIN_PARALLAX = 1.0
 #: Cost of a hypothesis whose point leaves frame k or falls behind it (grey levels).
 _OUTSIDE = 64.0
 
@@ -197,6 +201,27 @@ class SearchedFill:
         return np.logical_and(valid, ~self.refill)
 
 
+def parallax(T_camk_camt: np.ndarray, K: np.ndarray, size: tuple[int, int],
+             rhos: 'tuple[float, ...]' = SEARCH_RHO) -> float:
+    """Return how far the search's hypotheses move an image corner in frame k, at most (px).
+
+    Eq. 1 at the four corners for the first and the last inverse depth of ``rhos``: 0 without
+    a translation (a car at a standstill, or a pure rotation).
+    """
+    width, height = size
+    T = np.asarray(T_camk_camt, np.float64)
+    K = np.asarray(K, np.float64)
+    corners = np.array([[0.0, 0.0, 1.0], [width - 1.0, 0.0, 1.0], [0.0, height - 1.0, 1.0],
+                        [width - 1.0, height - 1.0, 1.0]]).T
+    base = K @ T[:3, :3] @ np.linalg.inv(K) @ corners
+    shift = (K @ T[:3, 3])[:, None]
+    ends = [base + shift * rho for rho in (rhos[0], rhos[-1])]
+    if any((p[2] <= 1e-6).any() for p in ends):
+        return float('inf')     # a corner behind camera k: it moves, a lot
+    a, b = (p[:2] / p[2] for p in ends)
+    return float(np.hypot(*(a - b)).max())
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     """Return a uint8 RGB frame's grey image (a grey image as it is)."""
     if image.ndim == 3:
@@ -232,7 +257,8 @@ def search_fill(depth: np.ndarray, image_t: np.ndarray,
     depth = np.ascontiguousarray(depth, np.float32)
     dense = dense_inverse_depth(depth, scale, mode)
     height, width = depth.shape
-    if not frames:
+    if max((parallax(T, K, (width, height)) for _, T in frames), default=0.0) \
+            < SEARCH_MIN_PARALLAX:
         return SearchedFill(dense, np.zeros((height, width), bool), depth, 0.0)
     rho, known = coarse_inverse_depth(depth, search_scale)
     own = propagate_inverse_depth(rho, known, mode)
