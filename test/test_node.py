@@ -136,6 +136,9 @@ def test_messages_missing_in_transit_are_counted_warned_once_and_in_diagnostics(
     values = {kv.key: kv.value for kv in published[-1].status[0].values}
     assert values['missing_image'] == '3' and values['missing_imu'] == '3'
     assert values['missing_points'] == '0' and values['missing_velocity'] == '0'
+    # The fill's epipolar search: on by default, nothing searched before a frame.
+    assert values['fill_search'] == 'true'
+    assert values['fill_searched'] == values['fill_refilled'] == '0.000'
 
 
 def test_lookahead_wait_parameters_and_the_fixed_override(make_node):
