@@ -30,6 +30,7 @@ import numpy as np
 
 from sparse_enhance.core.area import depth_means
 from sparse_enhance.core.flow import photometric_confidence
+from sparse_enhance.core.warp import check_sample_out
 
 FILL_MODES = ('none', 'rotation', 'column')
 #: Coarse cell of the fill, pixels (densify's default; the shipped weights were trained so).
@@ -331,12 +332,8 @@ def densify(frame: FillInput, *, mode: str = 'rotation', scale: int = FILL_SCALE
     else:
         warped = np.array(frame.warped, order='C')
         confidence = np.array(frame.confidence, np.float32)
-    if sample_out is not None and not (
-            isinstance(sample_out, np.ndarray) and sample_out.dtype == np.float32
-            and sample_out.shape == (height, width, 2) and sample_out.flags.c_contiguous
-            and sample_out.flags.writeable):
-        raise ValueError(f'densify sample_out must be a C-contiguous writeable float32 '
-                         f'({height}, {width}, 2) array')
+    if sample_out is not None:
+        check_sample_out(sample_out, (height, width), 'densify')
     coarse, inside = _coarse_fill(dense, frame.T_camk_camt, frame.K, (width, height))
     hc, wc = inside.shape
     across, down = _resize_tables((wc, hc), (width, height))

@@ -239,11 +239,7 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
     row0, rows = winners.row0, winners.index.shape[0]
     if sample_out is not None:
         height, width = valid.shape
-        if not (isinstance(sample_out, np.ndarray) and sample_out.dtype == np.float32
-                and sample_out.shape == (height, width, 2) and sample_out.flags.c_contiguous
-                and sample_out.flags.writeable):
-            raise ValueError(f'warp_frame sample_out must be a C-contiguous writeable float32 '
-                             f'({height}, {width}, 2) array')
+        check_sample_out(sample_out, (height, width), 'warp_frame')
         _grid_rows(sample_out, 0, row0)
         _grid_rows(sample_out, row0 + rows, height)
         sample = sample_out[row0:row0 + rows]
@@ -265,6 +261,20 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         cv2.remap(image, sample, None, cv2.INTER_LINEAR, dst=warped[row0:row0 + rows],
                   borderMode=cv2.BORDER_REPLICATE)
     return warped
+
+
+def check_sample_out(sample_out: np.ndarray, shape: tuple[int, int], caller: str) -> None:
+    """Check a caller's whole-image sampling-map output: (H, W, 2) C-contiguous float32.
+
+    Raises:
+        ValueError: Another shape or type, or an array that cannot be written into.
+    """
+    height, width = shape
+    if not (isinstance(sample_out, np.ndarray) and sample_out.dtype == np.float32
+            and sample_out.shape == (height, width, 2) and sample_out.flags.c_contiguous
+            and sample_out.flags.writeable):
+        raise ValueError(f'{caller} sample_out must be a C-contiguous writeable float32 '
+                         f'({height}, {width}, 2) array')
 
 
 _NO_MAP = np.zeros((0, 0, 2), np.float32)

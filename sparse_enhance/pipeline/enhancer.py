@@ -43,6 +43,7 @@ from sparse_enhance.pipeline.timesync import (ADDED, HELD, IntervalEstimator, lo
                                               RESET, STALE, TimeSync)
 
 if TYPE_CHECKING:
+    from sparse_enhance.core.epipolar import SearchedFill
     from sparse_enhance.core.frontend import FlowResult, FrameFlows
 
 _LOG = logging.getLogger(__name__)
@@ -148,7 +149,7 @@ class _Slots:
     first_flow: 'np.ndarray | None' = None   # the flow to the first temporal frame (debug)
     fill_s: float = 0.0                      # seconds spent in core.fill
     fill_dense: 'np.ndarray | None' = None   # frame t's coarse inverse depth of the fill
-    searched: 'Any | None' = None            # its epipolar search (core.epipolar.SearchedFill)
+    searched: 'SearchedFill | None' = None   # its epipolar search (core/epipolar.py)
     feedback: '_Feedback | None' = None      # the slot of t-1's, with feedback on
 
     @classmethod
@@ -456,39 +457,33 @@ class Enhancer:
             for stamp_ns, points in sweeps:
                 front.add_sweep(stamp_ns, points)
             image = np.full((size[1], size[0], 3), 128, np.uint8)
+            neighbours = [_Frame(_WARM_PERIOD_NS, image, None, 0.0),
+                          _Frame(3 * _WARM_PERIOD_NS, image, None, 0.0)]
             flows = front.process(2 * _WARM_PERIOD_NS, image,
-                                  [(_WARM_PERIOD_NS, image), (3 * _WARM_PERIOD_NS, image)],
+                                  [(n.stamp_ns, n.image) for n in neighbours],
                                   sample_maps=[0] if self.config.feedback > 0 else [])
-            self._warm_after_front_end(image, camera, flows.results)
+            self._warm_after_front_end(image, camera.K, neighbours, flows.results)
         except Exception as exc:  # noqa: B902 - a warm-up must never stop the node
             _LOG.debug(f'front-end warm-up skipped: {exc}')
 
-    def _warm_after_front_end(self, image: np.ndarray, camera: CameraModel,
+    def _warm_after_front_end(self, image: np.ndarray, K: np.ndarray, neighbours: list[_Frame],
                               results: Sequence['FlowResult']) -> None:
-        """Run the fill, its epipolar search and the feedback once, as a frame would."""
+        """Run the slots (fill and epipolar search included) and the feedback once.
+
+        The frames' own code on one throwaway slot (frame t-1: the feedback's); the
+        diagnostics state it sets is put back.
+        """
         if self.input_mode != 'flow' or not results:
             return
-        from sparse_enhance.core.fill import dense_inverse_depth, densify, FILL_SCALE, FillInput
-        result = results[0]
-        if self.fill['fill'] != 'none':
-            depth, dense, mask = result.depth, None, result.valid
-            if self.config.fill_search:
-                from sparse_enhance.core.epipolar import search_fill
-                searched = search_fill(depth, image, [(image, r.T_camk_camt) for r in results],
-                                       camera.K, self.fill['fill'])
-                depth, dense, mask = (searched.depth, searched.dense,
-                                      searched.lidar_mask(result.valid))
-            dense = dense if dense is not None else dense_inverse_depth(
-                np.ascontiguousarray(depth, np.float32), FILL_SCALE, self.fill['fill'])
-            densify(FillInput(image, image, np.array(result.warped), mask,
-                              np.array(result.confidence, np.float32), depth,
-                              result.T_camk_camt, camera.K),
-                    mode=self.fill['fill'], dense=dense, sample_out=result.sample_map)
-        if self.config.feedback > 0 and result.sample_map is not None:
+        fill_state = self.fill_state
+        inputs = _Slots.of_frame(image, 1)
+        self._fill_slots(inputs, image, neighbours[:1], results[:1], K)
+        self.fill_state = fill_state
+        if inputs.feedback is not None:
             from sparse_enhance.core.feedback import noise_level, temporal_feedback
             noise_level(image)
-            temporal_feedback(image, image, result.sample_map, result.valid,
-                              self.config.feedback, self.config.feedback_clamp)
+            temporal_feedback(image, image, inputs.feedback.sample_map, inputs.feedback.valid,
+                              inputs.feedback.gain, inputs.feedback.clamp)
 
     # ------------------------------------------------------------------ configuration
     def update(self, **changes: Any) -> EnhancerConfig:
@@ -894,7 +889,7 @@ class Enhancer:
         run_net, slots, network = self._network_for(fallback)
         inputs = _Slots.of_frame(frame.image, slots)
         if flows is not None:
-            self._fill_slots(inputs, frame.image, neighbours, flows.results)
+            self._fill_slots(inputs, frame.image, neighbours, flows.results, self.camera.K)
         timings['warp'] = (self._clock() - t1) * 1e3
         timings['fill'] = inputs.fill_s * 1e3
         self._note_fallback(fallback, reason)
@@ -1008,12 +1003,13 @@ class Enhancer:
             EgoMotionError: Without ego-motion from frame t to a temporal frame.
         """
         front = self._front_end()
-        temporal = [n for n in slots if n is not None]
+        present = [(n, offset) for n, offset in zip(slots, MODE_OFFSETS[self.config.mode])
+                   if n is not None]
+        temporal = [n for n, _ in present]
         if self.input_mode == 'flow':
             # The feedback warps the previous output with the t-1 slot's sampling map.
-            previous = [n for n, offset in zip(slots, MODE_OFFSETS[self.config.mode])
-                        if offset == -1 and n is not None and self.config.feedback > 0]
-            maps = [k for k, n in enumerate(temporal) if any(n is p for p in previous)]
+            maps = [k for k, (_, offset) in enumerate(present)
+                    if offset == -1 and self.config.feedback > 0]
             flows = front.process(frame.stamp_ns, frame.image,
                                   [(n.stamp_ns, n.image) for n in temporal], sample_maps=maps)
         else:
@@ -1029,13 +1025,17 @@ class Enhancer:
         return self._run_net, self.num_temporal, self.network_name
 
     def _fill_slots(self, inputs: _Slots, current: np.ndarray,
-                    neighbours: list['_Frame | None'], results: Sequence['FlowResult']) -> None:
-        """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0)."""
+                    neighbours: list['_Frame | None'], results: Sequence['FlowResult'],
+                    K: np.ndarray) -> None:
+        """Put each temporal frame in its slot (a missing one's keeps frame t, mask 0).
+
+        ``K``: the intrinsics of the frames (the fill's and the search's geometry).
+        """
         remaining = iter(results)   # one per temporal frame, in order
         offsets = MODE_OFFSETS[self.config.mode]
         if self.fill['fill'] != 'none' and self.config.fill_search and self.input_mode == 'flow' \
                 and results:
-            self._search_fill(inputs, current, neighbours, results)
+            self._search_fill(inputs, current, neighbours, results, K)
         for slot, n in enumerate(neighbours[:len(inputs.mask)]):
             if n is None:
                 continue
@@ -1043,7 +1043,7 @@ class Enhancer:
             inputs.unwarped[slot] = n.image
             if self.input_mode == 'flow':
                 feedback = self.config.feedback > 0 and offsets[slot] == -1
-                sample_map = self._warp_slot(inputs, slot, current, n.image, result,
+                sample_map = self._warp_slot(inputs, slot, current, n.image, result, K,
                                              feedback=feedback)
                 if sample_map is not None:
                     inputs.feedback = _Feedback(n.stamp_ns, sample_map, inputs.mask[slot] > 0,
@@ -1051,8 +1051,8 @@ class Enhancer:
                                                 self.config.feedback_clamp)
 
     def _search_fill(self, inputs: _Slots, current: np.ndarray,
-                     neighbours: list['_Frame | None'], results: Sequence['FlowResult']
-                     ) -> None:
+                     neighbours: list['_Frame | None'], results: Sequence['FlowResult'],
+                     K: np.ndarray) -> None:
         """Search frame t's fill along epipolar lines with every temporal frame (core/epipolar.py).
 
         The fill of each slot then takes its inverse depth and refills the LiDAR pixels of the
@@ -1063,13 +1063,14 @@ class Enhancer:
         present = [n for n in neighbours[:len(inputs.mask)] if n is not None]
         searched = search_fill(results[0].depth, current,
                                [(n.image, r.T_camk_camt) for n, r in zip(present, results)],
-                               self.camera.K, self.fill['fill'])
+                               K, self.fill['fill'])
         inputs.searched, inputs.fill_dense = searched, searched.dense
         self.fill_state = {'searched': searched.taken, 'refilled': float(searched.refill.mean())}
         inputs.fill_s += self._clock() - t_search
 
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
-                   result: 'FlowResult', *, feedback: bool = False) -> 'np.ndarray | None':
+                   result: 'FlowResult', K: np.ndarray, *,
+                   feedback: bool = False) -> 'np.ndarray | None':
         """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on).
 
         With ``feedback``, return the sampling map of that warp, fill included: (H, W, 2)
@@ -1095,7 +1096,7 @@ class Enhancer:
             # Into the slot's own buffers (in place): the values of a copy.
             done = densify(FillInput(current, image_k, inputs.warped[slot], mask,
                                      inputs.confidence[slot], depth, result.T_camk_camt,
-                                     self.camera.K),
+                                     K),
                            mode=self.fill['fill'], scale=FILL_SCALE,
                            fill_confidence=self.fill['fill_confidence'],
                            dense=inputs.fill_dense, in_place=True, sample_out=sample_map)
