@@ -133,3 +133,61 @@ def test_no_search_without_parallax():
     assert not still.refill.any() and still.taken == 0.0
     np.testing.assert_array_equal(still.dense, dense_inverse_depth(depth, FILL_SCALE,
                                                                    'rotation'))
+
+
+def test_standstill_transforms_keep_the_static_world_and_default_to_the_optical_axis():
+    from sparse_enhance.core.epipolar import standstill_transforms, STANDSTILL_STEP_M
+    from sparse_enhance.core.fill import inverse_depth_flow
+    from sparse_enhance.core.geometry import euler_to_matrix
+    # A creep of 1 cm a frame with a little rotation: every static point lands where it did,
+    # its inverse depth scaled by a / (a + step).
+    transforms = []
+    for offset, angles in ((-1, [0.02, -0.01, 0.0]), (1, [-0.01, 0.03, 0.01])):
+        T = _pose([0.0, 0.0, -0.01 * offset])
+        T[:3, :3] = euler_to_matrix(*np.radians(angles))
+        transforms.append(T)
+    virtual, scale = standstill_transforms(transforms, [-1, 1])
+    assert scale == pytest.approx(0.01 / (0.01 + STANDSTILL_STEP_M))
+    rho = np.random.default_rng(0).uniform(0.0, 0.5, (SIZE[1], SIZE[0])).astype(np.float32)
+    for T, V in zip(transforms, virtual):
+        np.testing.assert_array_equal(V[:3, :3], T[:3, :3])
+        np.testing.assert_allclose(inverse_depth_flow(rho * np.float32(scale), V, K),
+                                   inverse_depth_flow(rho, T, K), atol=1e-4)
+    # A dead stop: the optical axis forward (points come nearer camera t+1), scale 0.
+    virtual, scale = standstill_transforms([np.eye(4), np.eye(4)], [-1, 1])
+    assert scale == 0.0
+    np.testing.assert_allclose(virtual[0][:3, 3], [0.0, 0.0, STANDSTILL_STEP_M])
+    np.testing.assert_allclose(virtual[1][:3, 3], [0.0, 0.0, -STANDSTILL_STEP_M])
+
+
+def test_at_a_standstill_the_search_follows_traffic_along_the_lane():
+    # The car stands (both ego-motions the identity); on the left a vehicle drives away along
+    # the lane (as a plane at effective inverse depth -0.05 seen along the virtual
+    # translation), the right stands. With the frames' time offsets the search takes the
+    # vehicle's cells (their LiDAR refilled) and leaves the rest; without them it is skipped.
+    from sparse_enhance.core.epipolar import standstill_transforms
+    from sparse_enhance.core.fill import inverse_depth_flow
+    rho_vehicle = -0.05
+    image_t = _texture(2)
+    virtual, _ = standstill_transforms([np.eye(4), np.eye(4)], [-1, 1])
+    frames = []
+    for V in virtual:
+        image_k = image_t.copy()
+        image_k[:, :SIZE[0] // 2] = _seen_from(image_t, V, rho_vehicle)[:, :SIZE[0] // 2]
+        frames.append((image_k, np.eye(4)))
+    depth = np.full((SIZE[1], SIZE[0]), 8.0, np.float32)
+    searched = search_fill(depth, image_t, frames, K, 'rotation', offsets=[-1, 1])
+    assert searched.standstill
+    left, right = searched.refill[16:-16, 24:130], searched.refill[16:-16, 180:-24]
+    assert left.mean() > 0.9 and right.mean() < 0.05
+    assert np.median(np.abs(searched.dense[4:-4, 6:32] - rho_vehicle)) < 0.01
+    assert np.median(np.abs(searched.dense[4:-4, 46:-6])) < 1e-6   # static: rho 0, as the LiDAR
+    # The fill's Eq. 1 with the returned ego-motions moves the vehicle where it went.
+    for V, T in zip(virtual, searched.transforms):
+        np.testing.assert_array_equal(T, V)
+    flow = inverse_depth_flow(searched.dense, searched.transforms[1], K, (FILL_SCALE,) * 2)
+    truth = inverse_depth_flow(np.full_like(searched.dense, rho_vehicle), virtual[1], K,
+                               (FILL_SCALE,) * 2)
+    assert np.median(np.abs(flow[4:-4, 6:32] - truth[4:-4, 6:32])) < 0.1
+    skipped = search_fill(depth, image_t, frames, K, 'rotation')
+    assert skipped.standstill and not skipped.refill.any() and skipped.taken == 0.0

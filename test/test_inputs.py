@@ -142,14 +142,18 @@ def _enhancer(drive, net, spec, size):
 
 
 @pytest.mark.parametrize('task, fill', [('deblur', 'none'), ('sr', 'none'),
-                                        ('denoise', 'search')])
-def test_the_enhancer_feeds_what_training_stores(drive, task, fill):
+                                        ('denoise', 'search'), ('denoise', 'standstill')])
+def test_the_enhancer_feeds_what_training_stores(drive, monkeypatch, task, fill):
     # The Enhancer, fed the degraded frames of one cached sample with the drive's IMU and
     # sweeps, gives its network the very tensors training makes of that sample (denoise: with
-    # the fill and its epipolar search, as the node runs it).
+    # the fill and its epipolar search, as the node runs it; and as at a standstill, where the
+    # search runs along a virtual translation: every frame counts as one here).
+    if fill == 'standstill':
+        from sparse_enhance.core import epipolar
+        monkeypatch.setattr(epipolar, 'SEARCH_MIN_PARALLAX', 1e9)
+    searching = fill in ('search', 'standstill')
     spec = SampleSpec(task, flow='depth', num_sweeps=2, block_size=3 if task == 'sr' else 7,
-                      fill='rotation' if fill == 'search' else 'none',
-                      fill_search=fill == 'search')
+                      fill='rotation' if searching else 'none', fill_search=searching)
     t = 2
     (sample,) = build_samples(drive, spec, [t])
     h, w = sample['current'].shape[:2]
@@ -174,7 +178,9 @@ def test_the_enhancer_feeds_what_training_stores(drive, task, fill):
         assert torch.equal(fed[key], stored[key]), key
     assert (fed['confidence'] > 0).any() and (stored['depth'] > 0).any()
     if fill == 'search':
-        assert enh.fill_state['refilled'] > 0
+        assert enh.fill_state['refilled'] > 0 and enh.fill_state['standstill'] == 0.0
+    if fill == 'standstill':
+        assert enh.fill_state['standstill'] == 1.0 and enh.fill_state['searched'] > 0
     # The sparse depth only reaches networks that read it (VEFusion's 'depth' mode); this
     # depth-flow network ignores its depth input and gets the zero image.
     assert not fed['depth'].any()

@@ -139,6 +139,7 @@ def test_messages_missing_in_transit_are_counted_warned_once_and_in_diagnostics(
     # The fill's epipolar search: on by default, nothing searched before a frame.
     assert values['fill_search'] == 'true'
     assert values['fill_searched'] == values['fill_refilled'] == '0.000'
+    assert values['fill_standstill'] == 'false'
 
 
 def test_lookahead_wait_parameters_and_the_fixed_override(make_node):

@@ -22,8 +22,11 @@ the cell's own inverse depth (the LiDAR's, or the fill's). :func:`search_fill` d
 LiDAR pixels there are filled with the searched flow instead (``refill``), with the fill's
 own confidence (at most ``fill_confidence`` times its photometric agreement). A
 one-dimensional search per cell with a known direction: a few milliseconds a frame, against
-the two-dimensional search of an optical flow. Measured in docs/results.md (sixteenth
-session). No ROS.
+the two-dimensional search of an optical flow. At a standstill the ego-motion has no
+translation and the epipolar lines say nothing; the search then runs along a virtual
+translation along the direction of travel (:func:`standstill_transforms`), which the traffic
+of the lane follows while the car waits. Measured in docs/results.md (sixteenth and
+seventeenth sessions). No ROS.
 """
 
 from dataclasses import dataclass
@@ -47,10 +50,15 @@ SEARCH_GAIN = 0.9
 #: ... and at least this much below it (grey levels, summed over the temporal frames): ties
 #: of a flat or well-fitted cell stay with its own.
 SEARCH_MARGIN = 0.5
-#: No search where no temporal frame moves any image corner by this much (pixels) over the
-#: hypotheses: a car at a standstill has no parallax to search (traffic around it moves, but
-#: not along epipolar lines).
+#: A standstill: no temporal frame moves any image corner by this much (pixels) over the
+#: hypotheses. A car at a standstill has no parallax to search; the traffic around it moves.
 SEARCH_MIN_PARALLAX = 1.0
+#: At a standstill the search runs along the lines of a virtual translation of this many
+#: metres per frame of time offset along the car's direction of travel (the camera's optical
+#: axis when it has none): traffic driving along the lane moves along those lines, and the
+#: hypotheses then span 2.5 % of a vehicle's distance a frame towards the focus of expansion
+#: to 10 % away from it.
+STANDSTILL_STEP_M = 0.25
 #: Cost of a hypothesis whose point leaves frame k or falls behind it (grey levels).
 _OUTSIDE = 64.0
 
@@ -189,12 +197,18 @@ class SearchedFill:
             mask (:meth:`lidar_mask`) and of the depth (``depth``), so that densify fills them.
         depth: (H, W) float32 the blocked depth, 0 on ``refill``: ``FillInput.depth``.
         taken: Share of the search's cells that took the searched inverse depth.
+        transforms: Per temporal frame (in the order given) the (4, 4) ego-motion ``dense``
+            belongs to: the frame's own, or at a standstill its virtual translation
+            (:func:`standstill_transforms`); the fill's Eq. 1 takes these.
+        standstill: Whether the search ran along a standstill's virtual translation.
     """
 
     dense: np.ndarray
     refill: np.ndarray
     depth: np.ndarray
     taken: float
+    transforms: tuple = ()
+    standstill: bool = False
 
     def lidar_mask(self, valid: np.ndarray) -> np.ndarray:
         """Return a temporal frame's LiDAR mask without the refilled pixels (a new array)."""
@@ -222,6 +236,37 @@ def parallax(T_camk_camt: np.ndarray, K: np.ndarray, size: tuple[int, int],
     return float(np.hypot(*(a - b)).max())
 
 
+def standstill_transforms(transforms: 'list[np.ndarray]', offsets: 'list[int]', *,
+                          step: float = STANDSTILL_STEP_M) -> tuple[list[np.ndarray], float]:
+    """Return the temporal frames' ego-motions with a virtual translation, and the rho scale.
+
+    Frame k's translation gains ``step`` metres per frame of time offset along the direction of
+    travel ``u`` (unit; that of ``sum_k offset_k t_k``, or the camera's optical axis without
+    one: ``(0, 0, -1)`` in ``T_camk_camt``, points come nearer a camera that drives forward).
+    Where each ``t_k = offset_k a u`` (a car creeping straight), a static point of inverse
+    depth rho then lands where it did with inverse depth ``rho a / (a + step)``: the returned
+    scale (its mean over the frames; 0 at a dead stop).
+
+    Args:
+        transforms: (4, 4) ``T_camk_camt`` of each temporal frame.
+        offsets: Each frame's time offset from frame t, in frames (non-zero).
+
+    Returns:
+        ``(virtual transforms, scale)``.
+    """
+    Ts = [np.asarray(T, np.float64) for T in transforms]
+    travel = sum(o * T[:3, 3] for o, T in zip(offsets, Ts))
+    norm = float(np.linalg.norm(travel))
+    u = travel / norm if norm > 1e-9 else np.array([0.0, 0.0, -1.0])
+    speed = float(np.mean([T[:3, 3] @ u / o for o, T in zip(offsets, Ts)]))
+    virtual = []
+    for o, T in zip(offsets, Ts):
+        out = T.copy()
+        out[:3, 3] = T[:3, 3] + step * o * u
+        virtual.append(out)
+    return virtual, max(speed, 0.0) / (max(speed, 0.0) + step)
+
+
 def _gray(image: np.ndarray) -> np.ndarray:
     """Return a uint8 RGB frame's grey image (a grey image as it is)."""
     if image.ndim == 3:
@@ -231,14 +276,22 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 def search_fill(depth: np.ndarray, image_t: np.ndarray,
                 frames: 'list[tuple[np.ndarray, np.ndarray]]', K: np.ndarray, mode: str, *,
-                scale: int = FILL_SCALE, search_scale: int = SEARCH_SCALE,
-                gain: float = SEARCH_GAIN, window: int = SEARCH_WINDOW) -> SearchedFill:
+                offsets: 'list[int] | None' = None, scale: int = FILL_SCALE,
+                search_scale: int = SEARCH_SCALE, gain: float = SEARCH_GAIN,
+                window: int = SEARCH_WINDOW) -> SearchedFill:
     """Return the fill's inverse depth (core.fill), searched along epipolar lines where it pays.
 
     The fill's coarse inverse depth (:func:`~sparse_enhance.core.fill.dense_inverse_depth`
     at ``scale``) is computed as always; the search runs on a ``search_scale`` grid against
     the same propagation there (the LiDAR's cell means, the fill's elsewhere), and the cells it
     takes (nearest-upsampled to the fill's grid) get the searched inverse depth.
+
+    Where no temporal frame has :data:`SEARCH_MIN_PARALLAX` (a standstill, a creep), the
+    epipolar lines say nothing; with ``offsets`` the search then runs along the lines of
+    :func:`standstill_transforms`' virtual translation instead (traffic that drives along the
+    lane while the car stands moves along them), and ``dense`` and ``transforms`` are in that
+    virtual geometry (the static world's flows unchanged, exactly so for a straight creep);
+    without ``offsets`` it is skipped.
 
     Args:
         depth: (H, W) float32 blocked depth of frame t, m, 0 where no block covers a pixel.
@@ -250,6 +303,8 @@ def search_fill(depth: np.ndarray, image_t: np.ndarray,
         search_scale: The search's cell, pixels.
         gain: See :func:`epipolar_inverse_depth`.
         window: See :func:`epipolar_inverse_depth`.
+        offsets: Each temporal frame's time offset from frame t, in frames (as ``frames``):
+            the directions of a standstill's virtual translation.
 
     Returns:
         The :class:`SearchedFill`.
@@ -257,13 +312,21 @@ def search_fill(depth: np.ndarray, image_t: np.ndarray,
     depth = np.ascontiguousarray(depth, np.float32)
     dense = dense_inverse_depth(depth, scale, mode)
     height, width = depth.shape
-    if max((parallax(T, K, (width, height)) for _, T in frames), default=0.0) \
-            < SEARCH_MIN_PARALLAX:
-        return SearchedFill(dense, np.zeros((height, width), bool), depth, 0.0)
+    transforms = [np.asarray(T, np.float64) for _, T in frames]
+    rho_scale = 1.0
+    standstill = max((parallax(T, K, (width, height)) for T in transforms), default=0.0) \
+        < SEARCH_MIN_PARALLAX
+    if standstill:
+        if offsets is None or not frames:
+            return SearchedFill(dense, np.zeros((height, width), bool), depth, 0.0,
+                                tuple(transforms), True)
+        transforms, rho_scale = standstill_transforms(transforms, list(offsets))
+        dense = (dense * np.float32(rho_scale)).astype(np.float32)
     rho, known = coarse_inverse_depth(depth, search_scale)
-    own = propagate_inverse_depth(rho, known, mode)
-    best, taken = epipolar_inverse_depth(_gray(image_t), [(_gray(im), T) for im, T in frames],
-                                         K, own, gain=gain, window=window)
+    own = propagate_inverse_depth(rho, known, mode) * np.float32(rho_scale)
+    grays = [(_gray(image_k), T) for (image_k, _), T in zip(frames, transforms)]
+    best, taken = epipolar_inverse_depth(_gray(image_t), grays, K, own, gain=gain,
+                                         window=window)
     hc, wc = dense.shape
     take = cv2.resize(taken.view(np.uint8), (wc, hc), interpolation=cv2.INTER_NEAREST) > 0
     searched = cv2.resize(best, (wc, hc), interpolation=cv2.INTER_NEAREST)
@@ -271,4 +334,4 @@ def search_fill(depth: np.ndarray, image_t: np.ndarray,
     pixels = cv2.resize(take.view(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST)
     refill = (pixels > 0) & (depth > 0)
     return SearchedFill(dense, refill, np.where(refill, np.float32(0.0), depth),
-                        float(taken.mean()))
+                        float(taken.mean()), tuple(transforms), standstill)

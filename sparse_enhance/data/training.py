@@ -56,8 +56,8 @@ SAMPLE_VERSION = 2
 #: Version of core.fill's output, part of the cache key of filled samples.
 FILL_VERSION = 1
 #: Version of the fill's epipolar search (core/epipolar.py), part of the cache key of samples
-#: made with it.
-SEARCH_VERSION = 1
+#: made with it (2: the standstill's virtual translation).
+SEARCH_VERSION = 2
 #: Version of the photometric ego-motion refinement (core/refine.py), part of the cache key of
 #: samples made with it.
 REFINE_VERSION = 1
@@ -393,7 +393,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
             searched = search_fill(flows.results[0].depth, current,
                                    [(image_k, r.T_camk_camt)
                                     for image_k, r in zip(temporal, flows.results)],
-                                   K, spec.fill)
+                                   K, spec.fill, offsets=list(offsets))
             if timings is not None:
                 timings[-1] += time.perf_counter() - start
         warped = np.zeros((num, height, width, 3), np.uint8)
@@ -407,8 +407,9 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                 if spec.fill != 'none':
                     start = time.perf_counter()
                     depth = result.depth if searched is None else searched.depth
+                    T = result.T_camk_camt if searched is None else searched.transforms[k]
                     done = densify(FillInput(current, image_k, warped[k], mask[k], confidence[k],
-                                             depth, result.T_camk_camt, K),
+                                             depth, T, K),
                                    mode=spec.fill, fill_confidence=spec.fill_confidence,
                                    dense=None if searched is None else searched.dense)
                     warped[k], mask[k], confidence[k] = done.warped, done.mask, done.confidence

@@ -1031,7 +1031,7 @@ class Enhancer:
 
         ``K``: the intrinsics of the frames (the fill's and the search's geometry).
         """
-        remaining = iter(results)   # one per temporal frame, in order
+        remaining = iter(enumerate(results))   # one per temporal frame, in order
         offsets = MODE_OFFSETS[self.config.mode]
         if self.fill['fill'] != 'none' and self.config.fill_search and self.input_mode == 'flow' \
                 and results:
@@ -1039,11 +1039,14 @@ class Enhancer:
         for slot, n in enumerate(neighbours[:len(inputs.mask)]):
             if n is None:
                 continue
-            result = next(remaining)
+            present, result = next(remaining)
             inputs.unwarped[slot] = n.image
             if self.input_mode == 'flow':
                 feedback = self.config.feedback > 0 and offsets[slot] == -1
-                sample_map = self._warp_slot(inputs, slot, current, n.image, result, K,
+                # The fill's ego-motion: the search's (a virtual one at a standstill).
+                T = result.T_camk_camt if inputs.searched is None \
+                    else inputs.searched.transforms[present]
+                sample_map = self._warp_slot(inputs, slot, current, n.image, result, K, T,
                                              feedback=feedback)
                 if sample_map is not None:
                     inputs.feedback = _Feedback(n.stamp_ns, sample_map, inputs.mask[slot] > 0,
@@ -1060,18 +1063,23 @@ class Enhancer:
         """
         from sparse_enhance.core.epipolar import search_fill
         t_search = self._clock()
-        present = [n for n in neighbours[:len(inputs.mask)] if n is not None]
+        slots = list(zip(MODE_OFFSETS[self.config.mode], neighbours[:len(inputs.mask)]))
+        present = [n for _, n in slots if n is not None]
+        offsets = [o for o, n in slots if n is not None]   # a standstill's virtual travel
         searched = search_fill(results[0].depth, current,
                                [(n.image, r.T_camk_camt) for n, r in zip(present, results)],
-                               K, self.fill['fill'])
+                               K, self.fill['fill'], offsets=offsets)
         inputs.searched, inputs.fill_dense = searched, searched.dense
-        self.fill_state = {'searched': searched.taken, 'refilled': float(searched.refill.mean())}
+        self.fill_state = {'searched': searched.taken, 'refilled': float(searched.refill.mean()),
+                           'standstill': float(searched.standstill)}
         inputs.fill_s += self._clock() - t_search
 
     def _warp_slot(self, inputs: _Slots, slot: int, current: np.ndarray, image_k: np.ndarray,
-                   result: 'FlowResult', K: np.ndarray, *,
+                   result: 'FlowResult', K: np.ndarray, T: np.ndarray, *,
                    feedback: bool = False) -> 'np.ndarray | None':
         """Fill slot ``slot`` with frame k as the front-end warped it, and the fill (if on).
+
+        ``T``: the ego-motion of the fill's Eq. 1 (the front-end's, or the search's).
 
         With ``feedback``, return the sampling map of that warp, fill included: (H, W, 2)
         float32 ``p + flow`` (``p`` where the slot has no flow), else None.
@@ -1095,8 +1103,7 @@ class Enhancer:
                 inputs.fill_dense = dense_inverse_depth(depth, FILL_SCALE, self.fill['fill'])
             # Into the slot's own buffers (in place): the values of a copy.
             done = densify(FillInput(current, image_k, inputs.warped[slot], mask,
-                                     inputs.confidence[slot], depth, result.T_camk_camt,
-                                     K),
+                                     inputs.confidence[slot], depth, T, K),
                            mode=self.fill['fill'], scale=FILL_SCALE,
                            fill_confidence=self.fill['fill_confidence'],
                            dense=inputs.fill_dense, in_place=True, sample_out=sample_map)

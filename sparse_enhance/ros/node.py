@@ -477,6 +477,7 @@ class EnhanceNode(Node):
                   'fill_search': str(self.config.fill_search).lower(),
                   'fill_searched': f"{self.enhancer.fill_state.get('searched', 0.0):.3f}",
                   'fill_refilled': f"{self.enhancer.fill_state.get('refilled', 0.0):.3f}",
+                  'fill_standstill': str(bool(self.enhancer.fill_state.get('standstill'))).lower(),
                   'frame_interval_s': 'unknown' if interval is None else f'{interval:.3f}',
                   'lookahead_wait_s': f'{wait:.3f}',
                   'resets': str(counters['resets']), 'network': network or 'none',

@@ -246,16 +246,17 @@ def _time_fill(out: Any, images: list, K: np.ndarray, times: list, cpu: list, *,
     start, start_cpu = time.perf_counter(), time.process_time()
     if search:
         frames = [(image_k, r.T_camk_camt) for image_k, r in zip(temporal, out.results)]
-        searched = search_fill(depth, images[1], frames, K, 'rotation')
+        searched = search_fill(depth, images[1], frames, K, 'rotation', offsets=[-1, 1])
         dense, depth = searched.dense, searched.depth
         masks = [searched.lidar_mask(result.valid) for result in out.results]
+        transforms = searched.transforms
     else:
         dense = dense_inverse_depth(depth, FILL_SCALE, 'rotation')
         masks = [result.valid for result in out.results]
-    for (warped, confidence), mask, result, image_k in zip(buffers, masks, out.results,
-                                                           temporal):
-        densify(FillInput(images[1], image_k, warped, mask, confidence, depth,
-                          result.T_camk_camt, K), dense=dense, in_place=True)
+        transforms = [result.T_camk_camt for result in out.results]
+    for (warped, confidence), mask, T, image_k in zip(buffers, masks, transforms, temporal):
+        densify(FillInput(images[1], image_k, warped, mask, confidence, depth, T, K),
+                dense=dense, in_place=True)
     times.append((time.perf_counter() - start) * 1e3)
     cpu.append((time.process_time() - start_cpu) * 1e3)
 

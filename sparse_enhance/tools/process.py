@@ -17,6 +17,7 @@ import argparse
 import json
 
 from sparse_enhance.config import MODES, RUNTIMES, TASKS
+from sparse_enhance.core.refine import REFINE_MODES
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 
@@ -76,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='levels the feedback clamp is widened by (default 4)')
     parser.add_argument('--fill-search', default='on', choices=('on', 'off'),
                         help="the fill's epipolar search (default on; core/epipolar.py)")
+    parser.add_argument('--refine', default='none', choices=REFINE_MODES,
+                        help="photometric refinement of each frame pair's ego-motion (default "
+                        'none; core/refine.py)')
     parser.add_argument('--egomotion', default='paper', choices=('paper', 'velocity'))
     parser.add_argument('--velocity-source', default='auto', choices=('auto', 'topic', 'lidar'),
                         help='auto: LiDAR odometry until the bag gives a velocity; lidar: '
@@ -102,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
                'device': args.device, 'weights': args.weights,
                'fallback_weights': args.fallback_weights, 'runtime': args.runtime,
                'velocity_model': args.velocity_model, 'velocity_source': args.velocity_source,
-               'fill_search': args.fill_search == 'on'}
+               'fill_search': args.fill_search == 'on', 'refine': args.refine}
     for name in ('block_size', 'feedback', 'feedback_clamp'):
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)
