@@ -15,6 +15,7 @@ enhance_node:
   ros__parameters:
     task: denoise
     block_size: 7          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
+    block_spread: flow   # flow: the paper's (depth: each pixel its own Eq. 1, +2-3 ms here)
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
     mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-1, t-2) |
                            # centered5 (t-1, t+1, t-2, t+2; two frames of latency; the shipped

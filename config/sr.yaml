@@ -14,6 +14,7 @@ enhance_node:
   ros__parameters:
     task: sr
     block_size: 3          # odd, 1..15 (paper: 3 for sr, 7 for deblur / denoise)
+    block_spread: depth  # depth: each pixel of a block its own Eq. 1 | flow: the paper's
     num_sweeps: 5          # 1..10 LiDAR sweeps registered into frame t
     mode: centered         # centered (t-1, t+1; one frame of latency) | causal (t-1, t-2);
                            # centered5 (t-1, t+1, t-2, t+2) needs 4-frame weights

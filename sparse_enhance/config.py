@@ -33,6 +33,11 @@ MAX_SWEEPS = 10
 MAX_BLOCK = 15
 #: Block size b of the blocked warp per task (Sec. 4 of the paper: 3 for SR, 7 otherwise).
 DEFAULT_BLOCK_SIZE: dict[str, int] = {'sr': 3, 'deblur': 7, 'denoise': 7}
+#: What a LiDAR point's block copies per task (core/warp.py ``BLOCK_SPREADS``): its depth, each
+#: pixel its own Eq. 1, on SR's 4x-down input (nearly half the flow error there, at ~0.1 ms);
+#: its flow, the paper's, at full size (level on the real drive, +2-3 ms a frame on 2 cores;
+#: docs/results.md, "Blocks that spread depth instead of flow").
+DEFAULT_BLOCK_SPREAD: dict[str, str] = {'sr': 'depth', 'deblur': 'flow', 'denoise': 'flow'}
 #: ``int_range`` of a block size: odd, 1..MAX_BLOCK.
 BLOCK_RANGE = (1, MAX_BLOCK, 2)
 #: ``int_range`` of a number of merged sweeps: 1..MAX_SWEEPS.

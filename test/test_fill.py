@@ -179,7 +179,7 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     # them out, as they leave the fill out.
     legacy = {k: v for k, v in dataclasses.asdict(spec).items()
               if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
-                           'copies', 'refine')}
+                           'copies', 'refine', 'block_spread')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
                       sort_keys=True)
     assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -196,6 +196,17 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     assert SampleSpec('denoise', fill_search=True).key(tmp_path) == spec.key(tmp_path)
     assert fill_settings({'variant': 'dis', 'fill': 'column'})['fill'] == 'none'
     assert fill_settings({})['fill'] == 'none'
+    # The block spread: the task's by default (SR depth, the others the paper's flow); flow
+    # samples keep the keys of the samples made before the spread existed.
+    assert spec.block_spread == 'flow'
+    sr, sr_flow = SampleSpec('sr'), SampleSpec('sr', block_spread='flow')
+    assert sr.block_spread == 'depth' and sr.key(tmp_path) != sr_flow.key(tmp_path)
+    legacy_sr = {k: v for k, v in dataclasses.asdict(sr_flow).items()
+                 if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
+                              'copies', 'refine', 'block_spread')}
+    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy_sr},
+                      sort_keys=True)
+    assert sr_flow.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
 def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp_path):
@@ -208,7 +219,8 @@ def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp
     # A filled spec keeps the key it had before the refinement existed.
     filled = SampleSpec('denoise', fill='rotation')
     legacy = {k: v for k, v in dataclasses.asdict(filled).items()
-              if k not in ('blur', 'degradation', 'copies', 'refine', 'fill_search')}
+              if k not in ('blur', 'degradation', 'copies', 'refine', 'fill_search',
+                           'block_spread')}
     text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy,
                        'fill_version': FILL_VERSION}, sort_keys=True)
     assert filled.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]

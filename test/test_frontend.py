@@ -73,8 +73,13 @@ def test_static_wall_gives_the_analytic_flow_and_an_exact_warp(block):
     assert out.sparse_depth[out.sparse_depth > 0].size > 0.3 * W * H
 
 
-def test_front_end_matches_the_public_building_blocks():
-    fe = _front_end(block_size=5, confidence='none', threads=2)
+@pytest.mark.parametrize('spread', ['flow', 'depth'])
+def test_front_end_matches_the_public_building_blocks(spread):
+    # 'flow': each block copies its point's flow (the paper's blocked warping); 'depth': each
+    # pixel of the block takes Eq. 1 at its own coordinates with the point's depth, as the
+    # fill's inverse_depth_flow of the blocked depth gives it.
+    from sparse_enhance.core.fill import inverse_depth_flow
+    fe = _front_end(block_size=5, confidence='none', threads=2, block_spread=spread)
     out = fe.process(200 * MS, None, [(100 * MS, None), (400 * MS, None)])
     merged = fe.merged(200 * MS)
     uv, depth, index = project_points(merged.points_cam.T, K, (W, H), min_depth_m=0.5)
@@ -82,8 +87,15 @@ def test_front_end_matches_the_public_building_blocks():
         point_flow, point_valid = depth_flow(merged.points_cam.T[index], result.T_camk_camt, K,
                                              (W, H))
         flow, covered, block_depth = warp_blocks(uv, point_flow, depth, 5, (W, H))
-        np.testing.assert_allclose(result.flow, flow, atol=1e-5)
         np.testing.assert_allclose(result.depth, block_depth, atol=1e-6)
+        if spread == 'flow':
+            np.testing.assert_allclose(result.flow, flow, atol=1e-5)
+        else:
+            rho = np.where(covered, 1 / np.where(covered, block_depth, 1), 0).astype(np.float32)
+            expected = inverse_depth_flow(rho, result.T_camk_camt, K)
+            valid = result.valid
+            np.testing.assert_allclose(result.flow[valid], expected[valid], atol=1e-4)
+            assert not result.flow[~valid].any()
         assert result.warped is None
         assert (result.valid <= covered).all() and result.valid.sum() > 0.9 * covered.sum()
 
@@ -148,8 +160,13 @@ def _turning_pose(frame: int) -> np.ndarray:
     return T
 
 
-def _reference(merged_points: np.ndarray, poses: list, frames: list, block: int) -> tuple:
-    """Straightforward blocked warping: every point's b x b block, the nearest per pixel."""
+def _reference(merged_points: np.ndarray, poses: list, frames: list, block: int,
+               spread: str = 'flow') -> tuple:
+    """Straightforward blocked warping: every point's b x b block, the nearest per pixel.
+
+    ``spread`` 'flow': the pixel takes its point's flow; 'depth': Eq. 1 at the pixel itself
+    with its point's depth (valid where that lands in front of camera k, inside frame k).
+    """
     z = merged_points[2]
     P = merged_points.T.astype(np.float64)
     with np.errstate(divide='ignore', invalid='ignore'):
@@ -188,6 +205,16 @@ def _reference(merged_points: np.ndarray, poses: list, frames: list, block: int)
                                              min_depth_m=0.5)
         flow = np.where(covered[..., None], point_flow[winner], 0.0).astype(np.float32)
         valid = covered & point_valid[winner]
+        if spread == 'depth':
+            rays = np.linalg.inv(K) @ np.stack([grid[..., 0].ravel(), grid[..., 1].ravel(),
+                                                np.ones(H * W)]).astype(np.float64)
+            Q = T[:3, :3] @ (rays * depth.ravel()) + T[:3, 3:]
+            with np.errstate(divide='ignore', invalid='ignore'):
+                uk = (K[0, 0] * Q[0] / Q[2] + K[0, 2]).reshape(H, W)
+                vk = (K[1, 1] * Q[1] / Q[2] + K[1, 2]).reshape(H, W)
+            valid &= ((Q[2] > 0.5).reshape(H, W) & (uk >= -0.5) & (uk < W - 0.5)
+                      & (vk >= -0.5) & (vk < H - 0.5))
+            flow = np.stack([uk - grid[..., 0], vk - grid[..., 1]], -1).astype(np.float32)
         flow[~valid] = 0.0
         warped = cv2.remap(frame, grid + flow, None, cv2.INTER_LINEAR,
                            borderMode=cv2.BORDER_REPLICATE)
@@ -195,12 +222,13 @@ def _reference(merged_points: np.ndarray, poses: list, frames: list, block: int)
     return expected, sparse
 
 
+@pytest.mark.parametrize('spread', ['flow', 'depth'])
 @pytest.mark.parametrize('block,threads,mode', [(1, 1, 'centered'), (3, 2, 'centered'),
                                                 (5, 1, 'causal'), (7, 1, 'centered')])
-def test_process_matches_a_brute_force_reference(block, threads, mode):
+def test_process_matches_a_brute_force_reference(block, threads, mode, spread):
     rng = np.random.default_rng(0)
     fe = FlowFrontEnd(FrontEndConfig(egomotion='pose', block_size=block, threads=threads,
-                                     mode=mode, confidence='none'),
+                                     mode=mode, confidence='none', block_spread=spread),
                       K, (W, H), T_CAM_LIDAR, T_CAM_LIDAR)
     for i in range(6):
         fe.add_pose(i * 100 * MS, _turning_pose(i))
@@ -211,7 +239,7 @@ def test_process_matches_a_brute_force_reference(block, threads, mode):
     out = fe.process(t * 100 * MS, frames[t], [(k * 100 * MS, frames[k]) for k in ks])
     expected, sparse = _reference(fe.merged(t * 100 * MS).points_cam,
                                   [r.T_camk_camt for r in out.results], [frames[k] for k in ks],
-                                  block)
+                                  block, spread)
     np.testing.assert_array_equal(out.sparse_depth, sparse)
     for result, (flow, valid, depth, warped) in zip(out.results, expected):
         assert valid.mean() > 0.3

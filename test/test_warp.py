@@ -197,3 +197,43 @@ def test_warp_frame_sample_out_is_flow_to_map_of_the_flow_bit_for_bit(with_image
     with pytest.raises(ValueError, match='sample_out'):
         warp_frame(winners, table, ok, image, None, np.empty((height, width), bool),
                    sample_out=np.empty((height, width, 2), np.float64))
+
+
+def test_a_block_that_spreads_depth_gives_each_pixel_its_own_rotation_flow():
+    # A pure rotation's flow depends on the pixel, not on the depth: spreading the point's
+    # depth over its block gives every pixel its exact flow, where spreading the point's
+    # flow is off by the flow's change across the block.
+    from sparse_enhance.core.fill import inverse_depth_flow
+    from sparse_enhance.core.geometry import euler_to_matrix
+    from sparse_enhance.core.warp import warp_frame, winners_from_pixels
+    width, height = 40, 30
+    K = np.array([[30.0, 0.0, 19.5], [0.0, 30.0, 14.5], [0.0, 0.0, 1.0]])
+    T = np.eye(4)
+    T[:3, :3] = euler_to_matrix(*np.radians([2.0, 3.0, 1.0]))
+    col, row = np.array([10, 30]), np.array([8, 20])
+    depth = np.array([5.0, 12.0], np.float32)
+    winners, _ = winners_from_pixels(col, row, depth, 7, (width, height))
+    truth = inverse_depth_flow(np.zeros((height, width), np.float32), T, K)  # any depth
+    point = truth[row, col]           # each point's own flow
+    flow_table = np.zeros((3, 2), np.float32)
+    flow_table[:2] = point
+    valid_table = np.array([True, True, False])
+    depth_table = np.array([5.0, 12.0, 0.0], np.float32)
+    outputs = {}
+    for name, eq1 in (('flow', None), ('depth', (K @ T[:3, :3] @ np.linalg.inv(K),
+                                                 np.zeros(3), 0.5))):
+        flow = np.empty((height, width, 2), np.float32)
+        valid = np.empty((height, width), bool)
+        warp_frame(winners, flow_table, valid_table, None, flow, valid,
+                   depth_table=depth_table, pixel_eq1=eq1)
+        outputs[name] = flow, valid
+    flow, valid = outputs['depth']
+    np.testing.assert_array_equal(valid, outputs['flow'][1])
+    assert valid.sum() == 2 * 49
+    np.testing.assert_allclose(flow[valid], truth[valid], atol=1e-4)
+    assert not flow[~valid].any()
+    copied = np.abs(outputs['flow'][0][valid] - truth[valid]).max()
+    assert copied > 0.05          # the copied flow misses at the block's edges
+    with pytest.raises(ValueError, match='depth_table'):
+        warp_frame(winners, flow_table, valid_table, None, flow, valid,
+                   pixel_eq1=(np.eye(3), np.zeros(3), 0.5))

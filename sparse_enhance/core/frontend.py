@@ -37,7 +37,8 @@ from sparse_enhance.core.projection import project_rows, ProjectedPoints
 from sparse_enhance.core.refine import (prepare_image, refine_egomotion, REFINE_MODES,
                                         RefineFit, RefineImage, select_points)
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
-from sparse_enhance.core.warp import BlockWinners, warp_frame, winners_from_pixels
+from sparse_enhance.core.warp import (BLOCK_SPREADS, BlockWinners, warp_frame,
+                                      winners_from_pixels)
 from sparse_enhance.errors import EgoMotionError
 
 _LOG = logging.getLogger(__name__)
@@ -133,6 +134,9 @@ class FrontEndConfig:
         'sweeps merged per frame', int_range=SWEEPS_RANGE))
     block_size: int = field(default=DEFAULT_BLOCK_SIZE['sr'], metadata=field_meta(
         'blocked-warping block size (odd)', int_range=BLOCK_RANGE))
+    block_spread: str = field(default='depth', metadata=field_meta(
+        "what a point's block copies: depth (each pixel its own Eq. 1) or flow (the paper's)",
+        choices=BLOCK_SPREADS))
     mode: str = field(default='centered', metadata=field_meta(
         'temporal frames: centered (t-1, t+1), causal (t-1, t-2) or centered5 (t-1, t+1, t-2, '
         't+2)', choices=FRONTEND_MODES))
@@ -754,7 +758,7 @@ class FlowFrontEnd:
         t_flowed = clock()
         self._refine(stamp_t_ns, image_t, neighbours, poses, projected)
         t_projected = clock()
-        warps = self._gather_and_warp(projected, neighbours)
+        warps = self._gather_and_warp(projected, neighbours, poses)
         t_warped = clock()
         results = self._results(stamp_t_ns, image_t, neighbours, poses, merged, projected, warps)
         t_confidence = clock()
@@ -854,17 +858,28 @@ class FlowFrontEnd:
         return _cached(self._refine_images, stamp_ns, image, prepare_image)
 
     def _gather_and_warp(self, projected: '_Projected',
-                         neighbours: Sequence[tuple[int, 'np.ndarray | None']]
-                         ) -> list['np.ndarray | None']:
-        """Write each k's per-pixel flow, validity (and depth) and warp its image (if any)."""
+                         neighbours: Sequence[tuple[int, 'np.ndarray | None']],
+                         poses: list[np.ndarray]) -> list['np.ndarray | None']:
+        """Write each k's per-pixel flow, validity (and depth) and warp its image (if any).
+
+        ``block_spread`` ``'depth'``: each pixel's Eq. 1 with ``poses[k]`` (the refined
+        ego-motion, where the refinement took).
+        """
+        K_inv = np.linalg.inv(self.K)
+
         def gather_and_warp(k: int) -> 'np.ndarray | None':
             stamp_k, image_k = neighbours[k]
             source = self._source(stamp_k, image_k) if image_k is not None else None
+            eq1 = None
+            if self.config.block_spread == 'depth':
+                T = np.asarray(poses[k], np.float64)
+                eq1 = (self.K @ T[:3, :3] @ K_inv, self.K @ T[:3, 3], self.config.min_depth_m)
             return warp_frame(projected.winners, projected.flow_tables[k],
                               projected.valid_tables[k], source, projected.flows[k],
                               projected.valids[k], depth_table=projected.depth_table,
                               depth=projected.depth if k == 0 else None,
-                              valid_float=projected.plains[k], sample_out=projected.maps[k])
+                              valid_float=projected.plains[k], sample_out=projected.maps[k],
+                              pixel_eq1=eq1)
 
         # The kernels release the GIL: the temporal frames overlap.
         if self._pool is not None and len(neighbours) > 1:

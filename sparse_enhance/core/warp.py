@@ -1,7 +1,11 @@
 """Blocked warping (the paper's Sec. 3.2) and the backward warp of a temporal frame.
 
 Each projected point's flow is copied to its b x b block of pixels; where blocks overlap the
-nearer point wins. This is a z-buffer of depth keys (see
+nearer point wins. Or (``BLOCK_SPREADS`` ``'depth'``, the front-end's default) each point's
+*depth* is copied, and every pixel of the block takes Eq. 1 at its own coordinates with it:
+the rotation's flow and the translation's change across the block are then exact, where the
+copied flow is the point's at every pixel (at 4x down, 3 px blocks are 12 px of the full
+frame). Both choose the same winner. This is a z-buffer of depth keys (see
 :mod:`sparse_enhance.core.projection`) followed by a b x b min-filter: at every pixel it leaves
 the key, and so the index, of the nearest point whose block covers the pixel. Only the band of
 rows that holds points is processed.
@@ -22,6 +26,10 @@ import numpy as np
 from sparse_enhance.config import MAX_BLOCK
 from sparse_enhance.core.projection import INDEX_BITS, MAX_POINTS, pixel_of
 from sparse_enhance.errors import ConfigError
+
+#: How a block's pixels get their flow: ``'depth'``, Eq. 1 at each pixel with the winning
+#: point's depth; ``'flow'``, the winning point's flow itself (the paper's).
+BLOCK_SPREADS = ('depth', 'flow')
 
 
 @dataclass(frozen=True)
@@ -205,13 +213,19 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
                image: 'np.ndarray | None', flow: 'np.ndarray | None', valid: np.ndarray, *,
                depth_table: 'np.ndarray | None' = None, depth: 'np.ndarray | None' = None,
                valid_float: 'np.ndarray | None' = None,
-               sample_out: 'np.ndarray | None' = None) -> 'np.ndarray | None':
+               sample_out: 'np.ndarray | None' = None,
+               pixel_eq1: 'tuple[np.ndarray, np.ndarray, float] | None' = None
+               ) -> 'np.ndarray | None':
     """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
 
     Each pixel takes the flow and validity of its winning point (0 and False where no block
     covers it): a numba kernel that also writes the sampling map ``p + flow(p)`` of the band
     for ``cv2.remap`` (bilinear, border replicated; outside the band the flow is 0 and frame k
-    is copied). The plain reference is :func:`warp_blocks` (+ ``cv2.remap``).
+    is copied). The plain reference is :func:`warp_blocks` (+ ``cv2.remap``). With
+    ``pixel_eq1`` each pixel instead takes Eq. 1 at its own coordinates with its winning
+    point's depth (``'depth'`` of :data:`BLOCK_SPREADS`; plain reference
+    :func:`~sparse_enhance.core.fill.inverse_depth_flow` of the winners' inverse depth): valid
+    where the point is and the pixel's own point lies in front of camera k and inside frame k.
 
     Args:
         winners: The :class:`BlockWinners` of frame t's points.
@@ -229,6 +243,9 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
             sampling map, ``flow_to_map(flow)`` bit for bit (``p`` where no block covers the
             pixel), without the dense flow (what core/feedback.py warps the previous output
             with); the warp then reads its band.
+        pixel_eq1: ``(H, e, min_depth_m)``: ``K R K^-1`` (3, 3) and ``K t`` (3,) of the
+            ego-motion to frame k and the nearest accepted depth in camera k; needs
+            ``depth_table``. None: the points' flows (``flow_table``) are copied.
 
     Returns:
         Frame k warped onto frame t (its shape and dtype), or None without an image.
@@ -248,10 +265,25 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
     else:
         sample = _NO_MAP
     none = _NO_IMAGE
-    _flow_kernel(winners.index, row0, flow_table, valid_table,
-                 _NO_FLOW if flow is None else flow, valid, sample,
-                 depth_table if depth is not None else _NO_TABLE,
-                 none if depth is None else depth, none if valid_float is None else valid_float)
+    if pixel_eq1 is None:
+        _flow_kernel(winners.index, row0, flow_table, valid_table,
+                     _NO_FLOW if flow is None else flow, valid, sample,
+                     depth_table if depth is not None else _NO_TABLE,
+                     none if depth is None else depth,
+                     none if valid_float is None else valid_float)
+    else:
+        if depth_table is None:
+            raise ValueError('warp_frame: pixel_eq1 needs the depth_table')
+        H, e, min_depth = pixel_eq1
+        # Per point once: 1 / depth (0 for the empty row and invalid depths).
+        positive = depth_table > 0
+        rho_table = np.divide(1.0, depth_table, out=np.zeros(len(depth_table), np.float64),
+                              where=positive)
+        _eq1_kernel(winners.index, row0, depth_table, rho_table, valid_table & positive,
+                    np.ascontiguousarray(H, np.float64), np.ascontiguousarray(e, np.float64),
+                    float(min_depth), _NO_FLOW if flow is None else flow, valid, sample,
+                    none if depth is None else depth,
+                    none if valid_float is None else valid_float)
     if image is None:
         return None
     warped = np.empty_like(image)
@@ -357,6 +389,60 @@ def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
         if with_float:
             for x in range(width):
                 valid_float[y, x] = np.float32(1.0) if valid[y, x] else np.float32(0.0)
+
+
+@numba.njit(cache=True, nogil=True)
+def _eq1_kernel(index, row0, depth_table, rho_table, valid_table, H, e, min_depth, flow,
+                valid, sample, depth, valid_float):  # pragma: no cover (compiled)
+    # Each pixel of the band: Eq. 1 at its own coordinates with its winner's inverse depth
+    # rho = 1 / z, p_k ~ H p + e rho (H = K R K^-1, e = K t); the depth in camera k is
+    # z (H p + e rho)_2, above min_depth where that third component is above min_depth rho.
+    # One reciprocal a pixel and selects, no branches in the row loop.
+    height, width = valid.shape
+    rows = index.shape[0]
+    mapped = sample.shape[0] > 0
+    with_flow = flow.shape[0] > 0
+    with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
+    for y0, y1 in ((0, row0), (row0 + rows, height)):
+        if with_flow:
+            flow[y0:y1] = 0.0
+        valid[y0:y1] = False
+        if with_depth:
+            depth[y0:y1] = 0.0
+        if with_float:
+            valid_float[y0:y1] = 0.0
+    zero, one = np.float32(0.0), np.float32(1.0)
+    u_end, v_end = width - 0.5, height - 0.5
+    for r in range(rows):
+        y = r + row0
+        yf = np.float32(y)
+        winner = index[r]
+        bx = H[0, 1] * y + H[0, 2]
+        by = H[1, 1] * y + H[1, 2]
+        bz = H[2, 1] * y + H[2, 2]
+        for x in range(width):
+            i = winner[x]
+            rho = rho_table[i]
+            w = H[2, 0] * x + bz + e[2] * rho
+            inv_w = 1.0 / w
+            u = (H[0, 0] * x + bx + e[0] * rho) * inv_w
+            v = (H[1, 0] * x + by + e[1] * rho) * inv_w
+            ok = (valid_table[i] & (w > min_depth * rho) & (u >= -0.5) & (u < u_end)
+                  & (v >= -0.5) & (v < v_end))
+            dx = np.float32(u - x) if ok else zero
+            dy = np.float32(v - y) if ok else zero
+            valid[y, x] = ok
+            if with_flow:
+                flow[y, x, 0] = dx
+                flow[y, x, 1] = dy
+            if mapped:
+                # The sampling point as np.add(grid, flow) gives it (float32).
+                sample[r, x, 0] = np.float32(x) + dx
+                sample[r, x, 1] = yf + dy
+            if with_depth:
+                depth[y, x] = depth_table[i]
+            if with_float:
+                valid_float[y, x] = one if ok else zero
 
 
 def warp_blocks(uv: np.ndarray, flow: np.ndarray, depth: np.ndarray, block: int,

@@ -44,7 +44,7 @@ from typing import Iterator, Optional, Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.config import DEFAULT_BLOCK_SIZE, MODE_OFFSETS, MODES
+from sparse_enhance.config import DEFAULT_BLOCK_SIZE, DEFAULT_BLOCK_SPREAD, MODE_OFFSETS, MODES
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
@@ -99,6 +99,10 @@ class SampleSpec:
         copies: Samples per frame t, each its own degradation draw (``'family'`` only).
         refine: Depth flow only: the front-end's photometric ego-motion refinement
             (``FrontEndConfig.refine``: ``'none'``, ``'rotation'``, ``'rotation_scale'``).
+        block_spread: Depth flow only: what a LiDAR point's block copies
+            (``FrontEndConfig.block_spread``: ``'depth'`` or ``'flow'``, the paper's and every
+            sample's before it existed); empty: the task's (``config.DEFAULT_BLOCK_SPREAD``,
+            as the node's).
     """
 
     task: str
@@ -116,12 +120,19 @@ class SampleSpec:
     degradation: str = 'fixed'
     copies: int = 1
     refine: str = 'none'
+    block_spread: str = ''
 
     def __post_init__(self) -> None:
         from sparse_enhance.core.fill import FILL_MODES
         from sparse_enhance.core.refine import REFINE_MODES
+        from sparse_enhance.core.warp import BLOCK_SPREADS
+        if not self.block_spread:
+            object.__setattr__(self, 'block_spread', DEFAULT_BLOCK_SPREAD.get(self.task, 'flow'))
         if self.refine not in REFINE_MODES:
             raise ConfigError(f'refine must be one of {REFINE_MODES}, got {self.refine!r}')
+        if self.block_spread not in BLOCK_SPREADS:
+            raise ConfigError(f'block_spread must be one of {BLOCK_SPREADS}, got '
+                              f'{self.block_spread!r}')
         if self.task in deg.TASKS and self.degradation not in ('fixed', 'family'):
             deg.grid_degradation(self.task, self.degradation)   # raises on a bad name
         if self.copies < 1 or (self.copies > 1 and self.degradation != 'family'):
@@ -173,6 +184,8 @@ class SampleSpec:
             del fields['refine']     # likewise before the refinement existed
         else:
             fields['refine_version'] = REFINE_VERSION
+        if self.block_spread == 'flow' or self.flow != 'depth':
+            del fields['block_spread']     # the samples made before the depth spread existed
         text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
                            **fields}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -241,7 +254,8 @@ def make_front_end(drive: KittiDrive, spec: SampleSpec, K: np.ndarray,
     config = FrontEndConfig(num_sweeps=spec.num_sweeps, block_size=spec.block_size,
                             mode=spec.mode, egomotion=spec.egomotion,
                             velocity_model=drive.velocity_model,
-                            refine=spec.refine if spec.flow == 'depth' else 'none')
+                            refine=spec.refine if spec.flow == 'depth' else 'none',
+                            block_spread=spec.block_spread)
     front = FlowFrontEnd(config, K, size, drive.calib.T_cam2_velo, drive.calib.T_cam2_imu)
     stamps, records = drive.imu_stream()
     feed_oxts(front, stamps, records)

@@ -215,7 +215,9 @@ def default_front_end(config: EnhancerConfig, camera: CameraModel, *,
                                         velocity_model=config.velocity_model,
                                         odometry_process=config.odometry_process,
                                         velocity_carry=config.velocity_carry,
-                                        refine=config.refine, sparse_depth=sparse_depth,
+                                        refine=config.refine,
+                                        block_spread=config.block_spread,
+                                        sparse_depth=sparse_depth,
                                         dense_flow=dense_flow)
     return frontend.FlowFrontEnd(fe_config, camera.K, camera.size, camera.T_cam_lidar,
                                  camera.T_cam_imu)

@@ -9,10 +9,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE, field_meta,
-                                   MODES, RUNTIMES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
+from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
+                                   DEFAULT_BLOCK_SPREAD, field_meta, MODES, RUNTIMES,
+                                   SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
 from sparse_enhance.core.imu import EGOMOTION_MODES, VELOCITY_MODELS
 from sparse_enhance.core.refine import REFINE_MODES
+from sparse_enhance.core.warp import BLOCK_SPREADS
 from sparse_enhance.errors import ConfigError
 
 DEVICES = ('cpu', 'cuda')
@@ -98,6 +100,13 @@ class EnhancerConfig:
         'rotation (a small rotation of the temporal camera: the offset a coarse gyro leaves) '
         'or rotation_scale (and the scale of the translation); core/refine.py',
         choices=REFINE_MODES))
+    block_spread: str = field(default='depth', metadata=field_meta(
+        "What a LiDAR point's b x b block copies: depth (each pixel of the block takes Eq. 1 "
+        "at its own coordinates with the point's depth: the rotation's flow and the "
+        "translation's change across the block exact) or flow (the point's flow: the "
+        "paper's blocked warping); core/warp.py. Per task: depth for sr (its 4x-down "
+        'frames), flow otherwise (the cost at full size)', choices=BLOCK_SPREADS,
+        task_defaults=DEFAULT_BLOCK_SPREAD))
     feedback: float = field(default=0.0, metadata=field_meta(
         'Recursive temporal feedback (deblur / denoise): the previous enhanced frame, warped '
         "onto frame t with the flow to t-1 and clamped to the range of frame t's output "

@@ -95,10 +95,13 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     """Time the whole front-end and OpenCV DIS on the same frames, interleaved.
 
     Per frame t the front-end registers 5 sweeps, projects them, z-buffers, fills 3 x 3 blocks
-    and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end); a
-    second configuration adds both confidence cues and the sparse depth; a third adds the
-    photometric ego-motion refinement (core/refine.py); ``frontend as in the node`` is the
-    second without the outputs Ours-M does not read (the sparse depth image and the dense
+    and warps frames t-1 and t+1 (confidence off, no sparse depth: the paper's front-end,
+    with blocks that spread their point's depth, SR's default; ``frontend spread=flow`` the
+    same with blocks that copy their point's flow, the paper's); a second configuration adds
+    both confidence cues and the sparse depth; a third adds the photometric ego-motion
+    refinement (core/refine.py); ``frontend as in the node`` is the second with denoise's
+    block spread (the copied flow) and without the outputs Ours-M does not read (the sparse
+    depth image and the dense
     flows: the Enhancer's configuration); ``fill (denoise)`` is core.fill.densify of both
     temporal frames on its outputs (what denoise Ours-M adds, outside the front-end's own
     time), ``fill + epipolar search`` the same with the fill's search along epipolar lines
@@ -124,6 +127,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
         DataError: On a bad drive.
     """
     import cv2
+    from sparse_enhance.config import DEFAULT_BLOCK_SPREAD
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     from sparse_enhance.core.warp import backward_warp
     from sparse_enhance.tools.flow_eval.drive import feed_egomotion, load_drive
@@ -135,12 +139,15 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                                           sparse_depth=False),
                'frontend threads=2': FrontEndConfig(egomotion='velocity', confidence='none',
                                                     sparse_depth=False, threads=2),
+               'frontend spread=flow': FrontEndConfig(egomotion='velocity', confidence='none',
+                                                      sparse_depth=False, block_spread='flow'),
                'frontend+confidence+depth': FrontEndConfig(egomotion='velocity',
                                                            confidence='both'),
                'frontend+confidence+depth+refine': FrontEndConfig(
                    egomotion='velocity', confidence='both', refine='rotation'),
                NODE_FRONTEND: FrontEndConfig(egomotion='velocity', confidence='both',
-                                             sparse_depth=False, dense_flow=False)}
+                                             sparse_depth=False, dense_flow=False,
+                                             block_spread=DEFAULT_BLOCK_SPREAD['denoise'])}
     presets = {'dis_medium': cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
@@ -277,7 +284,8 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     width, height = result['size']
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
-    for name in ('frontend', 'frontend threads=2', 'frontend+confidence+depth',
+    for name in ('frontend', 'frontend threads=2', 'frontend spread=flow',
+                 'frontend+confidence+depth',
                  'frontend+confidence+depth+refine', NODE_FRONTEND, FILL, SEARCHED, FULL,
                  ODOMETRY,
                  ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):

@@ -258,7 +258,10 @@ def evaluate(drive_dir: 'Path | str', task: str, *, frames: Optional[tuple[int, 
     # weights); they change only the warp inputs, which single-frame, VEFusion and DIS-flow
     # do not read from the samples.
     ours_config = {'variant': 'ours_m', **(nets['ours_m'][1].get('config') or {})}
-    flow_options = {**fill_settings(ours_config), 'refine': refine_setting(ours_config)}
+    # The blocks spread what the weights' config names, else what the node's front-end
+    # spreads for the task (its default; older weights' samples had the paper's copied flow).
+    flow_options = {**fill_settings(ours_config), 'refine': refine_setting(ours_config),
+                    'block_spread': ours_config.get('block_spread') or ''}
     if fill_search is not None and flow_options['fill'] != 'none':
         flow_options['fill_search'] = fill_search     # the node's way (its default: on)
     scorer = _Scorer(task, border, nets, plan, wanted[len(wanted) // 2] if figure else -1)

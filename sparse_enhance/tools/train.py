@@ -90,6 +90,9 @@ class TrainConfig:
         refine: Depth-flow variants only: the front-end's photometric ego-motion refinement
             (``core.refine``: 'none', 'rotation', 'rotation_scale'); eval reads it from the
             weights' metadata, the node's ``refine`` parameter should match it.
+        block_spread: Depth-flow variants: what a LiDAR point's block copies (``'depth'`` or
+            ``'flow'``, the paper's; core/warp.py); empty: the task's, as the node's
+            (``config.DEFAULT_BLOCK_SPREAD``).
         blur: Deblurring: ``'per-frame'`` (each frame its own blur, default) or ``'fixed'``.
         degradation: ``'fixed'`` (the fixed protocol of data/degrade.py, default) or
             ``'family'`` (training samples drawn from the degradation family; validation
@@ -139,6 +142,7 @@ class TrainConfig:
     fill_confidence: float = 0.5
     fill_search: bool = False
     refine: str = 'none'
+    block_spread: str = ''
     blur: str = 'per-frame'
     degradation: str = 'fixed'
     degradations_per_frame: int = 1
@@ -196,7 +200,10 @@ class TrainConfig:
              f"fill must be 'none', 'rotation' or 'column', got {self.fill!r}")
         need(0.0 <= self.fill_confidence <= 1.0, 'fill_confidence must be in [0, 1]')
         from sparse_enhance.core.refine import REFINE_MODES
+        from sparse_enhance.core.warp import BLOCK_SPREADS
         need(self.refine in REFINE_MODES, f'refine must be one of {REFINE_MODES}')
+        need(self.block_spread in BLOCK_SPREADS + ('',),
+             f"block_spread must be one of {BLOCK_SPREADS} (or empty: the task's)")
         need(self.steps >= 1 and self.batch_size >= 1, 'steps and batch_size must be >= 1')
         need(len(self.crop) == 2 and min(self.crop) >= 8, 'crop must be [height, width] >= 8')
         need(self.lr > 0 and 0 <= self.lr_min <= self.lr, 'need lr > 0 and 0 <= lr_min <= lr')
@@ -332,6 +339,7 @@ def prepare_samples(config: TrainConfig, progress: bool = True) -> tuple[list[Pa
                       blur=config.blur, degradation=config.degradation,
                       copies=config.degradations_per_frame,
                       refine=refine_setting(dataclasses.asdict(config)),
+                      block_spread=config.block_spread,
                       **fill_settings(dataclasses.asdict(config)))
     train, val = [], []
     split = not config.val_drives

@@ -156,6 +156,10 @@ def ours_rows(ego: str, quick: bool, other_model: str = 'measured') -> dict:
         rows[f'ours S{n}'] = {'egomotion': ego, 'num_sweeps': n, 'block_size': 3}
     for b in (1, 5, 7):
         rows[f'ours b{b}'] = {'egomotion': ego, 'num_sweeps': 5, 'block_size': b}
+    # The paper's blocked warping: each block copies its point's flow, not its depth.
+    rows['ours spread=flow'] = {'egomotion': ego, 'block_spread': 'flow', **REFERENCE}
+    rows['ours b7 spread=flow'] = {'egomotion': ego, 'num_sweeps': 5, 'block_size': 7,
+                                   'block_spread': 'flow'}
     for mode in ('paper', 'velocity', 'pose'):
         if mode != ego:
             rows[f'ours ego={mode}'] = {'egomotion': mode, **REFERENCE}
