@@ -168,21 +168,28 @@ def test_densify_with_a_shared_coarse_depth_in_place_gives_the_copies_values():
         fill_flow(depth, T, K, dense=dense[:-1])
 
 
-def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_path):
+def _legacy_key(spec, drive):
+    # The cache key of a sample made before the fill, the family, the refinement and the
+    # block spread existed: their fields left out.
     import dataclasses
     import hashlib
     import json
-    from sparse_enhance.data.training import fill_settings, SAMPLE_VERSION, SampleSpec
+    from sparse_enhance.data.training import SAMPLE_VERSION
+    legacy = {k: v for k, v in dataclasses.asdict(spec).items()
+              if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
+                           'copies', 'refine', 'block_spread')}
+    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(drive.resolve()), **legacy},
+                      sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_path):
+    from sparse_enhance.data.training import fill_settings, SampleSpec
     spec = SampleSpec('denoise')
     # 'blur' only enters deblur keys (SampleSpec.key drops it for the other tasks).
     # 'degradation' and 'copies' came with the degradation family: fixed-protocol keys leave
     # them out, as they leave the fill out.
-    legacy = {k: v for k, v in dataclasses.asdict(spec).items()
-              if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
-                           'copies', 'refine', 'block_spread')}
-    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy},
-                      sort_keys=True)
-    assert spec.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
+    assert spec.key(tmp_path) == _legacy_key(spec, tmp_path)
     assert SampleSpec('denoise', fill='rotation').key(tmp_path) != spec.key(tmp_path)
     assert fill_settings({'variant': 'ours_m', 'fill': 'column', 'fill_confidence': 0.3}) == {
         'fill': 'column', 'fill_confidence': 0.3, 'fill_search': False}
@@ -201,12 +208,7 @@ def test_sample_spec_fill_keeps_old_cache_keys_and_only_fills_depth_flow(tmp_pat
     assert spec.block_spread == 'flow'
     sr, sr_flow = SampleSpec('sr'), SampleSpec('sr', block_spread='flow')
     assert sr.block_spread == 'depth' and sr.key(tmp_path) != sr_flow.key(tmp_path)
-    legacy_sr = {k: v for k, v in dataclasses.asdict(sr_flow).items()
-                 if k not in ('fill', 'fill_confidence', 'fill_search', 'blur', 'degradation',
-                              'copies', 'refine', 'block_spread')}
-    text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(tmp_path.resolve()), **legacy_sr},
-                      sort_keys=True)
-    assert sr_flow.key(tmp_path) == hashlib.sha1(text.encode()).hexdigest()[:16]
+    assert sr_flow.key(tmp_path) == _legacy_key(sr_flow, tmp_path)
 
 
 def test_sample_spec_refine_keeps_old_cache_keys_and_only_refines_depth_flow(tmp_path):

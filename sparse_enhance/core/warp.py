@@ -336,15 +336,15 @@ def _grid_rows(sample, y0, y1):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True, nogil=True)
-def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
-                 depth_table, depth, valid_float):  # pragma: no cover (compiled)
-    height, width = valid.shape
+def _band_outputs(index, row0, flow, valid, sample, depth,
+                  valid_float):  # pragma: no cover (compiled)
+    # The band's rows and which optional outputs were asked for (an empty array: not);
+    # outside the band no block covers a pixel: plain fills (memsets) of those outputs.
     rows = index.shape[0]
     mapped = sample.shape[0] > 0
     with_flow = flow.shape[0] > 0
     with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
-    # Outside the band no block covers a pixel: plain fills (memsets).
-    for y0, y1 in ((0, row0), (row0 + rows, height)):
+    for y0, y1 in ((0, row0), (row0 + rows, valid.shape[0])):
         if with_flow:
             flow[y0:y1] = 0.0
         valid[y0:y1] = False
@@ -352,6 +352,15 @@ def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
             depth[y0:y1] = 0.0
         if with_float:
             valid_float[y0:y1] = 0.0
+    return rows, mapped, with_flow, with_depth, with_float
+
+
+@numba.njit(cache=True, nogil=True)
+def _flow_kernel(index, row0, flow_table, valid_table, flow, valid, sample,
+                 depth_table, depth, valid_float):  # pragma: no cover (compiled)
+    height, width = valid.shape
+    rows, mapped, with_flow, with_depth, with_float = _band_outputs(
+        index, row0, flow, valid, sample, depth, valid_float)
     # The band, row by row: branch-free inner loops (the optional outputs in their own
     # passes over the row, which stays in the cache).
     for r in range(rows):
@@ -399,18 +408,8 @@ def _eq1_kernel(index, row0, depth_table, rho_table, valid_table, H, e, min_dept
     # z (H p + e rho)_2, above min_depth where that third component is above min_depth rho.
     # One reciprocal a pixel and selects, no branches in the row loop.
     height, width = valid.shape
-    rows = index.shape[0]
-    mapped = sample.shape[0] > 0
-    with_flow = flow.shape[0] > 0
-    with_depth, with_float = depth.shape[0] > 0, valid_float.shape[0] > 0
-    for y0, y1 in ((0, row0), (row0 + rows, height)):
-        if with_flow:
-            flow[y0:y1] = 0.0
-        valid[y0:y1] = False
-        if with_depth:
-            depth[y0:y1] = 0.0
-        if with_float:
-            valid_float[y0:y1] = 0.0
+    rows, mapped, with_flow, with_depth, with_float = _band_outputs(
+        index, row0, flow, valid, sample, depth, valid_float)
     zero, one = np.float32(0.0), np.float32(1.0)
     u_end, v_end = width - 0.5, height - 0.5
     for r in range(rows):
