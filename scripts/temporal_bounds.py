@@ -3,7 +3,7 @@
 Usage::
 
     python scripts/temporal_bounds.py deblur DRIVE [--frames A:B] [--sigma S]
-    python scripts/temporal_bounds.py sr DRIVE [--frames A:B] [--kernel cubic|area]
+    python scripts/temporal_bounds.py sr DRIVE [--frames A:B] [--kernel cubic|area] [--net]
 
 ``deblur``: each frame t of the range, its two neighbours simulated as frame t itself moved
 by a random sub-pixel shift (a Fourier shift: exact for the band-limited image), every one
@@ -19,7 +19,10 @@ no alignment error at all: the 8-bit rounding averaged down, nothing else.
 bicubic upsampling (10 iterations, step 0.3) on frame t alone against all three frames,
 their flows from OpenCV DIS (medium) on the clean HR frames (``oracle``: the motion
 exactly as the scene has it, to a good optical flow's precision) and on the bicubic
-upsampling of the degraded frames (``degraded``: what a flow from the inputs gives).
+upsampling of the degraded frames (``degraded``: what a flow from the inputs gives). With
+``--net`` the back-projection starts from the shipped single-frame SR network's output
+instead (5 iterations), the second flow from the network's outputs of the three frames: what
+a classical multi-frame step after the network would add.
 
 Prints mean PSNR (dB, 8-bit, peak 255; SR with an 8 px border crop) over the frames.
 Numbers quoted in docs/results.md ("What the temporal frames can add at all").
@@ -101,7 +104,8 @@ def _warp(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
 
 
 def back_projection(lr: list, flows_to_t: list, flows_from_t: list, down, up,
-                    iterations: int = 10, step: float = 0.3) -> np.ndarray:
+                    iterations: int = 10, step: float = 0.3,
+                    start: 'np.ndarray | None' = None) -> np.ndarray:
     """Return frame t's (``lr[0]``) iterative back-projection from its LR frames.
 
     Args:
@@ -109,11 +113,12 @@ def back_projection(lr: list, flows_to_t: list, flows_from_t: list, down, up,
         flows_to_t: per other frame k, its HR flow towards frame t (``hr_k(y) ~ hr_t(y + f)``).
         flows_from_t: per other frame k, frame t's HR flow towards it.
         down, up: the degradation and the bicubic upsampling.
+        start: The HR estimate to start from (default: the bicubic upsampling of frame t).
 
     Returns:
         The float32 HR estimate of frame t.
     """
-    estimate = up(lr[0])
+    estimate = up(lr[0]) if start is None else np.asarray(start, np.float32)
     for _ in range(iterations):
         correction = up(lr[0] - down(estimate))
         for image, to_t, from_t in zip(lr[1:], flows_to_t, flows_from_t):
@@ -123,10 +128,13 @@ def back_projection(lr: list, flows_to_t: list, flows_from_t: list, down, up,
     return estimate
 
 
-def sr_bound(hr: list, kernel: str, dis: 'cv2.DISOpticalFlow') -> dict:
+def sr_bound(hr: list, kernel: str, dis: 'cv2.DISOpticalFlow', net=None) -> dict:
     """Return PSNRs of bicubic, 1-frame and 3-frame back-projection (oracle / degraded flows).
 
-    ``hr``: the clean float32 HR frames t, t-1, t+1 (crops to multiples of 4).
+    ``hr``: the clean float32 HR frames t, t-1, t+1 (crops to multiples of 4). ``net``: a
+    callable from a uint8 LR frame to its float32 HR estimate; the back-projections then
+    start from its output of frame t (5 iterations) and the degraded flow is that of its
+    outputs.
     """
     height, width = hr[0].shape[:2]
     flag = {'cubic': cv2.INTER_CUBIC, 'area': cv2.INTER_AREA}[kernel]
@@ -142,16 +150,40 @@ def sr_bound(hr: list, kernel: str, dis: 'cv2.DISOpticalFlow') -> dict:
                 for x in (a, b)]
         return dis.calc(gray[0], gray[1], None)
 
-    lr = [np.round(down(x)) for x in hr]
+    lr = [np.clip(np.round(down(x)), 0, 255) for x in hr]
     crop = (slice(8, -8), slice(8, -8))
-    out = {'bicubic': psnr(up(lr[0])[crop], hr[0][crop]),
-           '1 frame': psnr(back_projection(lr[:1], [], [], down, up)[crop], hr[0][crop])}
-    sources = (('3 frames, oracle flow', hr), ('3 frames, degraded flow', [up(x) for x in lr]))
-    for name, source in sources:
+    out = {'bicubic': psnr(up(lr[0])[crop], hr[0][crop])}
+    options: dict = {}
+    degraded = [up(x) for x in lr]
+    if net is not None:
+        degraded = [net(x.astype(np.uint8)) for x in lr]
+        options = {'start': degraded[0], 'iterations': 5}
+        out['network'] = psnr(degraded[0][crop], hr[0][crop])
+    out['1 frame'] = psnr(back_projection(lr[:1], [], [], down, up, **options)[crop],
+                          hr[0][crop])
+    for name, source in (('3 frames, oracle flow', hr), ('3 frames, degraded flow', degraded)):
         to_t = [flow(source[k], source[0]) for k in (1, 2)]
         from_t = [flow(source[0], source[k]) for k in (1, 2)]
-        out[name] = psnr(back_projection(lr, to_t, from_t, down, up)[crop], hr[0][crop])
+        out[name] = psnr(back_projection(lr, to_t, from_t, down, up, **options)[crop],
+                         hr[0][crop])
     return out
+
+
+def single_frame_sr():
+    """Return the shipped single-frame SR network as a uint8 LR -> float32 HR callable."""
+    from sparse_enhance.nets.inputs import NetworkInputs
+    from sparse_enhance.nets.runtime import run_image
+    from sparse_enhance.nets.weights import load_weights, weights_path
+    net, _ = load_weights(weights_path('sr', 'single'))
+
+    def run(lr: np.ndarray) -> np.ndarray:
+        h, w = lr.shape[:2]
+        empty = np.zeros((2, h, w), np.uint8)
+        inputs = NetworkInputs(current=lr, warped=np.stack([lr, lr]),
+                               unwarped=np.stack([lr, lr]), mask=empty.astype(bool),
+                               confidence=empty, depth=np.zeros((h, w), np.float16))
+        return run_image(net, inputs).astype(np.float32)
+    return run
 
 
 def _image(drive: Path, index: int) -> np.ndarray:
@@ -170,7 +202,10 @@ def main(argv: 'list[str] | None' = None) -> int:
     parser.add_argument('--frames', default='10:19', help='frames t, A:B (default 10:19)')
     parser.add_argument('--sigma', type=float, default=2.0, help='deblur: blur sigma, px')
     parser.add_argument('--kernel', default='cubic', choices=('cubic', 'area'))
+    parser.add_argument('--net', action='store_true',
+                        help='sr: start from the single-frame network (see above)')
     args = parser.parse_args(argv)
+    net = single_frame_sr() if args.net and args.task == 'sr' else None
     start, stop = (int(v) for v in args.frames.split(':'))
     rng = np.random.default_rng(0)
     dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
@@ -182,7 +217,7 @@ def main(argv: 'list[str] | None' = None) -> int:
                                   args.sigma, rng)
         else:
             hr = [_image(args.drive, i)[:372, :1240].astype(np.float32) for i in (t, t - 1, t + 1)]
-            result = sr_bound(hr, args.kernel, dis)
+            result = sr_bound(hr, args.kernel, dis, net)
         for name, value in result.items():
             rows.setdefault(name, []).append(value)
         print(t, '  '.join(f'{k} {v:.2f}' for k, v in result.items()), flush=True)

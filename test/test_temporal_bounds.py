@@ -62,3 +62,10 @@ def test_back_projection_of_still_frames_is_that_of_one(kernel):
     three = tb.back_projection([lr] * 3, [zero] * 2, [zero] * 2, down, up)
     np.testing.assert_allclose(three, one, atol=1e-3)
     assert np.abs(down(one) - lr).mean() < np.abs(down(up(lr)) - lr).mean()
+    # From another start (a network's output): no iteration keeps it, each one moves it
+    # towards the frames.
+    start = up(lr) + 5.0
+    np.testing.assert_array_equal(tb.back_projection([lr], [], [], down, up, iterations=0,
+                                                     start=start), start)
+    moved = tb.back_projection([lr], [], [], down, up, iterations=3, start=start)
+    assert np.abs(down(moved) - lr).mean() < np.abs(down(start) - lr).mean()
