@@ -33,7 +33,13 @@ MAX_SWEEPS = 10
 MAX_BLOCK = 15
 #: Block size b of the blocked warp per task (Sec. 4 of the paper: 3 for SR, 7 otherwise).
 DEFAULT_BLOCK_SIZE: dict[str, int] = {'sr': 3, 'deblur': 7, 'denoise': 7}
-#: What a LiDAR point's block copies per task (core/warp.py ``BLOCK_SPREADS``): its depth, each
+#: Photometric refinement of each frame pair's ego-motion (core/refine.py): none, the rotation
+#: of the temporal camera, or that and the scale of the translation.
+REFINE_MODES = ('none', 'rotation', 'rotation_scale')
+#: What a LiDAR point's block copies (core/warp.py): ``'depth'``, each pixel of the block Eq. 1
+#: at its own coordinates with the point's depth; ``'flow'``, the point's flow (the paper's).
+BLOCK_SPREADS = ('depth', 'flow')
+#: What a LiDAR point's block copies per task (``BLOCK_SPREADS``): its depth, each
 #: pixel its own Eq. 1, on SR's 4x-down input (nearly half the flow error there, at ~0.1 ms);
 #: its flow, the paper's, at full size (level on the real drive, +2-3 ms a frame on 2 cores;
 #: docs/results.md, "Blocks that spread depth instead of flow").

@@ -23,8 +23,9 @@ from typing import Any, Callable, Collection, Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.config import (BLOCK_RANGE, check_field, check_fields, DEFAULT_BLOCK_SIZE,
-                                   field_meta, MODE_OFFSETS, MODES, SWEEPS_RANGE, VELOCITY_SOURCES)
+from sparse_enhance.config import (BLOCK_RANGE, BLOCK_SPREADS, check_field, check_fields,
+                                   DEFAULT_BLOCK_SIZE, field_meta, MODE_OFFSETS, MODES,
+                                   SWEEPS_RANGE, VELOCITY_SOURCES)
 from sparse_enhance.core.flow import (flow_confidence, gray_float, photometric_confidence,
                                       point_flow, sweep_confidence)
 from sparse_enhance.core.geometry import invert_transform
@@ -37,7 +38,7 @@ from sparse_enhance.core.projection import project_rows, ProjectedPoints
 from sparse_enhance.core.refine import (prepare_image, refine_egomotion, REFINE_MODES,
                                         RefineFit, RefineImage, select_points)
 from sparse_enhance.core.sweeps import MergedSweeps, SweepBuffer
-from sparse_enhance.core.warp import (BLOCK_SPREADS, BlockWinners, warp_frame,
+from sparse_enhance.core.warp import (BlockWinners, inverse_depths, warp_frame,
                                       winners_from_pixels)
 from sparse_enhance.errors import EgoMotionError
 
@@ -866,12 +867,15 @@ class FlowFrontEnd:
         ego-motion, where the refinement took).
         """
         K_inv = np.linalg.inv(self.K)
+        depth_spread = self.config.block_spread == 'depth'
+        # 1 / depth per point once for every k.
+        rho_table = inverse_depths(projected.depth_table) if depth_spread else None
 
         def gather_and_warp(k: int) -> 'np.ndarray | None':
             stamp_k, image_k = neighbours[k]
             source = self._source(stamp_k, image_k) if image_k is not None else None
             eq1 = None
-            if self.config.block_spread == 'depth':
+            if depth_spread:
                 T = np.asarray(poses[k], np.float64)
                 eq1 = (self.K @ T[:3, :3] @ K_inv, self.K @ T[:3, 3], self.config.min_depth_m)
             return warp_frame(projected.winners, projected.flow_tables[k],
@@ -879,7 +883,7 @@ class FlowFrontEnd:
                               projected.valids[k], depth_table=projected.depth_table,
                               depth=projected.depth if k == 0 else None,
                               valid_float=projected.plains[k], sample_out=projected.maps[k],
-                              pixel_eq1=eq1)
+                              pixel_eq1=eq1, rho_table=rho_table)
 
         # The kernels release the GIL: the temporal frames overlap.
         if self._pool is not None and len(neighbours) > 1:

@@ -27,9 +27,8 @@ import cv2
 import numba
 import numpy as np
 
+from sparse_enhance.config import REFINE_MODES
 from sparse_enhance.core.geometry import rotation_exp
-
-REFINE_MODES = ('none', 'rotation', 'rotation_scale')
 #: Frames wider than this are halved before the fit (the error is a fraction of a pixel at
 #: full size either way; halving quarters the smoothing and sampling cost).
 HALVE_ABOVE_WIDTH = 2000

@@ -1,7 +1,7 @@
 """Blocked warping (the paper's Sec. 3.2) and the backward warp of a temporal frame.
 
 Each projected point's flow is copied to its b x b block of pixels; where blocks overlap the
-nearer point wins. Or (``BLOCK_SPREADS`` ``'depth'``, the front-end's default) each point's
+nearer point wins. Or (``config.BLOCK_SPREADS`` ``'depth'``, the front-end's default) each point's
 *depth* is copied, and every pixel of the block takes Eq. 1 at its own coordinates with it:
 the rotation's flow and the translation's change across the block are then exact, where the
 copied flow is the point's at every pixel (at 4x down, 3 px blocks are 12 px of the full
@@ -26,10 +26,6 @@ import numpy as np
 from sparse_enhance.config import MAX_BLOCK
 from sparse_enhance.core.projection import INDEX_BITS, MAX_POINTS, pixel_of
 from sparse_enhance.errors import ConfigError
-
-#: How a block's pixels get their flow: ``'depth'``, Eq. 1 at each pixel with the winning
-#: point's depth; ``'flow'``, the winning point's flow itself (the paper's).
-BLOCK_SPREADS = ('depth', 'flow')
 
 
 @dataclass(frozen=True)
@@ -214,7 +210,8 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
                depth_table: 'np.ndarray | None' = None, depth: 'np.ndarray | None' = None,
                valid_float: 'np.ndarray | None' = None,
                sample_out: 'np.ndarray | None' = None,
-               pixel_eq1: 'tuple[np.ndarray, np.ndarray, float] | None' = None
+               pixel_eq1: 'tuple[np.ndarray, np.ndarray, float] | None' = None,
+               rho_table: 'np.ndarray | None' = None
                ) -> 'np.ndarray | None':
     """Blocked warping of one temporal frame: per-point flows to pixels, and the warp (fast).
 
@@ -223,7 +220,7 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
     for ``cv2.remap`` (bilinear, border replicated; outside the band the flow is 0 and frame k
     is copied). The plain reference is :func:`warp_blocks` (+ ``cv2.remap``). With
     ``pixel_eq1`` each pixel instead takes Eq. 1 at its own coordinates with its winning
-    point's depth (``'depth'`` of :data:`BLOCK_SPREADS`; plain reference
+    point's depth (``'depth'`` of ``config.BLOCK_SPREADS``; plain reference
     :func:`~sparse_enhance.core.fill.inverse_depth_flow` of the winners' inverse depth): valid
     where the point is and the pixel's own point lies in front of camera k and inside frame k.
 
@@ -246,6 +243,8 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         pixel_eq1: ``(H, e, min_depth_m)``: ``K R K^-1`` (3, 3) and ``K t`` (3,) of the
             ego-motion to frame k and the nearest accepted depth in camera k; needs
             ``depth_table``. None: the points' flows (``flow_table``) are copied.
+        rho_table: With ``pixel_eq1``, :func:`inverse_depths` of ``depth_table`` if the
+            caller has it (the same for every frame k); else computed here.
 
     Returns:
         Frame k warped onto frame t (its shape and dtype), or None without an image.
@@ -275,11 +274,9 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         if depth_table is None:
             raise ValueError('warp_frame: pixel_eq1 needs the depth_table')
         H, e, min_depth = pixel_eq1
-        # Per point once: 1 / depth (0 for the empty row and invalid depths).
-        positive = depth_table > 0
-        rho_table = np.divide(1.0, depth_table, out=np.zeros(len(depth_table), np.float64),
-                              where=positive)
-        _eq1_kernel(winners.index, row0, depth_table, rho_table, valid_table & positive,
+        if rho_table is None:
+            rho_table = inverse_depths(depth_table)
+        _eq1_kernel(winners.index, row0, depth_table, rho_table, valid_table,
                     np.ascontiguousarray(H, np.float64), np.ascontiguousarray(e, np.float64),
                     float(min_depth), _NO_FLOW if flow is None else flow, valid, sample,
                     none if depth is None else depth,
@@ -293,6 +290,13 @@ def warp_frame(winners: BlockWinners, flow_table: np.ndarray, valid_table: np.nd
         cv2.remap(image, sample, None, cv2.INTER_LINEAR, dst=warped[row0:row0 + rows],
                   borderMode=cv2.BORDER_REPLICATE)
     return warped
+
+
+def inverse_depths(depth_table: np.ndarray) -> np.ndarray:
+    """Return the float64 ``1 / depth`` of a per-point depth table (0 where depth <= 0)."""
+    depth_table = np.asarray(depth_table)
+    return np.divide(1.0, depth_table, out=np.zeros(len(depth_table), np.float64),
+                     where=depth_table > 0)
 
 
 def check_sample_out(sample_out: np.ndarray, shape: tuple[int, int], caller: str) -> None:
@@ -405,8 +409,9 @@ def _eq1_kernel(index, row0, depth_table, rho_table, valid_table, H, e, min_dept
                 valid, sample, depth, valid_float):  # pragma: no cover (compiled)
     # Each pixel of the band: Eq. 1 at its own coordinates with its winner's inverse depth
     # rho = 1 / z, p_k ~ H p + e rho (H = K R K^-1, e = K t); the depth in camera k is
-    # z (H p + e rho)_2, above min_depth where that third component is above min_depth rho.
-    # One reciprocal a pixel and selects, no branches in the row loop.
+    # z (H p + e rho)_2, above min_depth where that third component is above min_depth rho;
+    # rho 0 (no depth) is invalid. One reciprocal a pixel and selects, no branches in the
+    # row loop.
     height, width = valid.shape
     rows, mapped, with_flow, with_depth, with_float = _band_outputs(
         index, row0, flow, valid, sample, depth, valid_float)
@@ -426,8 +431,8 @@ def _eq1_kernel(index, row0, depth_table, rho_table, valid_table, H, e, min_dept
             inv_w = 1.0 / w
             u = (H[0, 0] * x + bx + e[0] * rho) * inv_w
             v = (H[1, 0] * x + by + e[1] * rho) * inv_w
-            ok = (valid_table[i] & (w > min_depth * rho) & (u >= -0.5) & (u < u_end)
-                  & (v >= -0.5) & (v < v_end))
+            ok = (valid_table[i] & (rho > 0.0) & (w > min_depth * rho) & (u >= -0.5)
+                  & (u < u_end) & (v >= -0.5) & (v < v_end))
             dx = np.float32(u - x) if ok else zero
             dy = np.float32(v - y) if ok else zero
             valid[y, x] = ok

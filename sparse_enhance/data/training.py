@@ -44,7 +44,8 @@ from typing import Iterator, Optional, Sequence
 import cv2
 import numpy as np
 
-from sparse_enhance.config import DEFAULT_BLOCK_SIZE, DEFAULT_BLOCK_SPREAD, MODE_OFFSETS, MODES
+from sparse_enhance.config import (BLOCK_SPREADS, DEFAULT_BLOCK_SIZE, DEFAULT_BLOCK_SPREAD,
+                                   MODE_OFFSETS, MODES, REFINE_MODES)
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
@@ -124,8 +125,6 @@ class SampleSpec:
 
     def __post_init__(self) -> None:
         from sparse_enhance.core.fill import FILL_MODES
-        from sparse_enhance.core.refine import REFINE_MODES
-        from sparse_enhance.core.warp import BLOCK_SPREADS
         if not self.block_spread:
             object.__setattr__(self, 'block_spread', DEFAULT_BLOCK_SPREAD.get(self.task, 'flow'))
         if self.refine not in REFINE_MODES:

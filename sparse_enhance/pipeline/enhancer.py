@@ -1005,12 +1005,11 @@ class Enhancer:
             EgoMotionError: Without ego-motion from frame t to a temporal frame.
         """
         front = self._front_end()
-        present = [(n, offset) for n, offset in zip(slots, MODE_OFFSETS[self.config.mode])
-                   if n is not None]
-        temporal = [n for n, _ in present]
+        present = self._present(slots)
+        temporal = [n for _, n in present]
         if self.input_mode == 'flow':
             # The feedback warps the previous output with the t-1 slot's sampling map.
-            maps = [k for k, (_, offset) in enumerate(present)
+            maps = [k for k, (offset, _) in enumerate(present)
                     if offset == -1 and self.config.feedback > 0]
             flows = front.process(frame.stamp_ns, frame.image,
                                   [(n.stamp_ns, n.image) for n in temporal], sample_maps=maps)
@@ -1018,6 +1017,10 @@ class Enhancer:
             flows = front.process(frame.stamp_ns, None, [(n.stamp_ns, None) for n in temporal])
         self._check_velocity_age()
         return flows
+
+    def _present(self, slots: list['_Frame | None']) -> list[tuple[int, _Frame]]:
+        """Return ``(offset, frame)`` of the temporal frames present, in slot order."""
+        return [(o, n) for o, n in zip(MODE_OFFSETS[self.config.mode], slots) if n is not None]
 
     def _network_for(self, fallback: str) -> tuple[Any, int, str]:
         """Return (run, temporal slots, name) of the network that enhances a frame."""
@@ -1065,12 +1068,11 @@ class Enhancer:
         """
         from sparse_enhance.core.epipolar import search_fill
         t_search = self._clock()
-        slots = list(zip(MODE_OFFSETS[self.config.mode], neighbours[:len(inputs.mask)]))
-        present = [n for _, n in slots if n is not None]
-        offsets = [o for o, n in slots if n is not None]   # a standstill's virtual travel
+        present = self._present(neighbours[:len(inputs.mask)])
         searched = search_fill(results[0].depth, current,
-                               [(n.image, r.T_camk_camt) for n, r in zip(present, results)],
-                               K, self.fill['fill'], offsets=offsets)
+                               [(n.image, r.T_camk_camt) for (_, n), r in zip(present, results)],
+                               K, self.fill['fill'],
+                               offsets=[o for o, _ in present])   # a standstill's travel
         inputs.searched, inputs.fill_dense = searched, searched.dense
         self.fill_state = {'searched': searched.taken, 'refilled': float(searched.refill.mean()),
                            'standstill': float(searched.standstill)}

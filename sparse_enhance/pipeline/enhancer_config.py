@@ -9,12 +9,10 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from sparse_enhance.config import (BLOCK_RANGE, check_fields, DEFAULT_BLOCK_SIZE,
-                                   DEFAULT_BLOCK_SPREAD, field_meta, MODES, RUNTIMES,
-                                   SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
+from sparse_enhance.config import (BLOCK_RANGE, BLOCK_SPREADS, check_fields, DEFAULT_BLOCK_SIZE,
+                                   DEFAULT_BLOCK_SPREAD, field_meta, MODES, REFINE_MODES,
+                                   RUNTIMES, SWEEPS_RANGE, TASKS, VELOCITY_SOURCES)
 from sparse_enhance.core.imu import EGOMOTION_MODES, VELOCITY_MODELS
-from sparse_enhance.core.refine import REFINE_MODES
-from sparse_enhance.core.warp import BLOCK_SPREADS
 from sparse_enhance.errors import ConfigError
 
 DEVICES = ('cpu', 'cuda')

@@ -101,14 +101,13 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     both confidence cues and the sparse depth; a third adds the photometric ego-motion
     refinement (core/refine.py); ``frontend as in the node`` is the second with denoise's
     block spread (the copied flow) and without the outputs Ours-M does not read (the sparse
-    depth image and the dense
-    flows: the Enhancer's configuration); ``fill (denoise)`` is core.fill.densify of both
-    temporal frames on its outputs (what denoise Ours-M adds, outside the front-end's own
-    time), ``fill + epipolar search`` the same with the fill's search along epipolar lines
-    (core/epipolar.py: the node's default), and ``full (node + fill)`` the node's front-end
-    and the searched fill together, frame by frame (denoise's whole front-end). DIS computes
-    the two flows (t -> t-1, t -> t+1) from the RGB frames (grey conversion included) and
-    warps the same two frames. ``lidar odometry (a sweep)``
+    depth image and the dense flows: the Enhancer's configuration); ``fill (denoise)`` is
+    core.fill.densify of both temporal frames on its outputs (what denoise Ours-M adds,
+    outside the front-end's own time), ``fill + epipolar search`` the same with the fill's
+    search along epipolar lines (core/epipolar.py: the node's default), and ``full (node +
+    fill)`` the node's front-end and the searched fill together, frame by frame (denoise's
+    whole front-end). DIS computes the two flows (t -> t-1, t -> t+1) from the RGB frames
+    (grey conversion included) and warps the same two frames. ``lidar odometry (a sweep)``
     registers each full sweep with core.odometry, flagging moving points over the whole
     sweep; ``lidar odometry (frustum flags)`` flags them only in the camera's frustum (the
     rows the sweep buffer keeps), as the front-end and the node do without a velocity topic.
@@ -285,10 +284,9 @@ def run_flow_bench(args: argparse.Namespace) -> int:
     print(f'{data}: {width}x{height}, {result["points_in_image_median"]:.0f} merged points in '
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend spread=flow',
-                 'frontend+confidence+depth',
-                 'frontend+confidence+depth+refine', NODE_FRONTEND, FILL, SEARCHED, FULL,
-                 ODOMETRY,
-                 ODOMETRY_FRUSTUM, 'dis_ultrafast', 'dis_medium'):
+                 'frontend+confidence+depth', 'frontend+confidence+depth+refine',
+                 NODE_FRONTEND, FILL, SEARCHED, FULL, ODOMETRY, ODOMETRY_FRUSTUM,
+                 'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:33s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '
               f'CPU median {r["cpu_median_ms"]:8.2f} ms  ({r["frames"]} frames)')

@@ -16,8 +16,7 @@ renamed at the end (atomic); a run that enhances no frame fails and writes nothi
 import argparse
 import json
 
-from sparse_enhance.config import MODES, RUNTIMES, TASKS
-from sparse_enhance.core.refine import REFINE_MODES
+from sparse_enhance.config import MODES, REFINE_MODES, RUNTIMES, TASKS
 
 HELP = 'Enhance a bag offline with the node logic (no DDS): bag in, bag out.'
 

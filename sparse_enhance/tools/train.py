@@ -199,8 +199,7 @@ class TrainConfig:
         need(self.fill in ('none', 'rotation', 'column'),
              f"fill must be 'none', 'rotation' or 'column', got {self.fill!r}")
         need(0.0 <= self.fill_confidence <= 1.0, 'fill_confidence must be in [0, 1]')
-        from sparse_enhance.core.refine import REFINE_MODES
-        from sparse_enhance.core.warp import BLOCK_SPREADS
+        from sparse_enhance.config import BLOCK_SPREADS, REFINE_MODES
         need(self.refine in REFINE_MODES, f'refine must be one of {REFINE_MODES}')
         need(self.block_spread in BLOCK_SPREADS + ('',),
              f"block_spread must be one of {BLOCK_SPREADS} (or empty: the task's)")
