@@ -44,6 +44,9 @@ BLOCK_SPREADS = ('depth', 'flow')
 #: its flow, the paper's, at full size (level on the real drive, +2-3 ms a frame on 2 cores;
 #: docs/results.md, "Blocks that spread depth instead of flow").
 DEFAULT_BLOCK_SPREAD: dict[str, str] = {'sr': 'depth', 'deblur': 'flow', 'denoise': 'flow'}
+#: Tasks whose networks read frame t through a prior (nets/inputs.py ``frame_prior``): the
+#: deblur networks read it deconvolved with its estimated blur (core/deconvolve.py).
+PRIOR_TASKS = ('deblur',)
 #: ``int_range`` of a block size: odd, 1..MAX_BLOCK.
 BLOCK_RANGE = (1, MAX_BLOCK, 2)
 #: ``int_range`` of a number of merged sweeps: 1..MAX_SWEEPS.

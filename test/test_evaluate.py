@@ -8,12 +8,14 @@ import numpy as np
 from PIL import Image
 import pytest
 from skimage.metrics import structural_similarity
+from sparse_enhance.config import PRIOR_TASKS
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data import synthetic
 from sparse_enhance.data.kitti import KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, WeightsError
 from sparse_enhance.metrics import psnr
 from sparse_enhance.nets import build_net, save_weights
+from sparse_enhance.nets.inputs import frame_prior
 from sparse_enhance.tools import cli
 from sparse_enhance.tools.evaluate import evaluate, figure_grid, format_table, parse_frames
 import torch
@@ -56,7 +58,11 @@ def test_untrained_rows_equal_the_degraded_input(results, task):
     base = result.row('input')
     assert np.all(np.isfinite(base.psnr)) and len(base.psnr) == 2
     # Known answer: a zero-initialised network returns its baseline, so every untrained row
-    # equals the input row (SR: the bicubic the networks add their residual to).
+    # equals the input row (SR: the bicubic the networks add their residual to; deblur: the
+    # frame prior the networks read as frame t, the same in every row).
+    if task in PRIOR_TASKS:
+        base = result.row('single')
+        assert not np.allclose(base.psnr, result.row('input').psnr)
     for r in result.rows:
         if r.method.startswith('input'):
             continue
@@ -74,7 +80,7 @@ def test_input_row_is_a_direct_psnr_of_degrade(results, small_drive, task):
     drive = KittiDrive(small_drive)
     border = 8 if task == 'sr' else 0
     assert result.crop == border
-    psnr, ssim, psnr_pil = [], [], []
+    psnr, ssim, psnr_pil, psnr_prior = [], [], [], []
     for t in result.frames:
         clean = drive.image(t)
         # Frame t is the first frame degraded from the sample's stream (seed 0, frame t).
@@ -92,6 +98,11 @@ def test_input_row_is_a_direct_psnr_of_degrade(results, small_drive, task):
         else:
             output = degraded
         psnr.append(10 * math.log10(255 ** 2 / np.mean((output.astype(float) - target) ** 2)))
+        if task in PRIOR_TASKS:
+            # The untrained networks return the prior of the degraded frame t.
+            prior = frame_prior(task, degraded)
+            psnr_prior.append(10 * math.log10(255 ** 2 / np.mean(
+                (prior.astype(float) - target) ** 2)))
         ssim.append(structural_similarity(target, output, channel_axis=2, data_range=255,
                                           gaussian_weights=True, sigma=1.5,
                                           use_sample_covariance=False))
@@ -104,6 +115,8 @@ def test_input_row_is_a_direct_psnr_of_degrade(results, small_drive, task):
     else:
         np.testing.assert_allclose(base.psnr, psnr, rtol=0, atol=1e-9)
         np.testing.assert_allclose(base.ssim, ssim, rtol=0, atol=1e-9)
+    if task in PRIOR_TASKS:
+        np.testing.assert_allclose(result.row('single').psnr, psnr_prior, rtol=0, atol=1e-4)
 
 
 def test_sensitivity_rows_share_the_ours_m_weights(results):

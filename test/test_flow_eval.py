@@ -171,6 +171,8 @@ def test_bench_flow_runs_and_reports_the_ratio(kitti_drive_dir, tmp_path):
     for name in ('lidar odometry (a sweep)', 'lidar odometry (frustum flags)'):
         odometry = result[name]
         assert odometry['frames'] == 3 and odometry['median_ms'] > 0  # sweeps 1-3 of 0-3
+    prior = result['deblur prior (deconvolution)']
+    assert prior['frames'] == 2 and prior['median_ms'] > 0
     # The profile names where the time goes: OpenCV's remap is among the costliest calls.
     names = [name for name, ms in result['profile']]
     assert len(names) == 12 and all(ms >= 0.0 for _, ms in result['profile'])

@@ -6,13 +6,16 @@ Enhancer, run on a real synthetic drive with the real front-end, feeds its netwo
 tensors training makes of the cached sample of the same frame.
 """
 
+import cv2
 import numpy as np
 import pytest
+from sparse_enhance.core.deconvolve import blind_deconvolve
 from sparse_enhance.data import degrade as deg, synthetic
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.data.training import build_samples, load_sample, SampleSpec
-from sparse_enhance.nets.inputs import (DEPTH_SCALE_M, input_tensors, NetworkInputs,
-                                        quantize_confidence, quantize_depth, quantize_inputs)
+from sparse_enhance.nets.inputs import (DEPTH_SCALE_M, frame_prior, input_tensors,
+                                        NetworkInputs, quantize_confidence, quantize_depth,
+                                        quantize_inputs)
 from sparse_enhance.pipeline.calibration import CameraModel
 from sparse_enhance.pipeline.enhancer import Enhancer
 from sparse_enhance.pipeline.enhancer_config import EnhancerConfig
@@ -174,6 +177,7 @@ def test_the_enhancer_feeds_what_training_stores(drive, monkeypatch, task, fill)
     assert outs[index].fallback == '' and outs[index].flow_coverage > 0.1
     fed, stored = net.calls[index], input_tensors(sample)
     assert set(fed) == set(stored)
+    assert ('prior' in sample) == (task == 'deblur')    # deblur: frame t deconvolved
     for key in set(stored) - {'depth'}:
         assert torch.equal(fed[key], stored[key]), key
     assert (fed['confidence'] > 0).any() and (stored['depth'] > 0).any()
@@ -188,7 +192,7 @@ def test_the_enhancer_feeds_what_training_stores(drive, monkeypatch, task, fill)
 
 def test_a_fallback_frame_feeds_frame_t_everywhere_and_no_depth(drive):
     spec = SampleSpec('deblur', flow='depth', num_sweeps=2, block_size=7)
-    images = [drive.image(i) for i in range(3)]
+    images = [cv2.GaussianBlur(drive.image(i), (0, 0), 2.0) for i in range(3)]
     h, w = images[0].shape[:2]
     net = RecordingNet()
     enh = _enhancer(drive, net, spec, (w, h))   # no IMU: the frames fall back
@@ -201,6 +205,29 @@ def test_a_fallback_frame_feeds_frame_t_everywhere_and_no_depth(drive):
     assert [o.fallback for o in outs][1] == 'no_imu'
     frames = np.repeat(images[1][None], 2, axis=0)
     zeros = np.zeros((2, h, w), np.float32)
+    # Frame t in every slot as it came; the network's frame t is its prior (deblur).
     expected = input_tensors(NetworkInputs(**quantize_inputs(
-        images[1], frames, frames, zeros, zeros, None).arrays()))
+        images[1], frames, frames, zeros, zeros, None,
+        prior=frame_prior('deblur', images[1])).arrays()))
     assert all(torch.equal(net.calls[1][k], expected[k]) for k in expected)
+    assert not torch.equal(expected['current'], input_tensors(NetworkInputs(**quantize_inputs(
+        images[1], frames, frames, zeros, zeros, None).arrays()))['current'])
+
+
+def test_the_prior_is_what_the_network_reads_as_frame_t():
+    current, warped, unwarped, mask, confidence, depth = _arrays()
+    prior = (255 - current).astype(np.uint8)
+    inputs = quantize_inputs(current, warped, unwarped, mask, confidence, depth, prior=prior)
+    assert list(inputs.arrays())[-1] == 'prior' and inputs.network_current is inputs.prior
+    tensors = input_tensors(inputs)
+    np.testing.assert_allclose(tensors['current'][0].permute(1, 2, 0).numpy() * 255, prior,
+                               atol=1e-4)
+    # Mappings (a loaded sample, a crop) the same; a batch may not mix.
+    assert torch.equal(input_tensors(inputs.arrays())['current'], tensors['current'])
+    plain = quantize_inputs(current, warped, unwarped, mask, confidence, depth)
+    with pytest.raises(ValueError, match='prior'):
+        input_tensors([inputs, plain])
+    with pytest.raises(ValueError, match='shapes disagree'):
+        quantize_inputs(current, warped, unwarped, mask, confidence, depth, prior=prior[:2])
+    assert frame_prior('sr', current) is None and frame_prior('denoise', current) is None
+    np.testing.assert_array_equal(frame_prior('deblur', current), blind_deconvolve(current))

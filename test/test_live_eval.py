@@ -259,3 +259,15 @@ def test_node_params_must_be_ros_overrides():
     check_node_params(['refine:=rotation', 'queue_size:=10'])
     with pytest.raises(ConfigError, match='K:=V'):
         check_node_params(['refine:=rotation', 'queue_size=10'])
+
+
+def test_the_summary_names_the_deblur_networks_frame_prior():
+    summary = {'psnr_out': 28.0, 'gain': 4.0, 'vs_classical': 1.0, 'frames_out': 3,
+               'frames_in': 3}
+    r = {'task': 'deblur', 'drive': 'D', 'frames': [0, 3], 'degradation': 'blur',
+         'classical': 'unsharp', 'prior_psnr': 27.5,
+         'passes': [{'label': 'ours', 'summary': summary}]}
+    lines = le.comparison_lines(r)
+    assert any('frame prior alone' in line and '27.50 dB' in line for line in lines)
+    r['prior_psnr'] = None
+    assert not any('prior' in line for line in le.comparison_lines(r))

@@ -1,5 +1,7 @@
 """Tests of the network runtimes (sparse_enhance/nets/runtime.py): outputs equal eager's."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from sparse_enhance.nets import build_net, load_weights, weights_path
@@ -133,6 +135,11 @@ def test_openvino_on_quantized_inputs_gives_the_image_of_the_float_path(task, va
     diff = np.abs(run_image(run, second).astype(int) - run_image(net, second))
     assert diff.max() <= 1 and diff.mean() < 0.01
     assert len(run._quantized) == 1
+    # With a frame prior (deblur) both paths read it as frame t.
+    prior = dataclasses.replace(second, prior=(255 - second.current).astype(np.uint8))
+    diff = np.abs(run_image(run, prior).astype(int) - run_image(net, prior))
+    assert diff.max() <= 1 and diff.mean() < 0.01
+    assert not np.array_equal(run_image(net, prior), run_image(net, second))
 
 
 def test_quantized_arrays_are_in_the_compiled_layout():
@@ -148,6 +155,10 @@ def test_quantized_arrays_are_in_the_compiled_layout():
     assert np.shares_memory(arrays['confidence'], inputs.confidence)
     np.testing.assert_array_equal(arrays['mask'][0, :, 0], inputs.mask)
     # Into given buffers of the right shapes (reused), new arrays for others.
+    # A frame prior (the deblur task's) is what goes in as the current frame.
+    with_prior = dataclasses.replace(inputs, prior=(255 - inputs.current).astype(np.uint8))
+    np.testing.assert_array_equal(quantized_arrays(with_prior)['current'][0],
+                                  with_prior.prior.transpose(2, 0, 1))
     buffers = {'warped': np.zeros((1, 2, 3, H, W), np.uint8), 'current': np.zeros((1, 3, 2, 2))}
     again = quantized_arrays(_quantized(9), buffers)
     assert again['warped'] is buffers['warped'] and again['current'] is not buffers['current']

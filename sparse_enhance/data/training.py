@@ -27,7 +27,9 @@ quantised by ``nets.inputs.quantize_inputs`` as the Enhancer quantises them at i
     current (h, w, 3) uint8, unwarped / warped (T, h, w, 3) uint8, mask (T, h, w) bool,
     confidence (T, h, w) uint8 (x 255), depth (h, w) float16 (metres / 80, 0 where none),
     target (H, W, 3) uint8, frame () int (index of frame t in the drive); not under the fixed
-    protocol also copy () int and degradation () str (the sample's ``Degradation.name``)
+    protocol also copy () int and degradation () str (the sample's ``Degradation.name``);
+    for the tasks of ``config.PRIOR_TASKS`` also prior (h, w, 3) uint8 (what the network
+    reads as frame t: ``nets.inputs.frame_prior`` of ``current``)
 """
 
 import dataclasses
@@ -45,7 +47,7 @@ import cv2
 import numpy as np
 
 from sparse_enhance.config import (BLOCK_SPREADS, DEFAULT_BLOCK_SIZE, DEFAULT_BLOCK_SPREAD,
-                                   MODE_OFFSETS, MODES, REFINE_MODES)
+                                   MODE_OFFSETS, MODES, PRIOR_TASKS, REFINE_MODES)
 from sparse_enhance.data import degrade as deg
 from sparse_enhance.data.kitti import feed_oxts, KittiDrive
 from sparse_enhance.errors import ConfigError, DataError, EgoMotionError
@@ -70,6 +72,10 @@ BLUR_PROTOCOLS = ('per-frame', 'fixed')
 #: samples (deblur 2: the steady-blur share of the samples).
 FAMILY_VERSION = {'sr': 1, 'deblur': 2, 'denoise': 1}
 _KEYS = ('current', 'unwarped', 'warped', 'mask', 'confidence', 'depth', 'target')
+#: Version of the frame prior (nets/inputs.py ``frame_prior``: the deblur samples' ``prior``,
+#: core/deconvolve.py), part of the cache key of the samples of the tasks that have one (2:
+#: the deconvolution kept only where it does not ring).
+PRIOR_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -185,6 +191,8 @@ class SampleSpec:
             fields['refine_version'] = REFINE_VERSION
         if self.block_spread == 'flow' or self.flow != 'depth':
             del fields['block_spread']     # the samples made before the depth spread existed
+        if self.task in PRIOR_TASKS:
+            fields['prior_version'] = PRIOR_VERSION
         text = json.dumps({'v': SAMPLE_VERSION, 'drive': str(Path(drive_dir).resolve()),
                            **fields}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -359,7 +367,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
     """
     from sparse_enhance.core.epipolar import search_fill
     from sparse_enhance.core.fill import densify, FillInput
-    from sparse_enhance.nets.inputs import quantize_inputs
+    from sparse_enhance.nets.inputs import frame_prior, quantize_inputs
     offsets = spec.offsets
     lo, hi = -min(offsets), drive.num_frames - max(max(offsets), 0)
     wanted = sorted(set(range(lo, hi) if frames is None else
@@ -432,7 +440,7 @@ def build_samples(drive: KittiDrive, spec: SampleSpec,
                 _, warped[k], mask[k] = dis_warp(current, image_k)
                 confidence[k] = mask[k]
         inputs = quantize_inputs(current, warped, np.stack(temporal), mask, confidence,
-                                 flows.sparse_depth)
+                                 flows.sparse_depth, prior=frame_prior(spec.task, current))
         sample = {**inputs.arrays(), 'target': deg.target_for(clean[0], spec.task),
                   'frame': np.array(t)}
         if spec.degradation != 'fixed':
@@ -592,6 +600,8 @@ def random_crop(sample: dict[str, np.ndarray], crop_hw: tuple[int, int], upscale
     x = int(rng.integers(0, width - cw + 1))
     out = {'current': sample['current'][y:y + ch, x:x + cw],
            'depth': sample['depth'][y:y + ch, x:x + cw]}
+    if 'prior' in sample:
+        out['prior'] = sample['prior'][y:y + ch, x:x + cw]
     for key in ('unwarped', 'warped', 'mask', 'confidence'):
         out[key] = sample[key][:, y:y + ch, x:x + cw]
     s = upscale

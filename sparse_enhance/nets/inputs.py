@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Sequence, Union
 
 import numpy as np
+from sparse_enhance.config import PRIOR_TASKS
 import torch
 
 #: Depth normalisation of the network input contract: the depth input is metres / 80.
@@ -44,6 +45,10 @@ class NetworkInputs:
         confidence: (T, h, w) uint8, flow confidence x 255 (0 where the mask is false).
         depth: (h, w) float16, sparse depth of frame t in metres / ``DEPTH_SCALE_M``, 0 where
             no point projects.
+        prior: (h, w, 3) uint8, what the network reads as frame t instead of ``current``
+            (:func:`frame_prior`: the deblur task's blind deconvolution), or None (``current``
+            itself). ``current`` stays the degraded frame: the empty slots of a missing
+            frame, the flows and the input scores read it.
     """
 
     current: np.ndarray
@@ -52,11 +57,33 @@ class NetworkInputs:
     mask: np.ndarray
     confidence: np.ndarray
     depth: np.ndarray
+    prior: Optional[np.ndarray] = None
+
+    @property
+    def network_current(self) -> np.ndarray:
+        """Return the frame-t image the network reads: ``prior`` where there is one."""
+        return self.current if self.prior is None else self.prior
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Return the arrays under their sample keys (the ``.npz`` keys of a cached sample)."""
-        return {'current': self.current, 'unwarped': self.unwarped, 'warped': self.warped,
-                'mask': self.mask, 'confidence': self.confidence, 'depth': self.depth}
+        out = {'current': self.current, 'unwarped': self.unwarped, 'warped': self.warped,
+               'mask': self.mask, 'confidence': self.confidence, 'depth': self.depth}
+        if self.prior is not None:
+            out['prior'] = self.prior
+        return out
+
+
+def frame_prior(task: str, current: np.ndarray) -> Optional[np.ndarray]:
+    """Return what a ``task`` network reads as frame t instead of the degraded frame, or None.
+
+    Deblurring: frame t deconvolved with its estimated Gaussian blur
+    (core/deconvolve.py: ``blind_deconvolve``), the same function for the node, the training
+    samples and the evaluation. Other tasks: None (the degraded frame itself).
+    """
+    if task not in PRIOR_TASKS:
+        return None
+    from sparse_enhance.core.deconvolve import blind_deconvolve
+    return blind_deconvolve(np.asarray(current, np.uint8))
 
 
 def quantize_confidence(confidence: np.ndarray) -> np.ndarray:
@@ -90,7 +117,8 @@ def quantize_depth(depth_m: Optional[np.ndarray], shape: Sequence[int]) -> np.nd
 
 def quantize_inputs(current: np.ndarray, warped: np.ndarray, unwarped: np.ndarray,
                     mask: np.ndarray, confidence: np.ndarray,
-                    depth_m: Optional[np.ndarray]) -> NetworkInputs:
+                    depth_m: Optional[np.ndarray],
+                    prior: Optional[np.ndarray] = None) -> NetworkInputs:
     """Build the quantised inputs of one frame from the front-end's arrays.
 
     Args:
@@ -100,6 +128,7 @@ def quantize_inputs(current: np.ndarray, warped: np.ndarray, unwarped: np.ndarra
         mask: (T, h, w) bool (or 0 / 1) validity of the warps.
         confidence: (T, h, w) float flow confidence in [0, 1].
         depth_m: (h, w) float32 sparse depth of frame t in metres (0 where none), or None.
+        prior: (h, w, 3) uint8 :func:`frame_prior` of frame t, or None.
 
     Returns:
         The :class:`NetworkInputs` (fresh arrays where a dtype changes; uint8 images as given).
@@ -112,22 +141,37 @@ def quantize_inputs(current: np.ndarray, warped: np.ndarray, unwarped: np.ndarra
     if (current.shape != (h, w, 3) or warped.shape != (slots, h, w, 3)
             or unwarped.shape != warped.shape or np.shape(mask) != (slots, h, w)
             or np.shape(confidence) != (slots, h, w)
-            or (depth_m is not None and np.shape(depth_m) != (h, w))):
+            or (depth_m is not None and np.shape(depth_m) != (h, w))
+            or (prior is not None and np.shape(prior) != (h, w, 3))):
         raise ValueError(
             f'network input shapes disagree: current {current.shape}, warped {warped.shape}, '
             f'unwarped {unwarped.shape}, mask {np.shape(mask)}, confidence '
-            f'{np.shape(confidence)}, depth {None if depth_m is None else np.shape(depth_m)}')
+            f'{np.shape(confidence)}, depth {None if depth_m is None else np.shape(depth_m)}, '
+            f'prior {None if prior is None else np.shape(prior)}')
     return NetworkInputs(
         current=np.asarray(current, np.uint8), warped=np.asarray(warped, np.uint8),
         unwarped=np.asarray(unwarped, np.uint8), mask=np.asarray(mask, bool),
-        confidence=quantize_confidence(confidence), depth=quantize_depth(depth_m, (h, w)))
+        confidence=quantize_confidence(confidence), depth=quantize_depth(depth_m, (h, w)),
+        prior=None if prior is None else np.asarray(prior, np.uint8))
 
 
 InputItem = Union[NetworkInputs, Mapping[str, np.ndarray]]
 
 
+def _get(item: InputItem, key: str) -> Any:
+    if isinstance(item, Mapping):
+        return item.get(key)
+    return getattr(item, key)
+
+
 def _stack(items: Sequence[InputItem], key: str) -> np.ndarray:
-    arrays = [item[key] if isinstance(item, Mapping) else getattr(item, key) for item in items]
+    if key == 'current':
+        # The network's frame t: the prior where the inputs carry one (all or none of them).
+        priors = [_get(item, 'prior') is not None for item in items]
+        if any(priors) and not all(priors):
+            raise ValueError('a batch mixes inputs with and without a frame prior')
+        key = 'prior' if all(priors) else key
+    arrays = [_get(item, key) for item in items]
     if len(arrays) == 1:
         # Message buffers are read-only; torch wants a writeable array (copy only then).
         return np.require(arrays[0][None], requirements=['C', 'W'])
@@ -154,9 +198,10 @@ def input_tensors(items: Union[InputItem, Sequence[InputItem]],
         device: Torch device of the tensors.
 
     Returns:
-        ``current`` (B, 3, h, w), ``warped`` / ``unwarped`` (B, T, 3, h, w), ``mask`` /
-        ``confidence`` (B, T, 1, h, w) and ``depth`` (B, 1, h, w), float32 (images and
-        confidence in [0, 1], mask 0 / 1, depth metres / ``DEPTH_SCALE_M``), on ``device``.
+        ``current`` (B, 3, h, w; the ``prior`` where the inputs have one), ``warped`` /
+        ``unwarped`` (B, T, 3, h, w), ``mask`` / ``confidence`` (B, T, 1, h, w) and ``depth``
+        (B, 1, h, w), float32 (images and confidence in [0, 1], mask 0 / 1, depth metres /
+        ``DEPTH_SCALE_M``), on ``device``.
     """
     if isinstance(items, (NetworkInputs, Mapping)):
         items = [items]

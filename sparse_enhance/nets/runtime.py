@@ -198,7 +198,9 @@ def quantized_arrays(inputs: NetworkInputs,
               'confidence': batch(inputs.confidence)[:, :, None],
               'depth': batch(inputs.depth)[:, None]}
     for name in _IMAGE_INPUTS:
-        images = np.ascontiguousarray(getattr(inputs, name))     # (h, w, 3) or (T, h, w, 3)
+        images = (inputs.network_current if name == 'current'    # (h, w, 3) or (T, h, w, 3)
+                  else getattr(inputs, name))
+        images = np.ascontiguousarray(images)
         shape = (1,) + images.shape[:-3] + (3,) + images.shape[-3:-1]
         out = buffers.get(name) if buffers is not None else None
         if out is None or out.shape != shape:

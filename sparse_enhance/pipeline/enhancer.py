@@ -160,14 +160,16 @@ class _Slots:
         return cls(warped, warped.copy(), np.zeros((slots, height, width), np.float32),
                    np.zeros((slots, height, width), np.float32))
 
-    def quantized(self, current: np.ndarray, depth: 'np.ndarray | None') -> Any:
+    def quantized(self, current: np.ndarray, depth: 'np.ndarray | None',
+                  prior: 'np.ndarray | None' = None) -> Any:
         """Return the network inputs of frame t and these slots, quantised.
 
-        As the training samples store them (nets/inputs.py): the net sees what it learnt on.
+        As the training samples store them (nets/inputs.py): the net sees what it learnt on;
+        ``prior``: frame t's ``nets.inputs.frame_prior`` (the deblur task's), or None.
         """
         from sparse_enhance.nets.inputs import quantize_inputs
         return quantize_inputs(current, self.warped, self.unwarped, self.mask,
-                               self.confidence, depth)
+                               self.confidence, depth, prior=prior)
 
 
 #: Frame period of the warm-up scene, ns.
@@ -436,9 +438,12 @@ class Enhancer:
         if self._run_fallback is not None:
             runs.append((self._run_fallback, temporal_slots(self.fallback_net)))
         black = np.zeros((h, w, 3), np.uint8)
+        from sparse_enhance.nets.inputs import frame_prior
         from sparse_enhance.nets.runtime import run_image
+        prior = frame_prior(self.config.task, black)
         for run, slots in runs:
-            run_image(run, _Slots.of_frame(black, slots).quantized(black, None), self.device)
+            run_image(run, _Slots.of_frame(black, slots).quantized(black, None, prior),
+                      self.device)
         self._warm_front_end((w, h))
         return self._clock() - t0
 
@@ -899,8 +904,13 @@ class Enhancer:
         depth = flows.sparse_depth if flows is not None else None
         # Only the 'depth' networks (VEFusion) read it; the others get the zero image (one
         # full-resolution float16 conversion less a frame; debug/depth keeps the metres).
-        quantized = inputs.quantized(frame.image, depth if self.input_mode == 'depth' else None)
-        timings['quantize'] = (self._clock() - t2) * 1e3
+        from sparse_enhance.nets.inputs import frame_prior
+        prior = frame_prior(self.config.task, frame.image)
+        t3 = self._clock()
+        timings['prior'] = (t3 - t2) * 1e3
+        quantized = inputs.quantized(frame.image, depth if self.input_mode == 'depth' else None,
+                                     prior)
+        timings['quantize'] = (self._clock() - t3) * 1e3
         return _Job(frame, temporal, fallback, reason, network, run_net, quantized,
                     float(inputs.mask.mean()) if not fallback else 0.0, depth,
                     inputs.first_flow, timings, (self._clock() - t0) * 1e3,

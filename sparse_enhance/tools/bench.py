@@ -41,6 +41,8 @@ SEARCHED = 'fill + epipolar search'
 FULL = 'full (node + fill)'
 """... the node's front-end and the searched fill, frame by frame: issue 11's full front-end
 against DIS ultrafast."""
+PRIOR = 'deblur prior (deconvolution)'
+"""... the deblur networks' frame prior (core/deconvolve.py) of a sigma-2 blurred frame t."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -111,6 +113,8 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     registers each full sweep with core.odometry, flagging moving points over the whole
     sweep; ``lidar odometry (frustum flags)`` flags them only in the camera's frustum (the
     rows the sweep buffer keeps), as the front-end and the node do without a velocity topic.
+    ``deblur prior (deconvolution)`` is the deblur networks' frame prior (core/deconvolve.py)
+    of frame t blurred by a sigma-2 Gaussian (the blur not timed).
 
     Args:
         data: KITTI drive folder.
@@ -127,6 +131,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
     """
     import cv2
     from sparse_enhance.config import DEFAULT_BLOCK_SPREAD
+    from sparse_enhance.core.deconvolve import blind_deconvolve
     from sparse_enhance.core.frontend import FlowFrontEnd, FrontEndConfig
     from sparse_enhance.core.warp import backward_warp
     from sparse_enhance.tools.flow_eval.drive import feed_egomotion, load_drive
@@ -151,7 +156,7 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                'dis_ultrafast': cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST}
     dis = {name: cv2.DISOpticalFlow_create(p) for name, p in presets.items()}
     times: dict[str, list] = {name: [] for name in list(configs) + [FILL, SEARCHED, FULL]
-                              + list(dis) + [ODOMETRY, ODOMETRY_FRUSTUM]}
+                              + list(dis) + [ODOMETRY, ODOMETRY_FRUSTUM, PRIOR]}
     cpu: dict[str, list] = {name: [] for name in times}
     points = []
     profiler = None
@@ -216,6 +221,11 @@ def flow_bench(data: Path, repeat: int = 3, frames: 'int | None' = None,
                     backward_warp(images[k], flow, np.ones(flow.shape[:2], bool))
                 times[name].append((time.perf_counter() - start) * 1e3)
                 cpu[name].append((time.process_time() - start_cpu) * 1e3)
+            blurred = cv2.GaussianBlur(images[1], (0, 0), 2.0)
+            start, start_cpu = time.perf_counter(), time.process_time()
+            blind_deconvolve(blurred)     # = nets.inputs.frame_prior('deblur', blurred)
+            times[PRIOR].append((time.perf_counter() - start) * 1e3)
+            cpu[PRIOR].append((time.process_time() - start_cpu) * 1e3)
     result: dict[str, Any] = {'data': str(data), 'size': list(drive.size),
                               'points_in_image_median': float(np.median(points)),
                               'cv2_threads': cv2.getNumThreads(), 'cpus': os.cpu_count()}
@@ -285,7 +295,7 @@ def run_flow_bench(args: argparse.Namespace) -> int:
           f'the image (median), {result["cpus"]} CPUs, cv2 threads {result["cv2_threads"]}')
     for name in ('frontend', 'frontend threads=2', 'frontend spread=flow',
                  'frontend+confidence+depth', 'frontend+confidence+depth+refine',
-                 NODE_FRONTEND, FILL, SEARCHED, FULL, ODOMETRY, ODOMETRY_FRUSTUM,
+                 NODE_FRONTEND, FILL, SEARCHED, FULL, ODOMETRY, ODOMETRY_FRUSTUM, PRIOR,
                  'dis_ultrafast', 'dis_medium'):
         r = result[name]
         print(f'  {name:33s} median {r["median_ms"]:8.2f} ms  p90 {r["p90_ms"]:8.2f} ms  '

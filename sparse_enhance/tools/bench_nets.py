@@ -75,18 +75,22 @@ def _inputs(task: str, batch: int = 1, num_temporal: int = 2
     """
     import numpy as np
 
-    from sparse_enhance.nets.inputs import input_tensors, quantize_inputs
+    from sparse_enhance.nets.inputs import frame_prior, input_tensors, quantize_inputs
     height, width = SR_LR_HW if task == 'sr' else KITTI_HW
     rng = np.random.default_rng(0)
 
     def frames(*shape: int) -> np.ndarray:
         return rng.integers(0, 256, size=(*shape, height, width, 3), dtype=np.uint8)
 
-    items = [quantize_inputs(frames(1)[0], frames(num_temporal),
-                             frames(num_temporal), rng.random((num_temporal, height, width)) > 0.3,
-                             rng.random((num_temporal, height, width)),
-                             rng.random((height, width)).astype(np.float32) * 80.0)
-             for _ in range(batch)]
+    def item() -> Any:
+        current = frames(1)[0]
+        return quantize_inputs(current, frames(num_temporal), frames(num_temporal),
+                               rng.random((num_temporal, height, width)) > 0.3,
+                               rng.random((num_temporal, height, width)),
+                               rng.random((height, width)).astype(np.float32) * 80.0,
+                               prior=frame_prior(task, current))
+
+    items = [item() for _ in range(batch)]
     return input_tensors(items), items
 
 

@@ -51,7 +51,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from sparse_enhance.config import TASKS
+from sparse_enhance.config import PRIOR_TASKS, TASKS
 from sparse_enhance.metrics import psnr
 from sparse_enhance.tools.demo import wait_until as _wait
 
@@ -868,6 +868,15 @@ def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = 
     inputs = [f.degraded for f in data]
     base = [psnr(classical(task, inputs, i, nlm_h=nlm_h, unsharp=unsharp), f.clean)
             for i, f in enumerate(data)]
+    prior_psnr = None
+    if task in PRIOR_TASKS:
+        # What the networks read as frame t, alone (core/deconvolve.py): the bar they must
+        # clear on top of their own input.
+        from sparse_enhance.nets.inputs import frame_prior
+        prior_psnr = float(np.mean([psnr(frame_prior(task, f.degraded), f.clean)
+                                    for f in data]))
+        say("frame prior alone (blind deconvolution, the networks' frame t): "
+            f'{prior_psnr:.2f} dB')
     base_params = [f'weights:={weights}'] if weights else []
     passes = [('ours', velocity, base_params)]
     if 'velocity' in compare:
@@ -891,7 +900,8 @@ def live_eval(drive_dir: Path, task: str, *, frames: 'tuple[int, int] | None' = 
             'rate_hz': rate_hz, 'imu_rate_hz': imu_rate,
             'degradation': degradation_name(task, kernel, seed),
             'classical': classical_name(task, nlm_h, unsharp),
-            'classical_psnr': float(np.mean(base)), 'passes': results,
+            'classical_psnr': float(np.mean(base)), 'prior_psnr': prior_psnr,
+            'passes': results,
             'cpus': os.cpu_count(), 'load_after': list(os.getloadavg())}
 
 
@@ -951,6 +961,8 @@ def comparison_lines(r: dict) -> list[str]:
         return ['  no output in any pass']
     lines = [f"  {r['task']} on {r['drive']} frames {r['frames'][0]}:{r['frames'][1]} "
              f"({r['degradation']}); classical: {r['classical']}"]
+    if r.get('prior_psnr') is not None:
+        lines.append(f"    frame prior alone (the networks' frame t) {r['prior_psnr']:6.2f} dB")
     for p in passes:
         s = p['summary']
         lines.append(f"    {p['label']:24s} {s['psnr_out']:6.2f} dB, gain {s['gain']:+.2f}, "

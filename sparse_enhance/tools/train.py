@@ -53,7 +53,7 @@ _VARIANTS = ('single', 'vefusion', 'dis', 'ours_s', 'ours_m')
 _FLOW_OF_VARIANT = {'single': 'none', 'vefusion': 'none', 'dis': 'dis', 'ours_s': 'depth',
                     'ours_m': 'depth'}
 #: Sample arrays that end with a colour axis (their width axis is -2, others' is -1).
-_IMAGE_KEYS = ('current', 'target', 'warped', 'unwarped')
+_IMAGE_KEYS = ('current', 'target', 'warped', 'unwarped', 'prior')
 
 
 @dataclass
