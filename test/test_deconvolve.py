@@ -98,3 +98,14 @@ def test_a_deconvolution_that_rings_is_not_kept(monkeypatch):
     np.testing.assert_array_equal(dc.blind_deconvolve(blurred), right)
     monkeypatch.setattr(dc, 'estimate_blur_sigma', lambda image: 3.0)
     np.testing.assert_array_equal(dc.blind_deconvolve(blurred), blurred)
+
+
+def test_small_frames_pass_through_the_padding():
+    # Frames smaller than the reflect padding keep their shape and dtype.
+    rng = np.random.default_rng(4)
+    for height, width in ((8, 11), (20, 23)):
+        frame = cv2.GaussianBlur(rng.integers(0, 256, (height, width, 3)).astype(np.uint8),
+                                 (0, 0), 2.0)
+        out = dc.wiener_deconvolve(frame, 2.0)
+        assert out.shape == frame.shape and out.dtype == np.uint8
+        assert dc.blind_deconvolve(frame).shape == frame.shape

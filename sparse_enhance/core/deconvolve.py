@@ -16,7 +16,6 @@ before the deblur networks"). So frame t reaches the networks deconvolved:
    transfer function H, in the Fourier domain (``cv2.dft``), on the frame reflect-padded by
    ``PAD`` px, per colour channel; ``WIENER_LAMBDA`` 1e-3 was picked on the training frames
    (blurs sigma 1, 2, 3). Rounded and clipped to uint8, as a frame.
-
 3. :func:`blind_deconvolve` keeps the deconvolution only where it does not ring: where the blur
    is no Gaussian (a long motion blur, a defocus disk) the Gaussian's inverse amplifies
    frequencies the true blur wiped out or inverted, and the result's gradients lose their
