@@ -94,9 +94,9 @@ def test_a_deconvolution_that_rings_is_not_kept(monkeypatch):
     before = dc.gradient_sparsity(blurred)
     assert dc.gradient_sparsity(right) < dc.MAX_SPARSITY_RATIO * before
     assert dc.gradient_sparsity(wrong) > dc.MAX_SPARSITY_RATIO * before
-    monkeypatch.setattr(dc, 'estimate_blur_sigma', lambda image: 1.0)
+    monkeypatch.setattr(dc, '_estimate', lambda *gradients: 1.0)
     np.testing.assert_array_equal(dc.blind_deconvolve(blurred), right)
-    monkeypatch.setattr(dc, 'estimate_blur_sigma', lambda image: 3.0)
+    monkeypatch.setattr(dc, '_estimate', lambda *gradients: 3.0)
     np.testing.assert_array_equal(dc.blind_deconvolve(blurred), blurred)
 
 

@@ -57,25 +57,21 @@ PAD = 32
 MAX_SPARSITY_RATIO = 1.08
 
 
-def estimate_blur_sigma(image: np.ndarray) -> float:
-    """Return the Gaussian blur (sigma, px) of an RGB uint8 frame beyond a sharp frame's.
-
-    Args:
-        image: (h, w, 3) RGB or (h, w) grey, uint8.
-
-    Returns:
-        sigma >= 0 (0: as sharp as a sharp frame, or no edges to tell).
-    """
+def _grey_gradients(image: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the float32 grey frame and its Sobel x and y gradients (RGB or grey uint8)."""
     grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
     grey = grey.astype(np.float32)
+    return grey, cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1)
+
+
+def _estimate(grey: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> float:
+    """Return :func:`estimate_blur_sigma` from the grey frame and its gradients."""
     if min(grey.shape) < 8:
         return 0.0
-
-    def gradient(x: np.ndarray) -> np.ndarray:
-        return cv2.magnitude(cv2.Sobel(x, cv2.CV_32F, 1, 0), cv2.Sobel(x, cv2.CV_32F, 0, 1))
-
-    sharp = gradient(grey)
-    blurred = gradient(cv2.GaussianBlur(grey, (0, 0), REBLUR_SIGMA))
+    sharp = cv2.magnitude(gx, gy)
+    reblurred = cv2.GaussianBlur(grey, (0, 0), REBLUR_SIGMA)
+    blurred = cv2.magnitude(cv2.Sobel(reblurred, cv2.CV_32F, 1, 0),
+                            cv2.Sobel(reblurred, cv2.CV_32F, 0, 1))
     flat = sharp.ravel()
     rank = min(int(flat.size * (1 - EDGE_SHARE)), flat.size - 1)
     threshold = float(np.partition(flat, rank)[rank])
@@ -87,6 +83,23 @@ def estimate_blur_sigma(image: np.ndarray) -> float:
         return MAX_SIGMA
     total = REBLUR_SIGMA / math.sqrt(ratio * ratio - 1.0)
     return math.sqrt(max(total * total - SHARP_SIGMA * SHARP_SIGMA, 0.0))
+
+
+def estimate_blur_sigma(image: np.ndarray) -> float:
+    """Return the Gaussian blur (sigma, px) of an RGB uint8 frame beyond a sharp frame's.
+
+    Args:
+        image: (h, w, 3) RGB or (h, w) grey, uint8.
+
+    Returns:
+        sigma >= 0 (0: as sharp as a sharp frame, or no edges to tell).
+    """
+    return _estimate(*_grey_gradients(image))
+
+
+def _filter_sigma(sigma: float) -> float:
+    """Return the sigma the filter is built for: rounded to ``SIGMA_STEP``, at most MAX_SIGMA."""
+    return min(round(float(sigma) / SIGMA_STEP) * SIGMA_STEP, MAX_SIGMA)
 
 
 @functools.lru_cache(maxsize=8)
@@ -118,7 +131,7 @@ def wiener_deconvolve(image: np.ndarray, sigma: float, lam: float = WIENER_LAMBD
         An array of the image's shape, uint8 (rounded, clipped).
     """
     image = np.asarray(image)
-    sigma = min(round(float(sigma) / SIGMA_STEP) * SIGMA_STEP, MAX_SIGMA)
+    sigma = _filter_sigma(sigma)
     if sigma < MIN_SIGMA:
         return image.copy()
     height, width = image.shape[:2]
@@ -139,19 +152,20 @@ def wiener_deconvolve(image: np.ndarray, sigma: float, lam: float = WIENER_LAMBD
     return np.round(result).astype(np.uint8)
 
 
+def _sparsity(gx: np.ndarray, gy: np.ndarray) -> float:
+    l2 = math.hypot(cv2.norm(gx, cv2.NORM_L2), cv2.norm(gy, cv2.NORM_L2))
+    if l2 == 0.0:
+        return 0.0
+    return (cv2.norm(gx, cv2.NORM_L1) + cv2.norm(gy, cv2.NORM_L1)) / l2
+
+
 def gradient_sparsity(image: np.ndarray) -> float:
     """Return ``|grad|_1 / |grad|_2`` of a grey (or RGB) uint8 image (Sobel; Krishnan et al.).
 
     Lower for a sharp frame of few strong edges; higher where a deconvolution rings (the
     ringing spreads gradient energy over many pixels). 0 for a flat image.
     """
-    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
-    grey = grey.astype(np.float32)
-    gx, gy = cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1)
-    l2 = math.hypot(cv2.norm(gx, cv2.NORM_L2), cv2.norm(gy, cv2.NORM_L2))
-    if l2 == 0.0:
-        return 0.0
-    return (cv2.norm(gx, cv2.NORM_L1) + cv2.norm(gy, cv2.NORM_L1)) / l2
+    return _sparsity(*_grey_gradients(image)[1:])
 
 
 def blind_deconvolve(image: np.ndarray) -> np.ndarray:
@@ -160,10 +174,15 @@ def blind_deconvolve(image: np.ndarray) -> np.ndarray:
     Unless the deconvolution rings: where its :func:`gradient_sparsity` exceeds the frame's
     by more than ``MAX_SPARSITY_RATIO`` the blur is no Gaussian (a long motion blur, a
     defocus disk: the Gaussian's inverse amplifies where their transfer function is near zero
-    or negative) and the frame is returned as it is.
+    or negative) and the frame is returned as it is. The frame's grey gradients serve both
+    the estimate and the check.
     """
-    out = wiener_deconvolve(image, estimate_blur_sigma(image))
-    before = gradient_sparsity(image)
+    grey, gx, gy = _grey_gradients(image)
+    sigma = _estimate(grey, gx, gy)
+    if _filter_sigma(sigma) < MIN_SIGMA:
+        return np.array(image, copy=True)      # nothing to undo: no filter, no check
+    out = wiener_deconvolve(image, sigma)
+    before = _sparsity(gx, gy)
     if before > 0.0 and gradient_sparsity(out) > MAX_SPARSITY_RATIO * before:
         return np.array(image, copy=True)
     return out
